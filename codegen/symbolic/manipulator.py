@@ -1,0 +1,152 @@
+"""Symbolic Euler-Lagrange manipulator models and their regressors (Sec. 2.1-2.4).
+
+A :class:`ManipulatorModel` is the immutable, symbolic description of
+
+    M(q) qdd + C(q, qd) qd + G(q) + F(qd) = tau                        (2.1)
+
+linear in a parameter vector theta (Property 1, (2.2)).  Everything the
+chapter-2 controller needs is *derived* from M, C, G and the friction torque by
+CasADi differentiation -- never typed in:
+
+* ``Y(q, qd, qdd)``      with  Y theta = M qdd + C qd + G + F            (2.2)
+* ``Y1(q, qd)``          with  Y1 theta = M qd                          (2.12)
+* ``Y2(q, qd)``          with  Y2 theta = -Mdot qd + C qd + G + F       (2.12)
+* ``X(q, qd, a, ad)``    with  X theta = M ad + C qd + G + F - 1/2 Mdot (qd - a)   (2.39)
+
+All regressors are exact Jacobians with respect to theta of expressions built
+from the model, so ``Y theta == expression`` holds identically (tests check it).
+The same class is produced by hand-declared models (``models/arm2dof.py``) and
+by the rigid-body layer from Pinocchio models.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+
+
+def _is_linear_in(expr: ca.SX, sym: ca.SX) -> bool:
+    """True when ``expr`` is affine in ``sym`` (its Jacobian does not depend on ``sym``)."""
+    jac = ca.jacobian(expr, sym)
+    return not ca.depends_on(jac, sym)
+
+
+@dataclass(frozen=True)
+class ManipulatorModel:
+    """Read-only symbolic model of an n-joint manipulator, linear in ``theta``.
+
+    Attributes
+    ----------
+    name: identifier used as a prefix in generated code.
+    q, qd: SX column symbols (n) of joint positions and velocities.
+    theta: SX column symbol (m) of the (base) dynamic parameters.
+    M: SX (n x n) inertia matrix in (q, theta).
+    C: SX (n x n) Coriolis/centrifugal matrix in (q, qd, theta), Christoffel form
+       so that Mdot - 2 C is skew-symmetric.
+    G: SX (n) gravity torque in (q, theta).
+    friction: SX (n) friction torque in (qd, theta); ``F qd`` for viscous friction.
+    theta_names: one name per entry of theta (for ``safegen show`` and logs).
+    qdd: optional SX (n) forward-dynamics expression in (q, qd, tau, theta), e.g. from
+       a symbolic ABA; when absent it is derived as ``solve(M, tau - C qd - G - F)``.
+    tau: the SX symbol (n) that ``qdd`` uses for the joint torque, if ``qdd`` is given.
+    """
+
+    name: str
+    q: ca.SX
+    qd: ca.SX
+    theta: ca.SX
+    M: ca.SX
+    C: ca.SX
+    G: ca.SX
+    friction: ca.SX
+    theta_names: tuple[str, ...]
+    qdd: ca.SX | None = None
+    tau: ca.SX | None = None
+    _cache: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        n, m = self.n, self.m
+        problems = []
+        if self.qd.shape != (n, 1):
+            problems.append(f"qd must be {n}x1, got {self.qd.shape}")
+        if self.M.shape != (n, n):
+            problems.append(f"M must be {n}x{n}, got {self.M.shape}")
+        if self.C.shape != (n, n):
+            problems.append(f"C must be {n}x{n}, got {self.C.shape}")
+        if self.G.shape != (n, 1):
+            problems.append(f"G must be {n}x1, got {self.G.shape}")
+        if self.friction.shape != (n, 1):
+            problems.append(f"friction must be {n}x1, got {self.friction.shape}")
+        if len(self.theta_names) != m:
+            problems.append(f"theta_names has {len(self.theta_names)} names for {m} parameters")
+        if not problems:
+            for label, expr in (("M", self.M), ("C", self.C), ("G", self.G), ("friction", self.friction)):
+                if not _is_linear_in(ca.vec(expr), self.theta):
+                    problems.append(f"{label} is not linear in theta (Property 1 needs Y(q,qd,qdd) theta = tau)")
+            if ca.depends_on(self.M, self.qd):
+                problems.append("M must depend on q only")
+        if problems:
+            from ..errors import DeclarationError
+
+            raise DeclarationError(f"manipulator model '{self.name}': " + "; ".join(problems))
+
+    # ------------------------------------------------------------------ sizes
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return self.q.shape[0]
+
+    @property
+    def m(self) -> int:
+        """Number of dynamic parameters."""
+        return self.theta.shape[0]
+
+    # ------------------------------------------------------------ expressions
+    def Mdot(self, qd: ca.SX | None = None) -> ca.SX:
+        """dM/dt = sum_k dM/dq_k qd_k, by symbolic differentiation."""
+        qd = self.qd if qd is None else qd
+        n = self.n
+        out = ca.SX.zeros(n, n)
+        for k in range(n):
+            out += ca.jacobian(ca.vec(self.M), self.q[k]).reshape((n, n)) * qd[k]
+        return out
+
+    def inverse_dynamics(self, qdd: ca.SX) -> ca.SX:
+        """tau = M qdd + C qd + G + F  (2.1)."""
+        return self.M @ qdd + self.C @ self.qd + self.G + self.friction
+
+    def h_expr(self) -> ca.SX:
+        """h(q, qd) = M qd  (2.12)."""
+        return self.M @ self.qd
+
+    def g_expr(self) -> ca.SX:
+        """g(q, qd) = -Mdot qd + C qd + G + F  (2.12)."""
+        return -self.Mdot() @ self.qd + self.C @ self.qd + self.G + self.friction
+
+    def x_expr(self, alpha: ca.SX, alpha_dot: ca.SX) -> ca.SX:
+        """M alpha_dot + C qd + G + F - 1/2 Mdot e2, e2 = qd - alpha  (2.39)."""
+        e2 = self.qd - alpha
+        return self.M @ alpha_dot + self.C @ self.qd + self.G + self.friction - 0.5 * self.Mdot() @ e2
+
+    def forward_dynamics(self, tau: ca.SX) -> ca.SX:
+        """qdd = M^{-1}(tau - C qd - G - F)  (2.3), or the supplied symbolic ABA."""
+        if self.qdd is not None:
+            return ca.substitute(self.qdd, self.tau, tau)
+        return ca.solve(self.M, tau - self.C @ self.qd - self.G - self.friction)
+
+    # ------------------------------------------------------------- regressors
+    def Y(self, qdd: ca.SX) -> ca.SX:
+        """Y(q, qd, qdd) = d(inverse_dynamics)/d theta  (2.2)."""
+        return ca.densify(ca.jacobian(self.inverse_dynamics(qdd), self.theta))
+
+    def Y1(self) -> ca.SX:
+        """Y1(q, qd) = d(M qd)/d theta  (2.12)."""
+        return ca.densify(ca.jacobian(self.h_expr(), self.theta))
+
+    def Y2(self) -> ca.SX:
+        """Y2(q, qd) = d(-Mdot qd + C qd + G + F)/d theta  (2.12)."""
+        return ca.densify(ca.jacobian(self.g_expr(), self.theta))
+
+    def X(self, alpha: ca.SX, alpha_dot: ca.SX) -> ca.SX:
+        """X(q, qd, alpha, alpha_dot) = d(x_expr)/d theta  (2.39)."""
+        return ca.densify(ca.jacobian(self.x_expr(alpha, alpha_dot), self.theta))
