@@ -1,0 +1,36 @@
+"""The model catalogue: every entry is a factory returning a :class:`safegen.spec.Model`.
+
+Add a model by writing a module here and listing its factory in ``CATALOGUE``.
+"""
+from __future__ import annotations
+
+from importlib import import_module
+
+#: model name -> "module:factory" (imported lazily: building a model may take seconds)
+CATALOGUE = {
+    "blf_cl_2dof": "blf_cl_2dof:blf_cl_2dof",
+    "blf_cl_2dof_switch": "blf_cl_2dof:blf_cl_2dof_switch",
+}
+
+
+def names() -> list[str]:
+    return list(CATALOGUE)
+
+
+_cache: dict = {}
+
+
+def load(name: str):
+    """The declared Model ``name`` (cached per process)."""
+    from safegen.errors import SafegenError
+
+    if name not in CATALOGUE:
+        import difflib
+
+        close = difflib.get_close_matches(name, names(), n=1)
+        hint = f" Did you mean {close[0]}?" if close else ""
+        raise SafegenError(f"unknown model {name!r}.{hint} `safegen list` shows the catalogue.")
+    if name not in _cache:
+        mod, fn = CATALOGUE[name].split(":")
+        _cache[name] = getattr(import_module(f"{__name__}.{mod}"), fn)()
+    return _cache[name]

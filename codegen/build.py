@@ -1,0 +1,91 @@
+"""Compile generated models and drive the C harness (the C backend of ``safegen run``)."""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from . import export
+from .errors import BuildError, RunError
+from .results import RunResult, atomic_write, columns, read_csv
+
+
+def model_dir(model, root: Path | None = None) -> Path:
+    return Path(root or export.GENERATED) / model.name
+
+
+def make(model, target: str = "all", root: Path | None = None) -> None:
+    """Run the generated Makefile (compile errors become a BuildError with the compiler output)."""
+    d = model_dir(model, root)
+    if not (d / "Makefile").exists():
+        raise BuildError(f"{d} has no Makefile: run `safegen build {model.name}` first")
+    if shutil.which("make") is None or shutil.which("cc") is None:
+        raise BuildError("`make` and a C compiler (`cc`) are needed to build the harness")
+    harness_dir = Path(export.HARNESS).resolve()
+    proc = subprocess.run(["make", "-s", target, f"HARNESS_DIR={harness_dir}"], cwd=d,
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise BuildError(f"compiling {d} failed:\n{proc.stdout}{proc.stderr}")
+
+
+def harness_path(model, root: Path | None = None) -> Path:
+    return model_dir(model, root) / "build" / "harness"
+
+
+def write_params_file(path: Path, model, values: Mapping[str, np.ndarray]) -> None:
+    lines = ["# safegen parameters for " + model.name]
+    for p in model.param_set:
+        vals = np.asarray(values[p.name]).reshape(-1)
+        lines.append(p.name + " " + " ".join(("%d" % int(v)) if p.integer else ("%.17g" % v) for v in vals))
+    atomic_write(path, "\n".join(lines) + "\n")
+
+
+def ensure_built(model, root: Path | None = None) -> Path:
+    """The harness binary, built if missing; refuses a stale generated/ (it would run old code)."""
+    stale = export.stale_files(model, Path(root or export.GENERATED))
+    if stale:
+        raise RunError(f"generated/{model.name} is missing or out of date ({', '.join(stale[:4])}"
+                       f"{' ...' if len(stale) > 4 else ''}): run `safegen build {model.name}`")
+    exe = harness_path(model, root)
+    make(model, "all", root)
+    return exe
+
+
+def run_c(model, values: Mapping[str, np.ndarray], out_dir: Path | None = None,
+          times_file: Path | None = None, root: Path | None = None) -> RunResult:
+    """Run the compiled harness on ``values``; returns the parsed RunResult."""
+    exe = ensure_built(model, root)
+    tmp = None
+    if out_dir is None:
+        tmp = tempfile.TemporaryDirectory()
+        out_dir = Path(tmp.name)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        pfile = out_dir / "params.txt"
+        write_params_file(pfile, model, values)
+        cmd = [str(exe), "--params", str(pfile), "--out", str(out_dir)]
+        if times_file is not None:
+            cmd += ["--times", str(times_file)]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RunError(f"harness failed ({proc.returncode}): {proc.stderr.strip()}")
+        summary = json.loads((out_dir / "harness_summary.json").read_text())
+        cols, data = read_csv(out_dir / "trajectory.csv")
+        if cols != columns(model):
+            raise RunError("harness columns differ from the model's: rebuild with `safegen build`")
+        times = None
+        if times_file is not None:
+            times = np.fromfile(times_file, dtype=np.int64)
+        res = RunResult(model.name, "c", cols, data, summary["status"], int(summary["steps"]),
+                        summary["monitors"], step_time_ns=times)
+        res.extra["harness_step_time_ns"] = summary.get("step_time_ns", {})
+        return res
+    finally:
+        if tmp is not None:
+            tmp.cleanup()

@@ -1,0 +1,226 @@
+"""``safegen build``: CasADi CodeGenerator for numeric kernels + Jinja2 for everything else.
+
+Output of ``generate(model)`` for model ``NAME`` (all in ``generated/NAME/``):
+
+* ``NAME_controller_kernels.{c,h}``  -- CasADi: the method's symbolic kernels
+* ``NAME_controller.{c,h}``          -- Jinja2: params/state structs, ``NAME_init``, ``NAME_step``
+* ``NAME_plant_kernels.{c,h}``       -- CasADi: ``NAME_plant_deriv(x, u, p) -> xdot``
+* ``NAME_plant.{c,h}``               -- Jinja2: plant params struct and ``NAME_plant_deriv``
+* ``NAME_scenario_kernels.{c,h}``    -- CasADi: reference stack and monitored signals
+* ``sg_harness_config.h``            -- Jinja2: what ``harness/sg_harness.c`` needs of this model
+* ``Makefile``, ``CMakeLists.txt``, ``manifest.json``
+
+Generation is byte-deterministic: no timestamps, no absolute paths, stable ordering; the texts are
+rendered in memory first and written only when all of them rendered (each file atomically), so a
+failed build never leaves a half-written ``generated/NAME``.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import jinja2
+
+from . import __version__, status
+from .errors import BuildError
+from .results import atomic_write
+
+TEMPLATES = Path(__file__).with_name("templates")
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+GENERATED = PROJECT_ROOT / "generated"
+HARNESS = PROJECT_ROOT / "harness"
+CFLAGS = "-std=c99 -Wall -Wextra -Wpedantic -Werror -O2"
+
+
+@dataclass(frozen=True)
+class KernelInfo:
+    """What a template needs to call a CasADi-generated function from static work arrays."""
+
+    name: str
+    inputs: tuple[tuple[str, int], ...]
+    outputs: tuple[tuple[str, int], ...]
+    sz_arg: int
+    sz_res: int
+    sz_iw: int
+    sz_w: int
+
+    @classmethod
+    def of(cls, f: ca.Function) -> "KernelInfo":
+        ins = tuple((f.name_in(i), f.numel_in(i)) for i in range(f.n_in()))
+        outs = tuple((f.name_out(i), f.numel_out(i)) for i in range(f.n_out()))
+        for i in range(f.n_out()):
+            if f.nnz_out(i) != f.numel_out(i):
+                raise BuildError(f"kernel {f.name()}: output {f.name_out(i)} is sparse; densify it")
+        return cls(f.name(), ins, outs, int(f.sz_arg()), int(f.sz_res()), int(f.sz_iw()), int(f.sz_w()))
+
+
+def work_sizes(kernels: list[KernelInfo]) -> dict:
+    """Shared CasADi work-array sizes (max over the kernels that use one work struct)."""
+    return {k: max([getattr(ki, k) for ki in kernels] + [1]) for k in ("sz_arg", "sz_res", "sz_iw", "sz_w")}
+
+
+# -------------------------------------------------------------------- CasADi
+_SIG = re.compile(r"^(static int casadi_f\d+\(const casadi_real\*\* arg, casadi_real\*\* res, "
+                  r"casadi_int\* iw, casadi_real\* w, int mem\) \{)$", re.M)
+_REL = re.compile(r"^(void \w+_release\(int mem\) \{)$", re.M)
+
+
+def casadi_source(functions: list[ca.Function], basename: str, prefix: str) -> tuple[str, str]:
+    """C source and header of ``functions`` from CasADi's CodeGenerator, warning-clean.
+
+    CasADi's output is deterministic; the only change made to it is to mark the unused
+    parameters of its internal functions as used, so that it compiles with -Wextra -Werror.
+    """
+    opts = {"with_header": True, "prefix": prefix, "casadi_real": "double", "casadi_int": "int",
+            "with_export": False, "include_math": True, "verbose": False, "mex": False}
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator(f"{basename}.c", opts)
+        for f in functions:
+            cg.add(f)
+        cg.generate(tmp + "/")
+        c_text = Path(tmp, f"{basename}.c").read_text()
+        h_text = Path(tmp, f"{basename}.h").read_text()
+    c_text = _SIG.sub(r"\1\n  (void)arg; (void)res; (void)iw; (void)w; (void)mem;", c_text)
+    c_text = _REL.sub(r"\1\n  (void)mem;", c_text)
+    return c_text, h_text
+
+
+# --------------------------------------------------------------------- Jinja2
+def environment() -> jinja2.Environment:
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)), undefined=jinja2.StrictUndefined,
+                             keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True,
+                             autoescape=False)
+    env.filters["cfloat"] = cfloat
+    return env
+
+
+def cfloat(v) -> str:
+    """A C double literal that round-trips exactly."""
+    r = repr(float(v))
+    if r in ("inf", "-inf", "nan"):
+        raise BuildError(f"non-finite constant {r} in generated code")
+    return r if any(ch in r for ch in ".e") else r + ".0"
+
+
+def c_param_fields(params) -> list[dict]:
+    out = []
+    for p in params:
+        ctype = "int" if p.integer else "double"
+        out.append({"name": p.name, "ctype": ctype, "size": p.size, "doc": p.doc, "unit": p.unit, "eq": p.eq,
+                    "decl": f"{ctype} {p.name}" + (f"[{p.size}]" if p.size > 1 else "")})
+    return out
+
+
+# ------------------------------------------------------------------ generate
+def generate(model) -> dict[str, str]:
+    """Render every file of ``generated/<model>/`` in memory: {relative name: text}."""
+    name = model.name
+    ctrl, plant, scen = model.controller, model.plant, model.scenario
+    files: dict[str, str] = {}
+    env = environment()
+
+    ck = ctrl.kernels(f"{name}_")
+    files[f"{name}_controller_kernels.c"], files[f"{name}_controller_kernels.h"] = \
+        casadi_source(ck, f"{name}_controller_kernels", f"{name}_ck_")
+    pk = [plant.deriv_function(f"{name}_plant_xdot")]
+    files[f"{name}_plant_kernels.c"], files[f"{name}_plant_kernels.h"] = \
+        casadi_source(pk, f"{name}_plant_kernels", f"{name}_pk_")
+    sk = [scen.reference_function(f"{name}_reference"), scen.signals_function(f"{name}_signals")]
+    files[f"{name}_scenario_kernels.c"], files[f"{name}_scenario_kernels.h"] = \
+        casadi_source(sk, f"{name}_scenario_kernels", f"{name}_sk_")
+
+    ck_info = [KernelInfo.of(f) for f in ck]
+    pk_info = [KernelInfo.of(f) for f in pk]
+    sk_info = [KernelInfo.of(f) for f in sk]
+    ctx = dict(
+        model=name, MODEL=name.upper(), version=__version__, title=model.title, section=model.section,
+        statuses=status.c_defines(name),
+        ctrl_params=c_param_fields(ctrl.params), kernels={k.name[len(name) + 1:]: k for k in ck_info},
+        ctrl_work=work_sizes(ck_info), nmeas=ctrl.nmeas, nref=ctrl.nref, nu=ctrl.nu,
+        log_signals=ctrl.log_signals, method=ctrl.name, cflags=CFLAGS,
+        plant_params=c_param_fields(plant.params), nx=plant.nx, np_=plant.np_, plant_kernel=pk_info[0],
+        plant_work=work_sizes(pk_info), state_names=plant.state_names, input_names=plant.input_names,
+        scen_params=c_param_fields(scen.params), scen_kernels={k.name[len(name) + 1:]: k for k in sk_info},
+        scen_work=work_sizes(sk_info), nsig=sum(sz for _, sz in scen.signal_layout()),
+        signal_layout=scen.signal_layout(), monitors=_monitor_ctx(model), events=scen.events,
+        initial_state=[(n, model.param_set[n].size) for n in scen.initial_state],
+        ref_p_names=[(n, model.param_set[n].size) for n in scen.ref_p_names],
+        nrp=sum(model.param_set[n].size for n in scen.ref_p_names),
+        param_table=_param_table(model),
+        **ctrl.template_context(name),
+    )
+    from .results import columns
+
+    ctx["columns"] = columns(model)
+    files[f"{name}_controller.h"] = env.get_template(ctrl.template.replace(".c.j2", ".h.j2")).render(**ctx)
+    files[f"{name}_controller.c"] = env.get_template(ctrl.template).render(**ctx)
+    files[f"{name}_plant.h"] = env.get_template("plant.h.j2").render(**ctx)
+    files[f"{name}_plant.c"] = env.get_template("plant.c.j2").render(**ctx)
+    files["sg_harness_config.h"] = env.get_template("harness_config.h.j2").render(**ctx)
+    files["Makefile"] = env.get_template("Makefile.j2").render(**ctx)
+    files["CMakeLists.txt"] = env.get_template("CMakeLists.txt.j2").render(**ctx)
+    manifest = {
+        "model": name, "safegen": __version__, "casadi": ca.__version__,
+        "kernels": {k.name: {"inputs": k.inputs, "outputs": k.outputs} for k in ck_info + pk_info + sk_info},
+        "files": {fn: hashlib.sha256(txt.encode()).hexdigest() for fn, txt in sorted(files.items())},
+    }
+    files["manifest.json"] = json.dumps(manifest, indent=2, sort_keys=True) + "\n"
+    return files
+
+
+def _monitor_ctx(model) -> list[dict]:
+    offs, off = {}, 0
+    for nm, sz in model.scenario.signal_layout():
+        offs[nm] = (off, sz)
+        off += sz
+    out = []
+    for mon in model.scenario.monitors:
+        o, sz = offs[mon.signal]
+        out.append(dict(name=mon.name, offset=o, size=sz, lower=mon.lower, upper=mon.upper,
+                        lower_sign=mon.lower_sign, upper_sign=mon.upper_sign,
+                        lower_role=model.param_set[mon.lower].role, upper_role=model.param_set[mon.upper].role,
+                        lower_size=model.param_set[mon.lower].size, upper_size=model.param_set[mon.upper].size))
+    return out
+
+
+_ROLE_STRUCT = {"controller": "ctrl", "plant": "plant", "scenario": "scen"}
+
+
+def _param_table(model) -> list[dict]:
+    """Rows {name, member, size, integer} the harness uses to read params.txt (sorted by name)."""
+    rows = []
+    for p in model.param_set:
+        rows.append(dict(name=p.name, member=f"{_ROLE_STRUCT[p.role]}.{p.name}", size=p.size, integer=p.integer))
+    # The controller also receives the scenario's control period (its discretisation depends on it).
+    rows.append(dict(name="control_period", member="ctrl.control_period", size=1, integer=False))
+    return sorted(rows, key=lambda r: (r["name"], r["member"]))
+
+
+def write(model, root: Path = GENERATED) -> Path:
+    """Render and write ``root/<model>/``; remove files a previous build left that are no longer generated."""
+    files = generate(model)
+    out = Path(root) / model.name
+    out.mkdir(parents=True, exist_ok=True)
+    for fn, text in sorted(files.items()):
+        target = out / fn
+        if not target.exists() or target.read_text() != text:
+            atomic_write(target, text)
+    for old in out.iterdir():
+        if old.is_file() and old.name not in files:
+            old.unlink()
+    return out
+
+
+def stale_files(model, root: Path = GENERATED) -> list[str]:
+    """Names of files in ``root/<model>/`` that differ from what would be generated now."""
+    files = generate(model)
+    out = Path(root) / model.name
+    bad = [fn for fn, text in sorted(files.items()) if not (out / fn).exists() or (out / fn).read_text() != text]
+    if out.exists():
+        bad += sorted(p.name for p in out.iterdir() if p.is_file() and p.name not in files)
+    return bad

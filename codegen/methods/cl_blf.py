@@ -1,0 +1,435 @@
+"""Chapter 2: torque-filtered concurrent learning + asymmetric-BLF backstepping (Sec. 2.2-2.4).
+
+Everything about this method is in this file (symbolic kernels, parameters, the Python reference
+runtime, metrics) plus its C runtime template ``templates/cl_blf_controller.c.j2``, which mirrors
+:class:`ClBlfRuntime` line by line.
+
+Symbolic kernels (CasADi Functions, generated to C):
+
+* ``regressors(q, qd) -> (Y1, Y2)``: (2.12), exact Jacobians of the declared model.
+* ``blf_terms(q, qd, ref, k1, k2, ka, kb, delta) -> (X, e1, e2, tau_fb, V1)``:
+  e1 = q - y_d (2.5), alpha (2.31), alpha_dot by differentiation along the trajectory
+  (d alpha/dq qd + d alpha/dy_d y_d' + d alpha/dy_d' y_d''), e2 = qd - alpha, X (2.39),
+  tau_fb = -k2 e2 - (e2^T)^+ L (2.42), V1 (2.27).
+
+Runtime algorithm per control step (period h), in this order:
+
+1. Torque filter 1/(k s + 1) (2.14), (2.17), discretised exactly for the signals' sample behaviour:
+   Y1 and Y2 are smooth functions of the state, so they are treated as linearly interpolated
+   between samples (first-order hold):  x+ = a x + b0 u_prev + b1 u,  a = e^{-h/k},
+   b0 = (k/h)(1 - a) - a,  b1 = 1 - (k/h)(1 - a).  The torque is piecewise constant (zero-order
+   hold), so tau_f+ = a tau_f + (1 - a) tau_prev is exact.  Initial values Y1f(0) = Y1(0),
+   Y2f(0) = 0, tau_f(0) = 0 make Yf(0) theta* = tau_f(0) hold exactly; with Y1f(0) = 0 as printed
+   in (2.17) the term (Y1 - Y1f)/k would be ~Y1/k at t = 0.
+   Yf = (Y1 - Y1f)/k + Y2f (2.18).
+2. History stack, Algorithm 1 (see :class:`HistoryStack` for the reading of the pseudocode).
+3. Update law (2.41) with the history term re-evaluated under the current estimate,
+   e_fj = Yf_j theta_hat - tau_fj (as in the proof (2.48)).  The law is linear in theta_hat:
+   theta_hat' = -Gamma (A theta_hat - c),  A = kt Yf^T Yf + kh sum_j Yf_j^T Yf_j,
+   c = kt Yf^T tau_f + kh sum_j Yf_j^T tau_fj - X^T e2.  It is integrated by backward Euler,
+   (Gamma^{-1} + h A) theta_hat+ = Gamma^{-1} theta_hat + h c, which is unconditionally stable
+   (explicit Euler with kt = 200 at h = 1 ms diverges) and has the same fixed points as the
+   continuous law, so it neither blows up nor biases the estimate.
+4. Control (2.42): tau = X theta_hat+ + tau_fb, using the estimate updated with this sample.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import casadi as ca
+import numpy as np
+
+from .. import status
+from ..params import Param, scalar
+from ..spec import ControllerMethod, LogSignal
+from ..symbolic import blf
+from ..symbolic.manipulator import ManipulatorModel
+
+#: ||Yf||_F below this is treated as "no data" by Algorithm 1 (avoids 0/0 in its novelty test).
+TINY_REGRESSOR = 1e-12
+#: eigenvalues of the stack's Gram matrix below RANK_RTOL * lambda_max count as zero (Assumption 2.2).
+RANK_RTOL = 1e-10
+
+
+def _positive(arr):
+    return None if np.all(arr > 0) else "all entries must be > 0"
+
+
+class ClBlfController(ControllerMethod):
+    """TF-CL parameter estimation + asymmetric-BLF backstepping tracking control (Ch. 2)."""
+
+    template = "cl_blf_controller.c.j2"
+
+    def __init__(self, manip: ManipulatorModel, *, Gamma, kt, kh, P, eps, k, k1, k2, ka, kb,
+                 theta_hat0, pinv_delta=1e-3, theta_true_param="theta_true"):
+        self.manip = manip
+        self.name = "cl_blf"
+        n, m = manip.n, manip.m
+        self.n, self.m = n, m
+        self.nmeas, self.nref, self.nu = 2 * n, 3 * n, n
+        self.theta_true_param = theta_true_param
+        self.P_default = int(P)
+        #: compile-time capacity of the history stack; P may be raised up to this without rebuilding
+        self.P_max = 2 * max(int(P), m)
+        self.params = (
+            Param("Gamma", tuple(np.broadcast_to(Gamma, (m,)).tolist()), "-", "adaptation gain (diagonal of Gamma)",
+                  "(2.41)", size=m, check=_positive),
+            Param("kt", kt, "-", "weight of the current data in the update law", "(2.41)", positive=True),
+            Param("kh", kh, "-", "weight of the history stack in the update law", "(2.41)", low=0.0),
+            Param("P", P, "-", f"history stack volume (capacity {self.P_max} without rebuilding)",
+                  "Alg. 1", integer=True, low=1, high=self.P_max),
+            Param("eps", eps, "-", "data threshold: relative novelty needed to record a sample", "Alg. 1", low=0.0),
+            Param("k", k, "s", "time constant of the torque filter 1/(k s + 1)", "(2.14)", positive=True),
+            Param("k1", tuple(np.broadcast_to(k1, (n,)).tolist()), "1/s", "step-1 gain (diagonal of k1)",
+                  "(2.31)", size=n, check=_positive),
+            Param("k2", tuple(np.broadcast_to(k2, (n,)).tolist()), "N m s/rad", "step-2 gain (diagonal of k2)",
+                  "(2.42)", size=n, check=_positive),
+            Param("ka", tuple(np.broadcast_to(ka, (n,)).tolist()), "rad", "lower performance bound: e1 > -ka",
+                  "(2.8)", size=n, check=_positive),
+            Param("kb", tuple(np.broadcast_to(kb, (n,)).tolist()), "rad", "upper performance bound: e1 < kb",
+                  "(2.8)", size=n, check=_positive),
+            Param("pinv_delta", pinv_delta, "rad/s",
+                  "regularisation of the Moore-Penrose term: e2 L/(e2'e2 + delta^2)", "(2.42)", low=0.0),
+            Param("theta_hat0", tuple(np.broadcast_to(theta_hat0, (m,)).tolist()), "mixed",
+                  "initial parameter estimate [" + ", ".join(manip.theta_names) + "]", "(2.41)", size=m),
+        )
+        self.log_signals = (
+            LogSignal("theta_hat", m, "parameter estimate"),
+            LogSignal("e2", n, "backstepping error qd - alpha"),
+            LogSignal("V1", 1, "BLF value (2.27)"),
+            LogSignal("tauf", n, "filtered torque"),
+            LogSignal("Yf", n * m, "filtered regressor, column-major"),
+            LogSignal("stack_count", 1, "samples in the history stack"),
+            LogSignal("stack_rank", 1, "rank of sum Yf_j^T Yf_j (Assumption 2.2)"),
+            LogSignal("stack_lmin", 1, "lambda_min of sum Yf_j^T Yf_j"),
+        )
+
+    # ------------------------------------------------------------ symbolic
+    def symbols(self):
+        n = self.n
+        s = {name: ca.SX.sym(name, n) for name in ("k1", "k2", "ka", "kb")}
+        s["delta"] = ca.SX.sym("delta")
+        s["ref"] = ca.SX.sym("ref", 3 * n)
+        return s
+
+    def law_expressions(self):
+        """Symbolic e1, alpha, alpha_dot, e2, X, L, tau_fb, V1 in (q, qd, ref, gains)."""
+        M = self.manip
+        n = self.n
+        s = self.symbols()
+        yd, yd_d, yd_dd = s["ref"][:n], s["ref"][n:2 * n], s["ref"][2 * n:]
+        e1 = M.q - yd
+        alpha = blf.stabilising_function(e1, yd_d, s["k1"], s["ka"], s["kb"])
+        # alpha depends on time through q, y_d and y_d': differentiate along the trajectory.
+        alpha_dot = (ca.jacobian(alpha, M.q) @ M.qd + ca.jacobian(alpha, yd) @ yd_d
+                     + ca.jacobian(alpha, yd_d) @ yd_dd)
+        e2 = M.qd - alpha
+        X = M.X(alpha, alpha_dot)
+        L = blf.cross_term(e1, e2, s["ka"], s["kb"])
+        tau_fb = -s["k2"] * e2 - blf.pinv_cross_term(e2, L, s["delta"])
+        V1 = blf.blf_value(e1, s["ka"], s["kb"])
+        return dict(sym=s, e1=e1, alpha=alpha, alpha_dot=alpha_dot, e2=e2, X=X, L=L, tau_fb=tau_fb, V1=V1)
+
+    def kernels(self, prefix: str) -> list[ca.Function]:
+        M = self.manip
+        reg = ca.Function(f"{prefix}regressors", [M.q, M.qd], [M.Y1(), M.Y2()],
+                          ["q", "qd"], ["Y1", "Y2"])
+        ex = self.law_expressions()
+        s = ex["sym"]
+        terms = ca.Function(
+            f"{prefix}blf_terms",
+            [M.q, M.qd, s["ref"], s["k1"], s["k2"], s["ka"], s["kb"], s["delta"]],
+            [ca.densify(ex["X"]), ca.densify(ex["e1"]), ca.densify(ex["e2"]), ca.densify(ex["tau_fb"]),
+             ca.densify(ex["V1"])],
+            ["q", "qd", "ref", "k1", "k2", "ka", "kb", "delta"], ["X", "e1", "e2", "tau_fb", "V1"])
+        return [reg, terms]
+
+    def control_law_function(self) -> ca.Function:
+        """tau(q, qd, ref, theta, gains) of (2.42) as one Function (for symbolic tests)."""
+        ex = self.law_expressions()
+        s = ex["sym"]
+        theta = ca.SX.sym("theta", self.m)
+        tau = ex["X"] @ theta + ex["tau_fb"]
+        M = self.manip
+        return ca.Function("tau", [M.q, M.qd, s["ref"], theta, s["k1"], s["k2"], s["ka"], s["kb"], s["delta"]],
+                           [tau])
+
+    def template_context(self, prefix: str) -> dict:
+        return dict(n=self.n, m=self.m, P_max=self.P_max,
+                    tiny_regressor=repr(TINY_REGRESSOR), rank_rtol=repr(RANK_RTOL))
+
+    # ------------------------------------------------------------- runtime
+    def python_runtime(self, values: Mapping[str, np.ndarray]):
+        return ClBlfRuntime(self, values)
+
+    # ---------------------------------------------------------- validation
+    def validate(self, model, values) -> None:
+        from ..errors import DeclarationError
+
+        P = int(values["P"][0])
+        if P < self.m:
+            raise DeclarationError(
+                f"{model.name}: P = {P} < m = {self.m}: the rank condition of Assumption 2.2 "
+                f"(rank of sum Yf_j^T Yf_j = m) cannot hold; set P >= {self.m}")
+        # The BLF is singular outside the performance set: refuse initial errors outside it.
+        ref = model_reference(model, values, 0.0)
+        q0 = model.initial_state(values)[: self.n]
+        e1 = q0 - ref[: self.n]
+        ka, kb = values["ka"], values["kb"]
+        bad = [i for i in range(self.n) if not (-ka[i] < e1[i] < kb[i])]
+        if bad:
+            raise DeclarationError(
+                f"{model.name}: initial tracking error e1(0) = {np.round(e1, 6).tolist()} is outside the "
+                f"performance set -ka < e1 < kb (ka = {ka.tolist()}, kb = {kb.tolist()}) for joint(s) "
+                f"{[i + 1 for i in bad]}; the BLF (2.27) is singular there. Change x1_0 or the bounds.")
+
+
+def model_reference(model, values, t: float) -> np.ndarray:
+    """The scenario reference stack [y_d, y_d', y_d''] at time t (numeric)."""
+    sc = model.scenario
+    fn = sc.reference_function("ref")
+    rp = np.concatenate([np.asarray(values[n], float).reshape(-1) for n in sc.ref_p_names]) \
+        if sc.ref_p_names else np.zeros(0)
+    return np.asarray(fn(t, rp), float).reshape(-1)
+
+
+# ======================================================= Python reference runtime
+class HistoryStack:
+    """Algorithm 1 (history stack management), as read from its pseudocode and text.
+
+    Reading of the pseudocode (its line 2 compares with slot i, which is still empty while the stack
+    fills; the text says "the newly coming data always compares with the latest data inserted"):
+
+    * a sample (Yf, tau_f) is *novel* when ||Yf - Yf_last||_F / ||Yf||_F >= eps, Yf_last being the
+      latest inserted sample (any sample is novel for an empty stack; ||Yf|| ~ 0 is never novel);
+    * while fewer than P samples are stored, a novel sample is appended;
+    * when full, a novel sample replaces the slot l that maximises lambda_min of
+      sum_j Yf_j^T Yf_j with slot l replaced, if that maximum is >= the current lambda_min
+      (ties: the first slot).  lambda_min of the Gram matrix stands for the text's
+      sigma_min(H H^T) (both are the same number for the symmetric PSD matrix H H^T).
+
+    Stored per slot: Yf_j and tau_fj (not e_fj), so that e_fj = Yf_j theta_hat - tau_fj is
+    re-evaluated under the current estimate in the update law, as in the proof (2.48).
+    """
+
+    def __init__(self, capacity: int, n: int, m: int):
+        self.H = np.zeros((capacity, n, m))
+        self.T = np.zeros((capacity, n))
+        self.count = 0
+        self.last = -1
+        self.gram = np.zeros((m, m))
+        self.lmin = 0.0
+        self.rank = 0
+
+    def decide(self, Yf: np.ndarray, P: int, eps: float) -> int:
+        """Slot to write Yf into, or -1 (Algorithm 1's decision; nothing is modified)."""
+        nrm = np.linalg.norm(Yf)
+        if not nrm > TINY_REGRESSOR:
+            return -1
+        if self.count > 0 and np.linalg.norm(Yf - self.H[self.last]) / nrm < eps:
+            return -1
+        if self.count < P:
+            return self.count
+        YtY = Yf.T @ Yf
+        best, slot = -np.inf, -1
+        for j in range(P):
+            G = self.gram - self.H[j].T @ self.H[j] + YtY
+            s = np.linalg.eigvalsh(G)[0]
+            if s > best:
+                best, slot = s, j
+        return slot if best >= self.lmin else -1
+
+    def commit(self, slot: int, Yf: np.ndarray, tauf: np.ndarray, P: int) -> None:
+        self.H[slot] = Yf
+        self.T[slot] = tauf
+        self.last = slot
+        self.count = max(self.count, slot + 1)
+        used = min(self.count, P)
+        self.gram = np.einsum("jni,jnk->ik", self.H[:used], self.H[:used])
+        ev = np.linalg.eigvalsh(self.gram)
+        self.lmin = float(ev[0])
+        self.rank = int(np.sum(ev > RANK_RTOL * max(ev[-1], 1e-300)))
+
+    def weighted_target(self, P: int) -> np.ndarray:
+        """sum_j Yf_j^T tau_fj over the stored samples."""
+        used = min(self.count, P)
+        return np.einsum("jni,jn->i", self.H[:used], self.T[:used])
+
+
+@dataclass
+class ClBlfState:
+    """Runtime state of the chapter-2 controller (the Python twin of ``<model>_state_t``)."""
+
+    initialised: bool = False
+    k: int = 0
+    theta_hat: np.ndarray = None
+    Y1f: np.ndarray = None
+    Y2f: np.ndarray = None
+    Y1_prev: np.ndarray = None
+    Y2_prev: np.ndarray = None
+    tauf: np.ndarray = None
+    tau_prev: np.ndarray = None
+    u_last: np.ndarray = None
+    Yf: np.ndarray = None
+    e1: np.ndarray = None
+    e2: np.ndarray = None
+    V1: float = 0.0
+    stack: HistoryStack = None
+    fa: float = 0.0
+    fb0: float = 0.0
+    fb1: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+    # log signals (same names as in C)
+    @property
+    def stack_count(self):
+        return self.stack.count
+
+    @property
+    def stack_rank(self):
+        return self.stack.rank
+
+    @property
+    def stack_lmin(self):
+        return self.stack.lmin
+
+
+class ClBlfRuntime:
+    """Python reference of the generated ``init``/``step`` (same order of operations)."""
+
+    def __init__(self, method: ClBlfController, values: Mapping[str, np.ndarray]):
+        self.method = method
+        self.v = {k: np.asarray(v, float).reshape(-1) for k, v in values.items()}
+        prefix = "py_"
+        self.f_reg, self.f_terms = method.kernels(prefix)
+        self.state = ClBlfState()
+
+    def init(self) -> int:
+        m, n, v = self.method.m, self.method.n, self.v
+        h, kf, P = scalar(v, "control_period"), scalar(v, "k"), int(scalar(v, "P"))
+        if not (h > 0 and kf > 0 and 1 <= P <= self.method.P_max and np.all(v["Gamma"] > 0)):
+            return status.BAD_PARAMS
+        s = ClBlfState()
+        s.theta_hat = v["theta_hat0"].copy()
+        for name in ("Y1f", "Y2f", "Y1_prev", "Y2_prev", "Yf"):
+            setattr(s, name, np.zeros((n, m)))
+        s.tauf, s.tau_prev, s.u_last = np.zeros(n), np.zeros(n), np.zeros(n)
+        s.e1, s.e2 = np.zeros(n), np.zeros(n)
+        s.stack = HistoryStack(self.method.P_max, n, m)
+        a = np.exp(-h / kf)
+        r = kf / h * (1.0 - a)
+        s.fa, s.fb0, s.fb1 = a, r - a, 1.0 - r
+        s.initialised = True
+        self.state = s
+        return status.OK
+
+    def step(self, meas: np.ndarray, ref: np.ndarray):
+        s, v, n = self.state, self.v, self.method.n
+        if not s.initialised:
+            return status.NOT_INITIALISED, np.zeros(n)
+        if not (np.all(np.isfinite(meas)) and np.all(np.isfinite(ref))):
+            return status.NONFINITE_INPUT, s.u_last.copy()
+        q, qd = meas[:n], meas[n:2 * n]
+        e1 = q - ref[:n]
+        if np.any(e1 <= -v["ka"]) or np.any(e1 >= v["kb"]):
+            return status.OUTSIDE_SET, s.u_last.copy()
+        Y1, Y2 = (np.asarray(o, float) for o in self.f_reg(q, qd))
+        if s.k == 0:
+            Y1f, Y2f, tauf = Y1.copy(), np.zeros_like(Y2), np.zeros(n)
+        else:
+            Y1f = s.fa * s.Y1f + s.fb0 * s.Y1_prev + s.fb1 * Y1
+            Y2f = s.fa * s.Y2f + s.fb0 * s.Y2_prev + s.fb1 * Y2
+            tauf = s.fa * s.tauf + (1.0 - s.fa) * s.tau_prev
+        kf = scalar(v, "k")
+        Yf = (Y1 - Y1f) / kf + Y2f
+        P = int(scalar(v, "P"))
+        slot = s.stack.decide(Yf, P, scalar(v, "eps"))
+        X, e1k, e2, tau_fb, V1 = (np.asarray(o, float) for o in self.f_terms(
+            q, qd, ref, v["k1"], v["k2"], v["ka"], v["kb"], scalar(v, "pinv_delta")))
+        e1k, e2, tau_fb = e1k.reshape(-1), e2.reshape(-1), tau_fb.reshape(-1)
+        # The stack the update law sees includes this sample when Algorithm 1 accepts it.
+        stack = s.stack
+        if slot >= 0:
+            stack = _copy_stack(s.stack)
+            stack.commit(slot, Yf, tauf, P)
+        h, kt, kh = scalar(v, "control_period"), scalar(v, "kt"), scalar(v, "kh")
+        A = kt * Yf.T @ Yf + kh * stack.gram
+        c = kt * Yf.T @ tauf + kh * stack.weighted_target(P) - X.T @ e2
+        lhs = np.diag(1.0 / v["Gamma"]) + h * A
+        rhs = s.theta_hat / v["Gamma"] + h * c
+        try:
+            Lc = np.linalg.cholesky(lhs)
+        except np.linalg.LinAlgError:
+            return status.NUMERIC, s.u_last.copy()
+        theta = np.linalg.solve(Lc.T, np.linalg.solve(Lc, rhs))
+        tau = X @ theta + tau_fb
+        if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(theta))):
+            return status.NONFINITE_OUTPUT, s.u_last.copy()
+        # commit
+        s.stack = stack
+        s.Y1f, s.Y2f, s.tauf, s.Yf = Y1f, Y2f, tauf, Yf
+        s.Y1_prev, s.Y2_prev = Y1, Y2
+        s.theta_hat = theta
+        s.e1, s.e2, s.V1 = e1k, e2, float(V1.reshape(-1)[0])
+        s.tau_prev = tau.copy()
+        s.u_last = tau.copy()
+        s.k += 1
+        return status.OK, tau
+
+
+def _copy_stack(st: HistoryStack) -> HistoryStack:
+    out = HistoryStack.__new__(HistoryStack)
+    out.H, out.T = st.H.copy(), st.T.copy()
+    out.count, out.last, out.gram, out.lmin, out.rank = st.count, st.last, st.gram.copy(), st.lmin, st.rank
+    return out
+
+
+def true_parameters_at(model, values, name: str, t: float) -> np.ndarray:
+    """Value of plant parameter ``name`` at time t, after the scenario's events."""
+    val = np.asarray(values[name], float)
+    for ev in sorted(model.scenario.events, key=lambda e: float(values[e.time][0])):
+        if ev.target == name and t >= float(values[ev.time][0]):
+            val = np.asarray(values[ev.value], float)
+    return val
+
+
+def _metrics(self, model, values, result) -> dict:
+    """Chapter-2 metrics (issue #2): estimate error, stack rank/conditioning, filter identity residual."""
+    n, m = self.n, self.m
+    out: dict = {}
+    if result.data.shape[0] == 0:
+        return out
+    t_end = float(result.col("t")[-1])
+    theta_hat = result.final("theta_hat", m)
+    theta_true = true_parameters_at(model, values, self.theta_true_param, t_end)
+    out["theta_hat_final"] = theta_hat.tolist()
+    out["theta_true_final"] = theta_true.tolist()
+    out["theta_rel_error"] = float(np.linalg.norm(theta_hat - theta_true) / np.linalg.norm(theta_true))
+    e1_mon = next((mon for name, mon in result.monitors.items()
+                   if any(x.name == name and x.signal == "e1" for x in model.scenario.monitors)), None)
+    if e1_mon is not None:
+        out["max_abs_tracking_error"] = e1_mon["max_abs"]
+    out["stack_rank"] = int(result.final("stack_rank", 1)[0])
+    out["stack_min_singular_value"] = float(np.sqrt(max(result.final("stack_lmin", 1)[0], 0.0)))
+    # Discrete torque-filter identity Yf theta* = tau_f (2.18), on the logged samples; samples within
+    # 50 filter time constants after an event are skipped (the identity re-converges like e^{-t/k}).
+    ts = result.col("t")
+    Yf = result.block("Yf", n * m).reshape(-1, m, n).transpose(0, 2, 1)   # column-major -> (rows, n, m)
+    tauf = result.block("tauf", n)
+    kf = float(values["k"][0])
+    keep = np.ones(ts.size, bool)
+    for ev in model.scenario.events:
+        te = float(values[ev.time][0])
+        keep &= ~((ts >= te) & (ts < te + 50 * kf))
+    res = []
+    for i in np.flatnonzero(keep):
+        th = true_parameters_at(model, values, self.theta_true_param, ts[i])
+        res.append(np.max(np.abs(Yf[i] @ th - tauf[i])))
+    scale = float(np.max(np.abs(tauf[keep]))) if np.any(keep) else 0.0
+    out["filter_residual_max"] = float(max(res)) if res else 0.0
+    out["filter_residual_rel"] = float(max(res) / scale) if res and scale > 0 else 0.0
+    return out
+
+
+ClBlfController.metrics = _metrics

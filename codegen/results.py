@@ -1,0 +1,152 @@
+"""Run results shared by both backends: column layout, CSV I/O, monitors, summary, metrics.
+
+Both simulators (``simulate.py`` and the C harness) write the same ``trajectory.csv`` columns and
+the same raw summary fields, so metrics are computed once, here, for either backend.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .params import format_value
+
+
+def expand(name: str, size: int) -> list[str]:
+    return [name] if size == 1 else [f"{name}_{i + 1}" for i in range(size)]
+
+
+def columns(model) -> list[str]:
+    """trajectory.csv header: t, states, inputs, reference, scenario signals, controller logs."""
+    p, s, c = model.plant, model.scenario, model.controller
+    cols = ["t", *p.state_names, *p.input_names, *s.ref_names]
+    for name, size in s.signal_layout():
+        cols += expand(name, size)
+    for sig in c.log_signals:
+        cols += expand(sig.name, sig.size)
+    return cols
+
+
+@dataclass
+class RunResult:
+    model: str
+    backend: str
+    columns: list[str]
+    data: np.ndarray                      # logged rows (every log_every-th sample and the last)
+    status: str
+    steps: int                            # control steps completed with status ok
+    monitors: dict                        # name -> {"violations": int, "max_abs": [..]}
+    step_time_ns: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+    def col(self, name: str) -> np.ndarray:
+        return self.data[:, self.columns.index(name)]
+
+    def block(self, name: str, size: int) -> np.ndarray:
+        return np.stack([self.col(c) for c in expand(name, size)], axis=1)
+
+    def final(self, name: str, size: int) -> np.ndarray:
+        return self.block(name, size)[-1]
+
+
+class MonitorBank:
+    """Box monitors of a scenario: counts samples outside ``lower < s < upper`` and max |s|."""
+
+    def __init__(self, model, values):
+        self.items = []
+        layout = model.scenario.signal_layout()
+        offsets, off = {}, 0
+        for name, size in layout:
+            offsets[name] = (off, size)
+            off += size
+        for mon in model.scenario.monitors:
+            o, sz = offsets[mon.signal]
+            lo = mon.lower_sign * np.asarray(values[mon.lower], float).reshape(-1)
+            hi = mon.upper_sign * np.asarray(values[mon.upper], float).reshape(-1)
+            self.items.append([mon.name, o, sz, np.broadcast_to(lo, (sz,)), np.broadcast_to(hi, (sz,)), 0,
+                               np.zeros(sz)])
+
+    def update(self, sig: np.ndarray) -> None:
+        for it in self.items:
+            _, o, sz, lo, hi = it[:5]
+            v = sig[o:o + sz]
+            if np.any(v <= lo) or np.any(v >= hi):
+                it[5] += 1
+            it[6] = np.maximum(it[6], np.abs(v))
+
+    def summary(self) -> dict:
+        return {it[0]: {"violations": int(it[5]), "max_abs": it[6].tolist()} for it in self.items}
+
+
+def write_csv(path: Path, cols: list[str], data: np.ndarray) -> None:
+    """Write rows with full precision (%.17g) atomically (temp file + rename)."""
+    def body(fh):
+        fh.write(",".join(cols) + "\n")
+        for row in data:
+            fh.write(",".join("%.17g" % v for v in row) + "\n")
+    atomic_write(path, body)
+
+
+def read_csv(path: Path) -> tuple[list[str], np.ndarray]:
+    with open(path) as fh:
+        cols = fh.readline().strip().split(",")
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return cols, data
+
+
+def atomic_write(path: Path, writer) -> None:
+    """Write ``path`` via a temporary file in the same folder, renamed only when complete."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            if isinstance(writer, str):
+                fh.write(writer)
+            else:
+                writer(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def timing_summary(ns: np.ndarray | None) -> dict:
+    if ns is None or len(ns) == 0:
+        return {}
+    ns = np.asarray(ns, float)
+    return {"median_us": float(np.median(ns) / 1e3), "max_us": float(ns.max() / 1e3),
+            "p99_us": float(np.percentile(ns, 99) / 1e3), "mean_us": float(ns.mean() / 1e3),
+            "samples": int(ns.size)}
+
+
+def build_summary(model, values, result: RunResult) -> dict:
+    """summary.json: model, backend, control_period, duration, steps, status, params, metrics."""
+    metrics = {name: mon["violations"] for name, mon in result.monitors.items()}
+    metrics["monitors"] = result.monitors
+    metrics.update(model.controller.metrics(model, values, result))
+    pset = model.param_set
+    return {
+        "model": model.name,
+        "backend": result.backend,
+        "control_period": float(values["control_period"][0]),
+        "duration": float(values["duration"][0]),
+        "steps": int(result.steps),
+        "steps_planned": int(model.scenario.steps(values)),
+        "status": result.status,
+        "params": {p.name: (int(values[p.name][0]) if p.integer and p.size == 1 else
+                            values[p.name].tolist() if p.size > 1 else float(values[p.name][0]))
+                   for p in pset},
+        "params_text": {p.name: format_value(values[p.name], p.integer) for p in pset},
+        "controller_step_time": timing_summary(result.step_time_ns),
+        "metrics": metrics,
+    }
+
+
+def write_summary(path: Path, summary: dict) -> None:
+    atomic_write(path, json.dumps(summary, indent=2, sort_keys=False) + "\n")

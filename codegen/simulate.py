@@ -1,0 +1,101 @@
+"""Python reference backend: the fixed-step closed loop with the same semantics as ``harness/``.
+
+Time is owned here, not by the controller.  Step k (t_k = k h, h = control_period):
+
+1. apply due events (``t_k >= event time``: set the plant parameter, once);
+2. reference r_k = [y_d, y_d', y_d''](t_k); measurement y_k = x(t_k);
+3. ``status, u_k = controller.step(y_k, r_k)``; a non-zero status ends the run;
+4. evaluate the scenario signals at (t_k, x_k, r_k), update the monitors, log the row;
+5. integrate the plant over [t_k, t_k + h] with u_k held (zero-order hold) by ``substeps`` RK4 steps.
+
+The C harness implements exactly this loop (``harness/sg_harness.c``).
+"""
+from __future__ import annotations
+
+import time
+from typing import Callable, Mapping
+
+import numpy as np
+
+from . import status as st
+from .results import MonitorBank, RunResult, columns
+
+
+def rk4_step(f: Callable, x: np.ndarray, u: np.ndarray, p: np.ndarray, h: float) -> np.ndarray:
+    """Classical 4th-order Runge-Kutta step of xdot = f(x, u, p) with u held."""
+    k1 = f(x, u, p)
+    k2 = f(x + 0.5 * h * k1, u, p)
+    k3 = f(x + 0.5 * h * k2, u, p)
+    k4 = f(x + h * k3, u, p)
+    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+class PlantSim:
+    """Numeric plant with mutable parameters (events change them during a run)."""
+
+    def __init__(self, model, values: Mapping[str, np.ndarray]):
+        self.model = model
+        self.fn = model.plant.deriv_function("plant_deriv")
+        self.pvals = {p.name: np.asarray(values[p.name], float).copy() for p in model.plant.params}
+
+    def p(self) -> np.ndarray:
+        return np.concatenate([self.pvals[p.name] for p in self.model.plant.params]) \
+            if self.model.plant.params else np.zeros(0)
+
+    def deriv(self, x, u, p):
+        return np.asarray(self.fn(x, u, p), float).reshape(-1)
+
+
+def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[float], None] | None = None,
+               max_steps: int | None = None) -> RunResult:
+    """Run ``model``'s scenario with the Python reference controller."""
+    sc, ctrl = model.scenario, model.controller
+    h = float(values["control_period"][0])
+    nsub = int(values["substeps"][0])
+    log_every = int(values["log_every"][0])
+    N = sc.steps(values) if max_steps is None else min(max_steps, sc.steps(values))
+    ref_fn = sc.reference_function("reference")
+    rp = np.concatenate([np.asarray(values[n], float).reshape(-1) for n in sc.ref_p_names]) \
+        if sc.ref_p_names else np.zeros(0)
+    sig_fn = sc.signals_function("signals")
+    plant = PlantSim(model, values)
+    mons = MonitorBank(model, values)
+    rt = ctrl.python_runtime(values)
+    code = rt.init()
+    x = model.initial_state(values).astype(float)
+    applied = [False] * len(sc.events)
+    rows, times = [], np.zeros(N, dtype=np.int64)
+    status_name, done = st.name(code), 0
+    if code == st.OK:
+        p = plant.p()
+        for k in range(N):
+            t = k * h
+            for i, ev in enumerate(sc.events):
+                if not applied[i] and t >= float(values[ev.time][0]):
+                    plant.pvals[ev.target] = np.asarray(values[ev.value], float).copy()
+                    applied[i] = True
+                    p = plant.p()
+            ref = np.asarray(ref_fn(t, rp), float).reshape(-1)
+            t0 = time.perf_counter_ns()
+            code, u = rt.step(x.copy(), ref)
+            times[k] = time.perf_counter_ns() - t0
+            if code != st.OK:
+                status_name = st.name(code)
+                break
+            sig = np.asarray(sig_fn(t, x, ref), float).reshape(-1)
+            mons.update(sig)
+            if k % log_every == 0 or k == N - 1:
+                logs = [np.asarray(getattr(rt.state, s.name), float).reshape(-1, order="F")
+                        for s in ctrl.log_signals]
+                rows.append(np.concatenate([[t], x, u, ref, sig, *logs]))
+            hs = h / nsub
+            for _ in range(nsub):
+                x = rk4_step(plant.deriv, x, u, p, hs)
+            done = k + 1
+            if progress is not None and k % 1000 == 0:
+                progress(k / N)
+        if not np.all(np.isfinite(x)):
+            status_name = "plant_nonfinite"
+    data = np.array(rows) if rows else np.zeros((0, len(columns(model))))
+    return RunResult(model.name, "python", columns(model), data, status_name, done, mons.summary(),
+                     step_time_ns=times[:max(done, 0)])

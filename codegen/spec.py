@@ -1,0 +1,370 @@
+"""Declarations: plant, scenario, controller method and the model that binds them.
+
+The split mirrors Drake and Pinocchio: a declaration is immutable symbolic data plus parameters;
+simulation (``simulate.py`` in Python, ``harness/`` in C) owns time; a controller's runtime state
+lives in a separate, mutable object (Python) or struct (C).
+
+* :class:`Plant`     -- ``xdot = f(x, u, p)`` as CasADi expressions; ``p`` are plant parameters.
+* :class:`Scenario`  -- reference trajectory ``y_d(t)`` (derivatives derived by CasADi), initial state,
+  sampling, duration, events (parameter changes during the run), monitored signals and sets.
+* :class:`ControllerMethod` -- one method of the dissertation: symbolic kernels (CasADi Functions),
+  a C runtime template and a Python reference runtime with identical discrete-time semantics.
+* :class:`Model`     -- a catalogue entry ``(plant, controller, scenario)``, what the CLI calls MODEL.
+"""
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from .errors import DeclarationError
+from .params import Param, ParamSet
+
+
+def _col(x: ca.SX, what: str) -> ca.SX:
+    if not isinstance(x, ca.SX):
+        raise DeclarationError(f"{what} must be a CasADi SX expression, got {type(x).__name__}")
+    if x.shape[1] != 1:
+        raise DeclarationError(f"{what} must be a column vector, got shape {x.shape}")
+    return x
+
+
+def _names(names: Sequence[str] | None, base: str, size: int, what: str) -> tuple[str, ...]:
+    if names is None:
+        return tuple(f"{base}{i + 1}" for i in range(size))
+    names = tuple(names)
+    if len(names) != size:
+        raise DeclarationError(f"{what}: {len(names)} names for {size} entries")
+    return names
+
+
+# ====================================================================== plant
+@dataclass(frozen=True)
+class Plant:
+    """Continuous-time plant ``xdot = f(x, u, p)``.
+
+    ``params`` are the plant-role parameters; their values, concatenated in order, form ``p``.
+    ``p_syms`` maps each parameter name to the SX symbol used in ``xdot``.
+    """
+
+    name: str
+    x: ca.SX
+    u: ca.SX
+    xdot: ca.SX
+    params: tuple[Param, ...]
+    p_syms: tuple[ca.SX, ...]
+    state_names: tuple[str, ...] | None = None
+    input_names: tuple[str, ...] | None = None
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        _col(self.x, f"plant {self.name}: x")
+        _col(self.u, f"plant {self.name}: u")
+        _col(self.xdot, f"plant {self.name}: xdot")
+        if self.xdot.shape[0] != self.x.shape[0]:
+            raise DeclarationError(f"plant {self.name}: xdot has {self.xdot.shape[0]} rows for {self.nx} states")
+        if len(self.params) != len(self.p_syms):
+            raise DeclarationError(f"plant {self.name}: {len(self.params)} params but {len(self.p_syms)} symbols")
+        for prm, sym in zip(self.params, self.p_syms):
+            if prm.role != "plant":
+                raise DeclarationError(f"plant {self.name}: parameter {prm.name} must have role 'plant'")
+            if sym.numel() != prm.size:
+                raise DeclarationError(f"plant {self.name}: symbol for {prm.name} has {sym.numel()} entries, param {prm.size}")
+        if not ca.depends_on(self.xdot, self.x) and self.nx > 0:
+            raise DeclarationError(f"plant {self.name}: xdot does not depend on x")
+        fn = ca.Function("chk", [self.x, self.u, self.p], [self.xdot])
+        if fn.has_free():
+            raise DeclarationError(
+                f"plant {self.name}: xdot uses symbols that are neither states, inputs nor parameters: {fn.free_sx()}"
+            )
+        object.__setattr__(self, "state_names", _names(self.state_names, "x", self.nx, f"plant {self.name} states"))
+        object.__setattr__(self, "input_names", _names(self.input_names, "u", self.nu, f"plant {self.name} inputs"))
+
+    @property
+    def nx(self) -> int:
+        return self.x.shape[0]
+
+    @property
+    def nu(self) -> int:
+        return self.u.shape[0]
+
+    @property
+    def p(self) -> ca.SX:
+        return ca.vertcat(*[ca.vec(s) for s in self.p_syms]) if self.p_syms else ca.SX(0, 1)
+
+    @property
+    def np_(self) -> int:
+        return int(sum(p.size for p in self.params))
+
+    def deriv_function(self, fname: str) -> ca.Function:
+        """``fname(x, u, p) -> xdot``: the plant's right-hand side, for RK4 in the harness."""
+        return ca.Function(fname, [self.x, self.u, self.p], [ca.densify(self.xdot)], ["x", "u", "p"], ["xdot"])
+
+    def p_vector(self, values: Mapping[str, np.ndarray]) -> np.ndarray:
+        return np.concatenate([np.asarray(values[p.name], float).reshape(-1) for p in self.params]) \
+            if self.params else np.zeros(0)
+
+
+# =================================================================== scenario
+@dataclass(frozen=True)
+class Event:
+    """At ``t >= values[time]`` set plant parameter ``target`` to ``values[value]`` (once)."""
+
+    time: str
+    target: str
+    value: str
+
+
+@dataclass(frozen=True)
+class Monitor:
+    """Count control samples where a signal leaves an open box ``lower < s < upper``.
+
+    ``lower``/``upper`` name parameters; ``lower_sign``/``upper_sign`` multiply them (e.g. the
+    performance set (2.8) is ``-k_a < e1 < k_b``: ``lower="ka", lower_sign=-1``).
+    The monitor also records the maximum of ``|s|`` per entry.
+    """
+
+    name: str
+    signal: str
+    lower: str
+    upper: str
+    lower_sign: float = 1.0
+    upper_sign: float = 1.0
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What happens in a run: reference, initial state, sampling, duration, events, monitors.
+
+    ``reference`` is an SX expression of the time symbol ``t`` and ``ref_p`` (scenario params); the
+    controller's reference input is ``[y_d, y_d', ..., y_d^(ref_order)]``, derivatives by CasADi.
+    ``signals`` maps names to SX expressions of ``(t, x, ref)`` evaluated by both simulators and used
+    by monitors and logs.  ``initial_state`` lists parameter names whose values, concatenated,
+    form ``x(0)``.  Scenario parameters must include ``duration``, ``control_period``,
+    ``substeps`` and ``log_every`` (see :func:`standard_scenario_params`).
+    """
+
+    name: str
+    t: ca.SX
+    reference: ca.SX
+    ref_order: int
+    ref_p: tuple[ca.SX, ...]
+    ref_p_names: tuple[str, ...]
+    initial_state: tuple[str, ...]
+    params: tuple[Param, ...]
+    x_sym: ca.SX
+    signals: tuple[tuple[str, ca.SX], ...] = ()
+    monitors: tuple[Monitor, ...] = ()
+    events: tuple[Event, ...] = ()
+    ref_names: tuple[str, ...] | None = None
+    ref_sym: ca.SX | None = None
+
+    def __post_init__(self) -> None:
+        if self.ref_sym is None:
+            object.__setattr__(self, "ref_sym", ca.SX.sym("ref", self.nref))
+        if self.ref_sym.numel() != self.nref:
+            raise DeclarationError(f"scenario {self.name}: ref_sym has {self.ref_sym.numel()} entries, "
+                                   f"the reference stack {self.nref}")
+        if self.t.numel() != 1:
+            raise DeclarationError(f"scenario {self.name}: t must be a scalar symbol")
+        _col(self.reference, f"scenario {self.name}: reference")
+        required = {"duration", "control_period", "substeps", "log_every"}
+        names = {p.name for p in self.params}
+        if not required <= names:
+            raise DeclarationError(f"scenario {self.name}: missing parameters {sorted(required - names)}")
+        for p in self.params:
+            if p.role != "scenario":
+                raise DeclarationError(f"scenario {self.name}: parameter {p.name} must have role 'scenario'")
+        for pn in self.ref_p_names:
+            if pn not in names:
+                raise DeclarationError(f"scenario {self.name}: reference parameter {pn} is not declared")
+        sig_names = [s for s, _ in self.signals]
+        for mon in self.monitors:
+            if mon.signal not in sig_names:
+                raise DeclarationError(f"scenario {self.name}: monitor {mon.name} watches unknown signal {mon.signal}")
+        ny = self.reference.shape[0]
+        if self.ref_names is None:
+            rn = []
+            for order in range(self.ref_order + 1):
+                suffix = "" if order == 0 else "_" + "d" * order
+                rn += [f"yd{i + 1}{suffix}" for i in range(ny)]
+            object.__setattr__(self, "ref_names", tuple(rn))
+
+    @property
+    def ny(self) -> int:
+        return self.reference.shape[0]
+
+    @property
+    def nref(self) -> int:
+        return self.ny * (self.ref_order + 1)
+
+    @property
+    def ref_p_vec(self) -> ca.SX:
+        return ca.vertcat(*[ca.vec(s) for s in self.ref_p]) if self.ref_p else ca.SX(0, 1)
+
+    def reference_stack(self) -> ca.SX:
+        """``[y_d; y_d'; y_d''; ...]`` by repeated symbolic differentiation in ``t``."""
+        parts = [self.reference]
+        for _ in range(self.ref_order):
+            parts.append(ca.jacobian(parts[-1], self.t))
+        return ca.densify(ca.vertcat(*parts))
+
+    def reference_function(self, fname: str) -> ca.Function:
+        return ca.Function(fname, [self.t, self.ref_p_vec], [self.reference_stack()], ["t", "rp"], ["ref"])
+
+    def signal_layout(self) -> list[tuple[str, int]]:
+        return [(n, e.shape[0]) for n, e in self.signals]
+
+    def signals_function(self, fname: str) -> ca.Function:
+        """``fname(t, x, ref) -> s`` stacking every declared signal (``ref_sym`` is the reference stack)."""
+        expr = ca.vertcat(*[ca.densify(e) for _, e in self.signals]) if self.signals else ca.SX(0, 1)
+        return ca.Function(fname, [self.t, self.x_sym, self.ref_sym], [expr], ["t", "x", "ref"], ["s"])
+
+    def steps(self, values: Mapping[str, np.ndarray]) -> int:
+        dur = float(values["duration"][0])
+        dt = float(values["control_period"][0])
+        return int(round(dur / dt))
+
+
+def standard_scenario_params(duration: float, control_period: float, substeps: int = 2,
+                             log_every: int = 10) -> list[Param]:
+    """The four parameters every scenario has (time is owned by the simulator, not the controller)."""
+    return [
+        Param("duration", duration, "s", "length of the run", role="scenario", positive=True),
+        Param("control_period", control_period, "s", "controller sampling period (zero-order hold)",
+              role="scenario", positive=True, high=1.0),
+        Param("substeps", substeps, "-", "RK4 plant sub-steps per control period", role="scenario",
+              integer=True, low=1, high=1000),
+        Param("log_every", log_every, "-", "write every N-th control sample to trajectory.csv "
+              "(monitors and metrics use every sample)", role="scenario", integer=True, low=1),
+    ]
+
+
+# ========================================================== controller method
+@dataclass(frozen=True)
+class LogSignal:
+    """A controller runtime quantity written to the trajectory (``state.<name>`` in Python and C)."""
+
+    name: str
+    size: int
+    doc: str = ""
+
+
+class ControllerMethod(abc.ABC):
+    """One controller method: symbolic kernels + runtime algorithm, in C (template) and Python.
+
+    Subclasses are immutable after construction.  The contract:
+
+    * ``params``        -- controller-role :class:`Param` list (runtime values, no rebuild needed).
+    * ``kernels(prefix)`` -- CasADi Functions generated to C with CodeGenerator.
+    * ``template``      -- Jinja2 template of the C runtime (``<model>_controller.c``).
+    * ``template_context(prefix)`` -- values the template needs (sizes, capacities).
+    * ``python_runtime(values)`` -- reference runtime with ``init()`` and ``step(meas, ref)``.
+    * ``log_signals``   -- what the trajectory records from the runtime state.
+    * ``validate(model, values)`` -- raise DeclarationError before anything is generated or run.
+    * ``metrics(model, values, result)`` -- method metrics from a finished run.
+    """
+
+    name: str = "controller"
+    template: str = ""
+    params: tuple[Param, ...] = ()
+    log_signals: tuple[LogSignal, ...] = ()
+    nmeas: int = 0
+    nref: int = 0
+    nu: int = 0
+
+    @abc.abstractmethod
+    def kernels(self, prefix: str) -> list[ca.Function]: ...
+
+    @abc.abstractmethod
+    def template_context(self, prefix: str) -> dict: ...
+
+    @abc.abstractmethod
+    def python_runtime(self, values: Mapping[str, np.ndarray]): ...
+
+    def validate(self, model: "Model", values: Mapping[str, np.ndarray]) -> None:
+        return None
+
+    def metrics(self, model: "Model", values: Mapping[str, np.ndarray], result) -> dict:
+        return {}
+
+    def describe(self) -> str:
+        return self.__doc__.strip().splitlines()[0] if self.__doc__ else self.name
+
+
+# ====================================================================== model
+@dataclass(frozen=True)
+class Model:
+    """A catalogue entry: what ``safegen build/run/check/bench MODEL`` works on."""
+
+    name: str
+    title: str
+    section: str
+    plant: Plant
+    controller: ControllerMethod
+    scenario: Scenario
+    notes: str = ""
+    extra_params: tuple[Param, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        if not self.name.isidentifier() or self.name.lower() != self.name:
+            raise DeclarationError(f"model name {self.name!r} must be a lower-case C identifier")
+        c, p, s = self.controller, self.plant, self.scenario
+        if c.nu != p.nu:
+            raise DeclarationError(f"{self.name}: controller commands {c.nu} inputs, plant has {p.nu}")
+        if c.nmeas != p.nx:
+            raise DeclarationError(f"{self.name}: controller measures {c.nmeas} values, plant state has {p.nx}")
+        if c.nref != s.nref:
+            raise DeclarationError(f"{self.name}: controller needs {c.nref} reference values, scenario gives {s.nref}")
+        if s.x_sym.shape[0] != p.nx:
+            raise DeclarationError(f"{self.name}: scenario state symbol has {s.x_sym.shape[0]} entries, plant {p.nx}")
+        self.param_set  # builds and checks name uniqueness
+        for ev in s.events:
+            for nm in (ev.time, ev.value, ev.target):
+                if nm not in self.param_set:
+                    raise DeclarationError(f"{self.name}: event refers to unknown parameter {nm}")
+            if self.param_set[ev.target].role != "plant":
+                raise DeclarationError(f"{self.name}: event target {ev.target} is not a plant parameter")
+            if self.param_set[ev.target].size != self.param_set[ev.value].size:
+                raise DeclarationError(f"{self.name}: event value {ev.value} and target {ev.target} differ in size")
+        for mon in s.monitors:
+            for nm in (mon.lower, mon.upper):
+                if nm not in self.param_set:
+                    raise DeclarationError(f"{self.name}: monitor {mon.name} bound {nm} is not a parameter")
+        x0 = sum(self.param_set[n].size for n in s.initial_state)
+        if x0 != p.nx:
+            raise DeclarationError(f"{self.name}: initial_state parameters give {x0} values for {p.nx} states")
+
+    @cached_property
+    def param_set(self) -> ParamSet:
+        try:
+            return ParamSet([*self.plant.params, *self.scenario.params, *self.controller.params,
+                             *self.extra_params])
+        except ValueError as exc:
+            raise DeclarationError(f"{self.name}: {exc}") from None
+
+    def resolve(self, overrides: Mapping[str, object] | None = None) -> dict[str, np.ndarray]:
+        """Effective parameter values (defaults + overrides), validated for this model."""
+        values = self.param_set.resolve(overrides)
+        self.validate(values)
+        return values
+
+    def validate(self, values: Mapping[str, np.ndarray]) -> None:
+        s = self.scenario
+        steps = s.steps(values)
+        if steps < 1:
+            raise DeclarationError(f"{self.name}: duration shorter than one control period")
+        for mon in s.monitors:
+            lo = mon.lower_sign * np.asarray(values[mon.lower])
+            hi = mon.upper_sign * np.asarray(values[mon.upper])
+            if np.any(lo >= hi):
+                raise DeclarationError(f"{self.name}: monitor {mon.name}: empty set, lower {lo} >= upper {hi}")
+        self.controller.validate(self, values)
+
+    def initial_state(self, values: Mapping[str, np.ndarray]) -> np.ndarray:
+        return np.concatenate([np.asarray(values[n], float).reshape(-1) for n in self.scenario.initial_state])

@@ -1,0 +1,305 @@
+/* sg_harness.c -- safegen's fixed-step closed-loop runner (generic over models).
+ *
+ * Compiled per model together with generated/<model>/ (its Makefile does it); the model is bound
+ * through sg_harness_config.h.  The simulator owns time.  Step k, t_k = k h:
+ *   1. apply due scenario events (plant parameter changes);
+ *   2. reference r_k = [y_d, y_d', ...](t_k); measurement y_k = x(t_k);
+ *   3. status = controller step(y_k, r_k) -> u_k (timed); non-zero status ends the run;
+ *   4. scenario signals at (t_k, x_k, r_k) -> monitors, CSV row every log_every samples and the last;
+ *   5. plant integrated over [t_k, t_k + h] with u_k held: `substeps` classical RK4 steps.
+ * This is exactly the loop of codegen/simulate.py (the Python reference).
+ *
+ * Usage: harness --params FILE --out DIR [--times FILE]
+ *   FILE   lines "name v1 v2 ..." (every parameter of the model; written by `safegen run`)
+ *   DIR    receives trajectory.csv and harness_summary.json (written to temp names, then renamed)
+ *   --times FILE  raw per-step controller times (int64 ns, binary) for `safegen bench`
+ * The harness may use stdio and the heap; the controller and plant code it drives use neither.
+ */
+#define _POSIX_C_SOURCE 199309L
+#include <errno.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "sg_harness_config.h"
+
+static sg_params_t g_params;       /* harness-side world: parameters (events mutate plant params) */
+static sg_ctrl_state_t g_ctrl;     /* controller state (large: kept out of the stack) */
+
+static int64_t now_ns(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (int64_t)ts.tv_sec * 1000000000LL + (int64_t)ts.tv_nsec;
+}
+
+static int fail(const char *msg, const char *arg)
+{
+    fprintf(stderr, "harness (%s): %s%s%s\n", SG_MODEL_NAME, msg, arg ? ": " : "", arg ? arg : "");
+    return 2;
+}
+
+static int read_params(const char *path)
+{
+    FILE *fh = fopen(path, "r");
+    char line[65536];
+    int seen[SG_NPARAM_ENTRIES];
+    int i;
+    memset(seen, 0, sizeof(seen));
+    if (!fh) {
+        return fail("cannot open parameter file", path);
+    }
+    while (fgets(line, sizeof(line), fh)) {
+        char *tok = strtok(line, " \t\r\n");
+        int matched = 0;
+        if (!tok || tok[0] == '#') {
+            continue;
+        }
+        for (i = 0; i < SG_NPARAM_ENTRIES; ++i) {
+            const sg_param_entry_t *e = &sg_param_table[i];
+            char *rest;
+            int j;
+            if (strcmp(e->name, tok) != 0) {
+                continue;
+            }
+            matched = 1;
+            rest = tok + strlen(tok) + 1;
+            for (j = 0; j < e->size; ++j) {
+                char *end;
+                double v;
+                while (*rest == ' ' || *rest == '\t') {
+                    ++rest;
+                }
+                errno = 0;
+                v = strtod(rest, &end);
+                if (end == rest || errno != 0) {
+                    fclose(fh);
+                    return fail("bad or missing value for parameter", e->name);
+                }
+                rest = end;
+                if (e->integer) {
+                    ((int *)((char *)&g_params + e->offset))[j] = (int)v;
+                } else {
+                    ((double *)((char *)&g_params + e->offset))[j] = v;
+                }
+            }
+            seen[i] = 1;
+        }
+        if (!matched) {
+            fclose(fh);
+            return fail("unknown parameter in parameter file", tok);
+        }
+    }
+    fclose(fh);
+    for (i = 0; i < SG_NPARAM_ENTRIES; ++i) {
+        if (!seen[i]) {
+            return fail("parameter missing from parameter file", sg_param_table[i].name);
+        }
+    }
+    return 0;
+}
+
+/* One RK4 step of the plant; returns non-zero on a non-finite derivative. */
+static int rk4(sg_plant_work_t *w, double *x, const double *u, double h)
+{
+    double k1[SG_NX], k2[SG_NX], k3[SG_NX], k4[SG_NX], xt[SG_NX];
+    int i, rc = 0;
+    rc |= sg_plant_deriv(&g_params, w, x, u, k1);
+    for (i = 0; i < SG_NX; ++i) xt[i] = x[i] + 0.5 * h * k1[i];
+    rc |= sg_plant_deriv(&g_params, w, xt, u, k2);
+    for (i = 0; i < SG_NX; ++i) xt[i] = x[i] + 0.5 * h * k2[i];
+    rc |= sg_plant_deriv(&g_params, w, xt, u, k3);
+    for (i = 0; i < SG_NX; ++i) xt[i] = x[i] + h * k3[i];
+    rc |= sg_plant_deriv(&g_params, w, xt, u, k4);
+    for (i = 0; i < SG_NX; ++i) x[i] = x[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    return rc;
+}
+
+static void write_row(FILE *fh, const double *row, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i) {
+        fprintf(fh, i ? ",%.17g" : "%.17g", row[i]);
+    }
+    fputc('\n', fh);
+}
+
+static int cmp_i64(const void *a, const void *b)
+{
+    int64_t x = *(const int64_t *)a, y = *(const int64_t *)b;
+    return (x > y) - (x < y);
+}
+
+int main(int argc, char **argv)
+{
+    const char *params_path = 0, *out_dir = 0, *times_path = 0;
+    char csv_tmp[4096], csv_path[4096], js_tmp[4096], js_path[4096];
+    double x[SG_NX], u[SG_NU], ref[SG_NREF], sig[SG_NSIG], row[SG_NCOLS];
+    long mon_count[SG_NMON + 1];
+    double mon_max[SG_NMON + 1][SG_NSIG];
+    int applied[SG_NEVENTS + 1];
+    sg_plant_work_t pw;
+    sg_scen_work_t sw;
+    int64_t *times;
+    long N, k, done = 0;
+    int status = 0, i, j, rc, nsub, log_every;
+    double h;
+    const char *status_name = "ok";
+    FILE *csv, *js;
+
+    for (i = 1; i < argc; ++i) {
+        if (!strcmp(argv[i], "--params") && i + 1 < argc) params_path = argv[++i];
+        else if (!strcmp(argv[i], "--out") && i + 1 < argc) out_dir = argv[++i];
+        else if (!strcmp(argv[i], "--times") && i + 1 < argc) times_path = argv[++i];
+        else return fail("usage: harness --params FILE --out DIR [--times FILE]; unexpected", argv[i]);
+    }
+    if (!params_path || !out_dir) {
+        return fail("usage: harness --params FILE --out DIR [--times FILE]", 0);
+    }
+    memset(&g_params, 0, sizeof(g_params));
+    if ((rc = read_params(params_path)) != 0) {
+        return rc;
+    }
+    h = g_params.scen.control_period;
+    nsub = g_params.scen.substeps;
+    log_every = g_params.scen.log_every;
+    if (!(h > 0.0) || nsub < 1 || log_every < 1 || !(g_params.scen.duration > 0.0)) {
+        return fail("invalid duration, control_period, substeps or log_every", 0);
+    }
+    N = lround(g_params.scen.duration / h);
+    times = (int64_t *)calloc((size_t)(N > 0 ? N : 1), sizeof(int64_t));
+    if (!times) {
+        return fail("out of memory for step times", 0);
+    }
+    snprintf(csv_path, sizeof(csv_path), "%s/trajectory.csv", out_dir);
+    snprintf(csv_tmp, sizeof(csv_tmp), "%s/.trajectory.csv.tmp", out_dir);
+    snprintf(js_path, sizeof(js_path), "%s/harness_summary.json", out_dir);
+    snprintf(js_tmp, sizeof(js_tmp), "%s/.harness_summary.json.tmp", out_dir);
+    csv = fopen(csv_tmp, "w");
+    if (!csv) {
+        free(times);
+        return fail("cannot write", csv_tmp);
+    }
+    for (i = 0; i < SG_NCOLS; ++i) {
+        fprintf(csv, i ? ",%s" : "%s", sg_columns[i]);
+    }
+    fputc('\n', csv);
+
+    memset(mon_count, 0, sizeof(mon_count));
+    memset(mon_max, 0, sizeof(mon_max));
+    memset(applied, 0, sizeof(applied));
+    memset(&pw, 0, sizeof(pw));
+    memset(&sw, 0, sizeof(sw));
+    memset(u, 0, sizeof(u));
+    sg_initial_state(&g_params, x);
+
+    status = sg_ctrl_init(&g_params, &g_ctrl);
+    for (k = 0; status == 0 && k < N; ++k) {
+        const double t = (double)k * h;
+        int64_t t0, t1;
+        int col = 0;
+        sg_apply_events(&g_params, t, applied);
+        if (sg_reference(&g_params, &sw, t, ref) != 0) {
+            status_name = "reference_failed";
+            break;
+        }
+        t0 = now_ns();
+        status = sg_ctrl_step(&g_params, &g_ctrl, x, ref, u);
+        t1 = now_ns();
+        times[k] = t1 - t0;
+        if (status != 0) {
+            break;
+        }
+        if (sg_signals(&sw, t, x, ref, sig) != 0) {
+            status_name = "signals_failed";
+            break;
+        }
+#if SG_NMON > 0
+        for (i = 0; i < SG_NMON; ++i) {
+            int bad = 0;
+            for (j = 0; j < sg_monitor_size[i]; ++j) {
+                double lo, hi, v = sig[sg_monitor_offset[i] + j];
+                sg_monitor_bounds(&g_params, i, j, &lo, &hi);
+                if (v <= lo || v >= hi) bad = 1;
+                if (fabs(v) > mon_max[i][j]) mon_max[i][j] = fabs(v);
+            }
+            mon_count[i] += bad;
+        }
+#endif
+        if (k % log_every == 0 || k == N - 1) {
+            row[col++] = t;
+            for (i = 0; i < SG_NX; ++i) row[col++] = x[i];
+            for (i = 0; i < SG_NU; ++i) row[col++] = u[i];
+            for (i = 0; i < SG_NREF; ++i) row[col++] = ref[i];
+            for (i = 0; i < SG_NSIG_USED; ++i) row[col++] = sig[i];
+            col += sg_ctrl_log(&g_ctrl, row + col);
+            write_row(csv, row, col);
+        }
+        rc = 0;
+        for (i = 0; i < nsub; ++i) {
+            rc |= rk4(&pw, x, u, h / nsub);
+        }
+        done = k + 1;
+        if (rc != 0) {
+            status_name = "plant_nonfinite";
+            break;
+        }
+    }
+    if (status != 0) {
+        status_name = (status > 0 && status < SG_NSTATUS) ? sg_status_names[status] : "unknown";
+    }
+    if (fclose(csv) != 0 || rename(csv_tmp, csv_path) != 0) {
+        free(times);
+        return fail("cannot finish", csv_path);
+    }
+
+    js = fopen(js_tmp, "w");
+    if (!js) {
+        free(times);
+        return fail("cannot write", js_tmp);
+    }
+    fprintf(js, "{\n  \"model\": \"%s\",\n  \"backend\": \"c\",\n  \"status\": \"%s\",\n  \"status_code\": %d,\n",
+            SG_MODEL_NAME, status_name, status);
+    fprintf(js, "  \"steps\": %ld,\n  \"steps_planned\": %ld,\n  \"monitors\": {", done, N);
+#if SG_NMON > 0
+    for (i = 0; i < SG_NMON; ++i) {
+        fprintf(js, "%s\n    \"%s\": {\"violations\": %ld, \"max_abs\": [", i ? "," : "", sg_monitor_names[i], mon_count[i]);
+        for (j = 0; j < sg_monitor_size[i]; ++j) {
+            fprintf(js, j ? ", %.17g" : "%.17g", mon_max[i][j]);
+        }
+        fprintf(js, "]}");
+    }
+#endif
+    fprintf(js, "\n  },\n");
+    if (done > 0) {
+        int64_t *sorted = (int64_t *)malloc((size_t)done * sizeof(int64_t));
+        if (sorted) {
+            memcpy(sorted, times, (size_t)done * sizeof(int64_t));
+            qsort(sorted, (size_t)done, sizeof(int64_t), cmp_i64);
+            fprintf(js, "  \"step_time_ns\": {\"median\": %lld, \"max\": %lld, \"p99\": %lld, \"min\": %lld}\n",
+                    (long long)sorted[done / 2], (long long)sorted[done - 1],
+                    (long long)sorted[(long)(0.99 * (double)(done - 1))], (long long)sorted[0]);
+            free(sorted);
+        }
+    } else {
+        fprintf(js, "  \"step_time_ns\": {}\n");
+    }
+    fprintf(js, "}\n");
+    if (fclose(js) != 0 || rename(js_tmp, js_path) != 0) {
+        free(times);
+        return fail("cannot finish", js_path);
+    }
+    if (times_path) {
+        FILE *tf = fopen(times_path, "wb");
+        if (!tf || fwrite(times, sizeof(int64_t), (size_t)done, tf) != (size_t)done) {
+            free(times);
+            return fail("cannot write", times_path);
+        }
+        fclose(tf);
+    }
+    free(times);
+    return 0;
+}
