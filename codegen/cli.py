@@ -1,2 +1,273 @@
-def main(argv=None):
+"""The ``safegen`` command: list, show, build, run, check, bench.
+
+Exit status: 0 success, 1 a check or acceptance failed, 2 invalid input (bad model, bad ``--set``,
+invalid declaration) or a build/run error; the message on stderr says what to change.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import SafegenError
+
+EPILOG = """\
+examples:
+  safegen list
+  safegen show blf_cl_2dof
+  safegen build                         # all models: generate C into generated/, compile the harness
+  safegen run blf_cl_2dof --set k1=[40,30] --set duration=20
+  safegen run blf_cl_2dof --backend python --out /tmp/py
+  safegen check blf_cl_2dof --set duration=5
+  safegen bench blf_cl_2dof
+"""
+
+
+def _models():
+    from . import models  # noqa: F401  (safegen.models is the catalogue package)
+
+    return models
+
+
+def _load(name: str):
+    return _models().load(name)
+
+
+def _say(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+# ------------------------------------------------------------------ commands
+def cmd_list(args) -> int:
+    cat = _models()
+    for name in cat.names():
+        m = cat.load(name)
+        print(f"{name:<24} {m.section:<12} {m.title}")
     return 0
+
+
+def cmd_show(args) -> int:
+    from .params import format_value
+
+    m = _load(args.model)
+    c, p, s = m.controller, m.plant, m.scenario
+    print(f"{m.name}: {m.title}")
+    print(f"  reproduces:  {m.section} of Cong Li's dissertation")
+    print(f"  controller:  {c.describe()}  [{type(c).__module__}]")
+    print(f"  plant:       {p.description or p.name}; state [{', '.join(p.state_names)}], "
+          f"input [{', '.join(p.input_names)}]")
+    print(f"  reference:   {s.ny} outputs and {s.ref_order} derivative(s) (derived by CasADi)")
+    if s.events:
+        print("  events:      " + "; ".join(f"at t >= {e.time}: {e.target} := {e.value}" for e in s.events))
+    if s.monitors:
+        print("  monitors:    " + "; ".join(f"{mo.name} ({mo.doc})" for mo in s.monitors))
+    if hasattr(c, "describe_symbolic"):
+        for line in c.describe_symbolic():
+            print("  " + line)
+    if m.notes:
+        print("  notes:       " + m.notes)
+    print("\nparameters (override with --set NAME=VALUE; vectors as [a,b,...]):")
+    rows = [(pr.name, format_value(pr.default_array(), pr.integer), pr.unit, pr.eq, pr.role, pr.doc)
+            for pr in m.param_set]
+    w = [max(len(r[i]) for r in rows + [("name", "default", "unit", "eq.", "role", "")]) for i in range(5)]
+    print(f"  {'name':<{w[0]}}  {'default':<{w[1]}}  {'unit':<{w[2]}}  {'eq.':<{w[3]}}  {'role':<{w[4]}}  meaning")
+    for r in rows:
+        print(f"  {r[0]:<{w[0]}}  {r[1]:<{w[1]}}  {r[2]:<{w[2]}}  {r[3]:<{w[3]}}  {r[4]:<{w[4]}}  {r[5]}")
+    return 0
+
+
+def cmd_build(args) -> int:
+    from . import build, export
+
+    names = args.models or _models().names()
+    for name in names:
+        _load(name)  # unknown names fail before anything is written
+    stale_any = False
+    for i, name in enumerate(names, 1):
+        t0 = time.perf_counter()
+        _say(f"[{i}/{len(names)}] {name}: deriving symbolic kernels and rendering C ...")
+        m = _load(name)
+        if args.check:
+            stale = export.stale_files(m)
+            if stale:
+                stale_any = True
+                _say(f"  stale: {', '.join(stale)}")
+            else:
+                _say("  up to date")
+            continue
+        out = export.write(m)
+        t1 = time.perf_counter()
+        _say(f"  wrote {out.relative_to(export.PROJECT_ROOT) if out.is_relative_to(export.PROJECT_ROOT) else out} "
+             f"({t1 - t0:.1f} s)")
+        if not args.no_compile:
+            _say("  compiling controller, plant and harness (-std=c99 -Wall -Wextra -Wpedantic -Werror) ...")
+            build.make(m)
+            _say(f"  built {build.harness_path(m).name} ({time.perf_counter() - t1:.1f} s)")
+    return 1 if stale_any else 0
+
+
+def _values(m, sets):
+    from .params import parse_assignments
+
+    return m.resolve(parse_assignments(sets or []))
+
+
+def _progress(label):
+    last = [-1]
+
+    def cb(frac):
+        pct = int(frac * 10) * 10
+        if pct != last[0]:
+            last[0] = pct
+            _say(f"  {label}: {pct:3d} %")
+    return cb
+
+
+def cmd_run(args) -> int:
+    from . import build
+    from .results import build_summary, write_csv, write_summary
+    from .simulate import run_python
+
+    m = _load(args.model)
+    values = _values(m, args.set)
+    out = Path(args.out) if args.out else Path("runs") / m.name / args.backend
+    _say(f"{m.name}: {m.scenario.steps(values)} steps at {values['control_period'][0]:g} s, backend {args.backend}")
+    t0 = time.perf_counter()
+    if args.backend == "c":
+        res = build.run_c(m, values, out_dir=out)
+    else:
+        res = run_python(m, values, progress=_progress("python reference"))
+        write_csv(out / "trajectory.csv", res.columns, res.data)
+    summary = build_summary(m, values, res)
+    summary["wall_time_s"] = round(time.perf_counter() - t0, 3)
+    write_summary(out / "summary.json", summary)
+    _say(f"  status {res.status}, {res.steps} steps, {summary['wall_time_s']} s; wrote {out}/summary.json")
+    print(json.dumps({"status": summary["status"], "steps": summary["steps"], "metrics": {
+        k: v for k, v in summary["metrics"].items() if k != "monitors"}}, indent=2))
+    return 0 if res.status == "ok" else 1
+
+
+def cmd_check(args) -> int:
+    from . import check
+
+    m = _load(args.model)
+    values = _values(m, args.set)
+    ok = True
+    _say(f"{m.name}: per-function check, generated C vs CasADi ({args.samples} random inputs each)")
+    for fc in check.check_functions(m, samples=args.samples):
+        flag = "ok " if fc.ok else "BAD"
+        print(f"  {flag} {fc.name:<36} worst abs {fc.worst_abs:.3e}  rel {fc.worst_rel:.3e}")
+        ok &= fc.ok
+    _say(f"{m.name}: closed loop, C harness vs Python reference ({m.scenario.steps(values)} steps)")
+    lc, rc, rp = check.check_loop(m, values, rtol=args.rtol, atol=args.atol, progress=_progress("python reference"))
+    print(f"  status c={lc.status_c} python={lc.status_py}; steps c={lc.steps_c} python={lc.steps_py}; "
+          f"monitor counts equal: {lc.monitors_equal}")
+    print(f"  {'signal':<32} {'worst |c - py|':>15} {'tolerance':>11} {'max|py|':>11}")
+    for col, dev, tol, scale in sorted(lc.worst, key=lambda r: -(r[1] / r[2] if r[2] > 0 else np.inf)):
+        flag = "" if dev <= tol else "  <-- exceeds"
+        print(f"  {col:<32} {dev:15.3e} {tol:11.1e} {scale:11.3e}{flag}")
+    rel = max((dev / scale for _, dev, _, scale in lc.worst if scale > 0), default=0.0)
+    print(f"  worst relative deviation (|c - py| / max|py|): {rel:.3e}")
+    ok &= lc.ok
+    print("check: " + ("passed" if ok else "FAILED"))
+    return 0 if ok else 1
+
+
+def cmd_bench(args) -> int:
+    import tempfile
+
+    from . import build
+    from .results import timing_summary
+    from .simulate import run_python
+
+    m = _load(args.model)
+    values = _values(m, args.set)
+    with tempfile.TemporaryDirectory() as tmp:
+        tfile = Path(tmp) / "times.bin"
+        _say(f"{m.name}: C harness, {m.scenario.steps(values)} timed controller steps")
+        rc = build.run_c(m, values, out_dir=Path(tmp) / "c", times_file=tfile)
+    c = timing_summary(rc.step_time_ns)
+    nsteps = min(args.python_steps, m.scenario.steps(values))
+    _say(f"{m.name}: Python reference, first {nsteps} steps")
+    rp = run_python(m, values, max_steps=nsteps)
+    py = timing_summary(rp.step_time_ns)
+    ratio = py["median_us"] / c["median_us"] if c.get("median_us") else float("nan")
+    out = {"model": m.name, "c_step_us": c, "python_step_us": py, "python_over_c_median": ratio,
+           "control_period_us": float(values["control_period"][0]) * 1e6,
+           "c_worst_fraction_of_period": c["max_us"] / (float(values["control_period"][0]) * 1e6)}
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+# ---------------------------------------------------------------------- main
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="safegen", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG,
+        description="Safe-learning controllers from Cong Li's dissertation: declared in CasADi, "
+                    "generated to embedded C99, run in a fixed-step C harness and cross-checked "
+                    "against a Python reference.")
+    ap.add_argument("--version", action="version", version=f"safegen {__version__}")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    sp = sub.add_parser("list", help="the model catalogue, one line each")
+    sp.set_defaults(fn=cmd_list)
+
+    sp = sub.add_parser("show", help="a model's parameters (default, unit, meaning, equation)")
+    sp.add_argument("model")
+    sp.set_defaults(fn=cmd_show)
+
+    sp = sub.add_parser("build", help="generate C into generated/MODEL/ and compile the harness")
+    sp.add_argument("models", nargs="*", metavar="MODEL", help="models to build (default: all)")
+    sp.add_argument("--no-compile", action="store_true", help="only generate sources")
+    sp.add_argument("--check", action="store_true",
+                    help="write nothing; exit 1 if generated/ differs from what would be generated")
+    sp.set_defaults(fn=cmd_build)
+
+    def add_set(p):
+        p.add_argument("--set", action="append", metavar="NAME=VALUE", default=[],
+                       help="override a parameter listed by `safegen show` (repeatable); "
+                            "numbers, pi-expressions or vectors [a,b]")
+
+    sp = sub.add_parser("run", help="run the model's scenario; writes trajectory.csv and summary.json")
+    sp.add_argument("model")
+    sp.add_argument("--backend", choices=("c", "python"), default="c",
+                    help="c: compiled harness (default); python: the CasADi/numpy reference")
+    add_set(sp)
+    sp.add_argument("--out", metavar="DIR", help="output folder (default runs/MODEL/BACKEND)")
+    sp.set_defaults(fn=cmd_run)
+
+    sp = sub.add_parser("check", help="generated C vs CasADi per function, then C vs Python closed loop")
+    sp.add_argument("model")
+    add_set(sp)
+    sp.add_argument("--rtol", type=float, default=1e-9, help="closed-loop relative tolerance (default 1e-9)")
+    sp.add_argument("--atol", type=float, default=1e-12, help="closed-loop absolute tolerance (default 1e-12)")
+    sp.add_argument("--samples", type=int, default=200, help="random inputs per function (default 200)")
+    sp.set_defaults(fn=cmd_check)
+
+    sp = sub.add_parser("bench", help="controller step time in C and in the Python reference")
+    sp.add_argument("model")
+    add_set(sp)
+    sp.add_argument("--python-steps", type=int, default=3000, help="Python reference steps to time (default 3000)")
+    sp.set_defaults(fn=cmd_bench)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.fn(args)
+    except SafegenError as exc:
+        print(f"safegen: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("safegen: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -29,11 +29,14 @@ def _scenario(name: str, manip, duration: float, switch: bool) -> Scenario:
         Param("x2_0", (0.5, 0.0), "rad/s", "initial joint velocities x2(0)", "Sec. 2.5.1", role="scenario", size=n),
         Param("kc", (-1.17, -2.17), "rad", "lower bound of the safety set: q > kc", "(2.7)", role="scenario", size=n),
         Param("kd", (1.2, 2.2), "rad", "upper bound of the safety set: q < kd", "(2.7)", role="scenario", size=n),
-        Param("switch_time", 50.0 if switch else 1e9, "s",
-              "time at which the true parameters jump to theta_true_after", "Sec. 2.5.2", role="scenario", low=0.0),
-        Param("theta_true_after", THETA_AFTER, "mixed", "true parameters after switch_time",
-              "Sec. 2.5.2", role="scenario", size=manip.m),
     ]
+    if switch:
+        params += [
+            Param("switch_time", 50.0, "s", "time at which the true parameters jump to theta_true_after",
+                  "Sec. 2.5.2", role="scenario", low=0.0),
+            Param("theta_true_after", THETA_AFTER, "mixed", "true parameters after switch_time",
+                  "Sec. 2.5.2", role="scenario", size=manip.m),
+        ]
     return Scenario(
         name=name, t=t, reference=yd, ref_order=2, ref_p=(), ref_p_names=(),
         initial_state=("x1_0", "x2_0"), params=tuple(params), x_sym=x,
@@ -44,7 +47,7 @@ def _scenario(name: str, manip, duration: float, switch: bool) -> Scenario:
             Monitor("safety_violations", "q", "kc", "kd",
                     doc="control samples with q outside the safety set (2.7)"),
         ),
-        events=(Event("switch_time", "theta_true", "theta_true_after"),),
+        events=(Event("switch_time", "theta_true", "theta_true_after"),) if switch else (),
         ref_names=("yd1", "yd2", "yd1_d", "yd2_d", "yd1_dd", "yd2_dd"), ref_sym=ref,
     ), ref
 

@@ -19,7 +19,7 @@
 #define SG_NSIG 4 /* signal buffer size */
 #define SG_NSIG_USED 4 /* declared signal entries */
 #define SG_NMON 2
-#define SG_NEVENTS 1
+#define SG_NEVENTS 0
 #define SG_NCOLS 40
 
 typedef blf_cl_2dof_params_t sg_ctrl_params_t;
@@ -35,8 +35,6 @@ typedef struct {
     double x2_0[2]; /* initial joint velocities x2(0) [rad/s] Sec. 2.5.1 */
     double kc[2]; /* lower bound of the safety set: q > kc [rad] (2.7) */
     double kd[2]; /* upper bound of the safety set: q < kd [rad] (2.7) */
-    double switch_time; /* time at which the true parameters jump to theta_true_after [s] Sec. 2.5.2 */
-    double theta_true_after[5]; /* true parameters after switch_time [mixed] Sec. 2.5.2 */
 } sg_scen_params_t;
 
 typedef struct {
@@ -80,14 +78,12 @@ static const sg_param_entry_t sg_param_table[] = {
     {"log_every", offsetof(sg_params_t, scen.log_every), 1, 1},
     {"pinv_delta", offsetof(sg_params_t, ctrl.pinv_delta), 1, 0},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
-    {"switch_time", offsetof(sg_params_t, scen.switch_time), 1, 0},
     {"theta_hat0", offsetof(sg_params_t, ctrl.theta_hat0), 5, 0},
     {"theta_true", offsetof(sg_params_t, plant.theta_true), 5, 0},
-    {"theta_true_after", offsetof(sg_params_t, scen.theta_true_after), 5, 0},
     {"x1_0", offsetof(sg_params_t, scen.x1_0), 2, 0},
     {"x2_0", offsetof(sg_params_t, scen.x2_0), 2, 0},
 };
-#define SG_NPARAM_ENTRIES 24
+#define SG_NPARAM_ENTRIES 22
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
@@ -213,10 +209,6 @@ static void sg_initial_state(const sg_params_t *p, double *x0)
 static void sg_apply_events(sg_params_t *p, double t, int *applied)
 {
     (void)p; (void)t; (void)applied;
-    if (!applied[0] && t >= p->scen.switch_time) {
-        memcpy(&p->plant.theta_true, &p->scen.theta_true_after, sizeof(p->plant.theta_true));
-        applied[0] = 1;
-    }
 }
 
 /* Controller quantities logged after each step (columns after the scenario signals). */
