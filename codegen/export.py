@@ -76,7 +76,7 @@ def casadi_source(functions: list[ca.Function], basename: str, prefix: str) -> t
     CasADi's output is deterministic; the only change made to it is to mark the unused
     parameters of its internal functions as used, so that it compiles with -Wextra -Werror.
     """
-    opts = {"with_header": True, "prefix": prefix, "casadi_real": "double", "casadi_int": "int",
+    opts = {"with_header": True, "prefix": prefix, "casadi_real": "double", "casadi_int": "long long int",
             "with_export": False, "include_math": True, "verbose": False, "mex": False}
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator(f"{basename}.c", opts)

@@ -50,6 +50,10 @@ from ..symbolic.manipulator import ManipulatorModel
 TINY_REGRESSOR = 1e-12
 #: eigenvalues of the stack's Gram matrix below RANK_RTOL * lambda_max count as zero (Assumption 2.2).
 RANK_RTOL = 1e-10
+#: Algorithm 1's comparisons of lambda_min values treat differences below TIE_RTOL * trace(gram) as ties.
+#: Replacing different slots often gives the *same* lambda_min (when its eigenvector is orthogonal to
+#: those slots); without a tie band the choice would be decided by rounding, differently in C and Python.
+TIE_RTOL = 1e-10
 
 
 def _positive(arr):
@@ -156,7 +160,7 @@ class ClBlfController(ControllerMethod):
                            [tau])
 
     def template_context(self, prefix: str) -> dict:
-        return dict(n=self.n, m=self.m, P_max=self.P_max,
+        return dict(n=self.n, m=self.m, P_max=self.P_max, tie_rtol=repr(TIE_RTOL),
                     tiny_regressor=repr(TINY_REGRESSOR), rank_rtol=repr(RANK_RTOL))
 
     # ------------------------------------------------------------- runtime
@@ -206,7 +210,8 @@ class HistoryStack:
     * while fewer than P samples are stored, a novel sample is appended;
     * when full, a novel sample replaces the slot l that maximises lambda_min of
       sum_j Yf_j^T Yf_j with slot l replaced, if that maximum is >= the current lambda_min
-      (ties: the first slot).  lambda_min of the Gram matrix stands for the text's
+      (ties within TIE_RTOL * trace of the Gram matrix: the first such slot; a maximum within that
+      band of the current lambda_min counts as >=).  lambda_min of the Gram matrix stands for the text's
       sigma_min(H H^T) (both are the same number for the symmetric PSD matrix H H^T).
 
     Stored per slot: Yf_j and tau_fj (not e_fj), so that e_fj = Yf_j theta_hat - tau_fj is
@@ -232,13 +237,14 @@ class HistoryStack:
         if self.count < P:
             return self.count
         YtY = Yf.T @ Yf
-        best, slot = -np.inf, -1
+        tie = TIE_RTOL * np.trace(self.gram)
+        S = np.empty(P)
         for j in range(P):
             G = self.gram - self.H[j].T @ self.H[j] + YtY
-            s = np.linalg.eigvalsh(G)[0]
-            if s > best:
-                best, slot = s, j
-        return slot if best >= self.lmin else -1
+            S[j] = np.linalg.eigvalsh(G)[0]
+        best = S.max()
+        slot = int(np.flatnonzero(S >= best - tie)[0])
+        return slot if best >= self.lmin - tie else -1
 
     def commit(self, slot: int, Yf: np.ndarray, tauf: np.ndarray, P: int) -> None:
         self.H[slot] = Yf

@@ -33,7 +33,7 @@ import scipy.linalg
 from ..errors import DeclarationError
 from ..symbolic.manipulator import ManipulatorModel
 from .robots import random_configuration
-from .symbolic import manipulator_from_pinocchio, parameter_names
+from .symbolic import manipulator_from_pinocchio, parameter_names, true_parameters
 
 
 @dataclass(frozen=True)
@@ -187,7 +187,12 @@ def base_manipulator_from_pinocchio(
         raise DeclarationError("base parameters were computed for another model or friction mode")
     theta_b = ca.SX.sym("theta_b", base.b)
     theta_full = ca.mtimes(ca.DM(base.E), theta_b)
+    # For the ABA: theta_ref + E (theta_b - K theta_ref) has the same M, C, G, F as E theta_b
+    # (E K - 1 is in the regressor null space) and equals the model's own physical
+    # parameters at theta_b = K theta_ref, so the ABA pivots D_i are those of the real robot.
+    theta_ref = true_parameters(model, friction)
+    fd_theta = ca.DM(theta_ref - base.E @ (base.K @ theta_ref)) + theta_full
     model_b = manipulator_from_pinocchio(
-        model, name, friction, gravity, theta_map=(theta_b, theta_full, base.names), **kwargs
+        model, name, friction, gravity, theta_map=(theta_b, theta_full, base.names), fd_theta=fd_theta, **kwargs
     )
     return model_b, base

@@ -21,16 +21,21 @@ Algorithms (R. Featherstone, *Rigid Body Dynamics Algorithms*, Springer 2008):
   coordinates (composite inertias are plain sums of world-frame body inertias, as in
   Pinocchio's CRBA); M_ij = S_i^T I^c_j S_j for i in the support of j;
 * :meth:`SymbolicTree.gravity_torque` -- G_i = -S_i^T sum_{j in subtree(i)} (m_j g, h_j x g);
-* :func:`christoffel_coriolis` -- C(q, qd) from M by Christoffel symbols of the first kind,
-  C_kj = 1/2 sum_i (dM_kj/dq_i + dM_ki/dq_j - dM_ij/dq_k) qd_i, so Mdot - 2C is skew;
+* :meth:`SymbolicTree.coriolis` -- the Christoffel-consistent C(q, qd) by the O(n^2)
+  recursion of Echeandia & Wensing (2021), used by the models; :func:`christoffel_coriolis`
+  derives the same C from any M by Christoffel symbols of the first kind,
+  C_kj = 1/2 sum_i (dM_kj/dq_i + dM_ki/dq_j - dM_ij/dq_k) qd_i (Mdot - 2C skew), by CasADi AD
+  -- 3-4x larger for n = 6..9 (UR5 C: 4189 vs 11465 instructions);
 * :meth:`SymbolicTree.aba` -- articulated-body algorithm, Table 7.1 (forward dynamics);
 * :meth:`SymbolicTree.frame_placement` / :meth:`SymbolicTree.frame_jacobian` -- forward
   kinematics and the 6 x n frame Jacobian in ``LOCAL_WORLD_ALIGNED`` convention
   (linear velocity of the frame origin and angular velocity, both in world axes).
 
-The plant's forward dynamics uses the symbolic ABA: measured for UR5 (n = 6) and Panda
-arm (n = 7), its expression is ~2-3x smaller and faster to evaluate than
-``solve(M, tau - C qd - G - F)`` (see the report in ``tests/test_rigidbody.py``).
+The plant's forward dynamics uses the symbolic ABA.  Measured against
+``solve(M, tau - C qd - G - F)`` (CasADi's symbolic QR, recursive C), generated C at gcc -O2:
+UR5 (n = 6) 2384 vs 6163 instructions, 0.34 vs 0.60 us per call; Panda arm (n = 7) 2595 vs
+7768, 0.40 vs 1.62 us; Panda with fingers (n = 9) 3443 vs 10992, 0.59 vs 2.54 us -- and the
+ABA is more accurate (1e-14 vs 1e-12 against ``pin.aba``).
 
 :func:`manipulator_from_pinocchio` packs it into the chapter-2 :class:`ManipulatorModel`.
 """
@@ -127,18 +132,15 @@ def _body_names(model: pin.Model) -> list[str]:
 
 def model_joints(model: pin.Model) -> tuple[Joint, ...]:
     """The joints of ``model`` as :class:`Joint` records; raises for unsupported models."""
-    if model.nq != model.nv or model.nv != model.njoints - 1:
-        kinds = [j.shortname() for j in model.joints][1:]
-        raise DeclarationError(
-            f"model '{model.name}' must be a fixed-base chain/tree of 1-DoF joints "
-            f"(nq = nv = njoints - 1), got nq={model.nq}, nv={model.nv}, joints {kinds}"
-        )
+    kinds = [_joint_kind(model.joints[jid]) for jid in range(1, model.njoints)]  # raises on others
+    if model.nq != model.nv or model.nv != model.njoints - 1:  # pragma: no cover - implied by kinds
+        raise DeclarationError(f"model '{model.name}' must have nq = nv = njoints - 1")
     if len(model.mimicking_joints) > 0:
         raise DeclarationError(f"model '{model.name}' has mimic joints; build it with mimic=False")
     bodies = _body_names(model)
     joints = []
     for jid in range(1, model.njoints):
-        kind, axis = _joint_kind(model.joints[jid])
+        kind, axis = kinds[jid - 1]
         placement = model.jointPlacements[jid]
         joints.append(
             Joint(
@@ -283,6 +285,23 @@ def _motion_matrix_inv(R: ca.SX, p: ca.SX) -> ca.SX:
     """6x6 matrix of the parent->child motion transform: [[R^T, -R^T[p]], [0, R^T]]."""
     rt = R.T
     return ca.vertcat(ca.horzcat(rt, -rt @ _skew(p)), ca.horzcat(ca.SX.zeros(3, 3), rt))
+
+
+def _crm(m: ca.SX) -> ca.SX:
+    """6x6 motion cross-product matrix: crm(v) u = v x u, v = (v, w): [[w x, v x], [0, w x]]."""
+    v, w = _skew(m[:3]), _skew(m[3:])
+    return ca.vertcat(ca.horzcat(w, v), ca.horzcat(ca.SX.zeros(3, 3), w))
+
+
+def _crf(m: ca.SX) -> ca.SX:
+    """6x6 force cross-product matrix: crf(v) f = v x* f = -crm(v)^T f."""
+    return -_crm(m).T
+
+
+def _crf_bar(f: ca.SX) -> ca.SX:
+    """Matrix of v -> v x* f for a fixed force f = (f, n): [[0, -[f]x], [-[f]x, -[n]x]]."""
+    fl, fn = _skew(f[:3]), _skew(f[3:])
+    return ca.vertcat(ca.horzcat(ca.SX.zeros(3, 3), -fl), ca.horzcat(-fl, -fn))
 
 
 # --------------------------------------------------------------------- the tree
@@ -481,6 +500,49 @@ class SymbolicTree:
                 M[k, i] = M[i, k]
         return M
 
+    def coriolis(self, qd: ca.SX, pi: ca.SX) -> ca.SX:
+        """Christoffel-consistent Coriolis matrix by the O(n^2) recursion of S. Echeandia and
+        P. M. Wensing, "Numerical methods to compute the Coriolis matrix and Christoffel
+        symbols for rigid-body systems", J. Comput. Nonlinear Dyn. 16(9), 2021 (Alg. 1;
+        the algorithm behind ``pin.computeCoriolisMatrix``), in world coordinates:
+
+            C = sum_k J_k^T (I_k Jdot_k + B_k J_k),
+            B_k = 1/2 (v_k x* I_k - I_k v_k x + (I_k v_k) xbar*),   (f xbar*) v := v x* f,
+
+        with world velocities v_k = v_parent + S_k qd_k and Sdot_k = v_k x S_k.  Grouping by the
+        deeper joint d of each pair (a ancestor of d), with composites I^C_d, B^C_d:
+            C_ad = S_a^T (I^C_d Sdot_d + B^C_d S_d),   C_da = Sdot_a^T I^C_d S_d + S_a^T B^C_d^T S_d.
+        Equal to :func:`christoffel_coriolis` (C_kj = sum_i Gamma_kji qd_i) of the CRBA mass
+        matrix, with a far smaller expression (tests compare both with Pinocchio)."""
+        n = self.n
+        S = [ca.vertcat(*sub) for sub in self.world_subspace]
+        vel: list[ca.SX] = []
+        for k, j in enumerate(self.joints):
+            base = ca.SX.zeros(6) if j.parent == 0 else vel[j.parent - 1]
+            vel.append(base + S[k] * qd[k])
+        Sdot = [_crm(vel[k]) @ S[k] for k in range(n)]
+        IC, BC = [], []
+        for k, body in enumerate(self._bodies(pi)):
+            I = body.to_parent(*self.world[k]).matrix()
+            Iv = I @ vel[k]
+            IC.append(I)
+            BC.append(0.5 * (_crf(vel[k]) @ I - I @ _crm(vel[k]) + _crf_bar(Iv)))
+        for k in reversed(range(n)):
+            parent = self.joints[k].parent
+            if parent > 0:
+                IC[parent - 1] = IC[parent - 1] + IC[k]
+                BC[parent - 1] = BC[parent - 1] + BC[k]
+        C = ca.SX.zeros(n, n)
+        for d in range(n):
+            f1 = IC[d] @ Sdot[d] + BC[d] @ S[d]
+            f2 = IC[d] @ S[d]
+            f3 = BC[d].T @ S[d]
+            for a in self.support(d):
+                C[a, d] = ca.dot(S[a], f1)
+                if a != d:
+                    C[d, a] = ca.dot(Sdot[a], f2) + ca.dot(S[a], f3)
+        return C
+
     def gravity_torque(self, pi: ca.SX, gravity: bool = True) -> ca.SX:
         """G(q) = -S_i^T sum_{j in subtree(i)} (m_j g, h_j x g), h_j the world first moment
         (equal to ``pin.computeGeneralizedGravity``)."""
@@ -594,17 +656,22 @@ def manipulator_from_pinocchio(
     forward_dynamics: str = "aba",
     coulomb_smoothing: float | None = None,
     theta_map: tuple[ca.SX, ca.SX, tuple[str, ...]] | None = None,
+    fd_theta: ca.SX | None = None,
 ) -> ManipulatorModel:
     """Symbolic (2.1) model M qdd + C qd + G + F = tau of a Pinocchio model, linear in theta.
 
     theta = [pi_1 .. pi_n (10 each, Pinocchio order), fv_1..fv_n, fc_1..fc_n] with names
     from :func:`parameter_names`; M by CRBA, C Christoffel, G from ``model.gravity``
-    (zero when ``gravity=False``), friction per :func:`friction_torque`.
+    (zero when ``gravity=False``), friction per :func:`friction_torque`.  C is built by
+    :meth:`SymbolicTree.coriolis` (Echeandia-Wensing recursion, equal to the Christoffel C).
 
     forward_dynamics: "aba" (symbolic ABA, default), "solve" (``solve(M, ...)`` left to
     :class:`ManipulatorModel`).
-    theta_map: internal hook for base parameters: (theta symbol, full-theta expression in
-    it, names) -- the dynamics are built with theta_full = expression.
+    theta_map: hook for base parameters: (theta symbol, full-theta expression linear in it,
+    names) -- M, C, G, F are built with theta_full = expression.
+    fd_theta: full-theta expression used by the ABA instead (any expression with the same
+    M, C, G, F; base parameters pass a physically consistent one so the ABA pivots stay
+    those of a real robot).
     """
     if forward_dynamics not in ("aba", "solve"):
         raise DeclarationError(f"forward_dynamics must be 'aba' or 'solve', got '{forward_dynamics}'")
@@ -622,13 +689,15 @@ def manipulator_from_pinocchio(
             raise DeclarationError(f"theta_map must give {len(full_names)} full parameters, got {theta_full.shape}")
     pi, theta_f = theta_full[: 10 * n], theta_full[10 * n :]
     M = tree.crba(pi)
-    C = christoffel_coriolis(M, q, qd)
+    C = tree.coriolis(qd, pi)  # == christoffel_coriolis(M, q, qd), 3-4x smaller expression
     G = tree.gravity_torque(pi, gravity)
     F = friction_torque(qd, theta_f, friction, coulomb_smoothing)
     qdd = tau = None
     if forward_dynamics == "aba":
         tau = ca.SX.sym("tau", n)
-        qdd = tree.aba(qd, tau - F, pi, gravity)
+        fd_full = theta_full if fd_theta is None else fd_theta
+        F_fd = F if fd_theta is None else friction_torque(qd, fd_full[10 * n :], friction, coulomb_smoothing)
+        qdd = tree.aba(qd, tau - F_fd, fd_full[: 10 * n], gravity)
     return ManipulatorModel(
         name=name or model.name,
         q=q,

@@ -52,6 +52,8 @@ def pinv_cross_term(e2: ca.SX, L: ca.SX, delta: ca.SX) -> ca.SX:
     For e2 != 0 and delta = 0 this is the Moore-Penrose form e2 L / ||e2||^2.  Since L = b^T e2 the
     exact form is the projection of b on e2: bounded by ||b|| but discontinuous at e2 = 0.  The
     regularised form is smooth, and leaves in dV/dt the residual L delta^2 / (||e2||^2 + delta^2),
-    of magnitude at most ||b|| delta / 2.
+    of magnitude at most ||b|| delta / 2.  With delta = 0 it is the exact Moore-Penrose inverse,
+    whose value at e2 = 0 is 0.
     """
-    return e2 * L / (ca.dot(e2, e2) + delta**2)
+    den = ca.dot(e2, e2) + delta**2
+    return ca.if_else(den > 0, e2 * L / den, ca.SX.zeros(e2.shape))

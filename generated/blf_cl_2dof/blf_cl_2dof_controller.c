@@ -13,6 +13,7 @@
 #define NM 10
 #define TINY_REGRESSOR 1e-12
 #define RANK_RTOL 1e-10
+#define TIE_RTOL 1e-10
 
 /* ---- dense linear algebra on fixed-size column-major arrays (static: no symbols exported) ---- */
 
@@ -198,7 +199,7 @@ int blf_cl_2dof_init(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s)
 static int sg_stack_decide(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s, const double *Yf)
 {
     blf_cl_2dof_work_t *w = &s->work;
-    double nrm = sg_fro(Yf, 0, NM), best = -HUGE_VAL;
+    double nrm = sg_fro(Yf, 0, NM), best = -HUGE_VAL, tie = 0.0;
     int j, slot = -1;
     if (!(nrm > TINY_REGRESSOR)) {
         return -1;
@@ -209,18 +210,26 @@ static int sg_stack_decide(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s
     if (s->stack_count < p->P) {
         return s->stack_count;
     }
+    for (j = 0; j < M; ++j) {
+        tie += s->gram[j + M * j];
+    }
+    tie *= TIE_RTOL;
     for (j = 0; j < p->P; ++j) {
-        double lj;
         memcpy(w->A, s->gram, sizeof(w->A));
         sg_add_gram(w->A, s->stack_Y[j], -1.0);
         sg_add_gram(w->A, Yf, 1.0);
-        lj = sg_lambda_min(w->A, w->tmp, w->ev);
-        if (lj > best) {
-            best = lj;
-            slot = j;
+        w->cand[j] = sg_lambda_min(w->A, w->tmp, w->ev);
+        if (w->cand[j] > best) {
+            best = w->cand[j];
         }
     }
-    return best >= s->stack_lmin ? slot : -1;
+    for (j = 0; j < p->P; ++j) { /* first slot within the tie band of the maximum */
+        if (w->cand[j] >= best - tie) {
+            slot = j;
+            break;
+        }
+    }
+    return best >= s->stack_lmin - tie ? slot : -1;
 }
 
 int blf_cl_2dof_step(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s,

@@ -17,7 +17,7 @@ typedef struct {
 typedef struct {
 const double *arg[3];
     double *res[1];
-    int iw[1];
+    long long int iw[1]; /* casadi_int */
     double w[12];
     double p[5];
 } blf_cl_2dof_plant_work_t;

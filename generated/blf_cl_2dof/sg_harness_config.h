@@ -46,7 +46,7 @@ typedef struct {
 typedef struct {
 const double *arg[3];
     double *res[1];
-    int iw[1];
+    long long int iw[1]; /* casadi_int */
     double w[4];
     double rp[1];
 } sg_scen_work_t;

@@ -44,13 +44,14 @@ typedef struct {
 typedef struct {
 const double *arg[8];
     double *res[5];
-    int iw[1];
+    long long int iw[1]; /* casadi_int */
     double w[21];
     double Y1[10], Y2[10];           /* regressors (2.12), column-major n x m */
     double Y1f[10], Y2f[10], Yf[10], tauf[2];
     double X[10], e1[2], e2[2], tau_fb[2], V1;
     double gram[25], target[5];       /* stack terms incl. this sample */
     double A[25], rhs[5], tmp[25], ev[5];
+    double cand[14];                   /* lambda_min for each replaced slot (Algorithm 1) */
     double tau[2];
 } blf_cl_2dof_switch_work_t;
 

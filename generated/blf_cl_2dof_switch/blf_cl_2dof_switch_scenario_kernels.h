@@ -14,7 +14,7 @@ extern "C" {
 #endif
 
 #ifndef casadi_int
-#define casadi_int int
+#define casadi_int long long int
 #endif
 
 int blf_cl_2dof_switch_reference(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);

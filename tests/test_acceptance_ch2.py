@@ -1,0 +1,36 @@
+"""Issue #2 acceptance on the C backend, full length (each run takes ~1-3 s in C)."""
+import pytest
+
+import safegen.models as catalogue
+from safegen import build
+from safegen.results import build_summary
+
+
+def _run(name, overrides=None):
+    m = catalogue.load(name)
+    values = m.resolve(overrides or {})
+    res = build.run_c(m, values)
+    assert res.status == "ok" and res.steps == m.scenario.steps(values)
+    return build_summary(m, values, res)["metrics"]
+
+
+def test_blf_cl_2dof_dissertation_parameters():
+    mt = _run("blf_cl_2dof")
+    assert mt["theta_rel_error"] <= 0.01
+    assert mt["performance_violations"] == 0 and mt["safety_violations"] == 0
+    assert mt["stack_rank"] == 5
+    assert mt["filter_residual_rel"] < 5e-4
+
+
+@pytest.mark.parametrize("theta_hat0", [[1, 1, 1, 1, 1], [5, 0.5, 0.5, 3, 3]])
+def test_blf_cl_2dof_other_initial_estimates(theta_hat0):
+    mt = _run("blf_cl_2dof", {"theta_hat0": theta_hat0, "duration": 200.0})
+    assert mt["theta_rel_error"] <= 0.01
+    assert mt["performance_violations"] == 0 and mt["safety_violations"] == 0
+
+
+def test_blf_cl_2dof_switch():
+    mt = _run("blf_cl_2dof_switch")
+    assert mt["theta_true_final"] == [4.0, 0.2, 0.3, 5.6, 0.8]
+    assert mt["theta_rel_error"] <= 0.02
+    assert mt["performance_violations"] == 0 and mt["safety_violations"] == 0

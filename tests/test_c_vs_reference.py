@@ -1,0 +1,53 @@
+"""Levels (b) and (c): generated C against CasADi (per function) and against the Python reference
+(closed loop), for every model in the catalogue."""
+import numpy as np
+import pytest
+
+import safegen.models as catalogue
+from safegen import check
+
+MODELS = catalogue.names()
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_every_kernel_matches_casadi(name):
+    m = catalogue.load(name)
+    results = check.check_functions(m, samples=100)
+    names = {r.name for r in results}
+    assert {f"{name}_regressors", f"{name}_blf_terms", f"{name}_plant_xdot", f"{name}_reference",
+            f"{name}_signals"} <= names
+    for r in results:
+        assert r.ok, (r.name, r.worst_rel)
+
+
+SHORT = {
+    "blf_cl_2dof": {"duration": 3.0, "log_every": 1},
+    "blf_cl_2dof_switch": {"duration": 3.0, "switch_time": 1.5, "log_every": 1},
+}
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_closed_loop_c_matches_python(name):
+    m = catalogue.load(name)
+    values = m.resolve(SHORT[name])
+    lc, rc, rp = check.check_loop(m, values)
+    assert rc.status == rp.status == "ok"
+    assert rc.steps == rp.steps == m.scenario.steps(values)
+    bad = [(c, d, t) for c, d, t, _ in lc.worst if d > t]
+    assert not bad, bad
+    assert lc.ok
+    # the comparison is not vacuous: the runs move and the estimate changes
+    assert np.ptp(rp.col("tau1")) > 1.0 and np.ptp(rp.col("theta_hat_3")) > 0.1
+
+
+def test_check_detects_a_difference(model_2dof):
+    """compare_runs flags a perturbed run (the check can fail)."""
+    values = model_2dof.resolve({"duration": 0.2, "log_every": 1})
+    from safegen.simulate import run_python
+
+    rp = run_python(model_2dof, values)
+    import copy
+
+    rc = copy.deepcopy(rp)
+    rc.data[-1, rc.columns.index("theta_hat_1")] += 1e-6
+    assert not check.compare_runs(rc, rp).ok
