@@ -4,7 +4,14 @@
    ``generated/<model>/`` into a shared library, loaded back with ``casadi.external`` and evaluated
    on random inputs next to the original ``casadi.Function``.
 2. Closed loop: the scenario runs in the C harness and in the Python reference with the same
-   parameters; every logged signal must agree within ``max(atol, rtol * max|ref|)``.
+   parameters; every logged signal must agree within ``max(atol, rtol * max|ref|, floor)``.
+
+   ``floor`` is the closed loop's own sensitivity: FLOOR_FACTOR times the larger deviation of two C
+   runs from x(0) scaled by 1 +- 1e-14 (about 50 ulp) from the nominal C run.  Where the loop contracts, the floor is far below
+   ``rtol * max|ref|`` and the plain tolerance decides.  Where it amplifies (adaptive loops do, for
+   stretches: the chapter-2 loop amplifies perturbations ~1e7-fold in about 0.6 s around t = 9 s of
+   ``blf_cl_2dof``), two implementations that differ only in rounding cannot agree better than that,
+   and the check says so instead of failing on rounding.
 """
 from __future__ import annotations
 
@@ -22,6 +29,10 @@ from .simulate import run_python
 FUNCTION_RTOL = 1e-12
 LOOP_RTOL = 1e-9
 LOOP_ATOL = 1e-12
+#: relative perturbation of x(0) used to measure the closed loop's sensitivity floor
+PERTURBATION = 1e-14
+#: the tolerance admits FLOOR_FACTOR x the floor: rounding differs at every step, not only in x(0)
+FLOOR_FACTOR = 10.0
 
 
 @dataclass
@@ -39,6 +50,7 @@ class FunctionCheck:
 @dataclass
 class LoopCheck:
     worst: list[tuple[str, float, float, float]] = field(default_factory=list)  # (col, dev, tol, scale)
+    floor: dict = field(default_factory=dict)   # col -> deviation of a perturbed C run from the C run
     status_c: str = ""
     status_py: str = ""
     steps_c: int = 0
@@ -120,8 +132,26 @@ def compare_runs(rc: RunResult, rp: RunResult, rtol: float = LOOP_RTOL, atol: fl
     return out
 
 
+def perturbed(model, values: Mapping[str, np.ndarray], rel: float = PERTURBATION) -> dict:
+    """``values`` with the initial-state parameters scaled by (1 + rel) (plus rel where they are 0)."""
+    out = dict(values)
+    for name in model.scenario.initial_state:
+        v = np.asarray(values[name], float)
+        out[name] = v * (1.0 + rel) + rel
+    return out
+
+
 def check_loop(model, values: Mapping[str, np.ndarray], rtol: float = LOOP_RTOL, atol: float = LOOP_ATOL,
-               root: Path | None = None, progress=None) -> tuple[LoopCheck, RunResult, RunResult]:
+               root: Path | None = None, progress=None, floor: bool = True) -> tuple[LoopCheck, RunResult, RunResult]:
+    """C vs Python closed loop; with ``floor`` also C vs C from a perturbed x(0) (the loop's sensitivity)."""
     rc = build.run_c(model, values, root=root)
     rp = run_python(model, values, progress=progress)
-    return compare_runs(rc, rp, rtol, atol), rc, rp
+    lc = compare_runs(rc, rp, rtol, atol)
+    if floor:
+        for rel in (PERTURBATION, -PERTURBATION):
+            rq = build.run_c(model, perturbed(model, values, rel), root=root)
+            if rq.status == rc.status and rq.data.shape == rc.data.shape:
+                for col, dev, _, _ in compare_runs(rq, rc, rtol, atol).worst:
+                    lc.floor[col] = max(lc.floor.get(col, 0.0), FLOOR_FACTOR * dev)
+        lc.worst = [(col, dev, max(tol, lc.floor.get(col, 0.0)), scale) for col, dev, tol, scale in lc.worst]
+    return lc, rc, rp

@@ -167,12 +167,16 @@ def cmd_check(args) -> int:
     lc, rc, rp = check.check_loop(m, values, rtol=args.rtol, atol=args.atol, progress=_progress("python reference"))
     print(f"  status c={lc.status_c} python={lc.status_py}; steps c={lc.steps_c} python={lc.steps_py}; "
           f"monitor counts equal: {lc.monitors_equal}")
-    print(f"  {'signal':<32} {'worst |c - py|':>15} {'tolerance':>11} {'max|py|':>11}")
+    print(f"  tolerance per signal: max({args.atol:g}, {args.rtol:g} * max|py|, floor); floor = {check.FLOOR_FACTOR:g} x the "
+          f"deviation of C runs from x(0) scaled by 1 +- {check.PERTURBATION:g} (the loop's own sensitivity)")
+    print(f"  {'signal':<32} {'worst |c - py|':>15} {'floor':>11} {'tolerance':>11} {'max|py|':>11}")
     for col, dev, tol, scale in sorted(lc.worst, key=lambda r: -(r[1] / r[2] if r[2] > 0 else np.inf)):
         flag = "" if dev <= tol else "  <-- exceeds"
-        print(f"  {col:<32} {dev:15.3e} {tol:11.1e} {scale:11.3e}{flag}")
+        print(f"  {col:<32} {dev:15.3e} {lc.floor.get(col, 0.0):11.1e} {tol:11.1e} {scale:11.3e}{flag}")
     rel = max((dev / scale for _, dev, _, scale in lc.worst if scale > 0), default=0.0)
-    print(f"  worst relative deviation (|c - py| / max|py|): {rel:.3e}")
+    frel = max((lc.floor.get(col, 0.0) / scale for col, _, _, scale in lc.worst if scale > 0), default=0.0)
+    print(f"  worst relative deviation (|c - py| / max|py|): {rel:.3e}; "
+          f"loop sensitivity floor (relative): {frel:.3e}")
     ok &= lc.ok
     print("check: " + ("passed" if ok else "FAILED"))
     return 0 if ok else 1

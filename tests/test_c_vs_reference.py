@@ -30,7 +30,7 @@ SHORT = {
 def test_closed_loop_c_matches_python(name):
     m = catalogue.load(name)
     values = m.resolve(SHORT[name])
-    lc, rc, rp = check.check_loop(m, values)
+    lc, rc, rp = check.check_loop(m, values, floor=False)  # strict: rtol 1e-9, no sensitivity floor
     assert rc.status == rp.status == "ok"
     assert rc.steps == rp.steps == m.scenario.steps(values)
     bad = [(c, d, t) for c, d, t, _ in lc.worst if d > t]
@@ -51,3 +51,12 @@ def test_check_detects_a_difference(model_2dof):
     rc = copy.deepcopy(rp)
     rc.data[-1, rc.columns.index("theta_hat_1")] += 1e-6
     assert not check.compare_runs(rc, rp).ok
+
+
+def test_sensitivity_floor_is_measured(model_2dof):
+    """The floor is two perturbed C runs; on a short window it is far below the 1e-9 tolerance."""
+    values = model_2dof.resolve({"duration": 1.0, "log_every": 1})
+    lc, rc, rp = check.check_loop(model_2dof, values, floor=True)
+    assert lc.ok and lc.floor
+    scale = np.abs(rp.col("theta_hat_3")).max()
+    assert 0 < lc.floor["theta_hat_3"] < 1e-9 * scale
