@@ -112,13 +112,29 @@ def check_functions(model, samples: int = 200, seed: int = 0, root: Path | None 
     return results
 
 
-def compare_runs(rc: RunResult, rp: RunResult, rtol: float = LOOP_RTOL, atol: float = LOOP_ATOL) -> LoopCheck:
+def signal_scales(model) -> dict[str, str]:
+    """column -> column whose max |value| is its comparison scale (LogSignal.scale_of)."""
+    from .results import expand
+
+    out = {}
+    for sig in model.controller.log_signals:
+        if sig.scale_of:
+            size = next(s.size for s in model.controller.log_signals if s.name == sig.scale_of)
+            for col, ref in zip(expand(sig.name, sig.size), expand(sig.scale_of, size) * sig.size):
+                out[col] = ref
+    return out
+
+
+def compare_runs(rc: RunResult, rp: RunResult, rtol: float = LOOP_RTOL, atol: float = LOOP_ATOL,
+                 scales: dict[str, str] | None = None) -> LoopCheck:
     out = LoopCheck(status_c=rc.status, status_py=rp.status, steps_c=rc.steps, steps_py=rp.steps)
     n = min(rc.data.shape[0], rp.data.shape[0])
+    scales = scales or {}
     for j, col in enumerate(rp.columns):
         ref = rp.data[:n, j]
         dev = float(np.max(np.abs(rc.data[:n, j] - ref), initial=0.0))
-        scale = float(np.max(np.abs(ref), initial=0.0))
+        scale_ref = rp.data[:n, rp.columns.index(scales[col])] if col in scales else ref
+        scale = float(np.max(np.abs(scale_ref), initial=0.0))
         out.worst.append((col, dev, max(atol, rtol * scale), scale))
     if rc.data.shape[0] != rp.data.shape[0]:
         out.worst.append(("<rows>", float(abs(rc.data.shape[0] - rp.data.shape[0])), 0.0, 0.0))
@@ -146,12 +162,13 @@ def check_loop(model, values: Mapping[str, np.ndarray], rtol: float = LOOP_RTOL,
     """C vs Python closed loop; with ``floor`` also C vs C from a perturbed x(0) (the loop's sensitivity)."""
     rc = build.run_c(model, values, root=root)
     rp = run_python(model, values, progress=progress)
-    lc = compare_runs(rc, rp, rtol, atol)
+    scales = signal_scales(model)
+    lc = compare_runs(rc, rp, rtol, atol, scales)
     if floor:
         for rel in (PERTURBATION, -PERTURBATION):
             rq = build.run_c(model, perturbed(model, values, rel), root=root)
             if rq.status == rc.status and rq.data.shape == rc.data.shape:
-                for col, dev, _, _ in compare_runs(rq, rc, rtol, atol).worst:
+                for col, dev, _, _ in compare_runs(rq, rc, rtol, atol, scales).worst:
                     lc.floor[col] = max(lc.floor.get(col, 0.0), FLOOR_FACTOR * dev)
         lc.worst = [(col, dev, max(tol, lc.floor.get(col, 0.0)), scale) for col, dev, tol, scale in lc.worst]
     return lc, rc, rp

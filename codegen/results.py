@@ -129,6 +129,11 @@ def build_summary(model, values, result: RunResult) -> dict:
     """summary.json: model, backend, control_period, duration, steps, status, params, metrics."""
     metrics = {name: mon["violations"] for name, mon in result.monitors.items()}
     metrics["monitors"] = result.monitors
+    inc = result.extra.get("command_increments") or {}
+    if inc:
+        # |u_k - u_(k-1)| over the run, per input: large values flag chattering commands
+        metrics["max_command_increment"] = inc.get("max")
+        metrics["rms_command_increment"] = inc.get("rms")
     metrics.update(model.controller.metrics(model, values, result))
     pset = model.param_set
     return {

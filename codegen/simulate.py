@@ -66,6 +66,8 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
     applied = [False] * len(sc.events)
     rows, times = [], np.zeros(N, dtype=np.int64)
     status_name, done = st.name(code), 0
+    nu = model.plant.nu
+    du_max, du_sq, u_prev = np.zeros(nu), np.zeros(nu), np.zeros(nu)
     if code == st.OK:
         p = plant.p()
         for k in range(N):
@@ -82,6 +84,11 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
             if code != st.OK:
                 status_name = st.name(code)
                 break
+            if k > 0:
+                du = np.abs(u - u_prev)
+                du_max = np.maximum(du_max, du)
+                du_sq += du * du
+            u_prev = np.array(u, float)
             sig = np.asarray(sig_fn(t, x, ref), float).reshape(-1)
             mons.update(sig)
             if k % log_every == 0 or k == N - 1:
@@ -97,5 +104,8 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
         if not np.all(np.isfinite(x)):
             status_name = "plant_nonfinite"
     data = np.array(rows) if rows else np.zeros((0, len(columns(model))))
-    return RunResult(model.name, "python", columns(model), data, status_name, done, mons.summary(),
-                     step_time_ns=times[:max(done, 0)])
+    res = RunResult(model.name, "python", columns(model), data, status_name, done, mons.summary(),
+                    step_time_ns=times[:max(done, 0)])
+    res.extra["command_increments"] = {"max": du_max.tolist(),
+                                       "rms": (np.sqrt(du_sq / (done - 1)) if done > 1 else np.zeros(nu)).tolist()}
+    return res

@@ -253,6 +253,9 @@ class LogSignal:
     name: str
     size: int
     doc: str = ""
+    #: compare this signal at the scale of another logged signal (e.g. lambda_min at lambda_max:
+    #: a near-zero eigenvalue is only known to rounding of the matrix, not of itself)
+    scale_of: str | None = None
 
 
 class ControllerMethod(abc.ABC):

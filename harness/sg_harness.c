@@ -141,6 +141,7 @@ int main(int argc, char **argv)
     long mon_count[SG_NMON + 1];
     double mon_max[SG_NMON + 1][SG_NSIG];
     int applied[SG_NEVENTS + 1];
+    double u_prev[SG_NU], du_max[SG_NU], du_sq[SG_NU]; /* command increments |u_k - u_(k-1)| */
     sg_plant_work_t pw;
     sg_scen_work_t sw;
     int64_t *times;
@@ -194,6 +195,8 @@ int main(int argc, char **argv)
     memset(&pw, 0, sizeof(pw));
     memset(&sw, 0, sizeof(sw));
     memset(u, 0, sizeof(u));
+    memset(du_max, 0, sizeof(du_max));
+    memset(du_sq, 0, sizeof(du_sq));
     sg_initial_state(&g_params, x);
 
     status = sg_ctrl_init(&g_params, &g_ctrl);
@@ -213,6 +216,12 @@ int main(int argc, char **argv)
         if (status != 0) {
             break;
         }
+        for (i = 0; k > 0 && i < SG_NU; ++i) {
+            double du = fabs(u[i] - u_prev[i]);
+            if (du > du_max[i]) du_max[i] = du;
+            du_sq[i] += du * du;
+        }
+        memcpy(u_prev, u, sizeof(u));
         if (sg_signals(&sw, t, x, ref, sig) != 0) {
             status_name = "signals_failed";
             break;
@@ -273,7 +282,11 @@ int main(int argc, char **argv)
         fprintf(js, "]}");
     }
 #endif
-    fprintf(js, "\n  },\n");
+    fprintf(js, "\n  },\n  \"command_increments\": {\"max\": [");
+    for (i = 0; i < SG_NU; ++i) fprintf(js, i ? ", %.17g" : "%.17g", du_max[i]);
+    fprintf(js, "], \"rms\": [");
+    for (i = 0; i < SG_NU; ++i) fprintf(js, i ? ", %.17g" : "%.17g", done > 1 ? sqrt(du_sq[i] / (double)(done - 1)) : 0.0);
+    fprintf(js, "]},\n");
     if (done > 0) {
         int64_t *sorted = (int64_t *)malloc((size_t)done * sizeof(int64_t));
         if (sorted) {

@@ -10,6 +10,7 @@ from importlib import import_module
 CATALOGUE = {
     "blf_cl_2dof": "blf_cl_2dof:blf_cl_2dof",
     "blf_cl_2dof_switch": "blf_cl_2dof:blf_cl_2dof_switch",
+    "blf_cl_3dof": "blf_cl_3dof:blf_cl_3dof",
 }
 
 

@@ -34,3 +34,13 @@ def test_blf_cl_2dof_switch():
     assert mt["theta_true_final"] == [4.0, 0.2, 0.3, 5.6, 0.8]
     assert mt["theta_rel_error"] <= 0.02
     assert mt["performance_violations"] == 0 and mt["safety_violations"] == 0
+
+
+@pytest.mark.parametrize("payload", [0.0, 0.5, 1.0])
+def test_blf_cl_3dof_payloads(payload):
+    """Issue #3: zero violations for payloads 0, 0.5 and 1 kg; theta_rel_error <= 5 % for payload 0."""
+    mt = _run("blf_cl_3dof", {"payload": payload})
+    assert mt["performance_violations"] == 0 and mt["safety_violations"] == 0
+    assert mt["stack_rank"] == 11
+    if payload == 0.0:
+        assert mt["theta_rel_error"] <= 0.05

@@ -23,6 +23,7 @@ def test_every_kernel_matches_casadi(name):
 SHORT = {
     "blf_cl_2dof": {"duration": 3.0, "log_every": 1},
     "blf_cl_2dof_switch": {"duration": 3.0, "switch_time": 1.5, "log_every": 1},
+    "blf_cl_3dof": {"duration": 4.0, "t_start": 1.0, "log_every": 1},
 }
 
 
@@ -35,9 +36,12 @@ def test_closed_loop_c_matches_python(name):
     assert rc.steps == rp.steps == m.scenario.steps(values)
     bad = [(c, d, t) for c, d, t, _ in lc.worst if d > t]
     assert not bad, bad
+    for key in ("max", "rms"):
+        np.testing.assert_allclose(rc.extra["command_increments"][key], rp.extra["command_increments"][key],
+                                   rtol=1e-8, atol=1e-12)
     assert lc.ok
     # the comparison is not vacuous: the runs move and the estimate changes
-    assert np.ptp(rp.col("tau1")) > 1.0 and np.ptp(rp.col("theta_hat_3")) > 0.1
+    assert np.ptp(rp.col("tau1")) > 0.1 and np.ptp(rp.block("theta_hat", m.controller.m), axis=0).max() > 1e-3
 
 
 def test_check_detects_a_difference(model_2dof):

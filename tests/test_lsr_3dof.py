@@ -215,7 +215,10 @@ def test_derived_map_equals_closed_form(payload):
 def test_grouped_parameters_of_the_shipped_urdf():
     p = lsr.grouped_parameters()
     assert p.shape == (11,) and np.all(p[:10] > 0)
-    assert np.round(p, 6).tolist() == [0.390663, 0.0765, 0.2232, 0.0612, 0.119783, 0.03825, 0.1116, 0.034808, 0.0306, 0.0612, 2.0]
+    # pinned: the URDF's masses were chosen for the discrete-time stability of the printed gains
+    # (see the URDF comment); a change here changes every blf_cl_3dof figure.
+    assert np.round(p, 6).tolist() == [0.895239, 0.2652, 0.503999, 0.21216, 0.333439, 0.1326, 0.251999, 0.13892,
+                                       0.10608, 0.21216, 2.0]
     heavier = lsr.grouped_parameters(payload=1.0)
     assert np.all(heavier[:10] > p[:10])
 

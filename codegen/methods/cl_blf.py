@@ -46,8 +46,6 @@ from ..spec import ControllerMethod, LogSignal
 from ..symbolic import blf
 from ..symbolic.manipulator import ManipulatorModel
 
-#: ||Yf||_F below this is treated as "no data" by Algorithm 1 (avoids 0/0 in its novelty test).
-TINY_REGRESSOR = 1e-12
 #: eigenvalues of the stack's Gram matrix below RANK_RTOL * lambda_max count as zero (Assumption 2.2).
 RANK_RTOL = 1e-10
 #: Algorithm 1's comparisons of lambda_min values treat differences below TIE_RTOL * trace(gram) as ties.
@@ -66,13 +64,16 @@ class ClBlfController(ControllerMethod):
     template = "cl_blf_controller.c.j2"
 
     def __init__(self, manip: ManipulatorModel, *, Gamma, kt, kh, P, eps, k, k1, k2, ka, kb,
-                 theta_hat0, pinv_delta=1e-3, theta_true_param="theta_true"):
+                 theta_hat0, pinv_delta=1e-3, Yf_min=1e-6, theta_true_param="theta_true", true_theta=None):
+        """``true_theta(values, t)`` gives theta* in the controller's coordinates for the metrics; by
+        default it is the plant parameter ``theta_true_param`` after the scenario's events."""
         self.manip = manip
         self.name = "cl_blf"
         n, m = manip.n, manip.m
         self.n, self.m = n, m
         self.nmeas, self.nref, self.nu = 2 * n, 3 * n, n
         self.theta_true_param = theta_true_param
+        self.true_theta = true_theta
         self.P_default = int(P)
         #: compile-time capacity of the history stack; P may be raised up to this without rebuilding
         self.P_max = 2 * max(int(P), m)
@@ -84,6 +85,9 @@ class ClBlfController(ControllerMethod):
             Param("P", P, "-", f"history stack volume (capacity {self.P_max} without rebuilding)",
                   "Alg. 1", integer=True, low=1, high=self.P_max),
             Param("eps", eps, "-", "data threshold: relative novelty needed to record a sample", "Alg. 1", low=0.0),
+            Param("Yf_min", Yf_min, "as Yf", "samples with ||Yf||_F <= Yf_min carry no excitation and are not "
+                  "recorded (Alg. 1's novelty test is relative, so it would accept rounding noise at rest)",
+                  "Alg. 1", low=0.0),
             Param("k", k, "s", "time constant of the torque filter 1/(k s + 1)", "(2.14)", positive=True),
             Param("k1", tuple(np.broadcast_to(k1, (n,)).tolist()), "1/s", "step-1 gain (diagonal of k1)",
                   "(2.31)", size=n, check=_positive),
@@ -106,7 +110,8 @@ class ClBlfController(ControllerMethod):
             LogSignal("Yf", n * m, "filtered regressor, column-major"),
             LogSignal("stack_count", 1, "samples in the history stack"),
             LogSignal("stack_rank", 1, "rank of sum Yf_j^T Yf_j (Assumption 2.2)"),
-            LogSignal("stack_lmin", 1, "lambda_min of sum Yf_j^T Yf_j"),
+            LogSignal("stack_lmin", 1, "lambda_min of sum Yf_j^T Yf_j", scale_of="stack_lmax"),
+            LogSignal("stack_lmax", 1, "lambda_max of sum Yf_j^T Yf_j"),
         )
 
     # ------------------------------------------------------------ symbolic
@@ -160,8 +165,7 @@ class ClBlfController(ControllerMethod):
                            [tau])
 
     def template_context(self, prefix: str) -> dict:
-        return dict(n=self.n, m=self.m, P_max=self.P_max, tie_rtol=repr(TIE_RTOL),
-                    tiny_regressor=repr(TINY_REGRESSOR), rank_rtol=repr(RANK_RTOL))
+        return dict(n=self.n, m=self.m, P_max=self.P_max, tie_rtol=repr(TIE_RTOL), rank_rtol=repr(RANK_RTOL))
 
     # ------------------------------------------------------------- runtime
     def python_runtime(self, values: Mapping[str, np.ndarray]):
@@ -206,7 +210,8 @@ class HistoryStack:
     fills; the text says "the newly coming data always compares with the latest data inserted"):
 
     * a sample (Yf, tau_f) is *novel* when ||Yf - Yf_last||_F / ||Yf||_F >= eps, Yf_last being the
-      latest inserted sample (any sample is novel for an empty stack; ||Yf|| ~ 0 is never novel);
+      latest inserted sample (any sample is novel for an empty stack; a sample with
+      ||Yf||_F <= Yf_min, i.e. no excitation, never is);
     * while fewer than P samples are stored, a novel sample is appended;
     * when full, a novel sample replaces the slot l that maximises lambda_min of
       sum_j Yf_j^T Yf_j with slot l replaced, if that maximum is >= the current lambda_min
@@ -225,12 +230,13 @@ class HistoryStack:
         self.last = -1
         self.gram = np.zeros((m, m))
         self.lmin = 0.0
+        self.lmax = 0.0
         self.rank = 0
 
-    def decide(self, Yf: np.ndarray, P: int, eps: float) -> int:
+    def decide(self, Yf: np.ndarray, P: int, eps: float, Yf_min: float = 0.0) -> int:
         """Slot to write Yf into, or -1 (Algorithm 1's decision; nothing is modified)."""
         nrm = np.linalg.norm(Yf)
-        if not nrm > TINY_REGRESSOR:
+        if not nrm > max(Yf_min, 1e-300):
             return -1
         if self.count > 0 and np.linalg.norm(Yf - self.H[self.last]) / nrm < eps:
             return -1
@@ -255,6 +261,7 @@ class HistoryStack:
         self.gram = np.einsum("jni,jnk->ik", self.H[:used], self.H[:used])
         ev = np.linalg.eigvalsh(self.gram)
         self.lmin = float(ev[0])
+        self.lmax = float(ev[-1])
         self.rank = int(np.sum(ev > RANK_RTOL * max(ev[-1], 1e-300)))
 
     def weighted_target(self, P: int) -> np.ndarray:
@@ -299,6 +306,10 @@ class ClBlfState:
     @property
     def stack_lmin(self):
         return self.stack.lmin
+
+    @property
+    def stack_lmax(self):
+        return self.stack.lmax
 
 
 class ClBlfRuntime:
@@ -350,7 +361,7 @@ class ClBlfRuntime:
         kf = scalar(v, "k")
         Yf = (Y1 - Y1f) / kf + Y2f
         P = int(scalar(v, "P"))
-        slot = s.stack.decide(Yf, P, scalar(v, "eps"))
+        slot = s.stack.decide(Yf, P, scalar(v, "eps"), scalar(v, "Yf_min"))
         X, e1k, e2, tau_fb, V1 = (np.asarray(o, float) for o in self.f_terms(
             q, qd, ref, v["k1"], v["k2"], v["ka"], v["kb"], scalar(v, "pinv_delta")))
         e1k, e2, tau_fb = e1k.reshape(-1), e2.reshape(-1), tau_fb.reshape(-1)
@@ -388,6 +399,7 @@ def _copy_stack(st: HistoryStack) -> HistoryStack:
     out = HistoryStack.__new__(HistoryStack)
     out.H, out.T = st.H.copy(), st.T.copy()
     out.count, out.last, out.gram, out.lmin, out.rank = st.count, st.last, st.gram.copy(), st.lmin, st.rank
+    out.lmax = st.lmax
     return out
 
 
@@ -400,6 +412,12 @@ def true_parameters_at(model, values, name: str, t: float) -> np.ndarray:
     return val
 
 
+def _true_theta(self, model, values, t: float) -> np.ndarray:
+    if self.true_theta is not None:
+        return np.asarray(self.true_theta(values, t), float)
+    return true_parameters_at(model, values, self.theta_true_param, t)
+
+
 def _metrics(self, model, values, result) -> dict:
     """Chapter-2 metrics (issue #2): estimate error, stack rank/conditioning, filter identity residual."""
     n, m = self.n, self.m
@@ -408,7 +426,7 @@ def _metrics(self, model, values, result) -> dict:
         return out
     t_end = float(result.col("t")[-1])
     theta_hat = result.final("theta_hat", m)
-    theta_true = true_parameters_at(model, values, self.theta_true_param, t_end)
+    theta_true = _true_theta(self, model, values, t_end)
     out["theta_hat_final"] = theta_hat.tolist()
     out["theta_true_final"] = theta_true.tolist()
     out["theta_rel_error"] = float(np.linalg.norm(theta_hat - theta_true) / np.linalg.norm(theta_true))
@@ -430,7 +448,7 @@ def _metrics(self, model, values, result) -> dict:
         keep &= ~((ts >= te) & (ts < te + 50 * kf))
     res = []
     for i in np.flatnonzero(keep):
-        th = true_parameters_at(model, values, self.theta_true_param, ts[i])
+        th = _true_theta(self, model, values, ts[i])
         res.append(np.max(np.abs(Yf[i] @ th - tauf[i])))
     scale = float(np.max(np.abs(tauf[keep]))) if np.any(keep) else 0.0
     out["filter_residual_max"] = float(max(res)) if res else 0.0

@@ -11,7 +11,6 @@
 #define N 2
 #define M 5
 #define NM 10
-#define TINY_REGRESSOR 1e-12
 #define RANK_RTOL 1e-10
 #define TIE_RTOL 1e-10
 
@@ -201,7 +200,7 @@ static int sg_stack_decide(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s
     blf_cl_2dof_work_t *w = &s->work;
     double nrm = sg_fro(Yf, 0, NM), best = -HUGE_VAL, tie = 0.0;
     int j, slot = -1;
-    if (!(nrm > TINY_REGRESSOR)) {
+    if (!(nrm > p->Yf_min) || !(nrm > 1e-300)) {
         return -1;
     }
     if (s->stack_count > 0 && sg_fro(Yf, s->stack_Y[s->stack_last], NM) / nrm < p->eps) {
@@ -359,6 +358,7 @@ int blf_cl_2dof_step(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s,
         memcpy(w->tmp, w->gram, sizeof(w->gram));
         sg_sym_eig(M, w->tmp, w->ev);
         s->stack_lmin = w->ev[0];
+        s->stack_lmax = w->ev[M - 1];
         s->stack_rank = 0;
         for (i = 0; i < M; ++i) {
             double lmax = w->ev[M - 1] > 1e-300 ? w->ev[M - 1] : 1e-300;

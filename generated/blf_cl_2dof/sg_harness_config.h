@@ -20,7 +20,7 @@
 #define SG_NSIG_USED 4 /* declared signal entries */
 #define SG_NMON 2
 #define SG_NEVENTS 0
-#define SG_NCOLS 40
+#define SG_NCOLS 41
 
 typedef blf_cl_2dof_params_t sg_ctrl_params_t;
 typedef blf_cl_2dof_state_t sg_ctrl_state_t;
@@ -62,6 +62,7 @@ typedef struct {
 static const sg_param_entry_t sg_param_table[] = {
     {"Gamma", offsetof(sg_params_t, ctrl.Gamma), 5, 0},
     {"P", offsetof(sg_params_t, ctrl.P), 1, 1},
+    {"Yf_min", offsetof(sg_params_t, ctrl.Yf_min), 1, 0},
     {"control_period", offsetof(sg_params_t, ctrl.control_period), 1, 0},
     {"control_period", offsetof(sg_params_t, scen.control_period), 1, 0},
     {"duration", offsetof(sg_params_t, scen.duration), 1, 0},
@@ -83,7 +84,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"x1_0", offsetof(sg_params_t, scen.x1_0), 2, 0},
     {"x2_0", offsetof(sg_params_t, scen.x2_0), 2, 0},
 };
-#define SG_NPARAM_ENTRIES 22
+#define SG_NPARAM_ENTRIES 23
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
@@ -126,6 +127,7 @@ static const char *const sg_columns[SG_NCOLS] = {
     "stack_count",
     "stack_rank",
     "stack_lmin",
+    "stack_lmax",
 };
 
 static const char *const sg_status_names[] = {
@@ -230,6 +232,8 @@ static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
     out[n] = (double)s->stack_rank;
     n += 1;
     out[n] = (double)s->stack_lmin;
+    n += 1;
+    out[n] = (double)s->stack_lmax;
     n += 1;
     return n;
 }

@@ -30,6 +30,7 @@ typedef struct {
     double kh; /* weight of the history stack in the update law [-] (2.41) */
     int P; /* history stack volume (capacity 14 without rebuilding) [-] Alg. 1 */
     double eps; /* data threshold: relative novelty needed to record a sample [-] Alg. 1 */
+    double Yf_min; /* samples with ||Yf||_F <= Yf_min carry no excitation and are not recorded (Alg. 1's novelty test is relative, so it would accept rounding noise at rest) [as Yf] Alg. 1 */
     double k; /* time constant of the torque filter 1/(k s + 1) [s] (2.14) */
     double k1[2]; /* step-1 gain (diagonal of k1) [1/s] (2.31) */
     double k2[2]; /* step-2 gain (diagonal of k2) [N m s/rad] (2.42) */
@@ -70,7 +71,7 @@ typedef struct {
     double stack_tau[14][2];   /* tau_fj of each stored sample */
     double gram[25];                /* sum_j Yf_j^T Yf_j */
     int stack_count, stack_last, stack_rank;
-    double stack_lmin;                       /* lambda_min(gram) */
+    double stack_lmin, stack_lmax;           /* extreme eigenvalues of gram */
     blf_cl_2dof_switch_work_t work;
 } blf_cl_2dof_switch_state_t;
 

@@ -17,11 +17,19 @@
     * Each link = a uniform aluminium rectangular tube (40 x 40 mm section, mass m_b) plus
       the motor/gear unit of the NEXT joint (solid cylinder, radius r, height h, mass m_m,
       centred at x = l); link 3 carries a light tool flange instead of a motor:
-        link1: l = 0.30, m_b = 0.60, m_m = 1.00 (r = 0.040, h = 0.08) -> m = 1.60 kg, c_x = 0.24375 m
-        link2: l = 0.24, m_b = 0.50, m_m = 0.70 (r = 0.035, h = 0.07) -> m = 1.20 kg, c_x = 0.19000 m
-        link3: l = 0.34, m_b = 0.45, m_m = 0.15 (r = 0.030, h = 0.03) -> m = 0.60 kg, c_x = 0.21250 m
-      The inertia tensors below are those composites about the COM (box + cylinder, parallel
-      axis theorem along x); only m, m c_x and I_zz matter for the planar dynamics.
+        link1: l = 0.30, m_b = 1.0, m_m = 2.0 (Maxon motor + 1:100 gearhead of joint 2) -> m = 3.0 kg, c_x = 0.25 m
+        link2: l = 0.24, m_b = 0.8, m_m = 1.5 (motor + gearhead of joint 3)              -> m = 2.3 kg, c_x = 0.19826 m
+        link3: l = 0.34, m_b = 0.6, m_m = 1.0 (tool flange + gripper)                    -> m = 1.6 kg, c_x = 0.27625 m
+      I_zz about the COM: tube m_b l^2/12 about its centre, motor as a point mass plus its own
+      I_m (8e-4, 6e-4, 2e-4 kg m^2), moved to the COM by the parallel-axis theorem; I_yy = I_zz,
+      I_xx small (only m, m c_x and I_zz matter for the planar dynamics).
+      Why these masses and not a bare-link estimate: with the printed k2 = 25 N m s/rad at
+      h = 1 ms the discrete velocity loop needs h k2 < 2 lambda_min(M(q)).  A first estimate
+      (1.6 / 1.2 / 0.6 kg) gave lambda_min(M) = 0.0067 kg m^2 (h k2 / lambda_min = 3.7): the
+      closed loop diverged within 20 ms of the reference starting.  These masses give
+      lambda_min(M) >= 0.0145 kg m^2 (ratio <= 1.7) on the scenario's workspace.  The real
+      arm's 1:100 gears also add reflected rotor inertia on the diagonal of M, which (A.1) does
+      not model (its m12 and m22 share p5, m13, m23 and m33 share p8), so it is left out here.
       The motor of joint 1 sits on the fixed base and does not appear.
     * Viscous friction f = 2.0 N m s / rad on every joint (<dynamics damping>): output-side
       friction of a 1:100 gear train, between the f = 1.1 and 5.3 of the 2-DoF example of
@@ -43,9 +51,9 @@
   </joint>
   <link name="link1">
     <inertial>
-      <origin xyz="0.24375 0 0" rpy="0 0 0"/>
-      <mass value="1.6"/>
-      <inertia ixx="0.00109333" ixy="0" ixz="0" iyy="0.0139508" iyz="0" izz="0.0138175"/>
+      <origin xyz="0.25 0 0" rpy="0 0 0"/>
+      <mass value="3.0"/>
+      <inertia ixx="0.002" ixy="0" ixz="0" iyy="0.0233" iyz="0" izz="0.0233"/>
     </inertial>
   </link>
 
@@ -59,9 +67,9 @@
   </joint>
   <link name="link2">
     <inertial>
-      <origin xyz="0.19 0 0" rpy="0 0 0"/>
-      <mass value="1.2"/>
-      <inertia ixx="0.000633542" ixy="0" ixz="0" iyy="0.00716687" iyz="0" izz="0.00709542"/>
+      <origin xyz="0.19826 0 0" rpy="0 0 0"/>
+      <mass value="2.3"/>
+      <inertia ixx="0.0015" ixy="0" ixz="0" iyy="0.011952" iyz="0" izz="0.011952"/>
     </inertial>
   </link>
 
@@ -75,9 +83,9 @@
   </joint>
   <link name="link3">
     <inertial>
-      <origin xyz="0.2125 0 0" rpy="0 0 0"/>
-      <mass value="0.6"/>
-      <inertia ixx="0.000165" ixy="0" ixz="0" iyy="0.00769125" iyz="0" izz="0.00771375"/>
+      <origin xyz="0.27625 0 0" rpy="0 0 0"/>
+      <mass value="1.6"/>
+      <inertia ixx="0.0008" ixy="0" ixz="0" iyy="0.016818" iyz="0" izz="0.016818"/>
     </inertial>
   </link>
 
