@@ -45,8 +45,9 @@ def test_blf_is_barrier():
     assert float(f(0.1)) > 0 and float(f(-0.1)) > 0
 
 
-@pytest.mark.parametrize("delta", [0.0, 1e-3, 0.1])
-def test_step2_closed_loop_identity(model_2dof, rng, delta):
+@pytest.mark.parametrize("delta, cross", [(0.0, 0), (1e-3, 0), (0.1, 0), (0.1, 1)])
+def test_step2_closed_loop_identity(model_2dof, rng, delta, cross):
+    """cross = 0: Moore-Penrose term (2.42); cross = 1: gradient b, for which the residual is 0."""
     ctrl = model_2dof.controller
     M = ctrl.manip
     ex = ctrl.law_expressions()
@@ -63,17 +64,17 @@ def test_step2_closed_loop_identity(model_2dof, rng, delta):
     Vdot = ca.jacobian(V, M.q) @ M.qd + ca.jacobian(V, M.qd) @ qdd + ca.jacobian(V, ref) @ ref_dot
     k = blf.active_bound(e1, s["ka"], s["kb"])
     L = ex["L"]
-    expected = (-ca.sum1(s["k1"] * k**2 * e1**2) - e2.T @ (s["k2"] * e2)
-                + L * s["delta"]**2 / (e2.T @ e2 + s["delta"]**2))
-    f = ca.Function("f", [M.q, M.qd, ref, yddd, theta, s["k1"], s["k2"], s["ka"], s["kb"], s["delta"]],
-                    [Vdot, expected])
+    residual = 0 if cross else L * s["delta"]**2 / (e2.T @ e2 + s["delta"]**2)
+    expected = -ca.sum1(s["k1"] * k**2 * e1**2) - e2.T @ (s["k2"] * e2) + residual
+    f = ca.Function("f", [M.q, M.qd, ref, yddd, theta, s["k1"], s["k2"], s["ka"], s["kb"], s["delta"],
+                          s["cross_term"]], [Vdot, expected])
     worst = 0.0
     for _ in range(100):
         ka, kb = rng.uniform(0.1, 0.3, n), rng.uniform(0.1, 0.3, n)
         yd = rng.uniform(-2, 2, n)
         q = yd + _inside(rng, ka, kb)
         args = (q, rng.uniform(-2, 2, n), np.concatenate([yd, rng.uniform(-2, 2, 2 * n)]), rng.uniform(-2, 2, n),
-                rng.uniform(0.1, 6, M.m), rng.uniform(1, 50, n), rng.uniform(1, 50, n), ka, kb, delta)
+                rng.uniform(0.1, 6, M.m), rng.uniform(1, 50, n), rng.uniform(1, 50, n), ka, kb, delta, cross)
         got, want = (float(v) for v in f(*args))
         worst = max(worst, abs(got - want) / max(1.0, abs(want)))
     assert worst < 1e-9, worst

@@ -7,10 +7,13 @@ runtime, metrics) plus its C runtime template ``templates/cl_blf_controller.c.j2
 Symbolic kernels (CasADi Functions, generated to C):
 
 * ``regressors(q, qd) -> (Y1, Y2)``: (2.12), exact Jacobians of the declared model.
-* ``blf_terms(q, qd, ref, k1, k2, ka, kb, delta) -> (X, e1, e2, tau_fb, V1)``:
+* ``blf_terms(q, qd, ref, k1, k2, ka, kb, delta, cross_term) -> (X, e1, e2, tau_fb, V1)``:
   e1 = q - y_d (2.5), alpha (2.31), alpha_dot by differentiation along the trajectory
   (d alpha/dq qd + d alpha/dy_d y_d' + d alpha/dy_d' y_d''), e2 = qd - alpha, X (2.39),
-  tau_fb = -k2 e2 - (e2^T)^+ L (2.42), V1 (2.27).
+  tau_fb = -k2 e2 - (e2^T)^+ L (2.42), V1 (2.27).  ``cross_term = 1`` replaces the Moore-Penrose
+  term by b = dV1/de1 (L = b^T e2): the proof of Theorem 2.2 only needs e2^T v = L, which b meets
+  exactly and smoothly, while e2 L/|e2|^2 switches direction with e2 (a chattering command when
+  |b| is large, i.e. when e1 is not small).
 
 Runtime algorithm per control step (period h), in this order:
 
@@ -64,7 +67,8 @@ class ClBlfController(ControllerMethod):
     template = "cl_blf_controller.c.j2"
 
     def __init__(self, manip: ManipulatorModel, *, Gamma, kt, kh, P, eps, k, k1, k2, ka, kb,
-                 theta_hat0, pinv_delta=1e-3, Yf_min=1e-6, theta_true_param="theta_true", true_theta=None):
+                 theta_hat0, pinv_delta=1e-3, cross_term=0, Yf_min=1e-6, theta_true_param="theta_true",
+                 true_theta=None):
         """``true_theta(values, t)`` gives theta* in the controller's coordinates for the metrics; by
         default it is the plant parameter ``theta_true_param`` after the scenario's events."""
         self.manip = manip
@@ -99,6 +103,8 @@ class ClBlfController(ControllerMethod):
                   "(2.8)", size=n, check=_positive),
             Param("pinv_delta", pinv_delta, "rad/s",
                   "regularisation of the Moore-Penrose term: e2 L/(e2'e2 + delta^2)", "(2.42)", low=0.0),
+            Param("cross_term", cross_term, "-", "0: Moore-Penrose term (e2')^+ L as printed; 1: gradient "
+                  "b = dV1/de1 (smooth, same dV/dt)", "(2.42)", integer=True, low=0, high=1),
             Param("theta_hat0", tuple(np.broadcast_to(theta_hat0, (m,)).tolist()), "mixed",
                   "initial parameter estimate [" + ", ".join(manip.theta_names) + "]", "(2.41)", size=m),
         )
@@ -119,6 +125,7 @@ class ClBlfController(ControllerMethod):
         n = self.n
         s = {name: ca.SX.sym(name, n) for name in ("k1", "k2", "ka", "kb")}
         s["delta"] = ca.SX.sym("delta")
+        s["cross_term"] = ca.SX.sym("cross_term")
         s["ref"] = ca.SX.sym("ref", 3 * n)
         return s
 
@@ -136,7 +143,9 @@ class ClBlfController(ControllerMethod):
         e2 = M.qd - alpha
         X = M.X(alpha, alpha_dot)
         L = blf.cross_term(e1, e2, s["ka"], s["kb"])
-        tau_fb = -s["k2"] * e2 - blf.pinv_cross_term(e2, L, s["delta"])
+        cross = ca.if_else(s["cross_term"] > 0.5, blf.blf_gradient_weights(e1, s["ka"], s["kb"]),
+                           blf.pinv_cross_term(e2, L, s["delta"]))
+        tau_fb = -s["k2"] * e2 - cross
         V1 = blf.blf_value(e1, s["ka"], s["kb"])
         return dict(sym=s, e1=e1, alpha=alpha, alpha_dot=alpha_dot, e2=e2, X=X, L=L, tau_fb=tau_fb, V1=V1)
 
@@ -148,10 +157,10 @@ class ClBlfController(ControllerMethod):
         s = ex["sym"]
         terms = ca.Function(
             f"{prefix}blf_terms",
-            [M.q, M.qd, s["ref"], s["k1"], s["k2"], s["ka"], s["kb"], s["delta"]],
+            [M.q, M.qd, s["ref"], s["k1"], s["k2"], s["ka"], s["kb"], s["delta"], s["cross_term"]],
             [ca.densify(ex["X"]), ca.densify(ex["e1"]), ca.densify(ex["e2"]), ca.densify(ex["tau_fb"]),
              ca.densify(ex["V1"])],
-            ["q", "qd", "ref", "k1", "k2", "ka", "kb", "delta"], ["X", "e1", "e2", "tau_fb", "V1"])
+            ["q", "qd", "ref", "k1", "k2", "ka", "kb", "delta", "cross_term"], ["X", "e1", "e2", "tau_fb", "V1"])
         return [reg, terms]
 
     def control_law_function(self) -> ca.Function:
@@ -161,8 +170,8 @@ class ClBlfController(ControllerMethod):
         theta = ca.SX.sym("theta", self.m)
         tau = ex["X"] @ theta + ex["tau_fb"]
         M = self.manip
-        return ca.Function("tau", [M.q, M.qd, s["ref"], theta, s["k1"], s["k2"], s["ka"], s["kb"], s["delta"]],
-                           [tau])
+        return ca.Function("tau", [M.q, M.qd, s["ref"], theta, s["k1"], s["k2"], s["ka"], s["kb"], s["delta"],
+                                   s["cross_term"]], [tau])
 
     def template_context(self, prefix: str) -> dict:
         return dict(n=self.n, m=self.m, P_max=self.P_max, tie_rtol=repr(TIE_RTOL), rank_rtol=repr(RANK_RTOL))
@@ -363,7 +372,7 @@ class ClBlfRuntime:
         P = int(scalar(v, "P"))
         slot = s.stack.decide(Yf, P, scalar(v, "eps"), scalar(v, "Yf_min"))
         X, e1k, e2, tau_fb, V1 = (np.asarray(o, float) for o in self.f_terms(
-            q, qd, ref, v["k1"], v["k2"], v["ka"], v["kb"], scalar(v, "pinv_delta")))
+            q, qd, ref, v["k1"], v["k2"], v["ka"], v["kb"], scalar(v, "pinv_delta"), scalar(v, "cross_term")))
         e1k, e2, tau_fb = e1k.reshape(-1), e2.reshape(-1), tau_fb.reshape(-1)
         # The stack the update law sees includes this sample when Algorithm 1 accepts it.
         stack = s.stack

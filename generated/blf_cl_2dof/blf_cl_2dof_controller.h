@@ -37,13 +37,14 @@ typedef struct {
     double ka[2]; /* lower performance bound: e1 > -ka [rad] (2.8) */
     double kb[2]; /* upper performance bound: e1 < kb [rad] (2.8) */
     double pinv_delta; /* regularisation of the Moore-Penrose term: e2 L/(e2'e2 + delta^2) [rad/s] (2.42) */
+    int cross_term; /* 0: Moore-Penrose term (e2')^+ L as printed; 1: gradient b = dV1/de1 (smooth, same dV/dt) [-] (2.42) */
     double theta_hat0[5]; /* initial parameter estimate [p1, p2, p3, f1, f2] [mixed] (2.41) */
     double control_period; /* sampling period h [s] */
 } blf_cl_2dof_params_t;
 
 /* Scratch space of one step (no meaning between steps). */
 typedef struct {
-const double *arg[8];
+const double *arg[9];
     double *res[5];
     long long int iw[1]; /* casadi_int */
     double w[21];

@@ -238,6 +238,7 @@ int blf_cl_2dof_switch_step(const blf_cl_2dof_switch_params_t *p, blf_cl_2dof_sw
     blf_cl_2dof_switch_work_t *w = &s->work;
     const double *q = meas, *qd = meas + N;
     const double h = p->control_period;
+    const double cross_term = (double)p->cross_term;
     int i, j, slot, used;
 
     memcpy(cmd, s->u_last, sizeof(double) * N);
@@ -291,6 +292,7 @@ int blf_cl_2dof_switch_step(const blf_cl_2dof_switch_params_t *p, blf_cl_2dof_sw
     w->arg[5] = p->ka;
     w->arg[6] = p->kb;
     w->arg[7] = &p->pinv_delta;
+    w->arg[8] = &cross_term;
     w->res[0] = w->X;
     w->res[1] = w->e1;
     w->res[2] = w->e2;

@@ -187,7 +187,7 @@ int blf_cl_2dof_switch_regressors_work_bytes(casadi_int *sz_arg, casadi_int* sz_
   return 0;
 }
 
-/* blf_cl_2dof_switch_blf_terms:(q[2],qd[2],ref[6],k1[2],k2[2],ka[2],kb[2],delta)->(X[2x5],e1[2],e2[2],tau_fb[2],V1) */
+/* blf_cl_2dof_switch_blf_terms:(q[2],qd[2],ref[6],k1[2],k2[2],ka[2],kb[2],delta,cross_term)->(X[2x5],e1[2],e2[2],tau_fb[2],V1) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
@@ -320,60 +320,93 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (res[2]!=0) res[2][1]=a17;
   a14=arg[4]? arg[4][0] : 0;
   a14=(a14*a09);
-  a06=casadi_sq(a09);
-  a00=casadi_sq(a17);
-  a06=(a06+a00);
-  a00=arg[7]? arg[7][0] : 0;
-  a00=casadi_sq(a00);
-  a06=(a06+a00);
-  a00=(a02<a06);
-  a04=(a02<a03);
-  a10=(a04?a05:0);
-  a04=(!a04);
-  a04=(a04?a07:0);
-  a10=(a10+a04);
-  a04=casadi_sq(a10);
-  a04=(a04*a03);
-  a10=casadi_sq(a10);
-  a08=casadi_sq(a03);
-  a10=(a10-a08);
-  a10=casadi_sq(a10);
-  a04=(a04/a10);
-  a04=(a04*a09);
-  a10=(a02<a11);
-  a08=(a10?a13:0);
-  a10=(!a10);
-  a10=(a10?a15:0);
-  a08=(a08+a10);
-  a10=casadi_sq(a08);
-  a10=(a10*a11);
+  a06=arg[8]? arg[8][0] : 0;
+  a06=(a18<a06);
+  a00=(a02<a03);
+  a04=(a00?a05:0);
+  a00=(!a00);
+  a00=(a00?a07:0);
+  a04=(a04+a00);
+  a00=casadi_sq(a04);
+  a00=(a00*a03);
+  a04=casadi_sq(a04);
+  a10=casadi_sq(a03);
+  a04=(a04-a10);
+  a04=casadi_sq(a04);
+  a00=(a00/a04);
+  a00=(a06?a00:0);
+  a04=(!a06);
+  a10=casadi_sq(a09);
+  a08=casadi_sq(a17);
+  a10=(a10+a08);
+  a08=arg[7]? arg[7][0] : 0;
   a08=casadi_sq(a08);
-  a16=casadi_sq(a11);
-  a08=(a08-a16);
-  a08=casadi_sq(a08);
-  a10=(a10/a08);
-  a10=(a10*a17);
-  a04=(a04+a10);
-  a09=(a09*a04);
-  a09=(a09/a06);
-  a09=(a00?a09:0);
-  a14=(a14+a09);
+  a10=(a10+a08);
+  a08=(a02<a10);
+  a16=(a02<a03);
+  a01=(a16?a05:0);
+  a16=(!a16);
+  a16=(a16?a07:0);
+  a01=(a01+a16);
+  a16=casadi_sq(a01);
+  a16=(a16*a03);
+  a01=casadi_sq(a01);
+  a19=casadi_sq(a03);
+  a01=(a01-a19);
+  a01=casadi_sq(a01);
+  a16=(a16/a01);
+  a16=(a16*a09);
+  a01=(a02<a11);
+  a19=(a01?a13:0);
+  a01=(!a01);
+  a01=(a01?a15:0);
+  a19=(a19+a01);
+  a01=casadi_sq(a19);
+  a01=(a01*a11);
+  a19=casadi_sq(a19);
+  a12=casadi_sq(a11);
+  a19=(a19-a12);
+  a19=casadi_sq(a19);
+  a01=(a01/a19);
+  a01=(a01*a17);
+  a16=(a16+a01);
+  a09=(a09*a16);
+  a09=(a09/a10);
+  a09=(a08?a09:0);
+  a09=(a04?a09:0);
+  a00=(a00+a09);
+  a14=(a14+a00);
   a14=(-a14);
   if (res[3]!=0) res[3][0]=a14;
   a14=arg[4]? arg[4][1] : 0;
   a14=(a14*a17);
-  a17=(a17*a04);
-  a17=(a17/a06);
-  a00=(a00?a17:0);
-  a14=(a14+a00);
+  a00=(a02<a11);
+  a09=(a00?a13:0);
+  a00=(!a00);
+  a00=(a00?a15:0);
+  a09=(a09+a00);
+  a00=casadi_sq(a09);
+  a00=(a00*a11);
+  a09=casadi_sq(a09);
+  a01=casadi_sq(a11);
+  a09=(a09-a01);
+  a09=casadi_sq(a09);
+  a00=(a00/a09);
+  a06=(a06?a00:0);
+  a17=(a17*a16);
+  a17=(a17/a10);
+  a08=(a08?a17:0);
+  a04=(a04?a08:0);
+  a06=(a06+a04);
+  a14=(a14+a06);
   a14=(-a14);
   if (res[3]!=0) res[3][1]=a14;
   a14=casadi_sq(a03);
-  a00=(a02<a03);
-  a05=(a00?a05:0);
-  a00=(!a00);
-  a00=(a00?a07:0);
-  a05=(a05+a00);
+  a06=(a02<a03);
+  a05=(a06?a05:0);
+  a06=(!a06);
+  a06=(a06?a07:0);
+  a05=(a05+a06);
   a05=casadi_sq(a05);
   a03=casadi_sq(a03);
   a05=(a05-a03);
@@ -412,7 +445,7 @@ void blf_cl_2dof_switch_blf_terms_incref(void) {
 void blf_cl_2dof_switch_blf_terms_decref(void) {
 }
 
-casadi_int blf_cl_2dof_switch_blf_terms_n_in(void) { return 8;}
+casadi_int blf_cl_2dof_switch_blf_terms_n_in(void) { return 9;}
 
 casadi_int blf_cl_2dof_switch_blf_terms_n_out(void) { return 5;}
 
@@ -432,6 +465,7 @@ const char* blf_cl_2dof_switch_blf_terms_name_in(casadi_int i) {
     case 5: return "ka";
     case 6: return "kb";
     case 7: return "delta";
+    case 8: return "cross_term";
     default: return 0;
   }
 }
@@ -457,6 +491,7 @@ const casadi_int* blf_cl_2dof_switch_blf_terms_sparsity_in(casadi_int i) {
     case 5: return casadi_s0;
     case 6: return casadi_s0;
     case 7: return casadi_s3;
+    case 8: return casadi_s3;
     default: return 0;
   }
 }
@@ -473,7 +508,7 @@ const casadi_int* blf_cl_2dof_switch_blf_terms_sparsity_out(casadi_int i) {
 }
 
 int blf_cl_2dof_switch_blf_terms_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 8;
+  if (sz_arg) *sz_arg = 9;
   if (sz_res) *sz_res = 5;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
@@ -481,7 +516,7 @@ int blf_cl_2dof_switch_blf_terms_work(casadi_int *sz_arg, casadi_int* sz_res, ca
 }
 
 int blf_cl_2dof_switch_blf_terms_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 8*sizeof(const casadi_real*);
+  if (sz_arg) *sz_arg = 9*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 5*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);

@@ -408,7 +408,7 @@ int blf_cl_3dof_regressors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, ca
   return 0;
 }
 
-/* blf_cl_3dof_blf_terms:(q[3],qd[3],ref[9],k1[3],k2[3],ka[3],kb[3],delta)->(X[3x11],e1[3],e2[3],tau_fb[3],V1) */
+/* blf_cl_3dof_blf_terms:(q[3],qd[3],ref[9],k1[3],k2[3],ka[3],kb[3],delta,cross_term)->(X[3x11],e1[3],e2[3],tau_fb[3],V1) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
@@ -794,84 +794,132 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (res[2]!=0) res[2][2]=a12;
   a50=arg[4]? arg[4][0] : 0;
   a50=(a50*a09);
-  a37=casadi_sq(a09);
-  a06=casadi_sq(a18);
-  a37=(a37+a06);
-  a06=casadi_sq(a12);
-  a37=(a37+a06);
-  a06=arg[7]? arg[7][0] : 0;
-  a06=casadi_sq(a06);
-  a37=(a37+a06);
-  a06=(a02<a37);
-  a15=(a02<a03);
-  a32=(a15?a05:0);
-  a15=(!a15);
-  a15=(a15?a07:0);
-  a32=(a32+a15);
-  a15=casadi_sq(a32);
-  a15=(a15*a03);
-  a32=casadi_sq(a32);
-  a26=casadi_sq(a03);
-  a32=(a32-a26);
-  a32=casadi_sq(a32);
-  a15=(a15/a32);
-  a15=(a15*a09);
-  a32=(a02<a08);
-  a26=(a32?a34:0);
-  a32=(!a32);
-  a32=(a32?a36:0);
-  a26=(a26+a32);
-  a32=casadi_sq(a26);
-  a32=(a32*a08);
+  a37=arg[8]? arg[8][0] : 0;
+  a37=(a13<a37);
+  a06=(a02<a03);
+  a15=(a06?a05:0);
+  a06=(!a06);
+  a06=(a06?a07:0);
+  a15=(a15+a06);
+  a06=casadi_sq(a15);
+  a06=(a06*a03);
+  a15=casadi_sq(a15);
+  a32=casadi_sq(a03);
+  a15=(a15-a32);
+  a15=casadi_sq(a15);
+  a06=(a06/a15);
+  a06=(a37?a06:0);
+  a15=(!a37);
+  a32=casadi_sq(a09);
+  a26=casadi_sq(a18);
+  a32=(a32+a26);
+  a26=casadi_sq(a12);
+  a32=(a32+a26);
+  a26=arg[7]? arg[7][0] : 0;
   a26=casadi_sq(a26);
-  a25=casadi_sq(a08);
-  a26=(a26-a25);
-  a26=casadi_sq(a26);
-  a32=(a32/a26);
-  a32=(a32*a18);
-  a15=(a15+a32);
-  a32=(a02<a01);
-  a26=(a32?a47:0);
-  a32=(!a32);
-  a32=(a32?a49:0);
-  a26=(a26+a32);
-  a32=casadi_sq(a26);
-  a32=(a32*a01);
-  a26=casadi_sq(a26);
-  a25=casadi_sq(a01);
-  a26=(a26-a25);
-  a26=casadi_sq(a26);
-  a32=(a32/a26);
-  a32=(a32*a12);
-  a15=(a15+a32);
-  a09=(a09*a15);
-  a09=(a09/a37);
-  a09=(a06?a09:0);
-  a50=(a50+a09);
+  a32=(a32+a26);
+  a26=(a02<a32);
+  a25=(a02<a03);
+  a43=(a25?a05:0);
+  a25=(!a25);
+  a25=(a25?a07:0);
+  a43=(a43+a25);
+  a25=casadi_sq(a43);
+  a25=(a25*a03);
+  a43=casadi_sq(a43);
+  a21=casadi_sq(a03);
+  a43=(a43-a21);
+  a43=casadi_sq(a43);
+  a25=(a25/a43);
+  a25=(a25*a09);
+  a43=(a02<a08);
+  a21=(a43?a34:0);
+  a43=(!a43);
+  a43=(a43?a36:0);
+  a21=(a21+a43);
+  a43=casadi_sq(a21);
+  a43=(a43*a08);
+  a21=casadi_sq(a21);
+  a14=casadi_sq(a08);
+  a21=(a21-a14);
+  a21=casadi_sq(a21);
+  a43=(a43/a21);
+  a43=(a43*a18);
+  a25=(a25+a43);
+  a43=(a02<a01);
+  a21=(a43?a47:0);
+  a43=(!a43);
+  a43=(a43?a49:0);
+  a21=(a21+a43);
+  a43=casadi_sq(a21);
+  a43=(a43*a01);
+  a21=casadi_sq(a21);
+  a14=casadi_sq(a01);
+  a21=(a21-a14);
+  a21=casadi_sq(a21);
+  a43=(a43/a21);
+  a43=(a43*a12);
+  a25=(a25+a43);
+  a09=(a09*a25);
+  a09=(a09/a32);
+  a09=(a26?a09:0);
+  a09=(a15?a09:0);
+  a06=(a06+a09);
+  a50=(a50+a06);
   a50=(-a50);
   if (res[3]!=0) res[3][0]=a50;
   a50=arg[4]? arg[4][1] : 0;
   a50=(a50*a18);
-  a18=(a18*a15);
-  a18=(a18/a37);
-  a18=(a06?a18:0);
-  a50=(a50+a18);
+  a06=(a02<a08);
+  a09=(a06?a34:0);
+  a06=(!a06);
+  a06=(a06?a36:0);
+  a09=(a09+a06);
+  a06=casadi_sq(a09);
+  a06=(a06*a08);
+  a09=casadi_sq(a09);
+  a43=casadi_sq(a08);
+  a09=(a09-a43);
+  a09=casadi_sq(a09);
+  a06=(a06/a09);
+  a06=(a37?a06:0);
+  a18=(a18*a25);
+  a18=(a18/a32);
+  a18=(a26?a18:0);
+  a18=(a15?a18:0);
+  a06=(a06+a18);
+  a50=(a50+a06);
   a50=(-a50);
   if (res[3]!=0) res[3][1]=a50;
   a50=arg[4]? arg[4][2] : 0;
   a50=(a50*a12);
-  a12=(a12*a15);
-  a12=(a12/a37);
-  a06=(a06?a12:0);
-  a50=(a50+a06);
+  a06=(a02<a01);
+  a18=(a06?a47:0);
+  a06=(!a06);
+  a06=(a06?a49:0);
+  a18=(a18+a06);
+  a06=casadi_sq(a18);
+  a06=(a06*a01);
+  a18=casadi_sq(a18);
+  a09=casadi_sq(a01);
+  a18=(a18-a09);
+  a18=casadi_sq(a18);
+  a06=(a06/a18);
+  a37=(a37?a06:0);
+  a12=(a12*a25);
+  a12=(a12/a32);
+  a26=(a26?a12:0);
+  a15=(a15?a26:0);
+  a37=(a37+a15);
+  a50=(a50+a37);
   a50=(-a50);
   if (res[3]!=0) res[3][2]=a50;
   a50=casadi_sq(a03);
-  a06=(a02<a03);
-  a05=(a06?a05:0);
-  a06=(!a06);
-  a06=(a06?a07:0);
-  a05=(a05+a06);
+  a37=(a02<a03);
+  a05=(a37?a05:0);
+  a37=(!a37);
+  a37=(a37?a07:0);
+  a05=(a05+a37);
   a05=casadi_sq(a05);
   a03=casadi_sq(a03);
   a05=(a05-a03);
@@ -921,7 +969,7 @@ void blf_cl_3dof_blf_terms_incref(void) {
 void blf_cl_3dof_blf_terms_decref(void) {
 }
 
-casadi_int blf_cl_3dof_blf_terms_n_in(void) { return 8;}
+casadi_int blf_cl_3dof_blf_terms_n_in(void) { return 9;}
 
 casadi_int blf_cl_3dof_blf_terms_n_out(void) { return 5;}
 
@@ -941,6 +989,7 @@ const char* blf_cl_3dof_blf_terms_name_in(casadi_int i) {
     case 5: return "ka";
     case 6: return "kb";
     case 7: return "delta";
+    case 8: return "cross_term";
     default: return 0;
   }
 }
@@ -966,6 +1015,7 @@ const casadi_int* blf_cl_3dof_blf_terms_sparsity_in(casadi_int i) {
     case 5: return casadi_s0;
     case 6: return casadi_s0;
     case 7: return casadi_s3;
+    case 8: return casadi_s3;
     default: return 0;
   }
 }
@@ -982,7 +1032,7 @@ const casadi_int* blf_cl_3dof_blf_terms_sparsity_out(casadi_int i) {
 }
 
 int blf_cl_3dof_blf_terms_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 8;
+  if (sz_arg) *sz_arg = 9;
   if (sz_res) *sz_res = 5;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
@@ -990,7 +1040,7 @@ int blf_cl_3dof_blf_terms_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_in
 }
 
 int blf_cl_3dof_blf_terms_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 8*sizeof(const casadi_real*);
+  if (sz_arg) *sz_arg = 9*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 5*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);

@@ -49,7 +49,7 @@ const casadi_int* blf_cl_3dof_blf_terms_sparsity_in(casadi_int i);
 const casadi_int* blf_cl_3dof_blf_terms_sparsity_out(casadi_int i);
 int blf_cl_3dof_blf_terms_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int blf_cl_3dof_blf_terms_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define blf_cl_3dof_blf_terms_SZ_ARG 8
+#define blf_cl_3dof_blf_terms_SZ_ARG 9
 #define blf_cl_3dof_blf_terms_SZ_RES 5
 #define blf_cl_3dof_blf_terms_SZ_IW 0
 #define blf_cl_3dof_blf_terms_SZ_W 0

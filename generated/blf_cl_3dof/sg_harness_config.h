@@ -67,6 +67,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"Yf_min", offsetof(sg_params_t, ctrl.Yf_min), 1, 0},
     {"control_period", offsetof(sg_params_t, ctrl.control_period), 1, 0},
     {"control_period", offsetof(sg_params_t, scen.control_period), 1, 0},
+    {"cross_term", offsetof(sg_params_t, ctrl.cross_term), 1, 1},
     {"duration", offsetof(sg_params_t, scen.duration), 1, 0},
     {"eps", offsetof(sg_params_t, ctrl.eps), 1, 0},
     {"k", offsetof(sg_params_t, ctrl.k), 1, 0},
@@ -88,7 +89,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"x1_0", offsetof(sg_params_t, scen.x1_0), 3, 0},
     {"x2_0", offsetof(sg_params_t, scen.x2_0), 3, 0},
 };
-#define SG_NPARAM_ENTRIES 25
+#define SG_NPARAM_ENTRIES 26
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
