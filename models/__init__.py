@@ -11,6 +11,8 @@ CATALOGUE = {
     "blf_cl_2dof": "blf_cl_2dof:blf_cl_2dof",
     "blf_cl_2dof_switch": "blf_cl_2dof:blf_cl_2dof_switch",
     "blf_cl_3dof": "blf_cl_3dof:blf_cl_3dof",
+    "blf_cl_ur5": "blf_cl_robots:blf_cl_ur5",
+    "blf_cl_panda": "blf_cl_robots:blf_cl_panda",
 }
 
 

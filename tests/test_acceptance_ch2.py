@@ -44,3 +44,11 @@ def test_blf_cl_3dof_payloads(payload):
     assert mt["stack_rank"] == 11
     if payload == 0.0:
         assert mt["theta_rel_error"] <= 0.05
+
+
+@pytest.mark.parametrize("name", ["blf_cl_ur5", "blf_cl_panda"])
+def test_blf_cl_robots(name):
+    """Issue #3: the controller on base-parameter regressors of real robots: zero violations."""
+    mt = _run(name)
+    assert mt["performance_violations"] == 0 and mt["safety_violations"] == 0
+    assert mt["theta_rel_error"] < 0.2          # reported: ~6 % (UR5), ~8 % (Panda) after 60 s

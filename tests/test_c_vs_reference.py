@@ -12,7 +12,7 @@ MODELS = catalogue.names()
 @pytest.mark.parametrize("name", MODELS)
 def test_every_kernel_matches_casadi(name):
     m = catalogue.load(name)
-    results = check.check_functions(m, samples=100)
+    results = check.check_functions(m, samples=100 if m.controller.m < 20 else 10)
     names = {r.name for r in results}
     assert {f"{name}_regressors", f"{name}_blf_terms", f"{name}_plant_xdot", f"{name}_reference",
             f"{name}_signals"} <= names
@@ -24,6 +24,8 @@ SHORT = {
     "blf_cl_2dof": {"duration": 3.0, "log_every": 1},
     "blf_cl_2dof_switch": {"duration": 3.0, "switch_time": 1.5, "log_every": 1},
     "blf_cl_3dof": {"duration": 4.0, "t_start": 1.0, "log_every": 1},
+    "blf_cl_ur5": {"duration": 0.5, "log_every": 1},
+    "blf_cl_panda": {"duration": 0.5, "log_every": 1},
 }
 
 
@@ -31,7 +33,10 @@ SHORT = {
 def test_closed_loop_c_matches_python(name):
     m = catalogue.load(name)
     values = m.resolve(SHORT[name])
-    lc, rc, rp = check.check_loop(m, values, floor=False)  # strict: rtol 1e-9, no sensitivity floor
+    # strict (rtol 1e-9, no sensitivity floor) for the small models; for the robots, whose 50-sample
+    # stacks meet Algorithm 1's novelty threshold often, a one-step shift of an acceptance (rounding
+    # near the threshold) is measured by the floor (C runs from a perturbed x(0)).
+    lc, rc, rp = check.check_loop(m, values, floor=m.controller.m > 20)
     assert rc.status == rp.status == "ok"
     assert rc.steps == rp.steps == m.scenario.steps(values)
     bad = [(c, d, t) for c, d, t, _ in lc.worst if d > t]
@@ -41,7 +46,7 @@ def test_closed_loop_c_matches_python(name):
                                    rtol=1e-8, atol=1e-12)
     assert lc.ok
     # the comparison is not vacuous: the runs move and the estimate changes
-    assert np.ptp(rp.col("tau1")) > 0.1 and np.ptp(rp.block("theta_hat", m.controller.m), axis=0).max() > 1e-3
+    assert max(np.ptp(rp.col(u)) for u in m.plant.input_names) > 0.1 and np.ptp(rp.block("theta_hat", m.controller.m), axis=0).max() > 1e-3
 
 
 def test_check_detects_a_difference(model_2dof):

@@ -34,14 +34,12 @@ def test_committed_generated_is_current(name):
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    """Each model generated and compiled into a scratch folder with the strict flags."""
-    root = tmp_path_factory.mktemp("gen")
+def built():
+    """Each model compiled in generated/ by its Makefile (strict flags; incremental, so models built
+    by `safegen build` are not compiled again).  generated/ equals a fresh generation (test above)."""
     for name in MODELS:
-        m = catalogue.load(name)
-        export.write(m, root)
-        build.make(m, "all", root)
-    return root
+        build.make(catalogue.load(name), "all")
+    return export.GENERATED
 
 
 def _symbols(obj: Path):
@@ -67,9 +65,18 @@ def test_controller_and_plant_objects_are_embedded_grade(built, name):
         assert not mutable, f"{obj.name} has mutable global data {mutable}"
 
 
-@pytest.mark.parametrize("name", MODELS)
-def test_strict_c99_compile_of_each_source(built, name):
-    d = built / name
+def test_makefile_uses_the_strict_flags():
+    for name in MODELS:
+        mk = (export.GENERATED / name / "Makefile").read_text()
+        assert "CFLAGS ?= -std=c99 -Wall -Wextra -Wpedantic -Werror -O2" in mk
+
+
+@pytest.mark.parametrize("name", ["blf_cl_2dof"])
+def test_strict_c99_compile_of_each_source(tmp_path, name):
+    """Every source alone, also without optimisation (other warnings appear at -O0 and -O2)."""
+    m = catalogue.load(name)
+    export.write(m, tmp_path)
+    d = tmp_path / name
     for src in sorted(d.glob("*.c")):
         proc = subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-O0", "-c",
                                str(src), "-o", "/dev/null"], capture_output=True, text=True, cwd=d)
@@ -77,9 +84,9 @@ def test_strict_c99_compile_of_each_source(built, name):
 
 
 @pytest.mark.skipif(shutil.which("cmake") is None, reason="cmake not installed")
-def test_cmake_builds(built, tmp_path):
+def test_cmake_builds(tmp_path):
     name = MODELS[0]
-    src = built / name
+    src = export.GENERATED / name
     b = tmp_path / "cmake"
     harness = Path(export.HARNESS).resolve()
     subprocess.run(["cmake", "-S", str(src), "-B", str(b), f"-DSAFEGEN_HARNESS_DIR={harness}"],

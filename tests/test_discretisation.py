@@ -77,11 +77,11 @@ def test_update_law_backward_euler_vs_explicit(model_2dof):
     st = HistoryStack(14, n, m)
     for j in range(7):
         Y = rng.normal(0, 3, (n, m))
-        st.commit(j, Y, Y @ theta_star, 7)
+        st.commit(j, Y, Y @ theta_star)
     kt, kh, h = 200.0, 0.001, 1e-3
     tauf = Yf @ theta_star
     A = kt * Yf.T @ Yf + kh * st.gram
-    c = kt * Yf.T @ tauf + kh * st.weighted_target(7)
+    c = kt * Yf.T @ tauf + kh * st.target
     assert h * np.linalg.eigvalsh(A).max() > 2.0  # explicit Euler's stability limit is exceeded
     np.testing.assert_allclose(A @ theta_star, c, rtol=1e-10)
     th_exp = np.zeros(m)
@@ -103,20 +103,48 @@ def test_history_stack_algorithm1():
     rng = np.random.default_rng(3)
     n, m, P, eps = 2, 5, 7, 0.1
     st = HistoryStack(14, n, m)
-    assert st.decide(np.zeros((n, m)), P, eps) == -1             # no data
+    z = np.zeros(n)
+    assert st.advance(np.zeros((n, m)), z, P, eps, 1e-6, P) is None            # no data
     Y0 = rng.normal(size=(n, m))
-    assert st.decide(Y0, P, eps) == 0
-    st.commit(0, Y0, np.zeros(n), P)
-    assert st.decide(Y0 * (1 + 0.05), P, eps) == -1             # 5 % change < eps: not novel
+    slot, Y, _ = st.advance(Y0, z, P, eps, 1e-6, P)
+    assert slot == 0
+    st.commit(slot, Y, z)
+    assert st.advance(Y0 * (1 + 0.05), z, P, eps, 1e-6, P) is None             # 5 % change < eps: not novel
     lmins = []
     for _ in range(400):
         Y = rng.normal(size=(n, m))
-        slot = st.decide(Y, P, eps)
-        if slot >= 0:
-            st.commit(slot, Y, np.zeros(n), P)
+        d = st.advance(Y, rng.normal(size=n), P, eps, 1e-6, P)
+        if d is not None:
+            st.commit(*d)
         if st.count == P:
             lmins.append(st.lmin)
     assert st.count == P and st.rank == m
     assert np.all(np.diff(lmins) >= -1e-12)                         # never decreases once full
     assert lmins[-1] > lmins[0]
-    np.testing.assert_allclose(st.gram, sum(Y.T @ Y for Y in st.H[:P]), rtol=1e-12)
+    # the incrementally updated Gram matrix and target equal the recomputed ones
+    np.testing.assert_allclose(st.gram, sum(Y.T @ Y for Y in st.H[:P]), rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(st.target, sum(Y.T @ t for Y, t in zip(st.H[:P], st.T[:P])), rtol=1e-10, atol=1e-10)
+
+
+def test_history_stack_time_slicing_gives_the_same_decision():
+    """stack_evals < P spreads the P candidate evaluations over steps; the decision is the same."""
+    rng = np.random.default_rng(5)
+    n, m, P = 2, 5, 7
+    full = HistoryStack(14, n, m)
+    for j in range(P):
+        full.commit(j, rng.normal(size=(n, m)), rng.normal(size=n))
+    for _ in range(30):
+        Y, t = rng.normal(size=(n, m)), rng.normal(size=n)
+        sliced = full.copy()
+        at_once = full.copy().advance(Y, t, P, 0.1, 1e-6, P)
+        steps, d = 0, None
+        while d is None and steps < 10:
+            d = sliced.advance(Y, t, P, 0.1, 1e-6, 2)   # later arrivals are ignored while pending
+            steps += 1
+            if not sliced.pend_active:
+                break
+        assert steps == 4                                   # ceil(7 / 2)
+        assert (d is None) == (at_once is None)
+        if d is not None:
+            assert d[0] == at_once[0]
+            full.commit(*d)

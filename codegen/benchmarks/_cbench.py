@@ -652,7 +652,22 @@ def machine_info() -> dict:
         exe = shutil.which(tool)
         info[tool] = tool_version(exe) if exe else None
     info["loadavg_start"] = load_average()
+    info["source"] = source_state()
     return info
+
+
+def source_state(paths: tuple[str, ...] = ("codegen/symbolic", "codegen/rigidbody", "codegen/benchmarks")) -> dict:
+    """Commit of the project checkout and its uncommitted files under ``paths`` (read-only git)."""
+    git = shutil.which("git")
+    if git is None:
+        return {"commit": None, "uncommitted": None}
+
+    def _git(*args: str) -> str:
+        proc = subprocess.run([git, "-C", str(PROJECT_ROOT), *args], capture_output=True, text=True, check=False)
+        return proc.stdout if proc.returncode == 0 else ""
+
+    dirty = [line[3:] for line in _git("status", "--porcelain", "--", *paths).splitlines() if line]
+    return {"commit": _git("rev-parse", "--short", "HEAD").strip() or None, "uncommitted": dirty}
 
 
 def load_average() -> list[float] | None:

@@ -507,7 +507,8 @@ def markdown(rows: list[dict], checks: list[dict], facts: dict, meta: dict) -> s
         if with_ho:
             line.append(f"{cb.fmt_ns(r['pinocchio_header_only'])} ({r['speedup_paired_header_only']:.2f}x)")
         if with_ir:
-            line.append(f"{r['generated_ir']:.0f} / {r['pinocchio_ir']:.0f} ({r['pinocchio_ir'] / r['generated_ir']:.2f}x)")
+            ratio = r["pinocchio_ir"] / r["generated_ir"]
+            line.append(f"{r['generated_ir']:.0f} / {r['pinocchio_ir']:.0f} ({ratio:.2f}x)")
         body.append(line)
     text = ["# Generated C (CasADi) vs Pinocchio", "",
             "ns/call: median (min) over all timed batches.", "", cb.markdown_table(header, body)]
@@ -542,7 +543,10 @@ def markdown(rows: list[dict], checks: list[dict], facts: dict, meta: dict) -> s
     text.append("- Pinocchio M: faster of crba LOCAL/WORLD, upper triangle only as Pinocchio returns it (no "
                 "symmetric fill); crba (WORLD) + fill is in the JSON.  Instructions: callgrind Ir per call "
                 "including libm and libpinocchio")
-    text.append(f"- casadi {m['machine']['casadi']}, pinocchio {m['machine']['pinocchio']}, {m['machine']['gcc']}")
+    src = m["machine"].get("source") or {}
+    text.append(f"- casadi {m['machine']['casadi']}, pinocchio {m['machine']['pinocchio']}, {m['machine']['gcc']}; "
+                f"safegen commit {src.get('commit')}"
+                + (f" + uncommitted {', '.join(src['uncommitted'])}" if src.get("uncommitted") else ""))
     return "\n".join(text) + "\n"
 
 

@@ -67,7 +67,8 @@ class ClBlfController(ControllerMethod):
     template = "cl_blf_controller.c.j2"
 
     def __init__(self, manip: ManipulatorModel, *, Gamma, kt, kh, P, eps, k, k1, k2, ka, kb,
-                 theta_hat0, pinv_delta=1e-3, cross_term=0, Yf_min=1e-6, theta_true_param="theta_true",
+                 theta_hat0, pinv_delta=1e-3, cross_term=0, Yf_min=1e-6, stack_evals=None,
+                 theta_true_param="theta_true",
                  true_theta=None):
         """``true_theta(values, t)`` gives theta* in the controller's coordinates for the metrics; by
         default it is the plant parameter ``theta_true_param`` after the scenario's events."""
@@ -89,6 +90,10 @@ class ClBlfController(ControllerMethod):
             Param("P", P, "-", f"history stack volume (capacity {self.P_max} without rebuilding)",
                   "Alg. 1", integer=True, low=1, high=self.P_max),
             Param("eps", eps, "-", "data threshold: relative novelty needed to record a sample", "Alg. 1", low=0.0),
+            Param("stack_evals", stack_evals if stack_evals is not None else self.P_max, "-",
+                  "candidate slots Algorithm 1 evaluates per control step (bounds the step time; a decision "
+                  "takes ceil(P / stack_evals) steps, >= P: decided in the sample's own step as printed)",
+                  "Alg. 1", integer=True, low=1),
             Param("Yf_min", Yf_min, "as Yf", "samples with ||Yf||_F <= Yf_min carry no excitation and are not "
                   "recorded (Alg. 1's novelty test is relative, so it would accept rounding noise at rest)",
                   "Alg. 1", low=0.0),
@@ -228,6 +233,13 @@ class HistoryStack:
       band of the current lambda_min counts as >=).  lambda_min of the Gram matrix stands for the text's
       sigma_min(H H^T) (both are the same number for the symmetric PSD matrix H H^T).
 
+    Bounded work per step: the P candidate evaluations of a novel sample are spread over control
+    steps, at most ``evals`` per step (parameter ``stack_evals``).  The sample is held as *pending*
+    until all P are evaluated; samples arriving meanwhile are not considered (Algorithm 1 on a
+    subsampled stream).  With ``evals >= P`` the decision is made in the step the sample arrives,
+    exactly as printed.  The Gram matrix sum_j Yf_j^T Yf_j and sum_j Yf_j^T tau_fj are updated by
+    the rank-n change of each commit (not recomputed: O(n m^2) instead of O(P n m^2)).
+
     Stored per slot: Yf_j and tau_fj (not e_fj), so that e_fj = Yf_j theta_hat - tau_fj is
     re-evaluated under the current estimate in the update law, as in the proof (2.48).
     """
@@ -238,45 +250,65 @@ class HistoryStack:
         self.count = 0
         self.last = -1
         self.gram = np.zeros((m, m))
+        self.target = np.zeros(m)
         self.lmin = 0.0
         self.lmax = 0.0
         self.rank = 0
+        # pending candidate (time-sliced decision)
+        self.pend_active = False
+        self.pend_Y = np.zeros((n, m))
+        self.pend_T = np.zeros(n)
+        self.pend_next = 0
+        self.cand = np.zeros(capacity)
 
-    def decide(self, Yf: np.ndarray, P: int, eps: float, Yf_min: float = 0.0) -> int:
-        """Slot to write Yf into, or -1 (Algorithm 1's decision; nothing is modified)."""
+    def copy(self) -> "HistoryStack":
+        out = HistoryStack.__new__(HistoryStack)
+        out.__dict__ = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
+        return out
+
+    def novel(self, Yf: np.ndarray, eps: float, Yf_min: float) -> bool:
         nrm = np.linalg.norm(Yf)
         if not nrm > max(Yf_min, 1e-300):
-            return -1
-        if self.count > 0 and np.linalg.norm(Yf - self.H[self.last]) / nrm < eps:
-            return -1
-        if self.count < P:
-            return self.count
-        YtY = Yf.T @ Yf
-        tie = TIE_RTOL * np.trace(self.gram)
-        S = np.empty(P)
-        for j in range(P):
-            G = self.gram - self.H[j].T @ self.H[j] + YtY
-            S[j] = np.linalg.eigvalsh(G)[0]
-        best = S.max()
-        slot = int(np.flatnonzero(S >= best - tie)[0])
-        return slot if best >= self.lmin - tie else -1
+            return False
+        return self.count == 0 or np.linalg.norm(Yf - self.H[self.last]) / nrm >= eps
 
-    def commit(self, slot: int, Yf: np.ndarray, tauf: np.ndarray, P: int) -> None:
+    def advance(self, Yf, tauf, P: int, eps: float, Yf_min: float, evals: int):
+        """One step of Algorithm 1: (slot, Y, tau) to commit, or None.  Mutates only the pending state."""
+        if not self.pend_active:
+            if not self.novel(Yf, eps, Yf_min):
+                return None
+            if self.count < P:
+                return self.count, Yf, tauf
+            self.pend_active, self.pend_next = True, 0
+            self.pend_Y, self.pend_T = Yf.copy(), tauf.copy()
+        YtY = self.pend_Y.T @ self.pend_Y
+        stop = min(self.pend_next + evals, P)
+        for j in range(self.pend_next, stop):
+            G = self.gram - self.H[j].T @ self.H[j] + YtY
+            self.cand[j] = np.linalg.eigvalsh(G)[0]
+        self.pend_next = stop
+        if stop < P:
+            return None
+        self.pend_active = False
+        tie = TIE_RTOL * np.trace(self.gram)
+        best = self.cand[:P].max()
+        slot = int(np.flatnonzero(self.cand[:P] >= best - tie)[0])
+        return (slot, self.pend_Y, self.pend_T) if best >= self.lmin - tie else None
+
+    def commit(self, slot: int, Yf: np.ndarray, tauf: np.ndarray) -> None:
+        if slot < self.count:   # replacement: remove the old sample's contribution
+            self.gram -= self.H[slot].T @ self.H[slot]
+            self.target -= self.H[slot].T @ self.T[slot]
+        self.gram += Yf.T @ Yf
+        self.target += Yf.T @ tauf
         self.H[slot] = Yf
         self.T[slot] = tauf
         self.last = slot
         self.count = max(self.count, slot + 1)
-        used = min(self.count, P)
-        self.gram = np.einsum("jni,jnk->ik", self.H[:used], self.H[:used])
         ev = np.linalg.eigvalsh(self.gram)
         self.lmin = float(ev[0])
         self.lmax = float(ev[-1])
         self.rank = int(np.sum(ev > RANK_RTOL * max(ev[-1], 1e-300)))
-
-    def weighted_target(self, P: int) -> np.ndarray:
-        """sum_j Yf_j^T tau_fj over the stored samples."""
-        used = min(self.count, P)
-        return np.einsum("jni,jn->i", self.H[:used], self.T[:used])
 
 
 @dataclass
@@ -370,18 +402,17 @@ class ClBlfRuntime:
         kf = scalar(v, "k")
         Yf = (Y1 - Y1f) / kf + Y2f
         P = int(scalar(v, "P"))
-        slot = s.stack.decide(Yf, P, scalar(v, "eps"), scalar(v, "Yf_min"))
+        stack = s.stack.copy()
+        decision = stack.advance(Yf, tauf, P, scalar(v, "eps"), scalar(v, "Yf_min"), int(scalar(v, "stack_evals")))
+        if decision is not None:
+            stack.commit(*decision)
         X, e1k, e2, tau_fb, V1 = (np.asarray(o, float) for o in self.f_terms(
             q, qd, ref, v["k1"], v["k2"], v["ka"], v["kb"], scalar(v, "pinv_delta"), scalar(v, "cross_term")))
         e1k, e2, tau_fb = e1k.reshape(-1), e2.reshape(-1), tau_fb.reshape(-1)
-        # The stack the update law sees includes this sample when Algorithm 1 accepts it.
-        stack = s.stack
-        if slot >= 0:
-            stack = _copy_stack(s.stack)
-            stack.commit(slot, Yf, tauf, P)
+        # The update law sees the stack including a sample Algorithm 1 accepts in this step.
         h, kt, kh = scalar(v, "control_period"), scalar(v, "kt"), scalar(v, "kh")
         A = kt * Yf.T @ Yf + kh * stack.gram
-        c = kt * Yf.T @ tauf + kh * stack.weighted_target(P) - X.T @ e2
+        c = kt * Yf.T @ tauf + kh * stack.target - X.T @ e2
         lhs = np.diag(1.0 / v["Gamma"]) + h * A
         rhs = s.theta_hat / v["Gamma"] + h * c
         try:
@@ -403,13 +434,6 @@ class ClBlfRuntime:
         s.k += 1
         return status.OK, tau
 
-
-def _copy_stack(st: HistoryStack) -> HistoryStack:
-    out = HistoryStack.__new__(HistoryStack)
-    out.H, out.T = st.H.copy(), st.T.copy()
-    out.count, out.last, out.gram, out.lmin, out.rank = st.count, st.last, st.gram.copy(), st.lmin, st.rank
-    out.lmax = st.lmax
-    return out
 
 
 def true_parameters_at(model, values, name: str, t: float) -> np.ndarray:

@@ -226,4 +226,5 @@ def lsr_3dof_model(name: str = "lsr_3dof", model: pin.Model | None = None) -> Ma
         G=ca.SX.zeros(3),
         friction=theta[10] * qd,
         theta_names=GROUPED_NAMES,
+        christoffel=True,
     )

@@ -710,6 +710,7 @@ def manipulator_from_pinocchio(
         theta_names=tuple(names),
         qdd=qdd,
         tau=tau,
+        christoffel=True,
     )
 
 

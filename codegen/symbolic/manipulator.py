@@ -62,6 +62,9 @@ class ManipulatorModel:
     theta_names: tuple[str, ...]
     qdd: ca.SX | None = None
     tau: ca.SX | None = None
+    #: C is in Christoffel form, so Mdot = C + C^T exactly: use it instead of differentiating M
+    #: (3-4x smaller Y2 and X for 6-7 DoF robots).  Checked numerically at construction.
+    christoffel: bool = False
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -85,6 +88,10 @@ class ManipulatorModel:
                     problems.append(f"{label} is not linear in theta (Property 1 needs Y(q,qd,qdd) theta = tau)")
             if ca.depends_on(self.M, self.qd):
                 problems.append("M must depend on q only")
+            if self.christoffel and not problems:
+                err = self._christoffel_residual()
+                if err > 1e-9:
+                    problems.append(f"christoffel=True but C + C^T differs from dM/dt by {err:.2e}")
         if problems:
             from ..errors import DeclarationError
 
@@ -102,9 +109,28 @@ class ManipulatorModel:
         return self.theta.shape[0]
 
     # ------------------------------------------------------------ expressions
-    def Mdot(self, qd: ca.SX | None = None) -> ca.SX:
-        """dM/dt = sum_k dM/dq_k qd_k, by symbolic differentiation."""
-        qd = self.qd if qd is None else qd
+    def _christoffel_residual(self, samples: int = 5) -> float:
+        """max |dM/dt - (C + C^T)| / max(1, |dM/dt|) at random (q, qd, theta)."""
+        import numpy as np
+
+        f = ca.Function("chk", [self.q, self.qd, self.theta], [self._mdot_by_differentiation() - self.C - self.C.T,
+                                                              self._mdot_by_differentiation()])
+        rng = np.random.default_rng(0)
+        worst = 0.0
+        for _ in range(samples):
+            d, md = (np.abs(np.array(v)) for v in f(rng.uniform(-2, 2, self.n), rng.uniform(-2, 2, self.n),
+                                                     rng.uniform(0.1, 2, self.m)))
+            worst = max(worst, float(d.max() / max(1.0, md.max())))
+        return worst
+
+    def Mdot(self) -> ca.SX:
+        """dM/dt: C + C^T when C is in Christoffel form, else sum_k dM/dq_k qd_k by differentiation."""
+        if self.christoffel:
+            return self.C + self.C.T
+        return self._mdot_by_differentiation()
+
+    def _mdot_by_differentiation(self) -> ca.SX:
+        qd = self.qd
         n = self.n
         out = ca.SX.zeros(n, n)
         for k in range(n):

@@ -56,59 +56,105 @@ static int sg_chol_solve(int n, double *A, double *b)
     return 0;
 }
 
-/* Eigenvalues of the symmetric matrix A (n x n) by cyclic Jacobi rotations, ascending in ev.
- * A is destroyed. At most 100 sweeps (quadratic convergence: ~6-10 are used in practice). */
-static void sg_sym_eig(int n, double *A, double *ev)
+/* Householder reduction of the symmetric matrix A (n x n, destroyed) to tridiagonal form:
+ * diagonal d[0..n-1], off-diagonal e[0..n-2]; same eigenvalues as A. Uses v (n) and p (n). */
+static void sg_tridiag(int n, double *A, double *d, double *e, double *v, double *p)
 {
-    int sweep, p, q, i;
-    for (sweep = 0; sweep < 100; ++sweep) {
-        double off = 0.0, diag = 0.0;
-        for (p = 0; p < n; ++p) {
-            diag += A[p + n * p] * A[p + n * p];
-            for (q = p + 1; q < n; ++q) {
-                off += A[p + n * q] * A[p + n * q];
+    int k, i, j;
+    for (k = 0; k + 2 < n; ++k) {
+        const int r = n - k - 1; /* size of the trailing block A22 = A[k+1.., k+1..] */
+        double xnorm = 0.0, alpha, vv = 0.0, vp = 0.0, K;
+        for (i = 0; i < r; ++i) {
+            v[i] = A[(k + 1 + i) + n * k];
+            xnorm += v[i] * v[i];
+        }
+        xnorm = sqrt(xnorm);
+        if (xnorm == 0.0) {
+            e[k] = 0.0;
+            continue;
+        }
+        alpha = v[0] > 0.0 ? -xnorm : xnorm;
+        v[0] -= alpha;
+        for (i = 0; i < r; ++i) {
+            vv += v[i] * v[i];
+        }
+        e[k] = alpha;
+        if (vv == 0.0) {
+            continue;
+        }
+        for (i = 0; i < r; ++i) { /* p = (2 / v'v) A22 v */
+            double acc = 0.0;
+            for (j = 0; j < r; ++j) {
+                acc += A[(k + 1 + i) + n * (k + 1 + j)] * v[j];
+            }
+            p[i] = 2.0 * acc / vv;
+            vp += v[i] * p[i];
+        }
+        K = vp / vv;
+        for (i = 0; i < r; ++i) { /* q = p - K v */
+            p[i] -= K * v[i];
+        }
+        for (j = 0; j < r; ++j) { /* A22 -= v q' + q v' */
+            for (i = 0; i < r; ++i) {
+                A[(k + 1 + i) + n * (k + 1 + j)] -= v[i] * p[j] + p[i] * v[j];
             }
         }
-        if (off <= 1e-32 * diag || off == 0.0) {
+    }
+    for (i = 0; i < n; ++i) {
+        d[i] = A[i + n * i];
+    }
+    if (n >= 2) {
+        e[n - 2] = A[(n - 1) + n * (n - 2)];
+    }
+}
+
+/* Number of eigenvalues of the tridiagonal (d, e) below mu (Sturm sequence / LDL' inertia). */
+static int sg_sturm_count(int n, const double *d, const double *e, double mu, double pivmin)
+{
+    int i, count = 0;
+    double q = d[0] - mu;
+    for (i = 0;; ++i) {
+        if (fabs(q) < pivmin) {
+            q = -pivmin;
+        }
+        if (q < 0.0) {
+            ++count;
+        }
+        if (i + 1 >= n) {
             break;
         }
-        for (p = 0; p < n; ++p) {
-            for (q = p + 1; q < n; ++q) {
-                double apq = A[p + n * q], app, aqq, theta, t, c, s;
-                if (apq == 0.0) {
-                    continue;
-                }
-                app = A[p + n * p];
-                aqq = A[q + n * q];
-                theta = (aqq - app) / (2.0 * apq);
-                t = (theta >= 0.0 ? 1.0 : -1.0) / (fabs(theta) + sqrt(theta * theta + 1.0));
-                c = 1.0 / sqrt(t * t + 1.0);
-                s = t * c;
-                for (i = 0; i < n; ++i) { /* columns p, q */
-                    double aip = A[i + n * p], aiq = A[i + n * q];
-                    A[i + n * p] = c * aip - s * aiq;
-                    A[i + n * q] = s * aip + c * aiq;
-                }
-                for (i = 0; i < n; ++i) { /* rows p, q */
-                    double api = A[p + n * i], aqi = A[q + n * i];
-                    A[p + n * i] = c * api - s * aqi;
-                    A[q + n * i] = s * api + c * aqi;
-                }
-            }
+        q = d[i + 1] - mu - e[i] * e[i] / q;
+    }
+    return count;
+}
+
+/* The index-th smallest eigenvalue (0-based) of the tridiagonal (d, e) by bisection on Sturm
+ * counts: exact to rounding (interval width <= 4 eps max(|lo|, |hi|)), at most 200 halvings. */
+static double sg_tridiag_eig(int n, const double *d, const double *e, int index)
+{
+    double lo = d[0], hi = d[0], scale = 0.0, pivmin;
+    int i, it;
+    for (i = 0; i < n; ++i) { /* Gershgorin interval */
+        double rad = (i > 0 ? fabs(e[i - 1]) : 0.0) + (i + 1 < n ? fabs(e[i]) : 0.0);
+        if (d[i] - rad < lo) lo = d[i] - rad;
+        if (d[i] + rad > hi) hi = d[i] + rad;
+        if (fabs(d[i]) + rad > scale) scale = fabs(d[i]) + rad;
+    }
+    pivmin = 1e-300 + 1e-290 * scale;
+    lo -= 1e-15 * scale + 1e-300;
+    hi += 1e-15 * scale + 1e-300;
+    for (it = 0; it < 200; ++it) {
+        const double mid = 0.5 * (lo + hi);
+        if (hi - lo <= 4.0 * 2.220446049250313e-16 * (fabs(lo) > fabs(hi) ? fabs(lo) : fabs(hi)) + pivmin) {
+            break;
+        }
+        if (sg_sturm_count(n, d, e, mid, pivmin) > index) {
+            hi = mid;
+        } else {
+            lo = mid;
         }
     }
-    for (p = 0; p < n; ++p) {
-        ev[p] = A[p + n * p];
-    }
-    for (p = 1; p < n; ++p) { /* insertion sort, ascending */
-        double v = ev[p];
-        q = p - 1;
-        while (q >= 0 && ev[q] > v) {
-            ev[q + 1] = ev[q];
-            --q;
-        }
-        ev[q + 1] = v;
-    }
+    return 0.5 * (lo + hi);
 }
 
 static int sg_all_finite(const double *v, int n)
@@ -122,12 +168,12 @@ static int sg_all_finite(const double *v, int n)
     return 1;
 }
 
-/* lambda_min of G (M x M) using the work buffer tmp. */
-static double sg_lambda_min(const double *G, double *tmp, double *ev)
+/* lambda_min of the symmetric G (M x M); tmp (M*M), d, e, v, p (M) are scratch. */
+static double sg_lambda_min(const double *G, blf_cl_2dof_work_t *w)
 {
-    memcpy(tmp, G, sizeof(double) * M * M);
-    sg_sym_eig(M, tmp, ev);
-    return ev[0];
+    memcpy(w->tmp, G, sizeof(double) * M * M);
+    sg_tridiag(M, w->tmp, w->d, w->e, w->v, w->pv);
+    return sg_tridiag_eig(M, w->d, w->e, 0);
 }
 
 /* G += Y^T Y for Y (N x M, column-major). */
@@ -145,8 +191,8 @@ static void sg_add_gram(double *G, const double *Y, double sign)
     }
 }
 
-/* t += Y^T tau. */
-static void sg_add_target(double *t, const double *Y, const double *tau)
+/* t += sign Y^T tau. */
+static void sg_add_target(double *t, const double *Y, const double *tau, double sign)
 {
     int i, r;
     for (i = 0; i < M; ++i) {
@@ -154,7 +200,7 @@ static void sg_add_target(double *t, const double *Y, const double *tau)
         for (r = 0; r < N; ++r) {
             v += Y[r + N * i] * tau[r];
         }
-        t[i] += v;
+        t[i] += sign * v;
     }
 }
 
@@ -194,30 +240,51 @@ int blf_cl_2dof_init(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s)
     return BLF_CL_2DOF_STATUS_OK;
 }
 
-/* Algorithm 1, decision only: the slot Yf goes to, or -1 (see HistoryStack in cl_blf.py). */
-static int sg_stack_decide(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s, const double *Yf)
+/* Algorithm 1, one step (see HistoryStack.advance in cl_blf.py): works on the pending copy in w
+ * and returns the slot to commit (sample in *dY, *dT) or -1. The state s is not modified. */
+static int sg_stack_advance(const blf_cl_2dof_params_t *p, const blf_cl_2dof_state_t *s, blf_cl_2dof_work_t *w,
+                            const double **dY, const double **dT)
 {
-    blf_cl_2dof_work_t *w = &s->work;
-    double nrm = sg_fro(Yf, 0, NM), best = -HUGE_VAL, tie = 0.0;
-    int j, slot = -1;
-    if (!(nrm > p->Yf_min) || !(nrm > 1e-300)) {
+    double tie = 0.0, best = -HUGE_VAL;
+    int j, stop, slot = -1;
+    if (!w->pend_active) {
+        double nrm = sg_fro(w->Yf, 0, NM);
+        if (!(nrm > p->Yf_min) || !(nrm > 1e-300)) {
+            return -1;
+        }
+        if (s->stack_count > 0 && sg_fro(w->Yf, s->stack_Y[s->stack_last], NM) / nrm < p->eps) {
+            return -1;
+        }
+        if (s->stack_count < p->P) {
+            *dY = w->Yf;
+            *dT = w->tauf;
+            return s->stack_count;
+        }
+        w->pend_active = 1;
+        w->pend_next = 0;
+        memcpy(w->pend_Y, w->Yf, sizeof(w->pend_Y));
+        memcpy(w->pend_tau, w->tauf, sizeof(w->pend_tau));
+    }
+    stop = w->pend_next + p->stack_evals;
+    if (stop > p->P) {
+        stop = p->P;
+    }
+    for (j = w->pend_next; j < stop; ++j) {
+        memcpy(w->A, s->gram, sizeof(w->A));
+        sg_add_gram(w->A, s->stack_Y[j], -1.0);
+        sg_add_gram(w->A, w->pend_Y, 1.0);
+        w->cand[j] = sg_lambda_min(w->A, w);
+    }
+    w->pend_next = stop;
+    if (stop < p->P) {
         return -1;
     }
-    if (s->stack_count > 0 && sg_fro(Yf, s->stack_Y[s->stack_last], NM) / nrm < p->eps) {
-        return -1;
-    }
-    if (s->stack_count < p->P) {
-        return s->stack_count;
-    }
+    w->pend_active = 0;
     for (j = 0; j < M; ++j) {
         tie += s->gram[j + M * j];
     }
     tie *= TIE_RTOL;
     for (j = 0; j < p->P; ++j) {
-        memcpy(w->A, s->gram, sizeof(w->A));
-        sg_add_gram(w->A, s->stack_Y[j], -1.0);
-        sg_add_gram(w->A, Yf, 1.0);
-        w->cand[j] = sg_lambda_min(w->A, w->tmp, w->ev);
         if (w->cand[j] > best) {
             best = w->cand[j];
         }
@@ -228,7 +295,12 @@ static int sg_stack_decide(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s
             break;
         }
     }
-    return best >= s->stack_lmin - tie ? slot : -1;
+    if (!(best >= s->stack_lmin - tie)) {
+        return -1;
+    }
+    *dY = w->pend_Y;
+    *dT = w->pend_tau;
+    return slot;
 }
 
 int blf_cl_2dof_step(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s,
@@ -239,7 +311,8 @@ int blf_cl_2dof_step(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s,
     const double *q = meas, *qd = meas + N;
     const double h = p->control_period;
     const double cross_term = (double)p->cross_term;
-    int i, j, slot, used;
+    const double *dY = 0, *dT = 0;
+    int i, j, slot;
 
     memcpy(cmd, s->u_last, sizeof(double) * N);
     if (!s->initialised) {
@@ -280,8 +353,23 @@ int blf_cl_2dof_step(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s,
         w->Yf[i] = (w->Y1[i] - w->Y1f[i]) / p->k + w->Y2f[i];
     }
 
-    /* 2. history stack, Algorithm 1 (decision; committed below) */
-    slot = sg_stack_decide(p, s, w->Yf);
+    /* 2. history stack, Algorithm 1 (time-sliced decision; committed below) */
+    w->pend_active = s->pend_active;
+    w->pend_next = s->pend_next;
+    memcpy(w->pend_Y, s->pend_Y, sizeof(w->pend_Y));
+    memcpy(w->pend_tau, s->pend_tau, sizeof(w->pend_tau));
+    memcpy(w->cand, s->cand, sizeof(w->cand));
+    slot = sg_stack_advance(p, s, w, &dY, &dT);
+    memcpy(w->gram, s->gram, sizeof(w->gram));
+    memcpy(w->target, s->target, sizeof(w->target));
+    if (slot >= 0) {
+        if (slot < s->stack_count) { /* replacement: remove the old sample's contribution */
+            sg_add_gram(w->gram, s->stack_Y[slot], -1.0);
+            sg_add_target(w->target, s->stack_Y[slot], s->stack_tau[slot], -1.0);
+        }
+        sg_add_gram(w->gram, dY, 1.0);
+        sg_add_target(w->target, dY, dT, 1.0);
+    }
 
     /* 3. BLF backstepping terms: X (2.39), e1, e2, tau_fb = -k2 e2 - (e2^T)^+ L (2.42) */
     w->arg[0] = q;
@@ -305,18 +393,6 @@ int blf_cl_2dof_step(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s,
     /* 4. update law (2.41) by backward Euler:
      *    (Gamma^-1 + h A) theta+ = Gamma^-1 theta + h c,  A = kt Yf'Yf + kh sum Yf_j'Yf_j,
      *    c = kt Yf' tauf + kh sum Yf_j' tau_fj - X' e2 */
-    used = s->stack_count < p->P ? s->stack_count : p->P;
-    if (slot >= 0 && slot >= used) {
-        used = slot + 1;
-    }
-    memset(w->gram, 0, sizeof(w->gram));
-    memset(w->target, 0, sizeof(w->target));
-    for (j = 0; j < used; ++j) {
-        const double *Yj = (j == slot) ? w->Yf : s->stack_Y[j];
-        const double *tj = (j == slot) ? w->tauf : s->stack_tau[j];
-        sg_add_gram(w->gram, Yj, 1.0);
-        sg_add_target(w->target, Yj, tj);
-    }
     memset(w->A, 0, sizeof(w->A));
     sg_add_gram(w->A, w->Yf, p->kt);
     for (i = 0; i < M * M; ++i) {
@@ -350,25 +426,37 @@ int blf_cl_2dof_step(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s,
 
     /* 6. commit */
     if (slot >= 0) {
-        memcpy(s->stack_Y[slot], w->Yf, sizeof(w->Yf));
-        memcpy(s->stack_tau[slot], w->tauf, sizeof(w->tauf));
+        double lmax, thr;
+        if (dY != s->stack_Y[slot]) {
+            memcpy(s->stack_Y[slot], dY, sizeof(double) * NM);
+        }
+        memcpy(s->stack_tau[slot], dT, sizeof(double) * N);
         s->stack_last = slot;
         if (slot + 1 > s->stack_count) {
             s->stack_count = slot + 1;
         }
         memcpy(s->gram, w->gram, sizeof(w->gram));
+        memcpy(s->target, w->target, sizeof(w->target));
         memcpy(w->tmp, w->gram, sizeof(w->gram));
-        sg_sym_eig(M, w->tmp, w->ev);
-        s->stack_lmin = w->ev[0];
-        s->stack_lmax = w->ev[M - 1];
-        s->stack_rank = 0;
-        for (i = 0; i < M; ++i) {
-            double lmax = w->ev[M - 1] > 1e-300 ? w->ev[M - 1] : 1e-300;
-            if (w->ev[i] > RANK_RTOL * lmax) {
-                s->stack_rank += 1;
+        sg_tridiag(M, w->tmp, w->d, w->e, w->v, w->pv);
+        s->stack_lmin = sg_tridiag_eig(M, w->d, w->e, 0);
+        lmax = sg_tridiag_eig(M, w->d, w->e, M - 1);
+        s->stack_lmax = lmax;
+        thr = RANK_RTOL * (lmax > 1e-300 ? lmax : 1e-300);
+        { /* rank: eigenvalues above thr (Assumption 2.2) */
+            double scale = 0.0;
+            for (i = 0; i < M; ++i) {
+                double rad = (i > 0 ? fabs(w->e[i - 1]) : 0.0) + (i + 1 < M ? fabs(w->e[i]) : 0.0);
+                if (fabs(w->d[i]) + rad > scale) scale = fabs(w->d[i]) + rad;
             }
+            s->stack_rank = M - sg_sturm_count(M, w->d, w->e, thr, 1e-300 + 1e-290 * scale);
         }
     }
+    s->pend_active = w->pend_active;
+    s->pend_next = w->pend_next;
+    memcpy(s->pend_Y, w->pend_Y, sizeof(w->pend_Y));
+    memcpy(s->pend_tau, w->pend_tau, sizeof(w->pend_tau));
+    memcpy(s->cand, w->cand, sizeof(w->cand));
     memcpy(s->Y1f, w->Y1f, sizeof(w->Y1f));
     memcpy(s->Y2f, w->Y2f, sizeof(w->Y2f));
     memcpy(s->Yf, w->Yf, sizeof(w->Yf));

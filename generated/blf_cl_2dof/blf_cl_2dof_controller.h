@@ -30,6 +30,7 @@ typedef struct {
     double kh; /* weight of the history stack in the update law [-] (2.41) */
     int P; /* history stack volume (capacity 14 without rebuilding) [-] Alg. 1 */
     double eps; /* data threshold: relative novelty needed to record a sample [-] Alg. 1 */
+    int stack_evals; /* candidate slots Algorithm 1 evaluates per control step (bounds the step time; a decision takes ceil(P / stack_evals) steps, >= P: decided in the sample's own step as printed) [-] Alg. 1 */
     double Yf_min; /* samples with ||Yf||_F <= Yf_min carry no excitation and are not recorded (Alg. 1's novelty test is relative, so it would accept rounding noise at rest) [as Yf] Alg. 1 */
     double k; /* time constant of the torque filter 1/(k s + 1) [s] (2.14) */
     double k1[2]; /* step-1 gain (diagonal of k1) [1/s] (2.31) */
@@ -52,8 +53,10 @@ const double *arg[9];
     double Y1f[10], Y2f[10], Yf[10], tauf[2];
     double X[10], e1[2], e2[2], tau_fb[2], V1;
     double gram[25], target[5];       /* stack terms incl. this sample */
-    double A[25], rhs[5], tmp[25], ev[5];
-    double cand[14];                   /* lambda_min for each replaced slot (Algorithm 1) */
+    double A[25], rhs[5], tmp[25];
+    double d[5], e[5], v[5], pv[5];  /* tridiagonal eigenvalue scratch */
+    int pend_active, pend_next;              /* pending Algorithm-1 decision (copy, see state) */
+    double pend_Y[10], pend_tau[2], cand[14];
     double tau[2];
 } blf_cl_2dof_work_t;
 
@@ -70,7 +73,11 @@ typedef struct {
     double fa, fb0, fb1;                     /* filter coefficients for h and k */
     double stack_Y[14][10]; /* history stack H: Yf_j (Algorithm 1) */
     double stack_tau[14][2];   /* tau_fj of each stored sample */
-    double gram[25];                /* sum_j Yf_j^T Yf_j */
+    double gram[25];                /* sum_j Yf_j^T Yf_j (updated by each commit) */
+    double target[5];                  /* sum_j Yf_j^T tau_fj */
+    int pend_active, pend_next;              /* a novel sample whose P candidate slots are being evaluated */
+    double pend_Y[10], pend_tau[2];
+    double cand[14];                /* lambda_min with slot j replaced by the pending sample */
     int stack_count, stack_last, stack_rank;
     double stack_lmin, stack_lmax;           /* extreme eigenvalues of gram */
     blf_cl_2dof_work_t work;

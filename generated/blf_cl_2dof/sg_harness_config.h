@@ -79,13 +79,14 @@ static const sg_param_entry_t sg_param_table[] = {
     {"kt", offsetof(sg_params_t, ctrl.kt), 1, 0},
     {"log_every", offsetof(sg_params_t, scen.log_every), 1, 1},
     {"pinv_delta", offsetof(sg_params_t, ctrl.pinv_delta), 1, 0},
+    {"stack_evals", offsetof(sg_params_t, ctrl.stack_evals), 1, 1},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
     {"theta_hat0", offsetof(sg_params_t, ctrl.theta_hat0), 5, 0},
     {"theta_true", offsetof(sg_params_t, plant.theta_true), 5, 0},
     {"x1_0", offsetof(sg_params_t, scen.x1_0), 2, 0},
     {"x2_0", offsetof(sg_params_t, scen.x2_0), 2, 0},
 };
-#define SG_NPARAM_ENTRIES 24
+#define SG_NPARAM_ENTRIES 25
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",

@@ -20,8 +20,9 @@ all: $(BUILD)/libblf_cl_3dof_controller.a $(BUILD)/libblf_cl_3dof_plant.a $(BUIL
 $(BUILD):
 	mkdir -p $(BUILD)
 
-$(BUILD)/%.o: %.c $(wildcard *.h) | $(BUILD)
-	$(CC) $(CFLAGS) -c $< -o $@
+# objects are position-independent so that the kernel libraries reuse them (no second compile)
+$(BUILD)/%.o: %.c $(wildcard *.h) Makefile | $(BUILD)
+	$(CC) $(CFLAGS) -fPIC -c $< -o $@
 
 $(BUILD)/libblf_cl_3dof_controller.a: $(CTRL_OBJ)
 	ar rcs $@ $^
@@ -34,8 +35,8 @@ $(BUILD)/harness: $(HARNESS_DIR)/sg_harness.c $(CTRL_OBJ) $(PLANT_OBJ) $(SCEN_OB
 
 kernels: $(KERNEL_LIBS)
 
-$(BUILD)/%.so: %.c | $(BUILD)
-	$(CC) $(CFLAGS) -fPIC -shared $< -lm -o $@
+$(BUILD)/%.so: $(BUILD)/%.o
+	$(CC) -shared $< -lm -o $@
 
 clean:
 	rm -rf $(BUILD)

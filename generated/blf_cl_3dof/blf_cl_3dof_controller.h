@@ -30,6 +30,7 @@ typedef struct {
     double kh; /* weight of the history stack in the update law [-] (2.41) */
     int P; /* history stack volume (capacity 30 without rebuilding) [-] Alg. 1 */
     double eps; /* data threshold: relative novelty needed to record a sample [-] Alg. 1 */
+    int stack_evals; /* candidate slots Algorithm 1 evaluates per control step (bounds the step time; a decision takes ceil(P / stack_evals) steps, >= P: decided in the sample's own step as printed) [-] Alg. 1 */
     double Yf_min; /* samples with ||Yf||_F <= Yf_min carry no excitation and are not recorded (Alg. 1's novelty test is relative, so it would accept rounding noise at rest) [as Yf] Alg. 1 */
     double k; /* time constant of the torque filter 1/(k s + 1) [s] (2.14) */
     double k1[3]; /* step-1 gain (diagonal of k1) [1/s] (2.31) */
@@ -47,13 +48,15 @@ typedef struct {
 const double *arg[9];
     double *res[5];
     long long int iw[1]; /* casadi_int */
-    double w[57];
+    double w[55];
     double Y1[33], Y2[33];           /* regressors (2.12), column-major n x m */
     double Y1f[33], Y2f[33], Yf[33], tauf[3];
     double X[33], e1[3], e2[3], tau_fb[3], V1;
     double gram[121], target[11];       /* stack terms incl. this sample */
-    double A[121], rhs[11], tmp[121], ev[11];
-    double cand[30];                   /* lambda_min for each replaced slot (Algorithm 1) */
+    double A[121], rhs[11], tmp[121];
+    double d[11], e[11], v[11], pv[11];  /* tridiagonal eigenvalue scratch */
+    int pend_active, pend_next;              /* pending Algorithm-1 decision (copy, see state) */
+    double pend_Y[33], pend_tau[3], cand[30];
     double tau[3];
 } blf_cl_3dof_work_t;
 
@@ -70,7 +73,11 @@ typedef struct {
     double fa, fb0, fb1;                     /* filter coefficients for h and k */
     double stack_Y[30][33]; /* history stack H: Yf_j (Algorithm 1) */
     double stack_tau[30][3];   /* tau_fj of each stored sample */
-    double gram[121];                /* sum_j Yf_j^T Yf_j */
+    double gram[121];                /* sum_j Yf_j^T Yf_j (updated by each commit) */
+    double target[11];                  /* sum_j Yf_j^T tau_fj */
+    int pend_active, pend_next;              /* a novel sample whose P candidate slots are being evaluated */
+    double pend_Y[33], pend_tau[3];
+    double cand[30];                /* lambda_min with slot j replaced by the pending sample */
     int stack_count, stack_last, stack_rank;
     double stack_lmin, stack_lmax;           /* extreme eigenvalues of gram */
     blf_cl_3dof_work_t work;

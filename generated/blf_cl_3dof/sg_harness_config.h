@@ -83,13 +83,14 @@ static const sg_param_entry_t sg_param_table[] = {
     {"log_every", offsetof(sg_params_t, scen.log_every), 1, 1},
     {"payload", offsetof(sg_params_t, plant.payload), 1, 0},
     {"pinv_delta", offsetof(sg_params_t, ctrl.pinv_delta), 1, 0},
+    {"stack_evals", offsetof(sg_params_t, ctrl.stack_evals), 1, 1},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
     {"t_start", offsetof(sg_params_t, scen.t_start), 1, 0},
     {"theta_hat0", offsetof(sg_params_t, ctrl.theta_hat0), 11, 0},
     {"x1_0", offsetof(sg_params_t, scen.x1_0), 3, 0},
     {"x2_0", offsetof(sg_params_t, scen.x2_0), 3, 0},
 };
-#define SG_NPARAM_ENTRIES 26
+#define SG_NPARAM_ENTRIES 27
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",

@@ -1,0 +1,109 @@
+"""Scenarios ``blf_cl_ur5`` and ``blf_cl_panda``: the chapter-2 controller on base-parameter
+regressors of real robots from example-robot-data (gravity included).
+
+Choices (the dissertation has no such experiment; all documented here and in ``safegen show``):
+
+* dynamics: Pinocchio model -> symbolic RNEA/CRBA/Christoffel C/ABA (``safegen.rigidbody``), viscous
+  friction per joint, minimal base parameters theta_b by pivoted QR (UR5 42 = 36 inertial + 6
+  friction, Panda arm 7-DoF); the plant is the same structure at the robot's true theta_b.
+* friction: UR5's URDF has none; 0.5 N m s/rad per joint is assumed.  Panda: its URDF's 0.003.
+* reference: q_d,i = q_mid,i + A_i sin(w_i t) with distinct frequencies w_i (persistent excitation
+  of many parameters from one trajectory), inside the joint limits; x(0) = (q_d(0), q_d'(0)).
+* sets: performance -0.1 < e1 < 0.1 rad; safety = the reference's range +- (0.1 + 0.05) rad, inside
+  the joint limits (checked at declaration).
+* gains: k1 = 20; k2 chosen for the discrete velocity loop, h k2 = 0.9 min lambda_min(M(q)) over the
+  reference range (the ZOH loop e2+ = (1 - h k2 / lambda) e2 is stable for h k2 < 2 lambda);
+  Gamma = 1, kt = 1, kh = 1, P = m, eps = 0.1.
+* initial estimate: 0.8 theta_b* (a CAD model 20 % off), since with theta_hat = 0 no controller with
+  these gains can hold the arm against gravity at t = 0.
+* cross term: the smooth gradient form (cross_term = 1).  The printed Moore-Penrose form switches
+  direction with e2 and, on the light wrist joints, makes the torque chatter by ~1 N m per step.
+* stack_evals = 4: Algorithm 1's P candidate evaluations are spread over ceil(P / 4) steps.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from safegen.params import Param
+from safegen.rigidbody import base_params, robots
+from safegen.rigidbody.symbolic import true_parameters
+from safegen.spec import Model, Plant
+
+from . import ch2
+
+FINGERS = ("panda_finger_joint1", "panda_finger_joint2")
+
+
+@lru_cache(maxsize=None)
+def _robot(name: str):
+    if name == "ur5":
+        model = robots.load_robot("ur5")
+        model.damping = np.full(model.nv, 0.5)
+    else:
+        model = robots.load_robot("panda", lock=FINGERS)
+    manip, base = base_params.base_manipulator_from_pinocchio(model, name, friction="viscous", gravity=True)
+    theta_b = base.to_base(true_parameters(model, "viscous"))
+    return model, manip, base, theta_b
+
+
+def _plant(manip, theta_b) -> Plant:
+    tau = ca.SX.sym("tau", manip.n)
+    x = ca.vertcat(manip.q, manip.qd)
+    xdot = ca.vertcat(manip.qd, manip.forward_dynamics(tau))
+    prm = Param("theta_true", tuple(theta_b.tolist()), "mixed", "true base parameters theta_b* = K theta* of "
+                "the URDF (inertial + viscous friction)", "Sec. 2.1", role="plant", size=manip.m)
+    n = manip.n
+    return Plant(manip.name, x, tau, xdot, (prm,), (manip.theta,),
+                 state_names=tuple(f"q{i + 1}" for i in range(n)) + tuple(f"qd{i + 1}" for i in range(n)),
+                 input_names=tuple(f"tau{i + 1}" for i in range(n)),
+                 description=f"{manip.name} from example-robot-data, base-parameter dynamics")
+
+
+def _k2_for(manip, theta_b, q_mid, amp, h: float) -> np.ndarray:
+    """k2 = 0.9 min lambda_min(M(q)) / h over the reference range (discrete stability needs < 2)."""
+    f = ca.Function("M", [manip.q, manip.theta], [manip.M])
+    rng = np.random.default_rng(0)
+    lmin = min(np.linalg.eigvalsh(np.array(f(q_mid + amp * rng.uniform(-1, 1, len(q_mid)), theta_b)))[0]
+               for _ in range(200))
+    return np.full(len(q_mid), round(0.9 * lmin / h, 3))
+
+
+def _model(name: str, robot: str, q_mid, amp, omega, duration: float) -> Model:
+    model, manip, base, theta_b = _robot(robot)
+    n = manip.n
+    q_mid, amp, omega = (np.asarray(v, float) for v in (q_mid, amp, omega))
+    lo, hi = model.lowerPositionLimit, model.upperPositionLimit
+    kab = 0.1
+    kc = np.maximum(q_mid - amp - kab - 0.05, lo)
+    kd = np.minimum(q_mid + amp + kab + 0.05, hi)
+    ref_params = [
+        Param("q_mid", tuple(q_mid), "rad", "reference centre", "", role="scenario", size=n),
+        Param("q_amp", tuple(amp), "rad", "reference amplitude per joint", "", role="scenario", size=n),
+        Param("q_omega", tuple(omega), "rad/s", "reference frequency per joint", "", role="scenario", size=n),
+    ]
+
+    def reference(t, s):
+        return s["q_mid"] + s["q_amp"] * ca.sin(s["q_omega"] * t)
+
+    scen = ch2.scenario(name, n, reference, duration=duration, x1_0=tuple(q_mid), x2_0=tuple(amp * omega),
+                        kc=tuple(kc), kd=tuple(kd), ref_params=ref_params)
+    h = 1e-3
+    ctrl = ch2.controller(manip, Gamma=1.0, kt=1.0, kh=1.0, P=manip.m, eps=0.1, k=0.001, k1=20.0, stack_evals=4, cross_term=1,
+                          k2=tuple(_k2_for(manip, theta_b, q_mid, amp, h)), ka=kab, kb=kab,
+                          theta_hat0=tuple((0.8 * theta_b).tolist()))
+    return ch2.Ch2Model(name=name, title=f"TF-CL + asymmetric BLF on {robot} (base parameters, gravity)",
+                        section="Sec. 2.4 (issue #3)", plant=_plant(manip, theta_b), controller=ctrl, scenario=scen,
+                        notes=f"{manip.m} base parameters; see models/blf_cl_robots.py for every choice")
+
+
+def blf_cl_ur5() -> Model:
+    return _model("blf_cl_ur5", "ur5", q_mid=(0.0, -1.57, 1.57, -1.57, -1.57, 0.0),
+                  amp=(0.5, 0.4, 0.4, 0.5, 0.5, 0.5), omega=(0.5, 0.6, 0.7, 0.8, 0.9, 1.0), duration=60.0)
+
+
+def blf_cl_panda() -> Model:
+    return _model("blf_cl_panda", "panda", q_mid=(0.0, -0.3, 0.0, -2.0, 0.0, 1.6, 0.8),
+                  amp=(0.5, 0.4, 0.5, 0.4, 0.5, 0.4, 0.5), omega=(0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1), duration=60.0)

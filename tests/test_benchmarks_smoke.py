@@ -1,0 +1,54 @@
+"""Smoke test of the benchmark scripts' generation and verification paths (2-DoF robot, no timing).
+
+The Pinocchio C++ program takes about a minute to compile, so it is not built here; the
+generated C is checked against Python Pinocchio instead, and the C++ model emitter only for
+its structure.
+"""
+import shutil
+
+import numpy as np
+import pytest
+
+from safegen.benchmarks import _cbench as cb
+from safegen.benchmarks import dynamics, scaling
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not installed")
+
+ROBOT = "double_pendulum"
+
+
+def test_dynamics_generated_c_agrees_with_pinocchio(tmp_path):
+    setup = dynamics.prepare_robot(ROBOT, nsamples=8, seed=1)
+    exe, facts = dynamics.build_generated_program([setup], tmp_path)
+    errors = dynamics.verify_generated_against_python(setup, exe, rtol=1e-9, ncheck=8)
+    assert set(errors) == {"tau", "M", "Mtri", "G", "Y"}
+    assert max(errors.values()) < 1e-12
+    assert facts[ROBOT]["c_lines"] > 0
+
+
+def test_dynamics_cxx_program_text():
+    setup = dynamics.prepare_robot(ROBOT, nsamples=4, seed=1)
+    text = dynamics.cxx_driver([setup])
+    assert text.count("model.addJoint(") == setup.n
+    for call in ("pinocchio::rnea(", "pinocchio::crba(", "computeGeneralizedGravity(", "computeJointTorqueRegressor("):
+        assert call in text
+    assert all(f'"gen_{c}"' in text for c in dynamics.GEN_CASES)
+
+
+def test_synthetic_chain_is_a_serial_chain():
+    model = cb.synthetic_chain(12)
+    assert model.nv == 12
+    assert list(model.parents)[1:] == list(range(12))  # joint k hangs from joint k - 1
+    lo, hi = np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit)
+    assert np.all(lo == -np.pi) and np.all(hi == np.pi)
+
+
+def test_scaling_kernels_agree(tmp_path):
+    robot = scaling.build_symbolic(ROBOT, "base")
+    objects, facts = scaling.generate_and_compile(robot, tmp_path, "-O2")
+    inputs = {ROBOT: scaling.sample_inputs(robot, 8, seed=3)}
+    exe = scaling.build_program([robot], inputs, objects, tmp_path, "-O2")
+    errors = scaling.verify(robot, inputs[ROBOT], exe, rtol=1e-9)
+    assert set(errors) == set(scaling.CASES) | {"rnea_vs_model"}
+    assert max(errors.values()) < 1e-12
+    assert facts["all"]["lines"] > facts["kernels"]["lines"] > 0
