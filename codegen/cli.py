@@ -191,11 +191,20 @@ def cmd_bench(args) -> int:
 
     m = _load(args.model)
     values = _values(m, args.set)
+    runs = []
     with tempfile.TemporaryDirectory() as tmp:
-        tfile = Path(tmp) / "times.bin"
-        _say(f"{m.name}: C harness, {m.scenario.steps(values)} timed controller steps")
-        rc = build.run_c(m, values, out_dir=Path(tmp) / "c", times_file=tfile)
-    c = timing_summary(rc.step_time_ns)
+        for r in range(args.repeat):
+            tfile = Path(tmp) / f"times{r}.bin"
+            _say(f"{m.name}: C harness run {r + 1}/{args.repeat}, {m.scenario.steps(values)} timed controller steps")
+            runs.append(build.run_c(m, values, out_dir=Path(tmp) / f"c{r}", times_file=tfile).step_time_ns)
+    c = timing_summary(runs[0])
+    # Every run takes the same path through the controller (same inputs), so the per-step minimum over
+    # the runs removes most of the machine's noise (preemption, interrupts); its maximum over the steps
+    # estimates the worst-case step cost on this machine (an estimate, not a certified bound).
+    n = min(len(t) for t in runs)
+    per_step_min = np.min(np.stack([t[:n] for t in runs]), axis=0)
+    c["worst_step_min_of_repeats_us"] = float(per_step_min.max() / 1e3)
+    c["p999_min_of_repeats_us"] = float(np.percentile(per_step_min, 99.9) / 1e3)
     nsteps = min(args.python_steps, m.scenario.steps(values))
     _say(f"{m.name}: Python reference, first {nsteps} steps")
     rp = run_python(m, values, max_steps=nsteps)
@@ -203,7 +212,7 @@ def cmd_bench(args) -> int:
     ratio = py["median_us"] / c["median_us"] if c.get("median_us") else float("nan")
     out = {"model": m.name, "c_step_us": c, "python_step_us": py, "python_over_c_median": ratio,
            "control_period_us": float(values["control_period"][0]) * 1e6,
-           "c_worst_fraction_of_period": c["max_us"] / (float(values["control_period"][0]) * 1e6)}
+           "c_worst_fraction_of_period": c["worst_step_min_of_repeats_us"] / (float(values["control_period"][0]) * 1e6)}
     print(json.dumps(out, indent=2))
     return 0
 
@@ -257,6 +266,8 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("model")
     add_set(sp)
     sp.add_argument("--python-steps", type=int, default=3000, help="Python reference steps to time (default 3000)")
+    sp.add_argument("--repeat", type=int, default=3,
+                    help="C runs; the worst step is the max over steps of the per-step minimum (default 3)")
     sp.set_defaults(fn=cmd_bench)
     return ap
 

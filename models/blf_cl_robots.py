@@ -37,13 +37,18 @@ from . import ch2
 FINGERS = ("panda_finger_joint1", "panda_finger_joint2")
 
 
-@lru_cache(maxsize=None)
-def _robot(name: str):
+def _pin_model(name: str):
     if name == "ur5":
         model = robots.load_robot("ur5")
         model.damping = np.full(model.nv, 0.5)
     else:
         model = robots.load_robot("panda", lock=FINGERS)
+    return model
+
+
+@lru_cache(maxsize=None)
+def _robot(name: str, model=None):
+    model = _pin_model(name) if model is None else model
     manip, base = base_params.base_manipulator_from_pinocchio(model, name, friction="viscous", gravity=True)
     theta_b = base.to_base(true_parameters(model, "viscous"))
     return model, manip, base, theta_b
@@ -71,8 +76,9 @@ def _k2_for(manip, theta_b, q_mid, amp, h: float) -> np.ndarray:
     return np.full(len(q_mid), round(0.9 * lmin / h, 3))
 
 
-def _model(name: str, robot: str, q_mid, amp, omega, duration: float) -> Model:
-    model, manip, base, theta_b = _robot(robot)
+def chapter2_model(name: str, robot: str, q_mid, amp, omega, duration: float, pin_model=None) -> Model:
+    """The chapter-2 scenario on any serial robot (``pin_model``, or the catalogue's ur5/panda)."""
+    model, manip, base, theta_b = _robot(robot, pin_model)
     n = manip.n
     q_mid, amp, omega = (np.asarray(v, float) for v in (q_mid, amp, omega))
     lo, hi = model.lowerPositionLimit, model.upperPositionLimit
@@ -100,10 +106,10 @@ def _model(name: str, robot: str, q_mid, amp, omega, duration: float) -> Model:
 
 
 def blf_cl_ur5() -> Model:
-    return _model("blf_cl_ur5", "ur5", q_mid=(0.0, -1.57, 1.57, -1.57, -1.57, 0.0),
+    return chapter2_model("blf_cl_ur5", "ur5", q_mid=(0.0, -1.57, 1.57, -1.57, -1.57, 0.0),
                   amp=(0.5, 0.4, 0.4, 0.5, 0.5, 0.5), omega=(0.5, 0.6, 0.7, 0.8, 0.9, 1.0), duration=60.0)
 
 
 def blf_cl_panda() -> Model:
-    return _model("blf_cl_panda", "panda", q_mid=(0.0, -0.3, 0.0, -2.0, 0.0, 1.6, 0.8),
+    return chapter2_model("blf_cl_panda", "panda", q_mid=(0.0, -0.3, 0.0, -2.0, 0.0, 1.6, 0.8),
                   amp=(0.5, 0.4, 0.5, 0.4, 0.5, 0.4, 0.5), omega=(0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1), duration=60.0)
