@@ -112,28 +112,38 @@ def check_functions(model, samples: int = 200, seed: int = 0, root: Path | None 
     return results
 
 
-def signal_scales(model) -> dict[str, str]:
-    """column -> column whose max |value| is its comparison scale (LogSignal.scale_of)."""
+def signal_scales(model) -> dict[str, list[str]]:
+    """column -> columns whose max |value| is its comparison scale.
+
+    The entries of a vector signal share one scale (its largest entry: a structurally zero entry of
+    Yf is compared at the scale of Yf, not at its own rounding noise); LogSignal.scale_of names
+    another signal (lambda_min is compared at lambda_max).
+    """
     from .results import expand
 
+    sizes = {s.name: s.size for s in model.controller.log_signals}
+    sizes.update(dict(model.scenario.signal_layout()))
     out = {}
+    for name, size in sizes.items():
+        cols = expand(name, size)
+        for col in cols:
+            out[col] = cols
     for sig in model.controller.log_signals:
         if sig.scale_of:
-            size = next(s.size for s in model.controller.log_signals if s.name == sig.scale_of)
-            for col, ref in zip(expand(sig.name, sig.size), expand(sig.scale_of, size) * sig.size):
-                out[col] = ref
+            for col in expand(sig.name, sig.size):
+                out[col] = expand(sig.scale_of, sizes[sig.scale_of])
     return out
 
 
 def compare_runs(rc: RunResult, rp: RunResult, rtol: float = LOOP_RTOL, atol: float = LOOP_ATOL,
-                 scales: dict[str, str] | None = None) -> LoopCheck:
+                 scales: dict[str, list[str]] | None = None) -> LoopCheck:
     out = LoopCheck(status_c=rc.status, status_py=rp.status, steps_c=rc.steps, steps_py=rp.steps)
     n = min(rc.data.shape[0], rp.data.shape[0])
     scales = scales or {}
     for j, col in enumerate(rp.columns):
         ref = rp.data[:n, j]
         dev = float(np.max(np.abs(rc.data[:n, j] - ref), initial=0.0))
-        scale_ref = rp.data[:n, rp.columns.index(scales[col])] if col in scales else ref
+        scale_ref = rp.data[:n, [rp.columns.index(s) for s in scales[col]]] if col in scales else ref
         scale = float(np.max(np.abs(scale_ref), initial=0.0))
         out.worst.append((col, dev, max(atol, rtol * scale), scale))
     if rc.data.shape[0] != rp.data.shape[0]:
