@@ -33,10 +33,7 @@ SHORT = {
 def test_closed_loop_c_matches_python(name):
     m = catalogue.load(name)
     values = m.resolve(SHORT[name])
-    # strict (rtol 1e-9, no sensitivity floor) for the small models; for the robots, whose 50-sample
-    # stacks meet Algorithm 1's novelty threshold often, a one-step shift of an acceptance (rounding
-    # near the threshold) is measured by the floor (C runs from a perturbed x(0)).
-    lc, rc, rp = check.check_loop(m, values, floor=m.controller.m > 20)
+    lc, rc, rp = check.check_loop(m, values, floor=False)  # strict: rtol 1e-9, no sensitivity floor
     assert rc.status == rp.status == "ok"
     assert rc.steps == rp.steps == m.scenario.steps(values)
     bad = [(c, d, t) for c, d, t, _ in lc.worst if d > t]
