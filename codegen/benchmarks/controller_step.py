@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import time
 from pathlib import Path
 
@@ -45,8 +46,7 @@ def measure(model, root: Path, duration: float, repeat: int, decl_s: float) -> d
     gen_s = time.perf_counter() - t0
     export.write(model, root)
     d = root / model.name
-    for p in (d / "build").glob("*"):
-        p.unlink()
+    shutil.rmtree(d / "build", ignore_errors=True)  # time a clean compile
     t0 = time.perf_counter()
     build.make(model, "all", root)
     compile_s = time.perf_counter() - t0

@@ -711,6 +711,7 @@ def manipulator_from_pinocchio(
         qdd=qdd,
         tau=tau,
         christoffel=True,
+        rnea=lambda v, a, with_gravity: tree.rnea(v, a, pi, gravity and with_gravity),
     )
 
 

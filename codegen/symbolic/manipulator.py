@@ -65,6 +65,11 @@ class ManipulatorModel:
     #: C is in Christoffel form, so Mdot = C + C^T exactly: use it instead of differentiating M
     #: (3-4x smaller Y2 and X for 6-7 DoF robots).  Checked numerically at construction.
     christoffel: bool = False
+    #: optional recursive Newton-Euler ``rnea(v, a, gravity) -> M(q) a + C(q, v) v [+ G(q)]`` in the
+    #: model's q and theta (no friction).  When given, h, g and x of (2.12), (2.39) are built from
+    #: RNEA passes (3-8x smaller kernels than from M and C for 6-12 DoF), checked numerically
+    #: against the M, C, G form at construction.
+    rnea: object = field(default=None, compare=False, repr=False)
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -88,6 +93,10 @@ class ManipulatorModel:
                     problems.append(f"{label} is not linear in theta (Property 1 needs Y(q,qd,qdd) theta = tau)")
             if ca.depends_on(self.M, self.qd):
                 problems.append("M must depend on q only")
+            if self.rnea is not None and not problems:
+                err = self._rnea_residual()
+                if err > 1e-9:
+                    problems.append(f"the RNEA passes differ from the M, C, G form by {err:.2e}")
             if self.christoffel and not problems:
                 err = self._christoffel_residual()
                 if err > 1e-9:
@@ -109,6 +118,29 @@ class ManipulatorModel:
         return self.theta.shape[0]
 
     # ------------------------------------------------------------ expressions
+    def _rnea_residual(self, samples: int = 3) -> float:
+        """max relative difference of h, g, x from RNEA passes and from M, C, G at random points."""
+        import numpy as np
+
+        a, ad = ca.SX.sym("a", self.n), ca.SX.sym("ad", self.n)
+        fast = ca.vertcat(self.h_expr(), self.g_expr(), self.x_expr(a, ad))
+        slow = ca.vertcat(self.M @ self.qd, -self.Mdot() @ self.qd + self.C @ self.qd + self.G + self.friction,
+                          self.M @ ad + self.C @ self.qd + self.G + self.friction - 0.5 * self.Mdot() @ (self.qd - a))
+        f = ca.Function("chk", [self.q, self.qd, a, ad, self.theta], [fast - slow, slow])
+        rng = np.random.default_rng(1)
+        worst = 0.0
+        for _ in range(samples):
+            d, ref = (np.abs(np.array(v)) for v in f(*(rng.uniform(-2, 2, self.n) for _ in range(4)),
+                                                     rng.uniform(0.1, 2, self.m)))
+            worst = max(worst, float(d.max() / max(1.0, ref.max())))
+        return worst
+
+    def _mdot_times(self, w: ca.SX) -> ca.SX:
+        """Mdot w = d/dq[M(q) w] qd with w held, from one RNEA pass (no gravity, zero velocity)."""
+        ws = ca.SX.sym("w", self.n)
+        Mw = self.rnea(ca.SX.zeros(self.n), ws, False)
+        return ca.substitute(ca.jacobian(Mw, self.q) @ self.qd, ws, w)
+
     def _christoffel_residual(self, samples: int = 5) -> float:
         """max |dM/dt - (C + C^T)| / max(1, |dM/dt|) at random (q, qd, theta)."""
         import numpy as np
@@ -142,16 +174,23 @@ class ManipulatorModel:
         return self.M @ qdd + self.C @ self.qd + self.G + self.friction
 
     def h_expr(self) -> ca.SX:
-        """h(q, qd) = M qd  (2.12)."""
+        """h(q, qd) = M qd  (2.12); with RNEA: rnea(0, qd, no gravity)."""
+        if self.rnea is not None:
+            return self.rnea(ca.SX.zeros(self.n), self.qd, False)
         return self.M @ self.qd
 
     def g_expr(self) -> ca.SX:
-        """g(q, qd) = -Mdot qd + C qd + G + F  (2.12)."""
+        """g(q, qd) = -Mdot qd + C qd + G + F  (2.12); with RNEA: rnea(qd, 0) + F - Mdot qd."""
+        if self.rnea is not None:
+            return self.rnea(self.qd, ca.SX.zeros(self.n), True) + self.friction - self._mdot_times(self.qd)
         return -self.Mdot() @ self.qd + self.C @ self.qd + self.G + self.friction
 
     def x_expr(self, alpha: ca.SX, alpha_dot: ca.SX) -> ca.SX:
-        """M alpha_dot + C qd + G + F - 1/2 Mdot e2, e2 = qd - alpha  (2.39)."""
+        """M alpha_dot + C qd + G + F - 1/2 Mdot e2, e2 = qd - alpha  (2.39); with RNEA:
+        rnea(qd, alpha_dot) + F - 1/2 Mdot e2."""
         e2 = self.qd - alpha
+        if self.rnea is not None:
+            return self.rnea(self.qd, alpha_dot, True) + self.friction - 0.5 * self._mdot_times(e2)
         return self.M @ alpha_dot + self.C @ self.qd + self.G + self.friction - 0.5 * self.Mdot() @ e2
 
     def forward_dynamics(self, tau: ca.SX) -> ca.SX:

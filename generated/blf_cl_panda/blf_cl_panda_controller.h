@@ -48,7 +48,7 @@ typedef struct {
 const double *arg[9];
     double *res[5];
     long long int iw[1]; /* casadi_int */
-    double w[539];
+    double w[433];
     double Y1[350], Y2[350];           /* regressors (2.12), column-major n x m */
     double Y1f[350], Y2f[350], Yf[350], tauf[7];
     double X[350], e1[7], e2[7], tau_fb[7], V1;

@@ -48,7 +48,7 @@ typedef struct {
 const double *arg[9];
     double *res[5];
     long long int iw[1]; /* casadi_int */
-    double w[435];
+    double w[312];
     double Y1[252], Y2[252];           /* regressors (2.12), column-major n x m */
     double Y1f[252], Y2f[252], Yf[252], tauf[6];
     double X[252], e1[6], e2[6], tau_fb[6], V1;
