@@ -19,7 +19,8 @@ def test_list_and_show(capsys):
     assert "blf_cl_2dof " in out and "Sec. 2.5.1" in out and "blf_cl_2dof_switch" in out
     assert main(["show", "blf_cl_2dof"]) == 0
     out = capsys.readouterr().out
-    for token in ("kt", "200", "(2.41)", "Alg. 1", "theta_hat0", "performance set"):
+    for token in ("kt", "200", "(2.41)", "Alg. 1", "theta_hat0", "performance set", "regressors", "blf_terms",
+                  "operations", "P_MAX = 14"):
         assert token in out
 
 
