@@ -22,7 +22,7 @@ from typing import Mapping
 import casadi as ca
 import numpy as np
 
-from . import build, export
+from . import build
 from .results import RunResult
 from .simulate import run_python
 

@@ -66,9 +66,8 @@ def cmd_show(args) -> int:
         print("  events:      " + "; ".join(f"at t >= {e.time}: {e.target} := {e.value}" for e in s.events))
     if s.monitors:
         print("  monitors:    " + "; ".join(f"{mo.name} ({mo.doc})" for mo in s.monitors))
-    if hasattr(c, "describe_symbolic"):
-        for line in c.describe_symbolic():
-            print("  " + line)
+    for line in c.describe_symbolic():
+        print("  " + line)
     if m.notes:
         print("  notes:       " + m.notes)
     print("\nparameters (override with --set NAME=VALUE; vectors as [a,b,...]):")

@@ -14,7 +14,7 @@ lives in a separate, mutable object (Python) or struct (C).
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 from typing import Mapping, Sequence
 
@@ -299,6 +299,10 @@ class ControllerMethod(abc.ABC):
     def describe(self) -> str:
         return self.__doc__.strip().splitlines()[0] if self.__doc__ else self.name
 
+    def describe_symbolic(self) -> list[str]:
+        """Lines ``safegen show`` prints about the derived kernels (none by default)."""
+        return []
+
 
 # ====================================================================== model
 @dataclass(frozen=True)
@@ -312,7 +316,6 @@ class Model:
     controller: ControllerMethod
     scenario: Scenario
     notes: str = ""
-    extra_params: tuple[Param, ...] = field(default=())
 
     def __post_init__(self) -> None:
         if not self.name.isidentifier() or self.name.lower() != self.name:
@@ -346,8 +349,7 @@ class Model:
     @cached_property
     def param_set(self) -> ParamSet:
         try:
-            return ParamSet([*self.plant.params, *self.scenario.params, *self.controller.params,
-                             *self.extra_params])
+            return ParamSet([*self.plant.params, *self.scenario.params, *self.controller.params])
         except ValueError as exc:
             raise DeclarationError(f"{self.name}: {exc}") from None
 

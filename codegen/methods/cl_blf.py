@@ -195,6 +195,49 @@ class ClBlfController(ControllerMethod):
     def template_context(self, prefix: str) -> dict:
         return dict(n=self.n, m=self.m, P_max=self.P_max, tie_rtol=repr(TIE_RTOL), rank_rtol=repr(RANK_RTOL))
 
+    def true_theta_at(self, model, values, t: float) -> np.ndarray:
+        if self.true_theta is not None:
+            return np.asarray(self.true_theta(values, t), float)
+        return true_parameters_at(model, values, self.theta_true_param, t)
+
+
+    def metrics(self, model, values, result) -> dict:
+        """Chapter-2 metrics (issue #2): estimate error, stack rank/conditioning, filter identity residual."""
+        n, m = self.n, self.m
+        out: dict = {}
+        if result.data.shape[0] == 0:
+            return out
+        t_end = float(result.col("t")[-1])
+        theta_hat = result.final("theta_hat", m)
+        theta_true = self.true_theta_at(model, values, t_end)
+        out["theta_hat_final"] = theta_hat.tolist()
+        out["theta_true_final"] = theta_true.tolist()
+        out["theta_rel_error"] = float(np.linalg.norm(theta_hat - theta_true) / np.linalg.norm(theta_true))
+        e1_mon = next((mon for name, mon in result.monitors.items()
+                       if any(x.name == name and x.signal == "e1" for x in model.scenario.monitors)), None)
+        if e1_mon is not None:
+            out["max_abs_tracking_error"] = e1_mon["max_abs"]
+        out["stack_rank"] = int(result.final("stack_rank", 1)[0])
+        out["stack_min_singular_value"] = float(np.sqrt(max(result.final("stack_lmin", 1)[0], 0.0)))
+        # Discrete torque-filter identity Yf theta* = tau_f (2.18), on the logged samples; samples within
+        # 50 filter time constants after an event are skipped (the identity re-converges like e^{-t/k}).
+        ts = result.col("t")
+        Yf = result.block("Yf", n * m).reshape(-1, m, n).transpose(0, 2, 1)   # column-major -> (rows, n, m)
+        tauf = result.block("tauf", n)
+        kf = float(values["k"][0])
+        keep = np.ones(ts.size, bool)
+        for ev in model.scenario.events:
+            te = float(values[ev.time][0])
+            keep &= ~((ts >= te) & (ts < te + 50 * kf))
+        res = []
+        for i in np.flatnonzero(keep):
+            th = self.true_theta_at(model, values, ts[i])
+            res.append(np.max(np.abs(Yf[i] @ th - tauf[i])))
+        scale = float(np.max(np.abs(tauf[keep]))) if np.any(keep) else 0.0
+        out["filter_residual_max"] = float(max(res)) if res else 0.0
+        out["filter_residual_rel"] = float(max(res) / scale) if res and scale > 0 else 0.0
+        return out
+
     # ------------------------------------------------------------- runtime
     def python_runtime(self, values: Mapping[str, np.ndarray]):
         return ClBlfRuntime(self, values)
@@ -458,49 +501,3 @@ def true_parameters_at(model, values, name: str, t: float) -> np.ndarray:
             val = np.asarray(values[ev.value], float)
     return val
 
-
-def _true_theta(self, model, values, t: float) -> np.ndarray:
-    if self.true_theta is not None:
-        return np.asarray(self.true_theta(values, t), float)
-    return true_parameters_at(model, values, self.theta_true_param, t)
-
-
-def _metrics(self, model, values, result) -> dict:
-    """Chapter-2 metrics (issue #2): estimate error, stack rank/conditioning, filter identity residual."""
-    n, m = self.n, self.m
-    out: dict = {}
-    if result.data.shape[0] == 0:
-        return out
-    t_end = float(result.col("t")[-1])
-    theta_hat = result.final("theta_hat", m)
-    theta_true = _true_theta(self, model, values, t_end)
-    out["theta_hat_final"] = theta_hat.tolist()
-    out["theta_true_final"] = theta_true.tolist()
-    out["theta_rel_error"] = float(np.linalg.norm(theta_hat - theta_true) / np.linalg.norm(theta_true))
-    e1_mon = next((mon for name, mon in result.monitors.items()
-                   if any(x.name == name and x.signal == "e1" for x in model.scenario.monitors)), None)
-    if e1_mon is not None:
-        out["max_abs_tracking_error"] = e1_mon["max_abs"]
-    out["stack_rank"] = int(result.final("stack_rank", 1)[0])
-    out["stack_min_singular_value"] = float(np.sqrt(max(result.final("stack_lmin", 1)[0], 0.0)))
-    # Discrete torque-filter identity Yf theta* = tau_f (2.18), on the logged samples; samples within
-    # 50 filter time constants after an event are skipped (the identity re-converges like e^{-t/k}).
-    ts = result.col("t")
-    Yf = result.block("Yf", n * m).reshape(-1, m, n).transpose(0, 2, 1)   # column-major -> (rows, n, m)
-    tauf = result.block("tauf", n)
-    kf = float(values["k"][0])
-    keep = np.ones(ts.size, bool)
-    for ev in model.scenario.events:
-        te = float(values[ev.time][0])
-        keep &= ~((ts >= te) & (ts < te + 50 * kf))
-    res = []
-    for i in np.flatnonzero(keep):
-        th = _true_theta(self, model, values, ts[i])
-        res.append(np.max(np.abs(Yf[i] @ th - tauf[i])))
-    scale = float(np.max(np.abs(tauf[keep]))) if np.any(keep) else 0.0
-    out["filter_residual_max"] = float(max(res)) if res else 0.0
-    out["filter_residual_rel"] = float(max(res) / scale) if res and scale > 0 else 0.0
-    return out
-
-
-ClBlfController.metrics = _metrics
