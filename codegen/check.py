@@ -71,6 +71,8 @@ def model_kernels(model) -> list[tuple[str, ca.Function]]:
     sc = model.scenario
     out.append((f"{name}_scenario_kernels", sc.reference_function(f"{name}_reference")))
     out.append((f"{name}_scenario_kernels", sc.signals_function(f"{name}_signals")))
+    if model.sensor is not None:
+        out.append((f"{name}_scenario_kernels", model.sensor.function(f"{name}_sensor", model.plant)))
     return out
 
 

@@ -6,7 +6,7 @@ Output of ``generate(model)`` for model ``NAME`` (all in ``generated/NAME/``):
 * ``NAME_controller.{c,h}``          -- Jinja2: params/state structs, ``NAME_init``, ``NAME_step``
 * ``NAME_plant_kernels.{c,h}``       -- CasADi: ``NAME_plant_deriv(x, u, p) -> xdot``
 * ``NAME_plant.{c,h}``               -- Jinja2: plant params struct and ``NAME_plant_deriv``
-* ``NAME_scenario_kernels.{c,h}``    -- CasADi: reference stack and monitored signals
+* ``NAME_scenario_kernels.{c,h}``    -- CasADi: reference stack, monitored signals, sensor (if any)
 * ``sg_harness_config.h``            -- Jinja2: what ``harness/sg_harness.c`` needs of this model
 * ``Makefile``, ``CMakeLists.txt``, ``manifest.json``
 
@@ -131,6 +131,8 @@ def generate(model) -> dict[str, str]:
     files[f"{name}_plant_kernels.c"], files[f"{name}_plant_kernels.h"] = \
         casadi_source(pk, f"{name}_plant_kernels", f"{name}_pk_")
     sk = [scen.reference_function(f"{name}_reference"), scen.signals_function(f"{name}_signals")]
+    if model.sensor is not None:
+        sk.append(model.sensor.function(f"{name}_sensor", plant))
     files[f"{name}_scenario_kernels.c"], files[f"{name}_scenario_kernels.h"] = \
         casadi_source(sk, f"{name}_scenario_kernels", f"{name}_sk_")
 
@@ -152,6 +154,11 @@ def generate(model) -> dict[str, str]:
         ref_p_names=[(n, model.param_set[n].size) for n in scen.ref_p_names],
         nrp=sum(model.param_set[n].size for n in scen.ref_p_names),
         param_table=_param_table(model),
+        sensor=model.sensor is not None, nw=model.sensor.nw if model.sensor is not None else 0,
+        sensor_params=[(n, model.param_set[n].size) for n in model.sensor.param_names] if model.sensor else [],
+        nsp=sum(model.param_set[n].size for n in model.sensor.param_names) if model.sensor else 0,
+        seed_param=model.sensor.seed_param if model.sensor is not None and model.sensor.nw > 0 else None,
+        any_fine=any(m.fine for m in scen.monitors),
         **ctrl.template_context(name),
     )
     from .results import columns
@@ -181,7 +188,7 @@ def _monitor_ctx(model) -> list[dict]:
     out = []
     for mon in model.scenario.monitors:
         o, sz = offs[mon.signal]
-        out.append(dict(name=mon.name, offset=o, size=sz, lower=mon.lower, upper=mon.upper,
+        out.append(dict(name=mon.name, offset=o, size=sz, lower=mon.lower, upper=mon.upper, fine=mon.fine,
                         lower_sign=mon.lower_sign, upper_sign=mon.upper_sign,
                         lower_role=model.param_set[mon.lower].role, upper_role=model.param_set[mon.upper].role,
                         lower_size=model.param_set[mon.lower].size, upper_size=model.param_set[mon.upper].size))

@@ -39,7 +39,7 @@ class RunResult:
     data: np.ndarray                      # logged rows (every log_every-th sample and the last)
     status: str
     steps: int                            # control steps completed with status ok
-    monitors: dict                        # name -> {"violations": int, "max_abs": [..]}
+    monitors: dict                        # name -> {"violations", "max_abs", "min", "max"[, "fine_violations"]}
     step_time_ns: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
 
@@ -54,7 +54,11 @@ class RunResult:
 
 
 class MonitorBank:
-    """Box monitors of a scenario: counts samples outside ``lower < s < upper`` and max |s|."""
+    """Box monitors of a scenario: samples outside ``lower < s < upper``, max |s|, signed min/max.
+
+    ``update`` is called at every control sample; ``update_fine`` at the end of every plant RK4
+    sub-step, for the monitors declared ``fine`` (it counts ``fine_violations``).
+    """
 
     def __init__(self, model, values):
         self.items = []
@@ -67,19 +71,37 @@ class MonitorBank:
             o, sz = offsets[mon.signal]
             lo = mon.lower_sign * np.asarray(values[mon.lower], float).reshape(-1)
             hi = mon.upper_sign * np.asarray(values[mon.upper], float).reshape(-1)
-            self.items.append([mon.name, o, sz, np.broadcast_to(lo, (sz,)), np.broadcast_to(hi, (sz,)), 0,
-                               np.zeros(sz)])
+            self.items.append(dict(name=mon.name, o=o, sz=sz, lo=np.broadcast_to(lo, (sz,)),
+                                   hi=np.broadcast_to(hi, (sz,)), fine=mon.fine, count=0, fine_count=0,
+                                   max_abs=np.zeros(sz), min=np.full(sz, np.inf), max=np.full(sz, -np.inf)))
+        self.any_fine = any(it["fine"] for it in self.items)
+
+    @staticmethod
+    def _record(it, v) -> bool:
+        it["max_abs"] = np.maximum(it["max_abs"], np.abs(v))
+        it["min"] = np.minimum(it["min"], v)
+        it["max"] = np.maximum(it["max"], v)
+        return bool(np.any(v <= it["lo"]) or np.any(v >= it["hi"]))
 
     def update(self, sig: np.ndarray) -> None:
         for it in self.items:
-            _, o, sz, lo, hi = it[:5]
-            v = sig[o:o + sz]
-            if np.any(v <= lo) or np.any(v >= hi):
-                it[5] += 1
-            it[6] = np.maximum(it[6], np.abs(v))
+            if self._record(it, sig[it["o"]:it["o"] + it["sz"]]):
+                it["count"] += 1
+
+    def update_fine(self, sig: np.ndarray) -> None:
+        for it in self.items:
+            if it["fine"] and self._record(it, sig[it["o"]:it["o"] + it["sz"]]):
+                it["fine_count"] += 1
 
     def summary(self) -> dict:
-        return {it[0]: {"violations": int(it[5]), "max_abs": it[6].tolist()} for it in self.items}
+        out = {}
+        for it in self.items:
+            d = {"violations": int(it["count"]), "max_abs": it["max_abs"].tolist(),
+                 "min": it["min"].tolist(), "max": it["max"].tolist()}
+            if it["fine"]:
+                d["fine_violations"] = int(it["fine_count"])
+            out[it["name"]] = d
+        return out
 
 
 def write_csv(path: Path, cols: list[str], data: np.ndarray) -> None:
@@ -127,7 +149,7 @@ def timing_summary(ns: np.ndarray | None) -> dict:
 
 def build_summary(model, values, result: RunResult) -> dict:
     """summary.json: model, backend, control_period, duration, steps, status, params, metrics."""
-    metrics = {name: mon["violations"] for name, mon in result.monitors.items()}
+    metrics = {name: mon["violations"] + mon.get("fine_violations", 0) for name, mon in result.monitors.items()}
     metrics["monitors"] = result.monitors
     inc = result.extra.get("command_increments") or {}
     if inc:

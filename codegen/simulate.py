@@ -3,10 +3,12 @@
 Time is owned here, not by the controller.  Step k (t_k = k h, h = control_period):
 
 1. apply due events (``t_k >= event time``: set the plant parameter, once);
-2. reference r_k = [y_d, y_d', y_d''](t_k); measurement y_k = x(t_k);
+2. reference r_k = [y_d, y_d', y_d''](t_k); measurement y_k = x(t_k), or, with a sensor,
+   y_k = y(t_k, x(t_k), u_(k-1), p, sp, w_k) (``spec.Sensor``; w_k seeded normals, ``noise.py``);
 3. ``status, u_k = controller.step(y_k, r_k)``; a non-zero status ends the run;
 4. evaluate the scenario signals at (t_k, x_k, r_k), update the monitors, log the row;
-5. integrate the plant over [t_k, t_k + h] with u_k held (zero-order hold) by ``substeps`` RK4 steps.
+5. integrate the plant over [t_k, t_k + h] with u_k held (zero-order hold) by ``substeps`` RK4 steps;
+   after each, monitors declared ``fine`` are checked at (t, x, r(t)) of that sub-step.
 
 The C harness implements exactly this loop (``harness/sg_harness.c``).
 """
@@ -18,6 +20,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from . import status as st
+from .noise import NormalNoise
 from .results import MonitorBank, RunResult, columns
 
 
@@ -60,6 +63,12 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
     sig_fn = sc.signals_function("signals")
     plant = PlantSim(model, values)
     mons = MonitorBank(model, values)
+    sensor = model.sensor
+    if sensor is not None:
+        sensor_fn = sensor.function("sensor", model.plant)
+        sp = np.concatenate([np.asarray(values[n], float).reshape(-1) for n in sensor.param_names]) \
+            if sensor.param_names else np.zeros(0)
+        noise = NormalNoise(int(values[sensor.seed_param][0])) if sensor.nw > 0 else None
     rt = ctrl.python_runtime(values)
     code = rt.init()
     x = model.initial_state(values).astype(float)
@@ -78,8 +87,13 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
                     applied[i] = True
                     p = plant.p()
             ref = np.asarray(ref_fn(t, rp), float).reshape(-1)
+            if sensor is None:
+                meas = x.copy()
+            else:
+                w = np.array(noise.draw(sensor.nw)) if noise is not None else np.zeros(0)
+                meas = np.asarray(sensor_fn(t, x, u_prev, p, sp, w), float).reshape(-1)
             t0 = time.perf_counter_ns()
-            code, u = rt.step(x.copy(), ref)
+            code, u = rt.step(meas, ref)
             times[k] = time.perf_counter_ns() - t0
             if code != st.OK:
                 status_name = st.name(code)
@@ -96,8 +110,11 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
                         for s in ctrl.log_signals]
                 rows.append(np.concatenate([[t], x, u, ref, sig, *logs]))
             hs = h / nsub
-            for _ in range(nsub):
+            for j in range(nsub):
                 x = rk4_step(plant.deriv, x, u, p, hs)
+                if mons.any_fine:
+                    ts = t + (j + 1) * hs
+                    mons.update_fine(np.asarray(sig_fn(ts, x, np.asarray(ref_fn(ts, rp), float)), float).reshape(-1))
             done = k + 1
             if progress is not None and k % 1000 == 0:
                 progress(k / N)

@@ -125,7 +125,9 @@ class Monitor:
 
     ``lower``/``upper`` name parameters; ``lower_sign``/``upper_sign`` multiply them (e.g. the
     performance set (2.8) is ``-k_a < e1 < k_b``: ``lower="ka", lower_sign=-1``).
-    The monitor also records the maximum of ``|s|`` per entry.
+    The monitor also records per entry the maximum of ``|s|`` and the signed minimum and maximum of
+    ``s``.  With ``fine=True`` the box is also checked at the end of every RK4 sub-step of the
+    plant (``fine_violations`` counts those steps; min/max include them).
     """
 
     name: str
@@ -135,6 +137,9 @@ class Monitor:
     lower_sign: float = 1.0
     upper_sign: float = 1.0
     doc: str = ""
+    #: also check the box at the end of every plant integration (RK4) step, not only at control
+    #: samples: safety between samples (a zero-order-hold controller sees only the samples)
+    fine: bool = False
 
 
 @dataclass(frozen=True)
@@ -245,6 +250,60 @@ def standard_scenario_params(duration: float, control_period: float, substeps: i
     ]
 
 
+# ===================================================================== sensor
+@dataclass(frozen=True)
+class Sensor:
+    """What the controller measures: ``y_k = y(t_k, x(t_k), u_held, p, sp, w_k)``.
+
+    Without a sensor the controller measures the plant state.  A sensor expresses, e.g., task-space
+    positions of an unknown tool (forward kinematics of the true plant), accelerations "from the
+    plant" for time-delay estimation (``u_held`` is the command held over the last period, so
+    ``xdot(t_k^-)`` is consistent with it), or additive measurement noise.
+
+    ``expr`` is an SX expression of the plant's ``x``, ``u`` and parameter symbols, the time symbol
+    ``t``, the scenario parameters ``param_syms`` (named ``param_names``) and ``noise``: a vector of
+    independent standard normal draws, new every control sample, produced by both simulators from
+    the same seeded generator (``codegen/noise.py``, ``harness/sg_harness.c``) from the scenario
+    parameter ``seed_param``.
+    """
+
+    expr: ca.SX
+    t: ca.SX
+    names: tuple[str, ...]
+    noise: ca.SX = ca.SX(0, 1)
+    param_names: tuple[str, ...] = ()
+    param_syms: tuple[ca.SX, ...] = ()
+    seed_param: str = "seed"
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        _col(self.expr, "sensor expression")
+        if len(self.names) != self.expr.shape[0]:
+            raise DeclarationError(f"sensor: {len(self.names)} names for {self.expr.shape[0]} measurements")
+        if len(self.param_names) != len(self.param_syms):
+            raise DeclarationError("sensor: param_names and param_syms differ in length")
+
+    @property
+    def nmeas(self) -> int:
+        return self.expr.shape[0]
+
+    @property
+    def nw(self) -> int:
+        return int(self.noise.numel())
+
+    @property
+    def sp(self) -> ca.SX:
+        return ca.vertcat(*[ca.vec(s) for s in self.param_syms]) if self.param_syms else ca.SX(0, 1)
+
+    def function(self, fname: str, plant: "Plant") -> ca.Function:
+        """``fname(t, x, u, p, sp, w) -> y``."""
+        fn = ca.Function(fname, [self.t, plant.x, plant.u, plant.p, self.sp, self.noise], [ca.densify(self.expr)],
+                         ["t", "x", "u", "p", "sp", "w"], ["y"])
+        if fn.has_free():
+            raise DeclarationError(f"sensor uses undeclared symbols: {fn.free_sx()}")
+        return fn
+
+
 # ========================================================== controller method
 @dataclass(frozen=True)
 class LogSignal:
@@ -316,6 +375,8 @@ class Model:
     controller: ControllerMethod
     scenario: Scenario
     notes: str = ""
+    #: what the controller measures (default: the plant state)
+    sensor: Sensor | None = None
 
     def __post_init__(self) -> None:
         if not self.name.isidentifier() or self.name.lower() != self.name:
@@ -323,8 +384,21 @@ class Model:
         c, p, s = self.controller, self.plant, self.scenario
         if c.nu != p.nu:
             raise DeclarationError(f"{self.name}: controller commands {c.nu} inputs, plant has {p.nu}")
-        if c.nmeas != p.nx:
+        if self.sensor is None and c.nmeas != p.nx:
             raise DeclarationError(f"{self.name}: controller measures {c.nmeas} values, plant state has {p.nx}")
+        if self.sensor is not None:
+            if c.nmeas != self.sensor.nmeas:
+                raise DeclarationError(f"{self.name}: controller measures {c.nmeas} values, "
+                                       f"the sensor gives {self.sensor.nmeas}")
+            for nm in self.sensor.param_names:
+                if nm not in self.param_set or self.param_set[nm].role != "scenario":
+                    raise DeclarationError(f"{self.name}: sensor parameter {nm} is not a scenario parameter")
+            if self.sensor.nw > 0:
+                sp = self.param_set[self.sensor.seed_param] if self.sensor.seed_param in self.param_set else None
+                if sp is None or not sp.integer or sp.role != "scenario":
+                    raise DeclarationError(f"{self.name}: a noisy sensor needs the integer scenario parameter "
+                                           f"{self.sensor.seed_param!r}")
+            self.sensor.function("chk", p)
         if c.nref != s.nref:
             raise DeclarationError(f"{self.name}: controller needs {c.nref} reference values, scenario gives {s.nref}")
         if s.x_sym.shape[0] != p.nx:

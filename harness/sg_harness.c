@@ -3,10 +3,12 @@
  * Compiled per model together with generated/<model>/ (its Makefile does it); the model is bound
  * through sg_harness_config.h.  The simulator owns time.  Step k, t_k = k h:
  *   1. apply due scenario events (plant parameter changes);
- *   2. reference r_k = [y_d, y_d', ...](t_k); measurement y_k = x(t_k);
+ *   2. reference r_k = [y_d, y_d', ...](t_k); measurement y_k = x(t_k), or with a sensor
+ *      y_k = y(t_k, x(t_k), u_(k-1), p, sp, w_k), w_k seeded standard normals (sg_noise_normal);
  *   3. status = controller step(y_k, r_k) -> u_k (timed); non-zero status ends the run;
  *   4. scenario signals at (t_k, x_k, r_k) -> monitors, CSV row every log_every samples and the last;
- *   5. plant integrated over [t_k, t_k + h] with u_k held: `substeps` classical RK4 steps.
+ *   5. plant integrated over [t_k, t_k + h] with u_k held: `substeps` classical RK4 steps; after
+ *      each, monitors declared fine are checked at (t, x, r(t)) of that sub-step.
  * This is exactly the loop of codegen/simulate.py (the Python reference).
  *
  * Usage: harness --params FILE --out DIR [--times FILE]
@@ -102,6 +104,45 @@ static int read_params(const char *path)
     return 0;
 }
 
+/* Sensor noise: SplitMix64 uniforms + Box-Muller (cosine branch); the Python twin is
+ * codegen/noise.py (same bits: both call the C library's log, cos and sqrt). */
+static double sg_noise_uniform53(unsigned long long *s, int open_at_zero)
+{
+    unsigned long long z = (*s += 0x9E3779B97F4A7C15ULL);
+    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
+    z = (z ^ (z >> 27)) * 0x94D049BB133111EBULL;
+    z ^= z >> 31;
+    return (double)((z >> 11) + (open_at_zero ? 1ULL : 0ULL)) * (1.0 / 9007199254740992.0);
+}
+
+static double sg_noise_normal(unsigned long long *s)
+{
+    const double u1 = sg_noise_uniform53(s, 1);
+    const double u2 = sg_noise_uniform53(s, 0);
+    return sqrt(-2.0 * log(u1)) * cos(6.283185307179586 * u2);
+}
+
+/* Check monitor i at signal vector sig: returns 1 if outside its box; records |s|, min, max. */
+static int check_monitor(int i, const double *sig, double mon_max[][SG_NSIG], double mon_min_s[][SG_NSIG],
+                         double mon_max_s[][SG_NSIG])
+{
+    int bad = 0;
+#if SG_NMON > 0
+    int j;
+    for (j = 0; j < sg_monitor_size[i]; ++j) {
+        double lo, hi, v = sig[sg_monitor_offset[i] + j];
+        sg_monitor_bounds(&g_params, i, j, &lo, &hi);
+        if (v <= lo || v >= hi) bad = 1;
+        if (fabs(v) > mon_max[i][j]) mon_max[i][j] = fabs(v);
+        if (v < mon_min_s[i][j]) mon_min_s[i][j] = v;
+        if (v > mon_max_s[i][j]) mon_max_s[i][j] = v;
+    }
+#else
+    (void)i; (void)sig; (void)mon_max; (void)mon_min_s; (void)mon_max_s;
+#endif
+    return bad;
+}
+
 /* One RK4 step of the plant; returns non-zero on a non-finite derivative. */
 static int rk4(sg_plant_work_t *w, double *x, const double *u, double h)
 {
@@ -138,8 +179,10 @@ int main(int argc, char **argv)
     const char *params_path = 0, *out_dir = 0, *times_path = 0;
     char csv_tmp[4096], csv_path[4096], js_tmp[4096], js_path[4096];
     double x[SG_NX], u[SG_NU], ref[SG_NREF], sig[SG_NSIG], row[SG_NCOLS];
-    long mon_count[SG_NMON + 1];
-    double mon_max[SG_NMON + 1][SG_NSIG];
+    long mon_count[SG_NMON + 1], mon_fine[SG_NMON + 1];
+    double mon_max[SG_NMON + 1][SG_NSIG], mon_min_s[SG_NMON + 1][SG_NSIG], mon_max_s[SG_NMON + 1][SG_NSIG];
+    double meas[SG_NMEAS], noise[SG_NW + 1];
+    unsigned long long rng;
     int applied[SG_NEVENTS + 1];
     double u_prev[SG_NU], du_max[SG_NU], du_sq[SG_NU]; /* command increments |u_k - u_(k-1)| */
     sg_plant_work_t pw;
@@ -190,7 +233,16 @@ int main(int argc, char **argv)
     fputc('\n', csv);
 
     memset(mon_count, 0, sizeof(mon_count));
+    memset(mon_fine, 0, sizeof(mon_fine));
     memset(mon_max, 0, sizeof(mon_max));
+    for (i = 0; i < SG_NMON + 1; ++i) {
+        for (j = 0; j < SG_NSIG; ++j) {
+            mon_min_s[i][j] = HUGE_VAL;
+            mon_max_s[i][j] = -HUGE_VAL;
+        }
+    }
+    memset(noise, 0, sizeof(noise));
+    rng = sg_noise_seed(&g_params);
     memset(applied, 0, sizeof(applied));
     memset(&pw, 0, sizeof(pw));
     memset(&sw, 0, sizeof(sw));
@@ -209,8 +261,15 @@ int main(int argc, char **argv)
             status_name = "reference_failed";
             break;
         }
+        for (i = 0; i < SG_NW; ++i) {
+            noise[i] = sg_noise_normal(&rng);
+        }
+        if (sg_sense(&g_params, &sw, t, x, u, noise, meas) != 0) {
+            status_name = "sensor_failed";
+            break;
+        }
         t0 = now_ns();
-        status = sg_ctrl_step(&g_params, &g_ctrl, x, ref, u);
+        status = sg_ctrl_step(&g_params, &g_ctrl, meas, ref, u);
         t1 = now_ns();
         times[k] = t1 - t0;
         if (status != 0) {
@@ -226,18 +285,9 @@ int main(int argc, char **argv)
             status_name = "signals_failed";
             break;
         }
-#if SG_NMON > 0
         for (i = 0; i < SG_NMON; ++i) {
-            int bad = 0;
-            for (j = 0; j < sg_monitor_size[i]; ++j) {
-                double lo, hi, v = sig[sg_monitor_offset[i] + j];
-                sg_monitor_bounds(&g_params, i, j, &lo, &hi);
-                if (v <= lo || v >= hi) bad = 1;
-                if (fabs(v) > mon_max[i][j]) mon_max[i][j] = fabs(v);
-            }
-            mon_count[i] += bad;
+            mon_count[i] += check_monitor(i, sig, mon_max, mon_min_s, mon_max_s);
         }
-#endif
         if (k % log_every == 0 || k == N - 1) {
             row[col++] = t;
             for (i = 0; i < SG_NX; ++i) row[col++] = x[i];
@@ -250,10 +300,25 @@ int main(int argc, char **argv)
         rc = 0;
         for (i = 0; i < nsub; ++i) {
             rc |= rk4(&pw, x, u, h / nsub);
+#if SG_ANY_FINE && SG_NMON > 0
+            {
+                const double ts = t + (double)(i + 1) * (h / nsub);
+                double rs[SG_NREF];
+                if (sg_reference(&g_params, &sw, ts, rs) != 0 || sg_signals(&sw, ts, x, rs, sig) != 0) {
+                    rc |= 4;
+                    break;
+                }
+                for (j = 0; j < SG_NMON; ++j) {
+                    if (sg_monitor_fine[j]) {
+                        mon_fine[j] += check_monitor(j, sig, mon_max, mon_min_s, mon_max_s);
+                    }
+                }
+            }
+#endif
         }
         done = k + 1;
         if (rc != 0) {
-            status_name = "plant_nonfinite";
+            status_name = (rc & 4) ? "signals_failed" : "plant_nonfinite";
             break;
         }
     }
@@ -279,7 +344,19 @@ int main(int argc, char **argv)
         for (j = 0; j < sg_monitor_size[i]; ++j) {
             fprintf(js, j ? ", %.17g" : "%.17g", mon_max[i][j]);
         }
-        fprintf(js, "]}");
+        fprintf(js, "], \"min\": [");
+        for (j = 0; j < sg_monitor_size[i]; ++j) {
+            fprintf(js, j ? ", %.17g" : "%.17g", mon_min_s[i][j]);
+        }
+        fprintf(js, "], \"max\": [");
+        for (j = 0; j < sg_monitor_size[i]; ++j) {
+            fprintf(js, j ? ", %.17g" : "%.17g", mon_max_s[i][j]);
+        }
+        fprintf(js, "]");
+        if (sg_monitor_fine[i]) {
+            fprintf(js, ", \"fine_violations\": %ld", mon_fine[i]);
+        }
+        fprintf(js, "}");
     }
 #endif
     fprintf(js, "\n  },\n  \"command_increments\": {\"max\": [");

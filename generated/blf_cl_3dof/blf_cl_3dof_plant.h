@@ -22,6 +22,9 @@ const double *arg[3];
     double p[1];
 } blf_cl_3dof_plant_work_t;
 
+/* The parameter vector p of the plant kernels: the struct's fields concatenated in order. */
+void blf_cl_3dof_plant_pack(const blf_cl_3dof_plant_params_t *p, double out[1]);
+
 /* xdot = f(x, u, p). Returns 0, or non-zero if the kernel failed or xdot is not finite. */
 int blf_cl_3dof_plant_deriv(const blf_cl_3dof_plant_params_t *p, blf_cl_3dof_plant_work_t *w,
                             const double x[BLF_CL_3DOF_PLANT_NX], const double u[BLF_CL_3DOF_PLANT_NU],

@@ -21,6 +21,10 @@
 #define SG_NMON 2
 #define SG_NEVENTS 0
 #define SG_NCOLS 476
+#define SG_HAS_SENSOR 0 /* 0: the controller measures the plant state */
+#define SG_NMEAS 14
+#define SG_NW 0 /* standard normal draws per control sample (sensor noise) */
+#define SG_ANY_FINE 0 /* some monitor is checked on every RK4 sub-step */
 
 typedef blf_cl_panda_params_t sg_ctrl_params_t;
 typedef blf_cl_panda_state_t sg_ctrl_state_t;
@@ -52,6 +56,8 @@ const double *arg[3];
     long long int iw[1]; /* casadi_int */
     double w[23];
     double rp[21];
+    double sp[1]; /* sensor parameters */
+    double pp[50]; /* plant parameter vector (for the sensor) */
 } sg_scen_work_t;
 
 typedef struct {
@@ -590,6 +596,7 @@ static const char *const sg_monitor_names[SG_NMON] = {
 };
 static const int sg_monitor_offset[SG_NMON] = { 0, 7 };
 static const int sg_monitor_size[SG_NMON] = { 7, 7 };
+static const int sg_monitor_fine[SG_NMON] = { 0, 0 };
 
 /* Bounds of monitor i, entry j: lower < signal < upper. */
 static void sg_monitor_bounds(const sg_params_t *p, int i, int j, double *lo, double *hi)
@@ -645,6 +652,22 @@ static int sg_signals(sg_scen_work_t *w, double t, const double *x, const double
     w->arg[2] = ref;
     w->res[0] = sig;
     return blf_cl_panda_signals(w->arg, w->res, w->iw, w->w, 0);
+}
+
+/* Measurement y_k = y(t, x, u_held, p, sp, w) (SG_HAS_SENSOR), else y_k = x. */
+static int sg_sense(const sg_params_t *p, sg_scen_work_t *w, double t, const double *x, const double *u,
+                    const double *noise, double *meas)
+{
+    (void)p; (void)w; (void)t; (void)u; (void)noise;
+    memcpy(meas, x, sizeof(double) * SG_NX);
+    return 0;
+}
+
+/* Seed of the sensor noise generator. */
+static unsigned long long sg_noise_seed(const sg_params_t *p)
+{
+    (void)p;
+    return 0ULL;
 }
 
 static void sg_initial_state(const sg_params_t *p, double *x0)

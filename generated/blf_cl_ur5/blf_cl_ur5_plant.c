@@ -8,12 +8,19 @@
 #include "blf_cl_ur5_plant.h"
 #include "blf_cl_ur5_plant_kernels.h"
 
+void blf_cl_ur5_plant_pack(const blf_cl_ur5_plant_params_t *p, double out[42])
+{
+    memcpy(out + 0, p->theta_true, sizeof(double) * 42);
+    (void)p;
+    (void)out;
+}
+
 int blf_cl_ur5_plant_deriv(const blf_cl_ur5_plant_params_t *p, blf_cl_ur5_plant_work_t *w,
                             const double x[BLF_CL_UR5_PLANT_NX], const double u[BLF_CL_UR5_PLANT_NU],
                             double xdot[BLF_CL_UR5_PLANT_NX])
 {
     int i;
-    memcpy(w->p + 0, p->theta_true, sizeof(double) * 42);
+    blf_cl_ur5_plant_pack(p, w->p);
     w->arg[0] = x;
     w->arg[1] = u;
     w->arg[2] = w->p;
