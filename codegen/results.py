@@ -156,6 +156,7 @@ def build_summary(model, values, result: RunResult) -> dict:
         # |u_k - u_(k-1)| over the run, per input: large values flag chattering commands
         metrics["max_command_increment"] = inc.get("max")
         metrics["rms_command_increment"] = inc.get("rms")
+        metrics["max_abs_command"] = inc.get("u_max_abs")
     metrics.update(model.controller.metrics(model, values, result))
     pset = model.param_set
     return {

@@ -76,7 +76,7 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
     rows, times = [], np.zeros(N, dtype=np.int64)
     status_name, done = st.name(code), 0
     nu = model.plant.nu
-    du_max, du_sq, u_prev = np.zeros(nu), np.zeros(nu), np.zeros(nu)
+    du_max, du_sq, u_prev, u_abs = np.zeros(nu), np.zeros(nu), np.zeros(nu), np.zeros(nu)
     if code == st.OK:
         p = plant.p()
         for k in range(N):
@@ -103,6 +103,7 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
                 du_max = np.maximum(du_max, du)
                 du_sq += du * du
             u_prev = np.array(u, float)
+            u_abs = np.maximum(u_abs, np.abs(u_prev))
             sig = np.asarray(sig_fn(t, x, ref), float).reshape(-1)
             mons.update(sig)
             if k % log_every == 0 or k == N - 1:
@@ -124,5 +125,6 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
     res = RunResult(model.name, "python", columns(model), data, status_name, done, mons.summary(),
                     step_time_ns=times[:max(done, 0)])
     res.extra["command_increments"] = {"max": du_max.tolist(),
-                                       "rms": (np.sqrt(du_sq / (done - 1)) if done > 1 else np.zeros(nu)).tolist()}
+                                       "rms": (np.sqrt(du_sq / (done - 1)) if done > 1 else np.zeros(nu)).tolist(),
+                                       "u_max_abs": u_abs.tolist()}
     return res

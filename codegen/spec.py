@@ -443,7 +443,34 @@ class Model:
             hi = mon.upper_sign * np.asarray(values[mon.upper])
             if np.any(lo >= hi):
                 raise DeclarationError(f"{self.name}: monitor {mon.name}: empty set, lower {lo} >= upper {hi}")
-        self.controller.validate(self, values)
+        self.controller.validate(self, values)   # method-specific messages first
+        self._check_initial_signals(values)
+
+    def _check_initial_signals(self, values: Mapping[str, np.ndarray]) -> None:
+        """Refuse an initial state that already violates a monitored set (e.g. outside the safe set)."""
+        s = self.scenario
+        if not s.monitors:
+            return
+        rp = np.concatenate([np.asarray(values[n], float).reshape(-1) for n in s.ref_p_names]) \
+            if s.ref_p_names else np.zeros(0)
+        ref = np.asarray(s.reference_function("ref")(0.0, rp), float).reshape(-1)
+        sig = np.asarray(s.signals_function("sig")(0.0, self.initial_state(values), ref), float).reshape(-1)
+        offs, off = {}, 0
+        for nm, sz in s.signal_layout():
+            offs[nm] = (off, sz)
+            off += sz
+        for mon in s.monitors:
+            o, sz = offs[mon.signal]
+            v = sig[o:o + sz]
+            lo = np.broadcast_to(mon.lower_sign * np.asarray(values[mon.lower], float).reshape(-1), (sz,))
+            hi = np.broadcast_to(mon.upper_sign * np.asarray(values[mon.upper], float).reshape(-1), (sz,))
+            bad = np.flatnonzero((v <= lo) | (v >= hi))
+            if bad.size:
+                raise DeclarationError(
+                    f"{self.name}: the initial state violates monitor {mon.name} ({mon.doc or mon.signal}): "
+                    f"{mon.signal}(0) = {np.round(v, 6).tolist()} is not inside ({np.round(lo, 6).tolist()}, "
+                    f"{np.round(hi, 6).tolist()}) in entries {bad.tolist()}; change the initial state, the "
+                    "reference start or the bounds")
 
     def initial_state(self, values: Mapping[str, np.ndarray]) -> np.ndarray:
         return np.concatenate([np.asarray(values[n], float).reshape(-1) for n in self.scenario.initial_state])

@@ -185,6 +185,7 @@ int main(int argc, char **argv)
     unsigned long long rng;
     int applied[SG_NEVENTS + 1];
     double u_prev[SG_NU], du_max[SG_NU], du_sq[SG_NU]; /* command increments |u_k - u_(k-1)| */
+    double u_abs[SG_NU];                                /* max |u_k| */
     sg_plant_work_t pw;
     sg_scen_work_t sw;
     int64_t *times;
@@ -249,6 +250,7 @@ int main(int argc, char **argv)
     memset(u, 0, sizeof(u));
     memset(du_max, 0, sizeof(du_max));
     memset(du_sq, 0, sizeof(du_sq));
+    memset(u_abs, 0, sizeof(u_abs));
     sg_initial_state(&g_params, x);
 
     status = sg_ctrl_init(&g_params, &g_ctrl);
@@ -281,6 +283,9 @@ int main(int argc, char **argv)
             du_sq[i] += du * du;
         }
         memcpy(u_prev, u, sizeof(u));
+        for (i = 0; i < SG_NU; ++i) {
+            if (fabs(u[i]) > u_abs[i]) u_abs[i] = fabs(u[i]);
+        }
         if (sg_signals(&sw, t, x, ref, sig) != 0) {
             status_name = "signals_failed";
             break;
@@ -363,6 +368,8 @@ int main(int argc, char **argv)
     for (i = 0; i < SG_NU; ++i) fprintf(js, i ? ", %.17g" : "%.17g", du_max[i]);
     fprintf(js, "], \"rms\": [");
     for (i = 0; i < SG_NU; ++i) fprintf(js, i ? ", %.17g" : "%.17g", done > 1 ? sqrt(du_sq[i] / (double)(done - 1)) : 0.0);
+    fprintf(js, "], \"u_max_abs\": [");
+    for (i = 0; i < SG_NU; ++i) fprintf(js, i ? ", %.17g" : "%.17g", u_abs[i]);
     fprintf(js, "]},\n");
     if (done > 0) {
         int64_t *sorted = (int64_t *)malloc((size_t)done * sizeof(int64_t));

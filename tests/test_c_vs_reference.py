@@ -14,8 +14,13 @@ def test_every_kernel_matches_casadi(name):
     m = catalogue.load(name)
     results = check.check_functions(m, samples=100 if m.controller.m < 20 else 10)
     names = {r.name for r in results}
-    assert {f"{name}_regressors", f"{name}_blf_terms", f"{name}_plant_xdot", f"{name}_reference",
-            f"{name}_signals"} <= names
+    expected = {f.name() for f in m.controller.kernels(f"{name}_")} | {f"{name}_plant_xdot", f"{name}_reference",
+                                                                       f"{name}_signals"}
+    if m.sensor is not None:
+        expected.add(f"{name}_sensor")
+    assert expected <= names
+    if m.controller.name == "cl_blf":
+        assert {f"{name}_regressors", f"{name}_blf_terms"} <= names
     for r in results:
         assert r.ok, (r.name, r.worst_rel)
 
@@ -26,6 +31,7 @@ SHORT = {
     "blf_cl_3dof": {"duration": 4.0, "t_start": 1.0, "log_every": 1},
     "blf_cl_ur5": {"duration": 0.5, "log_every": 1},
     "blf_cl_panda": {"duration": 0.5, "log_every": 1},
+    "issblf_tool_2dof": {"duration": 3.0, "log_every": 1, "task": 2},
 }
 
 
@@ -42,8 +48,12 @@ def test_closed_loop_c_matches_python(name):
         np.testing.assert_allclose(rc.extra["command_increments"][key], rp.extra["command_increments"][key],
                                    rtol=1e-8, atol=1e-12)
     assert lc.ok
-    # the comparison is not vacuous: the runs move and the estimate changes
-    assert max(np.ptp(rp.col(u)) for u in m.plant.input_names) > 0.1 and np.ptp(rp.block("theta_hat", m.controller.m), axis=0).max() > 1e-3
+    # the comparison is not vacuous: the runs move and the controller's state changes
+    assert max(np.ptp(rp.col(u)) for u in m.plant.input_names) > 0.1
+    if m.controller.name == "cl_blf":
+        assert np.ptp(rp.block("theta_hat", m.controller.m), axis=0).max() > 1e-3
+    else:
+        assert max(np.ptp(rp.block(sg.name, sg.size), axis=0).max() for sg in m.controller.log_signals) > 1e-3
 
 
 def test_check_detects_a_difference(model_2dof):

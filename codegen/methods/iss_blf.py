@@ -1,0 +1,323 @@
+"""Chapter 3: ISS-PS-BLF tracking on the time-delay-estimation (incremental) system.
+
+Everything about this method is in this file (parameters, kernels, the Python reference runtime,
+metrics) plus its C runtime template ``templates/iss_blf_controller.c.j2``, which mirrors
+:class:`IssBlfRuntime` line by line; the barrier and the law are in ``symbolic/iss_blf.py``.
+
+**Incremental system** (3.5)-(3.7), (3.22).  For x2' = f + g u + g d with a chosen constant
+g_bar (m x nu, full row rank, used through g_bar^+ = g_bar^T (g_bar g_bar^T)^{-1}), time-delayed
+data estimate h_hat = g_bar^+ x2'_0 - u_0 (3.6), and the command is u = u_0 + Delta_u (3.22).  In
+discrete time the delayed pair (x2'_0, u_0) is (the latest acceleration sample, the command held
+while it was produced): u_0 = u_(k-1), and x2'_0 is, selectable by ``tde_source``:
+
+* 0 (``plant``): the acceleration measured at t_k^- under u_(k-1) (the sensor's third block; in
+  simulation the true p'' of the plant -- the consistent pair of (3.6));
+* 1 (``differentiate``): backward differences of the measured position, as the experiments
+  differentiate encoder angles: v_k = (p_k - p_(k-1))/h, a_k = (v_k - v_(k-1))/h, each optionally
+  low-pass filtered (``diff_filter`` = T_f > 0: y+ = c y + (1 - c) raw, c = e^{-h/T_f}, exact for a
+  piecewise-constant input).  The robot starts at rest: v_0 = a_0 = 0.  The velocity used for e2
+  is then the (filtered) difference as well.
+
+**Control** (3.15)-(3.21): e1 = p - p_d, z = p_d' - P^{-1} L1 e1, e2 = x2 - z,
+Delta_u = g_bar^+ (z' - x2'_0 - L2 e2 - P e1).
+
+**Diagnostics**: the estimation error of the previous step, xi_(k-1) = g_bar^+ (x2'_0 - v_(k-1))
+with v = z' - L2 e2 - P e1 the commanded acceleration ((3.27)-(3.28)), and its running maximum
+norm.  The measurement layout is [p (m), p' (m), p'' (m)] (a model's ``Sensor``).
+
+A step is transactional: a non-finite measurement, an error outside the performance set (the BLF
+is singular there) or a non-finite command returns a status and leaves the state unchanged.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import casadi as ca
+import numpy as np
+
+from .. import status
+from ..errors import DeclarationError
+from ..params import Param, scalar
+from ..spec import ControllerMethod, LogSignal
+from ..symbolic import iss_blf
+
+
+def _positive(arr):
+    return None if np.all(np.asarray(arr) > 0) else "all entries must be > 0"
+
+
+def _above_one(arr):
+    # Theorem 3.1 needs L2 - I > 0 (the condition after (3.33))
+    return None if np.all(np.asarray(arr) > 1.0) else "L2 - I must be positive definite: all entries > 1 (Thm. 3.1)"
+
+
+def gbar_matrix(values: Mapping[str, np.ndarray], m: int, nu: int) -> np.ndarray:
+    """g_bar (m x nu) from its row-major parameter vector."""
+    return np.asarray(values["gbar"], float).reshape(m, nu)
+
+
+class IssBlfController(ControllerMethod):
+    """ISS-PS-BLF tracking on the time-delay incremental system, model-free (Ch. 3)."""
+
+    template = "iss_blf_controller.c.j2"
+
+    def __init__(self, m: int, nu: int, *, gbar, L1, L2, eps, tde_source: int = 0, diff_filter: float = 0.0,
+                 u_init=None, task_names: tuple[str, ...] | None = None):
+        self.name = "iss_blf"
+        self.m, self.nu_ = m, nu
+        self.nmeas, self.nref, self.nu = 3 * m, 3 * m, nu
+        self.task_names = task_names or tuple(f"p{i + 1}" for i in range(m))
+        eps = np.broadcast_to(np.asarray(eps, float), (m,))
+        self.params = (
+            Param("gbar", tuple(np.asarray(gbar, float).reshape(-1).tolist()), "mixed",
+                  f"constant input matrix g_bar ({m} x {nu}, row-major), used through its pseudo-inverse",
+                  "(3.5)", size=m * nu),
+            Param("L1", tuple(np.broadcast_to(L1, (m,)).tolist()), "1/s", "step-1 gain (diagonal of L1)",
+                  "(3.17)", size=m, check=_positive),
+            Param("L2", tuple(np.broadcast_to(L2, (m,)).tolist()), "1/s", "step-2 gain (diagonal of L2), > 1",
+                  "(3.21)", size=m, check=_above_one),
+            Param("eps_lo", tuple(eps.tolist()), "m", "lower performance bound: e1 > -eps_lo", "(3.15)", size=m,
+                  check=_positive),
+            Param("eps_hi", tuple(eps.tolist()), "m", "upper performance bound: e1 < eps_hi", "(3.15)", size=m,
+                  check=_positive),
+            Param("tde_source", tde_source, "-", "x2'_0 for the time-delay estimate: 0 = measured (plant), "
+                  "1 = backward differences of the measured position", "(3.6)", integer=True, low=0, high=1),
+            Param("diff_filter", diff_filter, "s", "time constant of the first-order filter on the differenced "
+                  "velocity and acceleration (0: none; tde_source = 1 only)", "(3.6)", low=0.0),
+            Param("u_init", tuple(np.zeros(nu) if u_init is None else np.broadcast_to(u_init, (nu,))), "as u",
+                  "command before the first step (u_0 of the first increment)", "(3.22)", size=nu),
+        )
+        self.log_signals = (
+            LogSignal("e1", m, "tracking error p - p_d"),
+            LogSignal("e2", m, "backstepping error x2 - z"),
+            LogSignal("V1", 1, "barrier value (3.15)"),
+            LogSignal("du", nu, "increment Delta_u (3.21)"),
+            LogSignal("a0", m, "x2'_0 used by the time-delay estimate"),
+            LogSignal("xi", nu, "estimation error of the previous step g_bar^+ (x2'_0 - v_(k-1)) (3.28)"),
+            LogSignal("xi_max", 1, "running maximum of |xi|"),
+        )
+
+    # ------------------------------------------------------------ symbolic
+    def symbols(self) -> dict:
+        m, nu = self.m, self.nu
+        return dict(x1=ca.SX.sym("x1", m), x2=ca.SX.sym("x2", m), a0=ca.SX.sym("a0", m),
+                    ref=ca.SX.sym("ref", 3 * m), eps_lo=ca.SX.sym("eps_lo", m), eps_hi=ca.SX.sym("eps_hi", m),
+                    L1=ca.SX.sym("L1", m), L2=ca.SX.sym("L2", m), gpinv=ca.SX.sym("gpinv", nu, m),
+                    gbar=ca.SX.sym("gbar", m * nu))
+
+    def law_expressions(self) -> dict:
+        s = self.symbols()
+        ex = iss_blf.law(s["x1"], s["x2"], s["ref"], s["eps_lo"], s["eps_hi"], s["L1"], s["L2"])
+        ex["du"] = s["gpinv"] @ (ex["v"] - s["a0"])          # (3.21)
+        ex["sym"] = s
+        return ex
+
+    def kernels(self, prefix: str) -> list[ca.Function]:
+        ex = self.law_expressions()
+        s = ex["sym"]
+        G = ca.reshape(s["gbar"], self.nu, self.m).T            # row-major parameter -> m x nu
+        pinv = G.T @ ca.inv(G @ G.T)                             # g_bar^+ (full row rank, checked by validate)
+        f_pinv = ca.Function(f"{prefix}gbar_pinv", [s["gbar"]], [ca.densify(pinv)], ["gbar"], ["gpinv"])
+        f_law = ca.Function(
+            f"{prefix}iss_law",
+            [s["x1"], s["x2"], s["a0"], s["ref"], s["eps_lo"], s["eps_hi"], s["L1"], s["L2"], s["gpinv"]],
+            [ca.densify(ex[k]) for k in ("du", "e1", "e2", "v", "V1")],
+            ["x1", "x2", "a0", "ref", "eps_lo", "eps_hi", "L1", "L2", "gpinv"],
+            ["du", "e1", "e2", "v", "V1"])
+        return [f_pinv, f_law]
+
+    def describe_symbolic(self) -> list[str]:
+        lines = [f"task:        m = {self.m} coordinates [{', '.join(self.task_names)}], nu = {self.nu} inputs; "
+                 "measurement [p, p', p'']",
+                 "kernels:     (derived by CasADi; generated to <model>_controller_kernels.c)"]
+        for f in self.kernels("k_"):
+            ins = ", ".join(f"{f.name_in(i)}[{f.numel_in(i)}]" for i in range(f.n_in()))
+            outs = ", ".join(f"{f.name_out(i)}[{f.size1_out(i)}x{f.size2_out(i)}]" for i in range(f.n_out()))
+            lines.append(f"  {f.name()[2:]:<12} ({ins}) -> ({outs}); {f.n_instructions()} operations")
+        lines.append("  P = diag(s d(s e1)/de1) from V1 (3.15)-(3.16); z' by the chain rule; "
+                     "du = g_bar^+ (z' - x2'_0 - L2 e2 - P e1) (3.21)")
+        return lines
+
+    def template_context(self, prefix: str) -> dict:
+        return dict(m=self.m)
+
+    # ---------------------------------------------------------- validation
+    def validate(self, model, values) -> None:
+        G = gbar_matrix(values, self.m, self.nu)
+        sv = np.linalg.svd(G, compute_uv=False)
+        if self.m > self.nu or sv.min() <= 1e-9 * max(sv.max(), 1e-300):
+            raise DeclarationError(f"{model.name}: gbar must have full row rank {self.m} (it is used through "
+                                   f"g_bar^+ = g_bar^T (g_bar g_bar^T)^-1); singular values {sv.tolist()}")
+        if int(values["tde_source"][0]) == 1 and float(values["control_period"][0]) <= 0:
+            raise DeclarationError(f"{model.name}: differentiation needs a positive control_period")
+        e1 = initial_error(model, values, self.m)
+        lo, hi = values["eps_lo"], values["eps_hi"]
+        bad = [i for i in range(self.m) if not (-lo[i] < e1[i] < hi[i])]
+        if bad:
+            raise DeclarationError(
+                f"{model.name}: the initial tracking error e1(0) = {np.round(e1, 6).tolist()} is outside the "
+                f"performance set -eps_lo < e1 < eps_hi (eps_lo = {lo.tolist()}, eps_hi = {hi.tolist()}) in "
+                f"coordinates {[self.task_names[i] for i in bad]}: the ISS-PS-BLF (3.15) is undefined there; "
+                "move the initial state or the reference start, or widen the bounds")
+
+    # ------------------------------------------------------------ metrics
+    def metrics(self, model, values, result) -> dict:
+        """Issue-6 metrics: violations, tracking error, TDE condition (Lemma 3.1), xi, command size."""
+        out: dict = {}
+        mons = result.monitors
+        if "performance_violations" in mons:   # control samples with e1 outside the set (3.15)
+            out["max_abs_tracking_error"] = mons["performance_violations"]["max_abs"]
+        if "safety_violations" in mons:        # executed position outside C, on the RK4 grid
+            out["max_abs_error_fine"] = mons["safety_violations"]["max_abs"]
+        if result.data.shape[0]:
+            t = result.col("t")
+            late = t >= 0.5 * t[-1]
+            if np.any(late):   # logged samples only (every log_every-th)
+                e1 = result.block("e1", self.m)
+                out["max_abs_tracking_error_second_half"] = np.abs(e1[late]).max(axis=0).tolist()
+            out["tde_error_max"] = float(result.final("xi_max", 1)[0])
+            out.update(tde_condition(model, values, result, self.m, self.nu))
+        return out
+
+    def python_runtime(self, values: Mapping[str, np.ndarray]):
+        return IssBlfRuntime(self, values)
+
+
+def initial_error(model, values, m: int) -> np.ndarray:
+    """e1(0) from the scenario signal ``e1`` at t = 0 (the true task-space error)."""
+    sc = model.scenario
+    names = [n for n, _ in sc.signals]
+    if "e1" not in names:
+        raise DeclarationError(f"{model.name}: the ISS-PS-BLF scenario must declare the signal 'e1'")
+    from .cl_blf import model_reference
+
+    ref = model_reference(model, values, 0.0)
+    sig = np.asarray(sc.signals_function("s")(0.0, model.initial_state(values), ref), float).reshape(-1)
+    off = 0
+    for n, sz in sc.signal_layout():
+        if n == "e1":
+            return sig[off:off + sz]
+        off += sz
+    raise AssertionError
+
+
+def input_matrix_function(model, m: int) -> ca.Function:
+    """g(x) = d p''/du of the true plant, from the sensor's acceleration block (control-affine)."""
+    sen = model.sensor
+    acc = sen.expr[2 * m:3 * m]
+    g = ca.jacobian(acc, model.plant.u)
+    return ca.Function("g", [model.plant.x, model.plant.u, model.plant.p, sen.t, sen.sp, sen.noise], [g])
+
+
+def tde_condition(model, values, result, m: int, nu: int) -> dict:
+    """Lemma 3.1 on the states of the run (every logged sample).
+
+    ``tde_condition``: max ||I_nu - g_bar^+ g||_2 (the printed form, (3.31)); for nu > m (a redundant
+    arm) it is >= 1 by rank, whatever g_bar.  ``tde_condition_task``: max ||I_m - g g_bar^+||_2, the
+    factor of the task-space acceleration error recursion a - v = (I - g g_bar^+)(a_0 - v) + ...;
+    ``tde_spectral_radius_task``: its max spectral radius (< 1: the recursion contracts);
+    ``tde_gain_min``: min real part of the eigenvalues of g g_bar^+, the fraction of the acceleration
+    error the incremental loop removes per sample (its bandwidth is about tde_gain_min / h).
+    """
+    if model.sensor is None:
+        return {}
+    gf = input_matrix_function(model, m)
+    G = gbar_matrix(values, m, nu)
+    Gp = np.linalg.pinv(G)
+    x = result.block_states(model) if hasattr(result, "block_states") else \
+        np.stack([result.col(n) for n in model.plant.state_names], axis=1)
+    from ..simulate import PlantSim
+
+    p = PlantSim(model, values).p()
+    sp = np.concatenate([np.asarray(values[n], float).reshape(-1) for n in model.sensor.param_names]) \
+        if model.sensor.param_names else np.zeros(0)
+    worst_in, worst_task, worst_rho, mu_min = 0.0, 0.0, 0.0, np.inf
+    for xi in x:
+        g = np.asarray(gf(xi, np.zeros(nu), p, 0.0, sp, np.zeros(model.sensor.nw)), float)
+        worst_in = max(worst_in, np.linalg.norm(np.eye(nu) - Gp @ g, 2))
+        A = np.eye(m) - g @ Gp
+        worst_task = max(worst_task, np.linalg.norm(A, 2))
+        worst_rho = max(worst_rho, float(np.max(np.abs(np.linalg.eigvals(A)))))
+        mu_min = min(mu_min, float(np.min(np.linalg.eigvals(g @ Gp).real)))
+    return {"tde_condition": float(worst_in), "tde_condition_task": float(worst_task),
+            "tde_spectral_radius_task": float(worst_rho), "tde_gain_min": float(mu_min)}
+
+
+# ======================================================= Python reference runtime
+@dataclass
+class IssBlfState:
+    initialised: bool = False
+    k: int = 0
+    u_last: np.ndarray = field(default_factory=lambda: np.zeros(0))   # u_0 of the next increment
+    gpinv: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    p_prev: np.ndarray = field(default_factory=lambda: np.zeros(0))   # differentiation memory
+    vel: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    acc: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    v_des: np.ndarray = field(default_factory=lambda: np.zeros(0))    # commanded acceleration v_(k-1)
+    e1: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    e2: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    V1: float = 0.0
+    du: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    a0: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    xi: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    xi_max: float = 0.0
+    fc: float = 0.0                                                    # filter coefficient e^{-h/T_f}
+
+
+class IssBlfRuntime:
+    """Python reference of the generated ``init``/``step`` (same order of operations)."""
+
+    def __init__(self, method: IssBlfController, values: Mapping[str, np.ndarray]):
+        self.method = method
+        self.v = {k: np.asarray(v, float).reshape(-1) for k, v in values.items()}
+        self.f_pinv, self.f_law = method.kernels("py_")
+        self.state = IssBlfState()
+
+    def init(self) -> int:
+        v, m, nu = self.v, self.method.m, self.method.nu
+        h, tf = scalar(v, "control_period"), scalar(v, "diff_filter")
+        if not (h > 0 and tf >= 0 and np.all(v["L1"] > 0) and np.all(v["L2"] > 1)
+                and np.all(v["eps_lo"] > 0) and np.all(v["eps_hi"] > 0) and np.all(np.isfinite(v["u_init"]))):
+            return status.BAD_PARAMS
+        gp = np.asarray(self.f_pinv(v["gbar"]), float)
+        if not np.all(np.isfinite(gp)):
+            return status.BAD_PARAMS
+        z = np.zeros(m)
+        self.state = IssBlfState(True, 0, v["u_init"].copy(), gp, z.copy(), z.copy(), z.copy(), z.copy(),
+                                 z.copy(), z.copy(), 0.0, np.zeros(nu), z.copy(), np.zeros(nu), 0.0,
+                                 float(np.exp(-h / tf)) if tf > 0 else 0.0)
+        return status.OK
+
+    def step(self, meas: np.ndarray, ref: np.ndarray):
+        s, v, m = self.state, self.v, self.method.m
+        if not s.initialised:
+            return status.NOT_INITIALISED, np.zeros(self.method.nu)
+        if not (np.all(np.isfinite(meas)) and np.all(np.isfinite(ref))):
+            return status.NONFINITE_INPUT, s.u_last.copy()
+        h = scalar(v, "control_period")
+        p = meas[:m]
+        e1 = p - ref[:m]
+        if np.any(e1 <= -v["eps_lo"]) or np.any(e1 >= v["eps_hi"]):
+            return status.OUTSIDE_SET, s.u_last.copy()       # the BLF (3.15) is singular there
+        if int(scalar(v, "tde_source")) == 0:
+            vel, acc = meas[m:2 * m].copy(), meas[2 * m:3 * m].copy()
+        elif s.k == 0:                                     # at rest before the first sample
+            vel, acc = np.zeros(m), np.zeros(m)
+        else:
+            c = s.fc
+            vel = c * s.vel + (1.0 - c) * ((p - s.p_prev) / h)
+            acc = c * s.acc + (1.0 - c) * ((vel - s.vel) / h)
+        du, e1, e2, vdes, V1 = (np.asarray(o, float).reshape(-1) for o in self.f_law(
+            p, vel, acc, ref, v["eps_lo"], v["eps_hi"], v["L1"], v["L2"], s.gpinv))
+        u = s.u_last + du                                   # (3.22)
+        xi = s.gpinv @ (acc - s.v_des) if s.k > 0 else np.zeros(self.method.nu)
+        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(vdes))):
+            return status.NONFINITE_OUTPUT, s.u_last.copy()
+        # commit
+        s.p_prev, s.vel, s.acc, s.v_des = p.copy(), vel, acc, vdes
+        s.e1, s.e2, s.V1, s.du, s.a0, s.xi = e1, e2, float(V1[0]), du, acc, xi
+        s.xi_max = max(s.xi_max, float(np.sqrt(sum(float(x) * float(x) for x in xi))))
+        s.u_last = u.copy()
+        s.k += 1
+        return status.OK, u

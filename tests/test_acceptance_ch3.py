@@ -1,0 +1,44 @@
+"""Issue #6 acceptance on the C backend, full length (a 60 s tool run takes ~1.5 s in C)."""
+import control
+import numpy as np
+import pytest
+
+import safegen.models as catalogue
+from safegen import build
+from safegen.benchmarks.sampling_rates import blf_bandwidth
+from safegen.results import build_summary
+
+
+def _run(name, overrides=None):
+    m = catalogue.load(name)
+    values = m.resolve(overrides or {})
+    res = build.run_c(m, values)
+    return res, build_summary(m, values, res)["metrics"], values
+
+
+@pytest.mark.parametrize("tde_source", [0, 1])
+@pytest.mark.parametrize("task", [1, 2, 3, 4])
+def test_tool_tasks_zero_violations(task, tde_source):
+    """Sec. 3.4.1: all four tasks, drifting tool, printed gains, 1 kHz; x2'_0 measured or differenced."""
+    res, mt, values = _run("issblf_tool_2dof", {"task": task, "tde_source": tde_source})
+    assert res.status == "ok" and res.steps == 60000
+    assert mt["performance_violations"] == 0 and mt["safety_violations"] == 0
+    assert max(mt["max_abs_tracking_error"]) < 0.3
+    # after the start transient the tip follows the circle closely
+    assert max(mt["max_abs_tracking_error_second_half"]) < 0.01
+    assert mt["tde_spectral_radius_task"] < 1.0
+
+
+def test_tool_breaks_at_100_hz_and_says_so():
+    """The rate study's failing point is a defined status, not a NaN (see the closing note for why)."""
+    res, mt, _ = _run("issblf_tool_2dof", {"task": 1, "control_period": 0.01})
+    assert res.status == "outside_set" and res.steps < 60000
+    assert mt["safety_violations"] > 0
+
+
+def test_blf_bandwidth_matches_the_hand_linearisation():
+    """x1'' = -(1 + L1 L2) x1 - (L1 + L2) x1' + d at e = 0 (P(0) = I): 1/(s^2 + 3 s + 3) for L1 = 1, L2 = 2."""
+    m = catalogue.load("issblf_tool_2dof")
+    values = m.resolve()
+    want = control.bandwidth(control.tf([1.0], [1.0, 3.0, 3.0]))
+    assert blf_bandwidth(m, values) == pytest.approx(want, rel=1e-9)
