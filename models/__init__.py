@@ -14,6 +14,7 @@ CATALOGUE = {
     "blf_cl_ur5": "blf_cl_robots:blf_cl_ur5",
     "blf_cl_panda": "blf_cl_robots:blf_cl_panda",
     "issblf_tool_2dof": "issblf_tool_2dof:issblf_tool_2dof",
+    "issblf_3dof": "issblf_3dof:issblf_3dof",
 }
 
 

@@ -42,3 +42,27 @@ def test_blf_bandwidth_matches_the_hand_linearisation():
     values = m.resolve()
     want = control.bandwidth(control.tf([1.0], [1.0, 3.0, 3.0]))
     assert blf_bandwidth(m, values) == pytest.approx(want, rel=1e-9)
+
+
+@pytest.mark.parametrize("pulse", [False, True])
+@pytest.mark.parametrize("payload", [0.0, 0.5, 1.0])
+def test_lsr_3dof_payloads_and_torque_pulse(payload, pulse):
+    """Sec. 3.5 in simulation: zero violations of the 1 cm set for 0 / 0.5 / 1 kg, with and without a
+    0.5 s joint-torque pulse of (5, 5, 2) N m at t = 15 s (25x the torque the task needs)."""
+    over = {"payload": payload}
+    if pulse:
+        over["disturbance_torque"] = [5.0, 5.0, 2.0]
+    res, mt, _ = _run("issblf_3dof", over)
+    assert res.status == "ok" and res.steps == 30000
+    assert mt["performance_violations"] == 0 and mt["safety_violations"] == 0
+    assert max(mt["max_abs_tracking_error"]) < 0.002
+    if pulse:
+        assert max(mt["max_abs_command"]) > 4.0      # the pulse was there and was rejected
+
+
+def test_lsr_3dof_printed_gbar_is_too_slow_for_this_arm():
+    """The printed g_bar (units of the real drive) against this URDF's arm: the incremental loop removes
+    < 1 % of the acceleration error per sample and the error leaves the 1 cm set: a status, no NaN."""
+    res, mt, _ = _run("issblf_3dof", {"gbar": [120.0, 0.0, 0.0, 0.0, 120.0, 80.0]})
+    assert res.status == "outside_set"
+    assert mt["tde_gain_min"] < 0.01

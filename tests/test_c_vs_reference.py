@@ -32,6 +32,8 @@ SHORT = {
     "blf_cl_ur5": {"duration": 0.5, "log_every": 1},
     "blf_cl_panda": {"duration": 0.5, "log_every": 1},
     "issblf_tool_2dof": {"duration": 3.0, "log_every": 1, "task": 2},
+    "issblf_3dof": {"duration": 2.0, "log_every": 1, "disturbance_torque": [5.0, 5.0, 2.0],
+                    "disturbance_time": 1.0, "disturbance_end": 1.2, "tde_source": 1},
 }
 
 
