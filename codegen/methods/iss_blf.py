@@ -41,6 +41,7 @@ from ..errors import DeclarationError
 from ..params import Param, scalar
 from ..spec import ControllerMethod, LogSignal
 from ..symbolic import iss_blf
+from . import tde
 
 
 def _positive(arr):
@@ -116,9 +117,7 @@ class IssBlfController(ControllerMethod):
     def kernels(self, prefix: str) -> list[ca.Function]:
         ex = self.law_expressions()
         s = ex["sym"]
-        G = ca.reshape(s["gbar"], self.nu, self.m).T            # row-major parameter -> m x nu
-        pinv = G.T @ ca.inv(G @ G.T)                             # g_bar^+ (full row rank, checked by validate)
-        f_pinv = ca.Function(f"{prefix}gbar_pinv", [s["gbar"]], [ca.densify(pinv)], ["gbar"], ["gpinv"])
+        f_pinv = tde.pinv_kernel(f"{prefix}gbar_pinv", self.m, self.nu)   # full row rank: validate
         f_law = ca.Function(
             f"{prefix}iss_law",
             [s["x1"], s["x2"], s["a0"], s["ref"], s["eps_lo"], s["eps_hi"], s["L1"], s["L2"], s["gpinv"]],
@@ -144,11 +143,7 @@ class IssBlfController(ControllerMethod):
 
     # ---------------------------------------------------------- validation
     def validate(self, model, values) -> None:
-        G = gbar_matrix(values, self.m, self.nu)
-        sv = np.linalg.svd(G, compute_uv=False)
-        if self.m > self.nu or sv.min() <= 1e-9 * max(sv.max(), 1e-300):
-            raise DeclarationError(f"{model.name}: gbar must have full row rank {self.m} (it is used through "
-                                   f"g_bar^+ = g_bar^T (g_bar g_bar^T)^-1); singular values {sv.tolist()}")
+        tde.check_gbar(values, "gbar", self.m, self.nu, model.name)
         if int(values["tde_source"][0]) == 1 and float(values["control_period"][0]) <= 0:
             raise DeclarationError(f"{model.name}: differentiation needs a positive control_period")
         e1 = initial_error(model, values, self.m)
@@ -286,7 +281,7 @@ class IssBlfRuntime:
         z = np.zeros(m)
         self.state = IssBlfState(True, 0, v["u_init"].copy(), gp, z.copy(), z.copy(), z.copy(), z.copy(),
                                  z.copy(), z.copy(), 0.0, np.zeros(nu), z.copy(), np.zeros(nu), 0.0,
-                                 float(np.exp(-h / tf)) if tf > 0 else 0.0)
+                                 tde.filter_coefficient(h, tf))
         return status.OK
 
     def step(self, meas: np.ndarray, ref: np.ndarray):
@@ -302,12 +297,8 @@ class IssBlfRuntime:
             return status.OUTSIDE_SET, s.u_last.copy()       # the BLF (3.15) is singular there
         if int(scalar(v, "tde_source")) == 0:
             vel, acc = meas[m:2 * m].copy(), meas[2 * m:3 * m].copy()
-        elif s.k == 0:                                     # at rest before the first sample
-            vel, acc = np.zeros(m), np.zeros(m)
         else:
-            c = s.fc
-            vel = c * s.vel + (1.0 - c) * ((p - s.p_prev) / h)
-            acc = c * s.acc + (1.0 - c) * ((vel - s.vel) / h)
+            vel, acc = tde.differentiate(p, s.p_prev, s.vel, s.acc, h, s.fc, s.k == 0)
         du, e1, e2, vdes, V1 = (np.asarray(o, float).reshape(-1) for o in self.f_law(
             p, vel, acc, ref, v["eps_lo"], v["eps_hi"], v["L1"], v["L2"], s.gpinv))
         u = s.u_last + du                                   # (3.22)

@@ -46,6 +46,7 @@ ROBOTS: dict[str, str] = {
     "so101": "so_arm_description/urdf/so101.urdf",
     "finger_edu": "finger_edu_description/robots/finger_edu.urdf",
     "talos_left_arm": "talos_data/robots/talos_left_arm.urdf",
+    "hector": "hector_description/robots/quadrotor_base.urdf",
 }
 
 #: URDFs shipped with safegen (``models/urdf/<name>.urdf``), loadable by name.
@@ -247,3 +248,19 @@ def random_configuration(model: pin.Model, rng: np.random.Generator, size: int |
     lo, hi = sampling_limits(model)
     shape = (model.nq,) if size is None else (size, model.nq)
     return lo + (hi - lo) * rng.random(shape)
+
+
+def rigid_body(name: str | Path) -> tuple[float, np.ndarray, np.ndarray]:
+    """(mass, centre of mass, 3x3 rotational inertia about the COM) of a single-body robot
+    (e.g. ``rigid_body("hector")``, the quadrotor of example-robot-data), parsed with a free-flyer
+    root joint so that the base link's inertia is the robot's."""
+    text = str(name)
+    robots = available_robots()
+    path = Path(text) if (text.endswith(".urdf") or "/" in text) else robots.get(text)
+    if path is None or not Path(path).is_file():
+        raise DeclarationError(f"unknown robot '{text}'; available: {', '.join(sorted(robots))}")
+    model = pin.buildModelFromUrdf(str(path), pin.JointModelFreeFlyer())
+    if model.njoints != 2:
+        raise DeclarationError(f"{text}: not a single rigid body ({model.njoints - 1} joints)")
+    Y = model.inertias[1]
+    return float(Y.mass), np.array(Y.lever, float), np.array(Y.inertia, float)

@@ -11,6 +11,24 @@
 #define M 2
 #define NU 2
 
+/* Filtered backward differences (codegen/methods/tde.py: differentiate): at rest before the first
+ * sample; c = e^{-h/T_f} (0: plain differences). */
+static void sg_tde_differentiate(int n, const double *p, const double *p_prev, const double *vel_prev,
+                                   const double *acc_prev, double h, double c, int first, double *vel,
+                                   double *acc)
+{
+    int i;
+    for (i = 0; i < n; ++i) {
+        if (first) {
+            vel[i] = 0.0;
+            acc[i] = 0.0;
+        } else {
+            vel[i] = c * vel_prev[i] + (1.0 - c) * ((p[i] - p_prev[i]) / h);
+            acc[i] = c * acc_prev[i] + (1.0 - c) * ((vel[i] - vel_prev[i]) / h);
+        }
+    }
+}
+
 static int sg_finite(const double *a, int n)
 {
     int i;
@@ -74,15 +92,8 @@ int issblf_tool_2dof_step(const issblf_tool_2dof_params_t *p, issblf_tool_2dof_s
     if (p->tde_source == 0) {
         memcpy(w->vel, meas + M, sizeof(double) * M);
         memcpy(w->acc, meas + 2 * M, sizeof(double) * M);
-    } else if (s->k == 0) {
-        memset(w->vel, 0, sizeof(w->vel));
-        memset(w->acc, 0, sizeof(w->acc));
     } else {
-        const double cf = s->fc;
-        for (i = 0; i < M; ++i) {
-            w->vel[i] = cf * s->vel[i] + (1.0 - cf) * ((pos[i] - s->p_prev[i]) / h);
-            w->acc[i] = cf * s->acc[i] + (1.0 - cf) * ((w->vel[i] - s->vel[i]) / h);
-        }
+        sg_tde_differentiate(M, pos, s->p_prev, s->vel, s->acc, h, s->fc, s->k == 0, w->vel, w->acc);
     }
     w->arg[0] = pos;
     w->arg[1] = w->vel;

@@ -1,0 +1,52 @@
+"""The time-delay-estimation (incremental-system) layer shared by chapters 3, 6 and 7.
+
+For x2' = f + g u + g d and a chosen constant g_bar (m x nu, full row rank), time-delayed data give
+h_hat = g_bar^+ x2'_0 - u_0 (3.6) and the incremental system x2' = x2'_0 + g_bar Delta_u + g_bar xi
+(3.7); a controller picks Delta_u and applies u = u_0 + Delta_u (3.22).  In discrete time the
+delayed pair (x2'_0, u_0) is (the latest acceleration sample, the command held while it was
+produced): u_0 = u_(k-1).  The acceleration is either measured (simulation truth at t_k^-) or
+obtained by backward differences of measured positions (:func:`differentiate`).
+
+Pieces (Python here; the C twins are the macros of ``templates/tde.j2``):
+
+* :func:`pinv_kernel` -- CasADi Function g_bar (row-major) -> g_bar^+ = g_bar^T (g_bar g_bar^T)^-1;
+* :func:`differentiate` -- v_k = c v_(k-1) + (1 - c)(p_k - p_(k-1))/h, a_k = c a_(k-1) + (1 - c)(v_k -
+  v_(k-1))/h with c = e^{-h/T_f} (T_f = 0: c = 0, plain differences; the filter is exact for a
+  piecewise-constant input), at rest before the first sample (v_0 = a_0 = 0);
+* :func:`check_gbar` -- the full-row-rank declaration check.
+"""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from ..errors import DeclarationError
+
+
+def pinv_kernel(name: str, m: int, nu: int) -> ca.Function:
+    """``name(gbar) -> gpinv``: gbar is the row-major m x nu matrix, gpinv (nu x m) column-major."""
+    g = ca.SX.sym("gbar", m * nu)
+    G = ca.reshape(g, nu, m).T
+    return ca.Function(name, [g], [ca.densify(G.T @ ca.inv(G @ G.T))], ["gbar"], ["gpinv"])
+
+
+def check_gbar(values, name: str, m: int, nu: int, model_name: str) -> None:
+    G = np.asarray(values[name], float).reshape(m, nu)
+    sv = np.linalg.svd(G, compute_uv=False)
+    if m > nu or sv.min() <= 1e-9 * max(sv.max(), 1e-300):
+        raise DeclarationError(f"{model_name}: {name} must have full row rank {m} (it is used through its "
+                               f"pseudo-inverse g^T (g g^T)^-1); singular values {sv.tolist()}")
+
+
+def filter_coefficient(h: float, tf: float) -> float:
+    return float(np.exp(-h / tf)) if tf > 0 else 0.0
+
+
+def differentiate(p: np.ndarray, p_prev: np.ndarray, vel_prev: np.ndarray, acc_prev: np.ndarray, h: float,
+                  c: float, first: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(velocity, acceleration) estimates by filtered backward differences (see module doc)."""
+    if first:
+        return np.zeros_like(p), np.zeros_like(p)
+    vel = c * vel_prev + (1.0 - c) * ((p - p_prev) / h)
+    acc = c * acc_prev + (1.0 - c) * ((vel - vel_prev) / h)
+    return vel, acc
