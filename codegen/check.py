@@ -100,7 +100,15 @@ def check_functions(model, samples: int = 200, seed: int = 0, root: Path | None 
                     val = rng.uniform(-2.0, 2.0, size=shape)
                 args.append(val)
             ref = f(*args)
-            got = ext(*args)
+            try:
+                got = ext(*args)
+            except RuntimeError:
+                # the generated function returned non-zero (a solver that did not converge): agreed
+                # if the reference reports the same failure, else a mismatch
+                ok_ref = f.stats().get("success", True) if f.is_a("Conic", True) else True
+                if ok_ref:
+                    worst_abs = worst_rel = float("inf")
+                continue
             ref = ref if isinstance(ref, (list, tuple)) else [ref]
             got = got if isinstance(got, (list, tuple)) else [got]
             for r, g in zip(ref, got):

@@ -68,6 +68,16 @@ def work_sizes(kernels: list[KernelInfo]) -> dict:
 _SIG = re.compile(r"^(static int casadi_f\d+\(const casadi_real\*\* arg, casadi_real\*\* res, "
                   r"casadi_int\* iw, casadi_real\* w, int mem\) \{)$", re.M)
 _REL = re.compile(r"^(void \w+_release\(int mem\) \{)$", re.M)
+#: CasADi's qrqp runtime (a generated ``ca.conic``) has helpers with parameters unused in C without
+#: printing: (function head, parameters to mark as used)
+_QRQP_UNUSED = (
+    ("void casadi_qp_work(const struct casadi_qp_prob* p, casadi_int* sz_arg, casadi_int* sz_res,\n"
+     "    casadi_int* sz_iw, casadi_int* sz_w) {", ("p",)),
+    ("int casadi_qrqp_print_header(struct casadi_qrqp_data* d, char* buf, size_t buf_sz) {", ("d",)),
+    ("int casadi_qrqp_print_colcomb(struct casadi_qrqp_data* d, char* buf, size_t buf_sz, casadi_int j) {",
+     ("d", "j")),
+    ("int casadi_qrqp_print_iteration(struct casadi_qrqp_data* d, char* buf, int buf_sz) {", ("d",)),
+)
 
 
 def casadi_source(functions: list[ca.Function], basename: str, prefix: str) -> tuple[str, str]:
@@ -87,6 +97,8 @@ def casadi_source(functions: list[ca.Function], basename: str, prefix: str) -> t
         h_text = Path(tmp, f"{basename}.h").read_text()
     c_text = _SIG.sub(r"\1\n  (void)arg; (void)res; (void)iw; (void)w; (void)mem;", c_text)
     c_text = _REL.sub(r"\1\n  (void)mem;", c_text)
+    for head, names in _QRQP_UNUSED:
+        c_text = c_text.replace(head, head + "\n  " + " ".join(f"(void){n};" for n in names))
     return c_text, h_text
 
 
@@ -159,6 +171,8 @@ def generate(model) -> dict[str, str]:
         nsp=sum(model.param_set[n].size for n in model.sensor.param_names) if model.sensor else 0,
         seed_param=model.sensor.seed_param if model.sensor is not None and model.sensor.nw > 0 else None,
         any_fine=any(m.fine for m in scen.monitors),
+        sig_params=[(n, model.param_set[n].size) for n in scen.signal_param_names],
+        nsigp=sum(model.param_set[n].size for n in scen.signal_param_names),
         **ctrl.template_context(name),
     )
     from .results import columns

@@ -5,7 +5,8 @@ Time is owned here, not by the controller.  Step k (t_k = k h, h = control_perio
 1. apply due events (``t_k >= event time``: set the plant parameter, once);
 2. reference r_k = [y_d, y_d', y_d''](t_k); measurement y_k = x(t_k), or, with a sensor,
    y_k = y(t_k, x(t_k), u_(k-1), p, sp, w_k) (``spec.Sensor``; w_k seeded normals, ``noise.py``);
-3. ``status, u_k = controller.step(y_k, r_k)``; a non-zero status ends the run;
+3. ``status, u_k = controller.step(y_k, r_k)``; a non-zero status ends the run, except an advisory
+   one (``status.advisory``: a valid new command, e.g. braking), which is counted;
 4. evaluate the scenario signals at (t_k, x_k, r_k), update the monitors, log the row;
 5. integrate the plant over [t_k, t_k + h] with u_k held (zero-order hold) by ``substeps`` RK4 steps;
    after each, monitors declared ``fine`` are checked at (t, x, r(t)) of that sub-step.
@@ -60,7 +61,12 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
     ref_fn = sc.reference_function("reference")
     rp = np.concatenate([np.asarray(values[n], float).reshape(-1) for n in sc.ref_p_names]) \
         if sc.ref_p_names else np.zeros(0)
-    sig_fn = sc.signals_function("signals")
+    sig_fn0 = sc.signals_function("signals")
+    if sc.signal_param_names:
+        sigp = sc.signal_param_vector(values)
+        sig_fn = lambda t_, x_, r_: sig_fn0(t_, x_, r_, sigp)  # noqa: E731
+    else:
+        sig_fn = sig_fn0
     plant = PlantSim(model, values)
     mons = MonitorBank(model, values)
     sensor = model.sensor
@@ -74,7 +80,7 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
     x = model.initial_state(values).astype(float)
     applied = [False] * len(sc.events)
     rows, times = [], np.zeros(N, dtype=np.int64)
-    status_name, done = st.name(code), 0
+    status_name, done, advisory_steps = st.name(code), 0, 0
     nu = model.plant.nu
     du_max, du_sq, u_prev = np.zeros(nu), np.zeros(nu), np.zeros(nu)
     if code == st.OK:
@@ -95,6 +101,9 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
             t0 = time.perf_counter_ns()
             code, u = rt.step(meas, ref)
             times[k] = time.perf_counter_ns() - t0
+            if st.advisory(code):   # a valid new command (e.g. braking): the run goes on
+                advisory_steps += 1
+                code = st.OK
             if code != st.OK:
                 status_name = st.name(code)
                 break
@@ -123,6 +132,7 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
     data = np.array(rows) if rows else np.zeros((0, len(columns(model))))
     res = RunResult(model.name, "python", columns(model), data, status_name, done, mons.summary(),
                     step_time_ns=times[:max(done, 0)])
+    res.extra["advisory_steps"] = advisory_steps
     res.extra["command_increments"] = {"max": du_max.tolist(),
                                        "rms": (np.sqrt(du_sq / (done - 1)) if done > 1 else np.zeros(nu)).tolist()}
     return res

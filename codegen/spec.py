@@ -168,6 +168,10 @@ class Scenario:
     events: tuple[Event, ...] = ()
     ref_names: tuple[str, ...] | None = None
     ref_sym: ca.SX | None = None
+    #: scenario parameters the signals may use (e.g. obstacle geometry for a signed distance); the
+    #: signals function then takes a fourth input, their values concatenated in this order
+    signal_param_names: tuple[str, ...] = ()
+    signal_param_syms: tuple[ca.SX, ...] = ()
 
     def __post_init__(self) -> None:
         if self.ref_sym is None:
@@ -188,6 +192,11 @@ class Scenario:
         for pn in self.ref_p_names:
             if pn not in names:
                 raise DeclarationError(f"scenario {self.name}: reference parameter {pn} is not declared")
+        if len(self.signal_param_names) != len(self.signal_param_syms):
+            raise DeclarationError(f"scenario {self.name}: signal_param_names and signal_param_syms differ in length")
+        for pn in self.signal_param_names:
+            if pn not in names:
+                raise DeclarationError(f"scenario {self.name}: signal parameter {pn} is not declared")
         sig_names = [s for s, _ in self.signals]
         for mon in self.monitors:
             if mon.signal not in sig_names:
@@ -225,10 +234,22 @@ class Scenario:
     def signal_layout(self) -> list[tuple[str, int]]:
         return [(n, e.shape[0]) for n, e in self.signals]
 
+    @property
+    def signal_p_vec(self) -> ca.SX:
+        return ca.vertcat(*[ca.vec(s) for s in self.signal_param_syms]) if self.signal_param_syms else ca.SX(0, 1)
+
     def signals_function(self, fname: str) -> ca.Function:
-        """``fname(t, x, ref) -> s`` stacking every declared signal (``ref_sym`` is the reference stack)."""
+        """``fname(t, x, ref[, sp]) -> s`` stacking every declared signal (``ref_sym`` is the reference
+        stack; ``sp`` the signal parameters, only if the scenario declares some)."""
         expr = ca.vertcat(*[ca.densify(e) for _, e in self.signals]) if self.signals else ca.SX(0, 1)
+        if self.signal_param_names:
+            return ca.Function(fname, [self.t, self.x_sym, self.ref_sym, self.signal_p_vec], [expr],
+                               ["t", "x", "ref", "sp"], ["s"])
         return ca.Function(fname, [self.t, self.x_sym, self.ref_sym], [expr], ["t", "x", "ref"], ["s"])
+
+    def signal_param_vector(self, values: Mapping[str, np.ndarray]) -> np.ndarray:
+        return np.concatenate([np.asarray(values[n], float).reshape(-1) for n in self.signal_param_names]) \
+            if self.signal_param_names else np.zeros(0)
 
     def steps(self, values: Mapping[str, np.ndarray]) -> int:
         dur = float(values["duration"][0])

@@ -5,7 +5,8 @@
  *   1. apply due scenario events (plant parameter changes);
  *   2. reference r_k = [y_d, y_d', ...](t_k); measurement y_k = x(t_k), or with a sensor
  *      y_k = y(t_k, x(t_k), u_(k-1), p, sp, w_k), w_k seeded standard normals (sg_noise_normal);
- *   3. status = controller step(y_k, r_k) -> u_k (timed); non-zero status ends the run;
+ *   3. status = controller step(y_k, r_k) -> u_k (timed); a non-zero status ends the run, except an
+ *      advisory one (>= SG_STATUS_ADVISORY_MIN: a valid new command, e.g. braking), which is counted;
  *   4. scenario signals at (t_k, x_k, r_k) -> monitors, CSV row every log_every samples and the last;
  *   5. plant integrated over [t_k, t_k + h] with u_k held: `substeps` classical RK4 steps; after
  *      each, monitors declared fine are checked at (t, x, r(t)) of that sub-step.
@@ -27,6 +28,10 @@
 #include <time.h>
 
 #include "sg_harness_config.h"
+
+/* Status codes from 7 up are advisory (codegen/status.py ADVISORY_MIN): the step produced a valid
+ * new command (e.g. the braking command of Remark 4.1 after an infeasible safety QP); the run goes on. */
+#define SG_STATUS_ADVISORY_MIN 7
 
 static sg_params_t g_params;       /* harness-side world: parameters (events mutate plant params) */
 static sg_ctrl_state_t g_ctrl;     /* controller state (large: kept out of the stack) */
@@ -188,7 +193,7 @@ int main(int argc, char **argv)
     sg_plant_work_t pw;
     sg_scen_work_t sw;
     int64_t *times;
-    long N, k, done = 0;
+    long N, k, done = 0, advisory_steps = 0;
     int status = 0, i, j, rc, nsub, log_every;
     double h;
     const char *status_name = "ok";
@@ -246,6 +251,9 @@ int main(int argc, char **argv)
     memset(applied, 0, sizeof(applied));
     memset(&pw, 0, sizeof(pw));
     memset(&sw, 0, sizeof(sw));
+#ifdef SG_SIGNAL_PARAMS
+    sg_signal_params_load(&g_params, &sw); /* scenario parameters the signals use (e.g. obstacles) */
+#endif
     memset(u, 0, sizeof(u));
     memset(du_max, 0, sizeof(du_max));
     memset(du_sq, 0, sizeof(du_sq));
@@ -272,6 +280,10 @@ int main(int argc, char **argv)
         status = sg_ctrl_step(&g_params, &g_ctrl, meas, ref, u);
         t1 = now_ns();
         times[k] = t1 - t0;
+        if (status >= SG_STATUS_ADVISORY_MIN) {
+            ++advisory_steps;
+            status = 0;
+        }
         if (status != 0) {
             break;
         }
@@ -337,7 +349,8 @@ int main(int argc, char **argv)
     }
     fprintf(js, "{\n  \"model\": \"%s\",\n  \"backend\": \"c\",\n  \"status\": \"%s\",\n  \"status_code\": %d,\n",
             SG_MODEL_NAME, status_name, status);
-    fprintf(js, "  \"steps\": %ld,\n  \"steps_planned\": %ld,\n  \"monitors\": {", done, N);
+    fprintf(js, "  \"steps\": %ld,\n  \"steps_planned\": %ld,\n  \"advisory_steps\": %ld,\n  \"monitors\": {",
+            done, N, advisory_steps);
 #if SG_NMON > 0
     for (i = 0; i < SG_NMON; ++i) {
         fprintf(js, "%s\n    \"%s\": {\"violations\": %ld, \"max_abs\": [", i ? "," : "", sg_monitor_names[i], mon_count[i]);

@@ -13,6 +13,7 @@ CATALOGUE = {
     "blf_cl_3dof": "blf_cl_3dof:blf_cl_3dof",
     "blf_cl_ur5": "blf_cl_robots:blf_cl_ur5",
     "blf_cl_panda": "blf_cl_robots:blf_cl_panda",
+    "cbf_reach_avoid": "ch4:cbf_reach_avoid",
 }
 
 

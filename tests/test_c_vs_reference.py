@@ -12,9 +12,11 @@ MODELS = catalogue.names()
 @pytest.mark.parametrize("name", MODELS)
 def test_every_kernel_matches_casadi(name):
     m = catalogue.load(name)
-    results = check.check_functions(m, samples=100 if m.controller.m < 20 else 10)
+    results = check.check_functions(m, samples=100 if getattr(m.controller, "m", 0) < 20 else 10)
     names = {r.name for r in results}
-    assert {f"{name}_regressors", f"{name}_blf_terms", f"{name}_plant_xdot", f"{name}_reference",
+    method_kernels = {"cl_blf": ["regressors", "blf_terms"], "cbf_qp": ["nominal", "qp"],
+                      "ilcbf": ["scan_points", "qp"]}[m.controller.name]
+    assert {*(f"{name}_{k}" for k in method_kernels), f"{name}_plant_xdot", f"{name}_reference",
             f"{name}_signals"} <= names
     for r in results:
         assert r.ok, (r.name, r.worst_rel)
@@ -26,6 +28,7 @@ SHORT = {
     "blf_cl_3dof": {"duration": 4.0, "t_start": 1.0, "log_every": 1},
     "blf_cl_ur5": {"duration": 0.5, "log_every": 1},
     "blf_cl_panda": {"duration": 0.5, "log_every": 1},
+    "cbf_reach_avoid": {"duration": 20.0, "log_every": 1},
 }
 
 
@@ -42,8 +45,12 @@ def test_closed_loop_c_matches_python(name):
         np.testing.assert_allclose(rc.extra["command_increments"][key], rp.extra["command_increments"][key],
                                    rtol=1e-8, atol=1e-12)
     assert lc.ok
-    # the comparison is not vacuous: the runs move and the estimate changes
-    assert max(np.ptp(rp.col(u)) for u in m.plant.input_names) > 0.1 and np.ptp(rp.block("theta_hat", m.controller.m), axis=0).max() > 1e-3
+    # the comparison is not vacuous: the runs move and the method's own state changes
+    assert max(np.ptp(rp.col(u)) for u in m.plant.input_names) > 0.1
+    if m.controller.name == "cl_blf":
+        assert np.ptp(rp.block("theta_hat", m.controller.m), axis=0).max() > 1e-3
+    else:  # chapter 4: the barrier constraint is active and alpha (optimised mode) moves
+        assert np.ptp(rp.col("h")) > 0.1 and np.ptp(rp.block("alpha", 2), axis=0).max() > 0.1
 
 
 def test_check_detects_a_difference(model_2dof):

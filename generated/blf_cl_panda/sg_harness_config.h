@@ -587,8 +587,9 @@ static const char *const sg_status_names[] = {
     "numeric_failure",
     "not_initialised",
     "bad_params",
+    "braking",
 };
-#define SG_NSTATUS 7
+#define SG_NSTATUS 8
 
 static const char *const sg_monitor_names[SG_NMON] = {
     "performance_violations",

@@ -21,6 +21,7 @@
 #define BLF_CL_UR5_STATUS_NUMERIC_FAILURE 4 /* linear solve failed; command held, state unchanged */
 #define BLF_CL_UR5_STATUS_NOT_INITIALISED 5 /* step before successful init */
 #define BLF_CL_UR5_STATUS_BAD_PARAMS 6 /* init rejected the parameters */
+#define BLF_CL_UR5_STATUS_BRAKING 7 /* advisory: QP infeasible/unsolved, braking command (Remark 4.1) applied; state advanced */
 
 
 /* Runtime parameters (read-only for the controller); see `safegen show blf_cl_ur5`. */
