@@ -15,6 +15,7 @@ CATALOGUE = {
     "blf_cl_panda": "blf_cl_robots:blf_cl_panda",
     "issblf_tool_2dof": "issblf_tool_2dof:issblf_tool_2dof",
     "issblf_3dof": "issblf_3dof:issblf_3dof",
+    "cbf_reach_avoid": "ch4:cbf_reach_avoid",
 }
 
 

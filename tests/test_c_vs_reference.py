@@ -12,15 +12,16 @@ MODELS = catalogue.names()
 @pytest.mark.parametrize("name", MODELS)
 def test_every_kernel_matches_casadi(name):
     m = catalogue.load(name)
-    results = check.check_functions(m, samples=100 if m.controller.m < 20 else 10)
+    results = check.check_functions(m, samples=100 if getattr(m.controller, "m", 0) < 20 else 10)
     names = {r.name for r in results}
     expected = {f.name() for f in m.controller.kernels(f"{name}_")} | {f"{name}_plant_xdot", f"{name}_reference",
                                                                        f"{name}_signals"}
     if m.sensor is not None:
         expected.add(f"{name}_sensor")
     assert expected <= names
-    if m.controller.name == "cl_blf":
-        assert {f"{name}_regressors", f"{name}_blf_terms"} <= names
+    method_kernels = {"cl_blf": ["regressors", "blf_terms"], "cbf_qp": ["nominal", "qp"],
+                      "ilcbf": ["scan_points", "qp"]}.get(m.controller.name, [])
+    assert {f"{name}_{k}" for k in method_kernels} <= names
     for r in results:
         assert r.ok, (r.name, r.worst_rel)
 
@@ -34,6 +35,7 @@ SHORT = {
     "issblf_tool_2dof": {"duration": 3.0, "log_every": 1, "task": 2},
     "issblf_3dof": {"duration": 2.0, "log_every": 1, "disturbance_torque": [5.0, 5.0, 2.0],
                     "disturbance_time": 1.0, "disturbance_end": 1.2, "tde_source": 1},
+    "cbf_reach_avoid": {"duration": 20.0, "log_every": 1},
 }
 
 
@@ -50,10 +52,12 @@ def test_closed_loop_c_matches_python(name):
         np.testing.assert_allclose(rc.extra["command_increments"][key], rp.extra["command_increments"][key],
                                    rtol=1e-8, atol=1e-12)
     assert lc.ok
-    # the comparison is not vacuous: the runs move and the controller's state changes
+    # the comparison is not vacuous: the runs move and the method's own state changes
     assert max(np.ptp(rp.col(u)) for u in m.plant.input_names) > 0.1
     if m.controller.name == "cl_blf":
         assert np.ptp(rp.block("theta_hat", m.controller.m), axis=0).max() > 1e-3
+    elif m.controller.name == "cbf_qp":  # chapter 4: the barrier constraint is active and alpha moves
+        assert np.ptp(rp.col("h")) > 0.1 and np.ptp(rp.block("alpha", 2), axis=0).max() > 0.1
     else:
         assert max(np.ptp(rp.block(sg.name, sg.size), axis=0).max() for sg in m.controller.log_signals) > 1e-3
 

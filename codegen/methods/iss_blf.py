@@ -188,7 +188,8 @@ def initial_error(model, values, m: int) -> np.ndarray:
     from .cl_blf import model_reference
 
     ref = model_reference(model, values, 0.0)
-    sig = np.asarray(sc.signals_function("s")(0.0, model.initial_state(values), ref), float).reshape(-1)
+    args = [0.0, model.initial_state(values), ref] + ([sc.signal_param_vector(values)] if sc.signal_param_names else [])
+    sig = np.asarray(sc.signals_function("s")(*args), float).reshape(-1)
     off = 0
     for n, sz in sc.signal_layout():
         if n == "e1":
