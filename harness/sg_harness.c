@@ -151,6 +151,7 @@ int main(int argc, char **argv)
     const char *status_name = "ok";
     FILE *csv, *js;
 
+    (void)j; /* used only by the monitors (SG_NMON > 0) */
     for (i = 1; i < argc; ++i) {
         if (!strcmp(argv[i], "--params") && i + 1 < argc) params_path = argv[++i];
         else if (!strcmp(argv[i], "--out") && i + 1 < argc) out_dir = argv[++i];

@@ -13,6 +13,8 @@ CATALOGUE = {
     "blf_cl_3dof": "blf_cl_3dof:blf_cl_3dof",
     "blf_cl_ur5": "blf_cl_robots:blf_cl_ur5",
     "blf_cl_panda": "blf_cl_robots:blf_cl_panda",
+    "rsrl_orp": "rsrl_orp:rsrl_orp",
+    "rsrl_orp_alg4": "rsrl_orp:rsrl_orp_alg4",
 }
 
 

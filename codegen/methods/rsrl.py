@@ -1,0 +1,449 @@
+"""Chapter 5: off-policy risk-sensitive single-critic RL with experience replay (Sec. 5.1-5.2).
+
+Everything about this method is in this file (kernels, parameters, the Python reference runtime,
+metrics) plus its C runtime template ``templates/rsrl_controller.c.j2``, which mirrors
+:class:`RsrlRuntime` line by line.  The symbolic pieces come from ``codegen/symbolic/critic.py``.
+
+Symbolic kernels (CasADi Functions, generated to C):
+
+* ``coords(meas, ref) -> (s, aux)``: critic state (x for regulation, eta = [e, x_r] for tracking) and
+  the known time-varying signals the model terms need.
+* ``model_terms(s, aux, p) -> (F, G, H, K, rd, uff, hmax)``: grad(Phi) f, grad(Phi) g, grad(Phi) h,
+  L(s) (5.8), r_d, a feed-forward command and max_i h_i(s) (the constraints (5.3), < 0 inside).
+* ``replay(F, G, H, K, rd, W, p) -> (Y, Theta, u, v, margin)``: policies (5.37)/(5.38) (or the
+  unsaturated u = -1/2 R^-1 g^T grad(Phi)^T W), Y = F + G u + H v and Theta = r(s, u, v) (5.29),
+  and the pointwise margin of condition (5.14).
+
+Runtime algorithm per control step (period h), in this order:
+
+1. s, aux; model terms at the measured state; a state outside a constraint (hmax >= 0, the barrier
+   (5.8) undefined) returns OUTSIDE_SET.
+2. Current sample under the current weights W_k: u_k (the command, plus uff), v_k, Y, Theta.
+3. Experience buffer:
+   * ``replay = 4``, Algorithm 4 (see :func:`alg4_decision`): stores (Y_l, Theta_l) as recorded.
+   * ``replay = 5``, Algorithm 5: a grid of P states built at init stores (F_l, G_l, H_l, K_l, rd_l);
+     every step each Y_l, Theta_l is re-evaluated under W_k with the same ``replay`` kernel.
+     ``replace_every = k > 0`` replaces one grid entry every k steps by the current state's terms
+     (sequentially, "replaced with online counterparts"); 0 keeps the grid.
+4. Update law (5.32) (Alg. 4: sum over the buffer) or (5.57) (Alg. 5: (1/P) sum).  For regressors held
+   at their step-k values the law is linear in W:
+   Wdot = -Gamma (A W + c),  A = kc Y Y^T + ke' sum_l Y_l Y_l^T,  c = kc Y Theta + ke' sum_l Y_l Theta_l,
+   ke' = ke (5.32) or ke/P (5.57).  It is integrated by backward Euler in W with the regressors held
+   (linearly implicit):  (Gamma^-1 + h A) W_k+1 = Gamma^-1 W_k - h c.  Unconditionally stable for
+   the held regressors (explicit Euler with Gamma = 5 I diverges at 1 ms on rsrl_orp, see
+   tests/test_rsrl_discretisation.py) and with the continuous law's fixed points (A W + c = 0).
+5. Rank of B = sum_l Y_l Y_l^T (Assumption 5.5), its extreme eigenvalues, the input-violation count.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from .. import status
+from ..errors import DeclarationError
+from ..params import Param, scalar
+from ..spec import ControllerMethod, LogSignal
+from ..symbolic.critic import Critic
+
+#: eigenvalues of B below RANK_RTOL * lambda_max count as zero (Assumption 5.5)
+RANK_RTOL = 1e-10
+#: Algorithm 4's lambda_min comparisons treat differences below TIE_RTOL * trace(B) as ties
+TIE_RTOL = 1e-10
+#: time_to_converge: first logged time after which max|W - W_ref| stays within this
+CONVERGED_TOL = 1e-2
+
+
+def _positive(arr):
+    return None if np.all(arr > 0) else "all entries must be > 0"
+
+
+def _vec(v, size):
+    return tuple(float(x) for x in np.broadcast_to(np.asarray(v, float), (size,)))
+
+
+class RsrlController(ControllerMethod):
+    """Off-policy risk-sensitive single-critic RL with experience replay (Ch. 5)."""
+
+    template = "rsrl_controller.c.j2"
+
+    def __init__(self, critic: Critic, *, meas: ca.SX, ref: ca.SX, s_expr: ca.SX, aux_expr: ca.SX,
+                 Gamma, kc, ke, P, xi, W0, replay=4, grid=None, replace_every=0,
+                 weights_reference=None, origin_notes: Sequence[str] = (),
+                 kernel_sampler: Callable | None = None, P_max: int | None = None):
+        self.critic = critic
+        self.name = "rsrl"
+        N, n, m = critic.N, critic.n, critic.m
+        self.N, self.n, self.m_in, self.r, self.na = N, n, m, critic.r, critic.na
+        self.nmeas, self.nref, self.nu = meas.numel(), ref.numel(), m
+        self.meas_sym, self.ref_sym, self.s_expr, self.aux_expr = meas, ref, s_expr, aux_expr
+        self.weights_reference = None if weights_reference is None else np.asarray(weights_reference, float)
+        self.origin_notes = tuple(origin_notes)
+        self.kernel_sampler = kernel_sampler
+        self.has_grid = grid is not None
+        if self.has_grid and aux_expr.numel() > 0:
+            raise DeclarationError("Algorithm 5 grids are over the critic state; this critic needs aux signals")
+        P_need = int(np.prod(grid[2])) if self.has_grid else 0
+        self.P_max = int(P_max or 2 * max(int(P), N, P_need))
+        self.params = (
+            Param("Gamma", _vec(Gamma, N), "-", "learning gain (diagonal of Gamma)", "(5.32)", size=N,
+                  check=_positive),
+            Param("kc", kc, "-", "weight of the current sample", "(5.32)", low=0.0),
+            Param("ke", ke, "-", "weight of the experience buffer", "(5.32), (5.57)", low=0.0),
+            Param("P", P, "-", f"experience buffer volume (capacity {self.P_max}; Alg. 5: the grid size)",
+                  "Alg. 4/5", integer=True, low=1, high=self.P_max),
+            Param("xi", xi, "-", "Alg. 4: prioritised replay while ||W_k - W_k-1|| > xi, sequential otherwise",
+                  "Alg. 4", low=0.0),
+            Param("replay", replay, "-", "experience buffer: 4 = Algorithm 4 (online), 5 = Algorithm 5 (grid)"
+                  if self.has_grid else "experience buffer: 4 = Algorithm 4 (online prioritised replay)",
+                  "Alg. 4/5", integer=True, low=4, high=5 if self.has_grid else 4),
+            Param("W0", _vec(W0, N), "-", "initial critic weights W(0), basis [" + ", ".join(critic.basis.names)
+                  + "]", "(5.27)", size=N),
+            *critic.params,
+        )
+        if self.has_grid:
+            lo, hi, cnt = grid
+            self.params += (
+                Param("grid_lower", _vec(lo, n), "as s", "Alg. 5: lower corner A_ of the grid", "Alg. 5", size=n),
+                Param("grid_upper", _vec(hi, n), "as s", "Alg. 5: upper corner A^ of the grid", "Alg. 5", size=n),
+                Param("grid_count", tuple(int(c) for c in np.broadcast_to(cnt, (n,))), "-",
+                      "Alg. 5: points per dimension c_i (inclusive of both corners); P = prod c_i", "Alg. 5",
+                      size=n, integer=True, low=1),
+                Param("replace_every", replace_every, "steps", "Alg. 5: replace one grid entry by the current "
+                      "state's terms every k steps (0: never)", "Alg. 5", integer=True, low=0),
+            )
+        self.log_signals = (
+            LogSignal("W", N, "critic weights after the step"),
+            LogSignal("theta_err", 1, "Bellman residual Theta + W_k^T Y of the current sample (5.31)"),
+            LogSignal("margin", 1, "pointwise margin of condition (5.14) at the current state and weights"),
+            LogSignal("buffer_count", 1, "samples in the experience buffer"),
+            LogSignal("buffer_rank", 1, "rank of B = sum_l Y_l Y_l^T (Assumption 5.5)"),
+            LogSignal("buffer_lmin", 1, "lambda_min of B", scale_of="buffer_lmax"),
+            LogSignal("buffer_lmax", 1, "lambda_max of B"),
+            LogSignal("replay_mode", 1, "Alg. 4 mode of this step: 0 fill, 1 prioritised, 2 sequential; "
+                      "Alg. 5: 3"),
+            LogSignal("input_violations", 1, "steps so far with |u_j| > beta_j (saturated policies)"),
+        )
+
+    # ------------------------------------------------------------ symbolic
+    def kernels(self, prefix: str) -> list[ca.Function]:
+        return self.critic.kernels(prefix, self.meas_sym, self.ref_sym, self.s_expr, self.aux_expr)
+
+    def sample_kernel_input(self, fname, iname, shape, rng):
+        if self.kernel_sampler is None:
+            return None
+        return self.kernel_sampler(fname, iname, shape, rng)
+
+    def describe_symbolic(self) -> list[str]:
+        c = self.critic
+        lines = [f"critic:      n = {c.n} critic states [{', '.join(c.state_names)}], N = {c.N} basis terms, "
+                 f"m = {c.m} inputs, r = {c.r if c.h is not None else 0} pseudo-controls; buffer capacity "
+                 f"P_MAX = {self.P_max}",
+                 "  basis Phi = [" + ", ".join(c.basis.names) + "]",
+                 "  policy:    " + ("u = -beta tanh(R^-1 g' grad(Phi)' W / (2 beta)) (5.37), W(u) = "
+                                    "2 beta^2 R (z tanh z - log cosh z) ((5.9) in z)" if c.saturated else
+                                    "u = -1/2 R^-1 g' grad(Phi)' W (unsaturated), W(u) = u' R u")
+                 + ("; v = -1/(2 rho) h' grad(Phi)' W (5.38)" if c.h is not None else ""),
+                 "kernels:     (derived by CasADi; generated to <model>_controller_kernels.c)"]
+        for f in self.kernels("k_"):
+            ins = ", ".join(f"{f.name_in(i)}[{f.numel_in(i)}]" for i in range(f.n_in()))
+            outs = ", ".join(f"{f.name_out(i)}[{f.size1_out(i)}x{f.size2_out(i)}]" for i in range(f.n_out()))
+            lines.append(f"  {f.name()[2:]:<12} ({ins}) -> ({outs}); {f.n_instructions()} operations")
+        if self.weights_reference is not None:
+            lines.append("  reference weights W* = " + np.array2string(self.weights_reference, precision=6))
+        for note in self.origin_notes:
+            lines.append("  " + note)
+        return lines
+
+    def template_context(self, prefix: str) -> dict:
+        cp = [dict(name=p.name, size=p.size) for p in self.critic.params]
+        return dict(N=self.N, n=self.n, m=self.m_in, r=self.r, na=self.na, P_max=self.P_max,
+                    has_grid=self.has_grid, critic_params=cp, saturated=self.critic.saturated,
+                    tie_rtol=repr(TIE_RTOL), rank_rtol=repr(RANK_RTOL))
+
+    # ------------------------------------------------------------- runtime
+    def python_runtime(self, values: Mapping[str, np.ndarray]):
+        return RsrlRuntime(self, values)
+
+    def grid_points(self, values) -> np.ndarray:
+        """Alg. 5 line 1: the P grid states (first dimension fastest), each (n,)."""
+        lo, hi = values["grid_lower"], values["grid_upper"]
+        cnt = np.asarray(values["grid_count"]).astype(int)
+        P = int(np.prod(cnt))
+        pts = np.zeros((P, self.n))
+        for l in range(P):
+            rem = l
+            for i in range(self.n):
+                j = rem % cnt[i]
+                rem //= cnt[i]
+                pts[l, i] = lo[i] if cnt[i] == 1 else lo[i] + (hi[i] - lo[i]) * j / (cnt[i] - 1)
+        return pts
+
+    def validate(self, model, values) -> None:
+        P = int(values["P"][0])
+        if P < self.N:
+            raise DeclarationError(f"{model.name}: P = {P} < N = {self.N}: rank(B) = N (Assumption 5.5) cannot "
+                                   f"hold; set P >= {self.N}")
+        rt = RsrlRuntime(self, values)
+        if self.has_grid and int(values["replay"][0]) == 5:
+            cnt = np.asarray(values["grid_count"]).astype(int)
+            if int(np.prod(cnt)) != P:
+                raise DeclarationError(f"{model.name}: Algorithm 5 replays the whole grid: P = {P} must equal "
+                                       f"prod(grid_count) = {int(np.prod(cnt))}")
+            if np.any(values["grid_upper"] < values["grid_lower"]):
+                raise DeclarationError(f"{model.name}: grid_upper < grid_lower")
+            for pt in self.grid_points(values):
+                terms = rt.model_terms(pt, np.zeros(self.na))
+                if not (terms[6] < 0 and all(np.all(np.isfinite(t)) for t in terms)):
+                    raise DeclarationError(f"{model.name}: Algorithm 5 grid point {pt.tolist()} is outside the "
+                                           "constraint set or makes a model term non-finite; shrink the grid")
+        # the barriers (5.8) are undefined outside the constraint set: refuse such initial states
+        from .cl_blf import model_reference
+
+        x0 = model.initial_state(values)
+        ref0 = model_reference(model, values, 0.0)
+        s0, aux0 = (np.asarray(o, float).reshape(-1) for o in rt.f_coords(x0, ref0))
+        terms = rt.model_terms(s0, aux0)
+        if not (terms[6] < 0 and np.isfinite(terms[3])):
+            raise DeclarationError(f"{model.name}: the initial state {np.round(x0, 6).tolist()} is outside the "
+                                   f"constraint set (max_i h_i = {terms[6]:.4g} must be < 0) or the state penalty "
+                                   "L (5.8) is not finite there; change the initial state")
+
+    # ------------------------------------------------------------- metrics
+    def metrics(self, model, values, result) -> dict:
+        """Issue #4 metrics: weights, convergence time, violations, buffer rank and conditioning."""
+        N = self.N
+        out: dict = {}
+        if result.data.shape[0] == 0:
+            return out
+        W = result.block("W", N)
+        t = result.col("t")
+        out["weights_final"] = W[-1].tolist()
+        if self.weights_reference is not None:
+            err = np.max(np.abs(W - self.weights_reference), axis=1)
+            out["weights_reference"] = self.weights_reference.tolist()
+            out["weights_max_abs_error"] = float(err[-1])
+            bad = np.flatnonzero(err > CONVERGED_TOL)
+            if bad.size == 0:
+                out["time_to_converge"] = float(t[0])
+            elif bad[-1] + 1 < err.size:
+                out["time_to_converge"] = float(t[bad[-1] + 1])
+            else:
+                out["time_to_converge"] = None
+        else:
+            out["weights_reference"] = None
+            out["weights_max_abs_error"] = None
+            out["time_to_converge"] = None
+        out["state_violations"] = int(result.monitors.get("state_violations", {}).get("violations", 0))
+        out["input_violations"] = int(result.final("input_violations", 1)[0])
+        out["ppf_violations"] = int(result.monitors.get("ppf_violations", {}).get("violations", 0))
+        out["buffer_rank"] = int(result.final("buffer_rank", 1)[0])
+        out["buffer_min_eigenvalue"] = float(result.final("buffer_lmin", 1)[0])
+        xs = np.stack([result.col(c) for c in model.plant.state_names], 1)
+        out["final_state_norm"] = float(np.linalg.norm(xs[-1]))
+        mg = result.col("margin")
+        out["condition_514_min_margin"] = float(mg.min())
+        out["condition_514_fail_fraction"] = float(np.mean(mg <= 0.0))
+        return out
+
+
+# ======================================================= Python reference runtime
+def alg4_decision(count: int, P: int, dW: float, xi: float, cand_fn, lmin: float, tie: float, nxt: int):
+    """Algorithm 4, one step, as read from its pseudocode: (slot or -1, mode, next sequential slot).
+
+    * while the buffer holds fewer than P samples (line 1, n_r < P): append the current (Y, Theta);
+    * while the weights move, ||W_k - W_k-1|| > xi (line 4; the per-step increment, as printed):
+      replace the slot l maximising lambda_min(B) with slot l replaced by the current sample, if that
+      maximum is >= the current lambda_min (ties within TIE_RTOL * trace(B): the first such slot);
+    * otherwise (line 7): cyclic replacement, slot ``nxt``, then nxt = (nxt + 1) mod P.
+    """
+    if count < P:
+        return count, 0, nxt
+    if dW > xi:
+        cand = np.array([cand_fn(j) for j in range(P)])
+        best = cand.max()
+        slot = int(np.flatnonzero(cand >= best - tie)[0])
+        return (slot if best >= lmin - tie else -1), 1, nxt
+    return nxt, 2, (nxt + 1) % P
+
+
+def _eig_summary(B: np.ndarray) -> tuple[float, float, int]:
+    ev = np.linalg.eigvalsh(B)
+    lmax = float(ev[-1])
+    return float(ev[0]), lmax, int(np.sum(ev > RANK_RTOL * max(lmax, 1e-300)))
+
+
+@dataclass
+class RsrlState:
+    """Runtime state of the chapter-5 controller (the Python twin of ``<model>_state_t``)."""
+
+    initialised: bool = False
+    k: int = 0
+    W: np.ndarray = None
+    W_prev: np.ndarray = None
+    u_last: np.ndarray = None
+    bY: np.ndarray = None      # Alg. 4: Y_l (P_max x N)
+    bT: np.ndarray = None      # Alg. 4: Theta_l
+    bF: np.ndarray = None      # Alg. 5: grad(Phi) f at x_l (P_max x N)
+    bG: np.ndarray = None      # grad(Phi) g (P_max x N x m)
+    bH: np.ndarray = None      # grad(Phi) h (P_max x N x r)
+    bK: np.ndarray = None      # L(x_l)
+    bR: np.ndarray = None      # r_d(x_l)
+    count: int = 0
+    next: int = 0
+    buffer_rank: int = 0
+    buffer_lmin: float = 0.0
+    buffer_lmax: float = 0.0
+    replay_mode: int = 0
+    input_violations: int = 0
+    theta_err: float = 0.0
+    margin: float = 0.0
+
+    @property
+    def buffer_count(self) -> int:
+        return self.count
+
+    def copy(self) -> "RsrlState":
+        out = RsrlState()
+        out.__dict__ = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
+        return out
+
+
+class RsrlRuntime:
+    """Python reference of the generated ``init``/``step`` (same order of operations)."""
+
+    def __init__(self, method: RsrlController, values: Mapping[str, np.ndarray]):
+        self.method = method
+        self.v = {k: np.asarray(v, float).reshape(-1) for k, v in values.items()}
+        self.f_coords, self.f_model, self.f_replay = method.kernels("py_")
+        self.cp = [self.v[p.name] for p in method.critic.params]
+        self._map = {}
+        self.state = RsrlState()
+
+    def model_terms(self, s, aux):
+        F, G, H, K, rd, uff, hmax = self.f_model(s, aux, *self.cp)
+        return (np.asarray(F, float).reshape(-1), np.asarray(G, float), np.asarray(H, float),
+                float(K), float(rd), np.asarray(uff, float).reshape(-1), float(hmax))
+
+    def replay(self, F, G, H, K, rd, W):
+        Y, Th, u, v, mg = self.f_replay(F, G, H, K, rd, W, *self.cp)
+        return (np.asarray(Y, float).reshape(-1), float(Th), np.asarray(u, float).reshape(-1),
+                np.asarray(v, float).reshape(-1), float(mg))
+
+    def replay_many(self, bF, bG, bH, bK, bR, W):
+        """The replay kernel on P buffer entries at once (CasADi map of the same Function)."""
+        P = bF.shape[0]
+        if P not in self._map:
+            self._map[P] = self.f_replay.map(P)
+        Gc = np.concatenate([bG[l] for l in range(P)], axis=1)
+        Hc = np.concatenate([bH[l] for l in range(P)], axis=1)
+        cp = [np.asarray(c).reshape(-1, 1) for c in self.cp]
+        Y, Th, *_ = self._map[P](bF.T, Gc, Hc, bK.reshape(1, -1), bR.reshape(1, -1), W.reshape(-1, 1), *cp)
+        return np.asarray(Y, float).T, np.asarray(Th, float).reshape(-1)
+
+    def init(self) -> int:
+        M, v = self.method, self.v
+        N, n, m, r, Pm = M.N, M.n, M.m_in, M.r, M.P_max
+        h, P, replay = scalar(v, "control_period"), int(scalar(v, "P")), int(scalar(v, "replay"))
+        if not (h > 0 and 1 <= P <= Pm and np.all(v["Gamma"] > 0) and np.all(np.isfinite(v["W0"]))):
+            return status.BAD_PARAMS
+        if replay != 4 and not (replay == 5 and M.has_grid):
+            return status.BAD_PARAMS
+        s = RsrlState()
+        s.W, s.W_prev = v["W0"].copy(), v["W0"].copy()
+        s.u_last = np.zeros(m)
+        s.bY, s.bT = np.zeros((Pm, N)), np.zeros(Pm)
+        s.bF, s.bG, s.bH = np.zeros((Pm, N)), np.zeros((Pm, N, m)), np.zeros((Pm, N, r))
+        s.bK, s.bR = np.zeros(Pm), np.zeros(Pm)
+        if replay == 5:
+            cnt = v["grid_count"].astype(int)
+            if int(np.prod(cnt)) != P:
+                return status.BAD_PARAMS
+            for l, pt in enumerate(M.grid_points(v)):
+                F, G, H, K, rd, _, hmax = self.model_terms(pt, np.zeros(M.na))
+                if not (hmax < 0 and np.isfinite(K) and np.isfinite(rd) and np.all(np.isfinite(F))
+                        and np.all(np.isfinite(G)) and np.all(np.isfinite(H))):
+                    return status.BAD_PARAMS
+                s.bF[l], s.bG[l], s.bH[l], s.bK[l], s.bR[l] = F, G, H, K, rd
+            s.count = P
+        s.initialised = True
+        self.state = s
+        return status.OK
+
+    def step(self, meas: np.ndarray, ref: np.ndarray):
+        s0, v, M = self.state, self.v, self.method
+        N = M.N
+        if not s0.initialised:
+            return status.NOT_INITIALISED, np.zeros(M.m_in)
+        if not (np.all(np.isfinite(meas)) and np.all(np.isfinite(ref))):
+            return status.NONFINITE_INPUT, s0.u_last.copy()
+        sc, aux = (np.asarray(o, float).reshape(-1) for o in self.f_coords(meas, ref))
+        # 1. model terms at the measured state; outside the constraint set the barriers are undefined
+        F, G, H, K, rd, uff, hmax = self.model_terms(sc, aux)
+        if not (hmax < 0.0) or not np.isfinite(K):
+            return status.OUTSIDE_SET, s0.u_last.copy()
+        # 2. current sample under W_k
+        W = s0.W
+        Y, Th, u, vv, margin = self.replay(F, G, H, K, rd, W)
+        cmd = uff + u
+        s = s0.copy()
+        P, replay = int(scalar(v, "P")), int(scalar(v, "replay"))
+        h, kc, ke = scalar(v, "control_period"), scalar(v, "kc"), scalar(v, "ke")
+        # 3. experience buffer
+        if replay == 4:
+            gram = np.zeros((N, N))
+            for l in range(s.count):
+                gram += np.outer(s.bY[l], s.bY[l])
+            tie = TIE_RTOL * np.trace(gram)
+            YY = np.outer(Y, Y)
+            dW = float(np.linalg.norm(s.W - s.W_prev))
+            slot, s.replay_mode, s.next = alg4_decision(
+                s.count, P, dW, scalar(v, "xi"),
+                lambda j: np.linalg.eigvalsh(gram - np.outer(s.bY[j], s.bY[j]) + YY)[0],
+                s.buffer_lmin, tie, s.next)
+            if slot >= 0:
+                s.bY[slot], s.bT[slot] = Y, Th
+                s.count = max(s.count, slot + 1)
+            Yl, Tl = s.bY[:s.count], s.bT[:s.count]
+            kep = ke
+        else:
+            s.replay_mode = 3
+            re = int(scalar(v, "replace_every"))
+            if re > 0 and s.k > 0 and s.k % re == 0:
+                j = s.next
+                s.bF[j], s.bG[j], s.bH[j], s.bK[j], s.bR[j] = F, G, H, K, rd
+                s.next = (s.next + 1) % P
+            Yl, Tl = self.replay_many(s.bF[:P], s.bG[:P], s.bH[:P], s.bK[:P], s.bR[:P], W)
+            kep = ke / P
+        B = np.zeros((N, N))
+        bt = np.zeros(N)
+        for l in range(Yl.shape[0]):
+            B += np.outer(Yl[l], Yl[l])
+            bt += Yl[l] * Tl[l]
+        # 4. update law (5.32)/(5.57) by backward Euler with the regressors held
+        A = kc * np.outer(Y, Y) + kep * B
+        c = kc * Y * Th + kep * bt
+        lhs = np.diag(1.0 / v["Gamma"]) + h * A
+        rhs = W / v["Gamma"] - h * c
+        try:
+            Lc = np.linalg.cholesky(lhs)
+        except np.linalg.LinAlgError:
+            return status.NUMERIC, s0.u_last.copy()
+        Wn = np.linalg.solve(Lc.T, np.linalg.solve(Lc, rhs))
+        if not (np.all(np.isfinite(Wn)) and np.all(np.isfinite(cmd)) and np.isfinite(Th)):
+            return status.NONFINITE_OUTPUT, s0.u_last.copy()
+        # 5. monitoring
+        s.buffer_lmin, s.buffer_lmax, s.buffer_rank = _eig_summary(B)
+        if M.critic.saturated:
+            beta = v["beta"]
+            if np.any(np.abs(cmd) > beta):
+                s.input_violations += 1
+        s.theta_err = Th + float(W @ Y)
+        s.margin = margin
+        s.W_prev, s.W = W.copy(), Wn
+        s.u_last = cmd.copy()
+        s.k += 1
+        self.state = s
+        return status.OK, cmd
