@@ -15,6 +15,9 @@ CATALOGUE = {
     "blf_cl_panda": "blf_cl_robots:blf_cl_panda",
     "rsrl_orp": "rsrl_orp:rsrl_orp",
     "rsrl_orp_alg4": "rsrl_orp:rsrl_orp_alg4",
+    "rsrl_crsp_2dof": "rsrl_crsp_2dof:rsrl_crsp_2dof",
+    "rsrl_pp_otcp_2dof": "rsrl_pp_otcp_2dof:rsrl_pp_otcp_2dof",
+    "rsrl_otcp_2dof_quadratic": "rsrl_pp_otcp_2dof:rsrl_otcp_2dof_quadratic",
 }
 
 

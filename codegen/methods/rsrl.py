@@ -236,7 +236,9 @@ class RsrlController(ControllerMethod):
             out["weights_reference"] = None
             out["weights_max_abs_error"] = None
             out["time_to_converge"] = None
-        out["state_violations"] = int(result.monitors.get("state_violations", {}).get("violations", 0))
+        # a run the controller ended with outside_set reached the boundary of the constraint set: count it
+        out["state_violations"] = int(result.monitors.get("state_violations", {}).get("violations", 0)) \
+            + (1 if result.status == "outside_set" else 0)
         out["input_violations"] = int(result.final("input_violations", 1)[0])
         out["ppf_violations"] = int(result.monitors.get("ppf_violations", {}).get("violations", 0))
         out["buffer_rank"] = int(result.final("buffer_rank", 1)[0])

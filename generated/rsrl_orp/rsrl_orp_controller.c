@@ -182,7 +182,6 @@ int rsrl_orp_init(const rsrl_orp_params_t *p, rsrl_orp_state_t *s)
     rsrl_orp_work_t *w = &s->work;
     int i;
     memset(s, 0, sizeof(*s));
-    w = &s->work;
     if (!(p->control_period > 0.0) || p->P < 1 || p->P > RSRL_ORP_P_MAX) {
         return RSRL_ORP_STATUS_BAD_PARAMS;
     }
