@@ -154,13 +154,13 @@ def rsrl_crsp_2dof() -> Model:
     ctrl = RsrlController(critic, meas=meas, ref=ref, s_expr=meas, aux_expr=ca.SX(0, 1), Gamma=1.0, kc=0.2,
                           ke=0.01, P=15, xi=1e-3, W0=W0, replay=4, kernel_sampler=sampler, origin_notes=notes)
     scen = regulation_scenario(
-        "rsrl_crsp_2dof", ca.SX.sym("x", 4), x0=SWEEP_POSITIONS[1] + (0.0, 0.0), duration=20.0, section="Sec. 5.3.2",
+        "rsrl_crsp_2dof", ca.SX.sym("x", 4), x0=SWEEP_POSITIONS[0] + (0.0, 0.0), duration=20.0, section="Sec. 5.3.2",
         signals=(("radius_sq", ca.SX.sym("x", 4)[0] ** 2 + ca.SX.sym("x", 4)[1] ** 2),), monitors=(),
         x0_doc="initial state [q1, q2, qd1, qd2](0) (q inside the unit circle)")
     # signals must use the scenario's x symbol: rebuild with it
     xs = scen.x_sym
     scen = regulation_scenario(
-        "rsrl_crsp_2dof", xs, x0=SWEEP_POSITIONS[1] + (0.0, 0.0), duration=20.0, section="Sec. 5.3.2",
+        "rsrl_crsp_2dof", xs, x0=SWEEP_POSITIONS[0] + (0.0, 0.0), duration=20.0, section="Sec. 5.3.2",
         signals=(("radius_sq", xs[0] ** 2 + xs[1] ** 2),),
         monitors=(Monitor("state_violations", "radius_sq", "state_bound", "state_bound", lower_sign=-1.0,
                           doc="control samples with x1^2 + x2^2 >= 1 (state constraint of Sec. 5.3.2)"),),

@@ -12,10 +12,13 @@ MODELS = catalogue.names()
 @pytest.mark.parametrize("name", MODELS)
 def test_every_kernel_matches_casadi(name):
     m = catalogue.load(name)
-    results = check.check_functions(m, samples=100 if m.controller.m < 20 else 10)
+    big = m.controller.name == "cl_blf" and m.controller.m >= 20
+    results = check.check_functions(m, samples=10 if big else 100)
     names = {r.name for r in results}
-    assert {f"{name}_regressors", f"{name}_blf_terms", f"{name}_plant_xdot", f"{name}_reference",
-            f"{name}_signals"} <= names
+    # per method: the kernels its template calls (cl_blf: (2.12) regressors, BLF terms; rsrl: critic kernels)
+    method_kernels = {"cl_blf": ("regressors", "blf_terms"), "rsrl": ("coords", "model_terms", "replay")}
+    assert {f"{name}_{k}" for k in method_kernels[m.controller.name]} | {
+        f"{name}_plant_xdot", f"{name}_reference", f"{name}_signals"} <= names
     for r in results:
         assert r.ok, (r.name, r.worst_rel)
 
@@ -26,7 +29,15 @@ SHORT = {
     "blf_cl_3dof": {"duration": 4.0, "t_start": 1.0, "log_every": 1},
     "blf_cl_ur5": {"duration": 0.5, "log_every": 1},
     "blf_cl_panda": {"duration": 0.5, "log_every": 1},
+    "rsrl_orp": {"duration": 2.0, "log_every": 1},
+    "rsrl_orp_alg4": {"duration": 3.0, "log_every": 1},
+    "rsrl_crsp_2dof": {"duration": 2.0, "log_every": 1},
+    "rsrl_pp_otcp_2dof": {"duration": 1.5, "log_every": 1},
+    "rsrl_otcp_2dof_quadratic": {"duration": 1.5, "log_every": 1},
 }
+
+#: the learned quantity of each method (the comparison must see it move)
+ESTIMATE = {"cl_blf": "theta_hat", "rsrl": "W"}
 
 
 @pytest.mark.parametrize("name", MODELS)
@@ -43,7 +54,9 @@ def test_closed_loop_c_matches_python(name):
                                    rtol=1e-8, atol=1e-12)
     assert lc.ok
     # the comparison is not vacuous: the runs move and the estimate changes
-    assert max(np.ptp(rp.col(u)) for u in m.plant.input_names) > 0.1 and np.ptp(rp.block("theta_hat", m.controller.m), axis=0).max() > 1e-3
+    est = ESTIMATE[m.controller.name]
+    size = next(s.size for s in m.controller.log_signals if s.name == est)
+    assert max(np.ptp(rp.col(u)) for u in m.plant.input_names) > 0.1 and np.ptp(rp.block(est, size), axis=0).max() > 1e-3
 
 
 def test_check_detects_a_difference(model_2dof):

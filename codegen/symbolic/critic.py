@@ -32,6 +32,16 @@ from ..errors import DeclarationError
 from ..params import Param
 
 
+def _free(ins, outs) -> list:
+    """Symbols used by ``outs`` that are not among ``ins`` (empty list: none)."""
+    fn = ca.Function("chk", ins, outs, {"allow_free": True})
+    return [str(v) for v in fn.free_sx()] if fn.has_free() else []
+
+
+def _has_free(ins, outs) -> bool:
+    return bool(_free(ins, outs))
+
+
 # ------------------------------------------------------------------ bases
 @dataclass(frozen=True)
 class Basis:
@@ -46,8 +56,7 @@ class Basis:
             raise DeclarationError(f"basis must be a column, got {self.phi.shape}")
         if len(self.names) != self.N:
             raise DeclarationError(f"basis: {len(self.names)} names for {self.N} terms")
-        fn = ca.Function("chk", [self.s], [self.phi])
-        if fn.has_free():
+        if _has_free([self.s], [self.phi]):
             raise DeclarationError(f"basis uses symbols other than the critic state: {fn.free_sx()}")
         # linearly dependent terms make rank(B) = N (Assumption 5.5) impossible: refuse them
         rng = np.random.default_rng(7)
@@ -204,7 +213,7 @@ class Critic:
     def __post_init__(self) -> None:
         n, m = self.n, self.m
         bad = []
-        if ca.Function("chk", [self.s], [self.basis.phi]).has_free():
+        if _has_free([self.s], [self.basis.phi]):
             bad.append("the basis is not a function of the critic state s")
         if self.f.shape != (n, 1):
             bad.append(f"f must be {n}x1, got {self.f.shape}")
@@ -230,9 +239,9 @@ class Critic:
             outs = [self.f, self.g, self.L, self.rd] + ([self.h] if self.h is not None else []) \
                 + ([self.uff] if self.uff is not None else []) + \
                 ([self.constraints] if self.constraints is not None else [])
-            fn = ca.Function("chk", ins, [ca.vec(o) for o in outs])
-            if fn.has_free():
-                bad.append(f"the declaration uses undeclared symbols {fn.free_sx()}")
+            free = _free(ins, [ca.vec(o) for o in outs])
+            if free:
+                bad.append(f"the declaration uses undeclared symbols {free}")
         if bad:
             raise DeclarationError(f"critic {self.name}: " + "; ".join(bad))
 
