@@ -205,7 +205,7 @@ def print_table(rows) -> None:
     print(f"{'delta':<12} {'q0':<18} {'status':<16} {'|x(T)|':>10} {'st.viol':>7} {'in.viol':>7} "
           f"{'max r^2':>8} {'min (5.14)':>11} {'(5.14)<=0':>9}  pass")
     for r in rows:
-        print(f"{str(list(r['delta'])):<12} {str([round(v, 3) for v in r['q0']]):<18} {r['status']:<16} "
+        print(f"{str(list(r['delta'])):<12} {str([round(float(v), 3) for v in r['q0']]):<18} {r['status']:<16} "
               f"{r['final_norm']:10.2e} {r['state_violations']:7d} {r['input_violations']:7d} "
               f"{r['max_radius_sq']:8.4f} {r['margin_min']:11.3e} {r['margin_fail']:9.3f}  {'yes' if r['ok'] else 'NO'}")
     print(f"passed {sum(r['ok'] for r in rows)} of {len(rows)}")
