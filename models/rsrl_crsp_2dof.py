@@ -13,7 +13,7 @@ Y, policies, Theta.  Chosen (the print leaves them open; ``safegen show`` prints
   With the print's ||x||, r_d also weights the velocities and the design is not robust: the
   linearised closed loop under the LQR weights is unstable for delta2 = 1 for every Q = qI, R = rI,
   rho tried (q in {1, 10, 100}, r in {1, 0.1, 0.01}, rho in {1, 10, 100}; max Re eig 0.30 ... 0.92),
-  because ``delta2 x2`` needs a position gain above the velocity gain (tests/test_rsrl_models.py);
+  because ``delta2 x2`` needs a position gain above the velocity gain (tests/test_critic_identities.py);
 * S(x) = log(h(0)/h(x)) = -log(1 - x1^2 - x2^2) (Definition 5.2), k = 1/(1 + d^2) with the exact
   distance d = 1 - sqrt(x1^2 + x2^2) to the circle (5.8);
 * Q = I, R = I, rho = 10 (``Q``, ``R``, ``rho``);

@@ -15,7 +15,7 @@ corrections (``safegen show`` prints them):
   pattern of terms 12-15), otherwise the basis is linearly dependent and rank(B) = N cannot hold;
 * beta_i = 20 instead of the printed 10: with 10, delta_i = x_ri/rho_i reaches 10 (the barrier's
   pole) once rho_i(t) < 0.1, i.e. for t > 30.4 s, while |x_r2|, |x_r3|, |x_r4| reach 1: L is undefined
-  from then on (tests/test_rsrl_models.py measures it);
+  from then on (tests/test_critic_identities.py measures it);
 * the tracking scheme of [51] is not printed: here the learned input is added to the reference's
   feed-forward u_d = g^+(x_r)(xdot_r - f(x_r)) (derived, = M(q_r) qdd_r + C qd_r) and the critic learns
   mu for the error system eta_dot = [f(e + x_r) + g(e + x_r) u_d - xdot_r; xdot_r] + [g(e + x_r); 0] mu,
@@ -79,16 +79,13 @@ def _model(name: str, quadratic: bool) -> Model:
         Param("ppf_rho0", RHO0, "rad", "PPF rho_i(0)", "Sec. 5.3.3", role="scenario", positive=True),
         Param("ppf_rhoinf", RHOINF, "rad", "PPF rho_i(inf)", "Sec. 5.3.3", role="scenario", positive=True),
         Param("ppf_decay", DECAY, "1/s", "PPF decay rate", "Sec. 5.3.3", role="scenario", positive=True),
-        Param("e0", E0, "mixed", "initial tracking error x(0) - x_r(0) (chosen)", "Sec. 5.3.3", role="scenario", size=4),
-        Param("xr0", (0.5, 1.0, 0.0, 0.0), "mixed", "x_r(0) (keep equal to the reference at t = 0)", "Sec. 5.3.3",
-              role="scenario", size=4),
         Param("ppf_level", 1.0, "-", "PPF monitor: |e_i| < ppf_level rho_i(t)", "Sec. 5.3.3", role="scenario",
               positive=True),
     ]
     scen = Scenario(name=name, t=t, reference=reference, ref_order=1, ref_p=(rp,),
-                    ref_p_names=("ppf_rho0", "ppf_rhoinf", "ppf_decay"), initial_state=("e0",) if False else ("x0_pp",),
+                    ref_p_names=("ppf_rho0", "ppf_rhoinf", "ppf_decay"), initial_state=("x0_pp",),
                     params=tuple(params + [Param("x0_pp", tuple(np.add((0.5, 1.0, 0.0, 0.0), E0)), "mixed",
-                                                 "initial state x(0) = x_r(0) + e0", "Sec. 5.3.3", role="scenario",
+                                                 "initial state x(0) = x_r(0) + [0.1, -0.1, 0, 0] (chosen)", "Sec. 5.3.3", role="scenario",
                                                  size=4)]),
                     x_sym=x, signals=(("e", e), ("e_over_rho", e / ref[4])),
                     monitors=(Monitor("ppf_violations", "e_over_rho", "ppf_level", "ppf_level", lower_sign=-1.0,

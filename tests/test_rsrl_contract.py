@@ -137,7 +137,7 @@ def test_declaration_errors(crsp):
         crsp.resolve({"replay": 5})     # no Algorithm-5 grid declared for this model
     pp = catalogue.load("rsrl_pp_otcp_2dof")
     with pytest.raises(DeclarationError, match="outside the constraint set"):
-        pp.resolve({"e0": [0.3, 0.0, 0.0, 0.0], "x0_pp": [0.8, 1.0, 0.0, 0.0]})   # |e1| > alpha1 rho(0)
+        pp.resolve({"x0_pp": [0.8, 1.0, 0.0, 0.0]})   # |e1| > alpha1 rho(0)
 
 
 def test_critic_declaration_is_checked():

@@ -34,10 +34,8 @@ typedef struct {
     double ppf_rho0; /* PPF rho_i(0) [rad] Sec. 5.3.3 */
     double ppf_rhoinf; /* PPF rho_i(inf) [rad] Sec. 5.3.3 */
     double ppf_decay; /* PPF decay rate [1/s] Sec. 5.3.3 */
-    double e0[4]; /* initial tracking error x(0) - x_r(0) (chosen) [mixed] Sec. 5.3.3 */
-    double xr0[4]; /* x_r(0) (keep equal to the reference at t = 0) [mixed] Sec. 5.3.3 */
     double ppf_level; /* PPF monitor: |e_i| < ppf_level rho_i(t) [-] Sec. 5.3.3 */
-    double x0_pp[4]; /* initial state x(0) = x_r(0) + e0 [mixed] Sec. 5.3.3 */
+    double x0_pp[4]; /* initial state x(0) = x_r(0) + [0.1, -0.1, 0, 0] (chosen) [mixed] Sec. 5.3.3 */
 } sg_scen_params_t;
 
 typedef struct {
@@ -72,7 +70,6 @@ static const sg_param_entry_t sg_param_table[] = {
     {"control_period", offsetof(sg_params_t, ctrl.control_period), 1, 0},
     {"control_period", offsetof(sg_params_t, scen.control_period), 1, 0},
     {"duration", offsetof(sg_params_t, scen.duration), 1, 0},
-    {"e0", offsetof(sg_params_t, scen.e0), 4, 0},
     {"h_pp", offsetof(sg_params_t, ctrl.h_pp), 4, 0},
     {"k_pp", offsetof(sg_params_t, ctrl.k_pp), 4, 0},
     {"kc", offsetof(sg_params_t, ctrl.kc), 1, 0},
@@ -87,9 +84,8 @@ static const sg_param_entry_t sg_param_table[] = {
     {"theta_true", offsetof(sg_params_t, plant.theta_true), 5, 0},
     {"x0_pp", offsetof(sg_params_t, scen.x0_pp), 4, 0},
     {"xi", offsetof(sg_params_t, ctrl.xi), 1, 0},
-    {"xr0", offsetof(sg_params_t, scen.xr0), 4, 0},
 };
-#define SG_NPARAM_ENTRIES 25
+#define SG_NPARAM_ENTRIES 23
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
