@@ -16,6 +16,11 @@ CATALOGUE = {
     "issblf_tool_2dof": "issblf_tool_2dof:issblf_tool_2dof",
     "issblf_3dof": "issblf_3dof:issblf_3dof",
     "cbf_reach_avoid": "ch4:cbf_reach_avoid",
+    "rsrl_orp": "rsrl_orp:rsrl_orp",
+    "rsrl_orp_alg4": "rsrl_orp:rsrl_orp_alg4",
+    "rsrl_crsp_2dof": "rsrl_crsp_2dof:rsrl_crsp_2dof",
+    "rsrl_pp_otcp_2dof": "rsrl_pp_otcp_2dof:rsrl_pp_otcp_2dof",
+    "rsrl_otcp_2dof_quadratic": "rsrl_pp_otcp_2dof:rsrl_otcp_2dof_quadratic",
 }
 
 

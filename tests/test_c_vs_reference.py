@@ -12,16 +12,19 @@ MODELS = catalogue.names()
 @pytest.mark.parametrize("name", MODELS)
 def test_every_kernel_matches_casadi(name):
     m = catalogue.load(name)
-    results = check.check_functions(m, samples=100 if getattr(m.controller, "m", 0) < 20 else 10)
+    big = getattr(m.controller, "m", 0) >= 20
+    results = check.check_functions(m, samples=10 if big else 100)
     names = {r.name for r in results}
     expected = {f.name() for f in m.controller.kernels(f"{name}_")} | {f"{name}_plant_xdot", f"{name}_reference",
                                                                        f"{name}_signals"}
     if m.sensor is not None:
         expected.add(f"{name}_sensor")
     assert expected <= names
+    # per method: the kernels its template calls
     method_kernels = {"cl_blf": ["regressors", "blf_terms"], "cbf_qp": ["nominal", "qp"],
-                      "ilcbf": ["scan_points", "qp"]}.get(m.controller.name, [])
-    assert {f"{name}_{k}" for k in method_kernels} <= names
+                      "ilcbf": ["scan_points", "qp"], "rsrl": ["coords", "model_terms", "replay"],
+                      "iss_blf": ["gbar_pinv", "iss_law"], "iss_blf_quadrotor": ["pinv3", "quad_law"]}
+    assert {f"{name}_{k}" for k in method_kernels[m.controller.name]} <= names
     for r in results:
         assert r.ok, (r.name, r.worst_rel)
 
@@ -36,7 +39,15 @@ SHORT = {
     "issblf_3dof": {"duration": 2.0, "log_every": 1, "disturbance_torque": [5.0, 5.0, 2.0],
                     "disturbance_time": 1.0, "disturbance_end": 1.2, "tde_source": 1},
     "cbf_reach_avoid": {"duration": 20.0, "log_every": 1},
+    "rsrl_orp": {"duration": 2.0, "log_every": 1},
+    "rsrl_orp_alg4": {"duration": 3.0, "log_every": 1},
+    "rsrl_crsp_2dof": {"duration": 2.0, "log_every": 1},
+    "rsrl_pp_otcp_2dof": {"duration": 1.5, "log_every": 1},
+    "rsrl_otcp_2dof_quadratic": {"duration": 1.5, "log_every": 1},
 }
+
+#: the learned quantity of each method (the comparison must see it move)
+ESTIMATE = {"cl_blf": "theta_hat", "rsrl": "W"}
 
 
 @pytest.mark.parametrize("name", MODELS)
@@ -54,8 +65,10 @@ def test_closed_loop_c_matches_python(name):
     assert lc.ok
     # the comparison is not vacuous: the runs move and the method's own state changes
     assert max(np.ptp(rp.col(u)) for u in m.plant.input_names) > 0.1
-    if m.controller.name == "cl_blf":
-        assert np.ptp(rp.block("theta_hat", m.controller.m), axis=0).max() > 1e-3
+    est = ESTIMATE.get(m.controller.name)
+    if est is not None:
+        size = next(s.size for s in m.controller.log_signals if s.name == est)
+        assert np.ptp(rp.block(est, size), axis=0).max() > 1e-3
     elif m.controller.name == "cbf_qp":  # chapter 4: the barrier constraint is active and alpha moves
         assert np.ptp(rp.col("h")) > 0.1 and np.ptp(rp.block("alpha", 2), axis=0).max() > 0.1
     else:
