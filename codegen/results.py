@@ -97,7 +97,8 @@ class MonitorBank:
         out = {}
         for it in self.items:
             d = {"violations": int(it["count"]), "max_abs": it["max_abs"].tolist(),
-                 "min": it["min"].tolist(), "max": it["max"].tolist()}
+                 "min": [float(v) if np.isfinite(v) else None for v in it["min"]],   # None: nothing evaluated
+                 "max": [float(v) if np.isfinite(v) else None for v in it["max"]]}
             if it["fine"]:
                 d["fine_violations"] = int(it["fine_count"])
             out[it["name"]] = d

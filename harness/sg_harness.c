@@ -365,11 +365,13 @@ int main(int argc, char **argv)
         }
         fprintf(js, "], \"min\": [");
         for (j = 0; j < sg_monitor_size[i]; ++j) {
-            fprintf(js, j ? ", %.17g" : "%.17g", mon_min_s[i][j]);
+            if (isfinite(mon_min_s[i][j])) fprintf(js, j ? ", %.17g" : "%.17g", mon_min_s[i][j]);
+            else fprintf(js, j ? ", null" : "null");   /* nothing evaluated */
         }
         fprintf(js, "], \"max\": [");
         for (j = 0; j < sg_monitor_size[i]; ++j) {
-            fprintf(js, j ? ", %.17g" : "%.17g", mon_max_s[i][j]);
+            if (isfinite(mon_max_s[i][j])) fprintf(js, j ? ", %.17g" : "%.17g", mon_max_s[i][j]);
+            else fprintf(js, j ? ", null" : "null");
         }
         fprintf(js, "]");
         if (sg_monitor_fine[i]) {

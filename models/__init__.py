@@ -15,6 +15,7 @@ CATALOGUE = {
     "blf_cl_panda": "blf_cl_robots:blf_cl_panda",
     "issblf_tool_2dof": "issblf_tool_2dof:issblf_tool_2dof",
     "issblf_3dof": "issblf_3dof:issblf_3dof",
+    "issblf_quadrotor": "issblf_quadrotor:issblf_quadrotor",
     "cbf_reach_avoid": "ch4:cbf_reach_avoid",
     "rsrl_orp": "rsrl_orp:rsrl_orp",
     "rsrl_orp_alg4": "rsrl_orp:rsrl_orp_alg4",

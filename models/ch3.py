@@ -61,10 +61,22 @@ class Ch3Model(Model):
             for name, val in table[task].items():
                 if name not in overrides:
                     values[name] = np.asarray(val, float).reshape(-1)
+        derive = getattr(self, "_derive", None)
+        if derive is not None:
+            for name, val in derive(values, overrides).items():
+                values[name] = self.param_set.resolve({name: np.asarray(val, float).reshape(-1).tolist()
+                                                       if np.size(val) > 1 else float(val)})[name]
         self.validate(values)
         return values
 
 
 def with_tasks(model: Model, table: Mapping[int, Mapping[str, object]]) -> Model:
     object.__setattr__(model, "_task_table", dict(table))
+    return model
+
+
+def with_derived(model: Model, fn) -> Model:
+    """Attach ``fn(values, overrides) -> {name: value}``: parameters derived from others (e.g. a planned
+    reference from an environment seed) unless the user set them explicitly."""
+    object.__setattr__(model, "_derive", fn)
     return model

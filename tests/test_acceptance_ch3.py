@@ -66,3 +66,22 @@ def test_lsr_3dof_printed_gbar_is_too_slow_for_this_arm():
     res, mt, _ = _run("issblf_3dof", {"gbar": [120.0, 0.0, 0.0, 0.0, 120.0, 80.0]})
     assert res.status == "outside_set"
     assert mt["tde_gain_min"] < 0.01
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4, 5, 6])
+def test_quadrotor_six_environments(seed):
+    """Sec. 3.4.2: zero collisions (rotor disc vs columns, on every RK4 sub-step) and the goal reached in
+    six seeded environments, epsilon = 0.05 never exceeded."""
+    res, mt, values = _run("issblf_quadrotor", {"seed": seed})
+    assert res.status == "ok" and res.steps == round(values["duration"][0] / 1e-3)
+    assert mt["safety_violations"] == 0 and mt["performance_violations"] == 0
+    assert mt["min_clearance"] > 0.1 and mt["goal_reached"]
+    assert max(mt["max_abs_tracking_error"]) < 0.05
+
+
+@pytest.mark.parametrize("tde_source", [0, 1])
+def test_quadrotor_wind_gust(tde_source):
+    """A 3 s gust of (4, -3, 1) N (27 % of the weight) at t = 10 s: still inside the 5 cm set."""
+    res, mt, _ = _run("issblf_quadrotor", {"gust_force": [4.0, -3.0, 1.0], "tde_source": tde_source})
+    assert res.status == "ok"
+    assert mt["safety_violations"] == 0 and mt["performance_violations"] == 0 and mt["goal_reached"]

@@ -39,6 +39,8 @@ SHORT = {
     "issblf_3dof": {"duration": 2.0, "log_every": 1, "disturbance_torque": [5.0, 5.0, 2.0],
                     "disturbance_time": 1.0, "disturbance_end": 1.2, "tde_source": 1},
     "cbf_reach_avoid": {"duration": 20.0, "log_every": 1},
+    "issblf_quadrotor": {"duration": 3.0, "log_every": 1, "gust_time": 1.0, "gust_end": 2.0,
+                         "gust_force": [2.0, 1.0, 0.0], "noise_std": 1e-4, "noise_std_att": 1e-4},
     "rsrl_orp": {"duration": 2.0, "log_every": 1},
     "rsrl_orp_alg4": {"duration": 3.0, "log_every": 1},
     "rsrl_crsp_2dof": {"duration": 2.0, "log_every": 1},
