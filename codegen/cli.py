@@ -51,6 +51,9 @@ def cmd_list(args) -> int:
     return 0
 
 
+SHOW_WIDTH = 48   # longer defaults are shortened in the table (--full prints them)
+
+
 def cmd_show(args) -> int:
     from .params import format_value
 
@@ -71,12 +74,19 @@ def cmd_show(args) -> int:
     if m.notes:
         print("  notes:       " + m.notes)
     print("\nparameters (override with --set NAME=VALUE; vectors as [a,b,...]):")
-    rows = [(pr.name, format_value(pr.default_array(), pr.integer), pr.unit, pr.eq, pr.role, pr.doc)
-            for pr in m.param_set]
+    def shown(pr) -> str:
+        text = format_value(pr.default_array(), pr.integer)
+        if args.full or len(text) <= SHOW_WIDTH:
+            return text
+        return text[:SHOW_WIDTH - 12].rsplit(",", 1)[0] + f", ...] ({pr.size})"
+
+    rows = [(pr.name, shown(pr), pr.unit, pr.eq, pr.role, pr.doc) for pr in m.param_set]
     w = [max(len(r[i]) for r in rows + [("name", "default", "unit", "eq.", "role", "")]) for i in range(5)]
     print(f"  {'name':<{w[0]}}  {'default':<{w[1]}}  {'unit':<{w[2]}}  {'eq.':<{w[3]}}  {'role':<{w[4]}}  meaning")
     for r in rows:
         print(f"  {r[0]:<{w[0]}}  {r[1]:<{w[1]}}  {r[2]:<{w[2]}}  {r[3]:<{w[3]}}  {r[4]:<{w[4]}}  {r[5]}")
+    if any(r[1].endswith(")") and ", ...]" in r[1] for r in rows):
+        print("  (long vectors shortened; `safegen show MODEL --full` prints every value)")
     return 0
 
 
@@ -231,6 +241,7 @@ def parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("show", help="a model's parameters (default, unit, meaning, equation)")
     sp.add_argument("model")
+    sp.add_argument("--full", action="store_true", help="print long vector defaults in full")
     sp.set_defaults(fn=cmd_show)
 
     sp = sub.add_parser("build", help="generate C into generated/MODEL/ and compile the harness")

@@ -7,7 +7,10 @@
 * Controller (printed): ISS-PS-BLF position loop with epsilon = 0.05 per axis, g_bar = 6.5 I,
   L1 = 0.25 I, L2 = 8 I, p(0) = [1, 0, 5], 1 kHz; the decoupling (A.8)-(A.10); attitude by
   incremental dynamic inversion (not printed: g_att = 2 diag(1/I) -- half the true inverse inertia at
-  hover, a constant gain estimate; kp_att = 400, kd_att = 40, i.e. 20 rad/s critically damped).
+  hover, a constant gain estimate; kp_att = 40000, kd_att = 400, i.e. 200 rad/s critically damped:
+  with 20 rad/s the attitude lag makes five of six seeded runs leave the 5 cm set).
+* u_0 of the position loop is the realised pseudo-control T_(k-1) R(eta_k) e3 (see
+  ``methods/iss_blf_quadrotor.py``); the planner limits the reference to ``speed`` and 1 m/s^2.
 * Environment: ``n_obstacles`` vertical columns, radii 0.3-0.8 m, centres uniform in
   [3, 17] x [-4, 4] m, drawn from ``seed`` (never within 1.5 m of start or goal); goal [19, 0, 6].
 * Planner (``codegen/planning.py``, the dissertation uses a reachable-set planner): grid A* on the
