@@ -380,8 +380,18 @@ class ControllerMethod(abc.ABC):
         return self.__doc__.strip().splitlines()[0] if self.__doc__ else self.name
 
     def describe_symbolic(self) -> list[str]:
-        """Lines ``safegen show`` prints about the derived kernels (none by default)."""
-        return []
+        """Lines ``safegen show`` prints about the derived kernels (by default :meth:`kernel_lines`)."""
+        return self.kernel_lines()
+
+    def kernel_lines(self) -> list[str]:
+        """One line per kernel: signature, sizes and operation count (or the solver's class)."""
+        lines = ["kernels:     (derived by CasADi; generated to <model>_controller_kernels.c)"]
+        for f in self.kernels("k_"):
+            ins = ", ".join(f"{f.name_in(i)}[{f.numel_in(i)}]" for i in range(f.n_in()))
+            outs = ", ".join(f"{f.name_out(i)}[{f.size1_out(i)}x{f.size2_out(i)}]" for i in range(f.n_out()))
+            ops = f"{f.n_instructions()} operations" if f.is_a("SXFunction") else f"{f.class_name()} solver"
+            lines.append(f"  {f.name()[2:]:<12} ({ins}) -> ({outs}); {ops}")
+        return lines
 
 
 # ====================================================================== model

@@ -3,14 +3,12 @@
 Kernel-vs-CasADi (level b) and C-vs-Python closed loops (level c) for the chapter-3 models are in
 test_c_vs_reference.py with every other model; acceptance runs in test_acceptance_ch3.py.
 """
-import subprocess
-
 import casadi as ca
 import numpy as np
 import pytest
 
 import safegen.models as catalogue
-from safegen import build, export, status
+from safegen import status
 from safegen.errors import DeclarationError, ParameterError
 from safegen.noise import NormalNoise
 from safegen.symbolic import iss_blf
@@ -186,20 +184,10 @@ int main(void) {{
 
 
 def test_c_step_contract(tool, tmp_path):
-    from test_step_contract import _c_init
+    from cdriver import controller_assignments, run_driver
 
-    values = tool.resolve()
-    export.write(tool, tmp_path)
-    build.make(tool, "all", tmp_path)
-    gen = tmp_path / tool.name
-    assign = "\n".join(_c_init(p.name, p, values[p.name]) for p in tool.controller.params)
-    (tmp_path / "drv.c").write_text(DRIVER.format(m=tool.name, M=tool.name.upper(), assign=assign))
-    exe = tmp_path / "drv"
-    subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", f"-I{gen}", str(tmp_path / "drv.c"),
-                    str(gen / "build" / f"{tool.name}_controller.o"),
-                    str(gen / "build" / f"{tool.name}_controller_kernels.o"), "-lm", "-o", str(exe)], check=True)
-    out = {ln.split()[0]: [int(x) for x in ln.split()[1:]]
-           for ln in subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.splitlines()}
+    src = DRIVER.format(m=tool.name, M=tool.name.upper(), assign=controller_assignments(tool, tool.resolve()))
+    out = run_driver(tool, src, tmp_path)
     assert out["not_init"] == [status.NOT_INITIALISED]
     assert out["bad_params"] == [status.BAD_PARAMS]
     assert out["init"] == [status.OK]

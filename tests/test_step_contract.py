@@ -3,13 +3,11 @@
 A small C driver is compiled against generated/blf_cl_2dof with the model's default parameters;
 the same cases are run on the Python reference.
 """
-import subprocess
-from pathlib import Path
-
 import numpy as np
 import pytest
+from cdriver import controller_assignments, run_driver
 
-from safegen import build, export, status
+from safegen import status
 
 DRIVER = r"""
 #include <math.h>
@@ -53,35 +51,17 @@ int main(void) {{
 """
 
 
-def _c_init(name, p, v):
-    arr = np.asarray(v).reshape(-1)
-    if p.size == 1:
-        return f"    P.{name} = {int(arr[0]) if p.integer else repr(float(arr[0]))};"
-    return "\n".join(f"    P.{name}[{i}] = {repr(float(x))};" for i, x in enumerate(arr))
-
-
 @pytest.fixture(scope="module")
 def driver_output(model_2dof, tmp_path_factory):
     m = model_2dof
     values = m.resolve()
     d = tmp_path_factory.mktemp("drv")
-    export.write(m, d)
-    build.make(m, "all", d)
-    gen = d / m.name
     meas = [0.0, 2.0, 0.5, 0.0]
     ref = [0.0, 2.0, 0.5, 0.0, 0.0, -0.5]
-    assign = "\n".join(_c_init(p.name, p, values[p.name]) for p in m.controller.params)
     src = DRIVER.format(m=m.name, M=m.name.upper(), meas=", ".join(map(str, meas)), ref=", ".join(map(str, ref)),
-                        assign=assign, h=repr(float(values["control_period"][0])), Pdef=int(values["P"][0]))
-    (d / "drv.c").write_text(src)
-    exe = d / "drv"
-    subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", f"-I{gen}", str(d / "drv.c"),
-                    str(gen / "build" / f"{m.name}_controller.o"), str(gen / "build" / f"{m.name}_controller_kernels.o"),
-                    "-lm", "-o", str(exe)], check=True)
-    proc = subprocess.run([str(exe)], capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stdout
-    return {line.split()[0]: [int(x) for x in line.split()[1:] if x.lstrip("-").isdigit()]
-            for line in proc.stdout.splitlines()}, values, meas, ref
+                        assign=controller_assignments(m, values), h=repr(float(values["control_period"][0])),
+                        Pdef=int(values["P"][0]))
+    return run_driver(m, src, d), values, meas, ref
 
 
 def test_c_status_codes(driver_output):

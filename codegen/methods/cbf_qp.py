@@ -134,13 +134,8 @@ class CbfQpController(ControllerMethod):
 
     def describe_symbolic(self) -> list[str]:
         lines = [f"QP:          (4.15)/(6.53): min ||u - u_nom||^2, {self.nu} variables, {self.nrow} HO-CBF rows "
-                 f"({self.nb} barrier(s) x [sample, end of hold]), box; CasADi qrqp, max_iter {sqp.QP_MAX_ITER}",
-                 "kernels:     (derived by CasADi; generated to <model>_controller_kernels.c)"]
-        for f in self.kernels("k_"):
-            ins = ", ".join(f"{f.name_in(i)}[{f.numel_in(i)}]" for i in range(f.n_in()))
-            outs = ", ".join(f"{f.name_out(i)}[{f.size1_out(i)}x{f.size2_out(i)}]" for i in range(f.n_out()))
-            ops = f"{f.n_instructions()} operations" if f.is_a("SXFunction") else f"{f.class_name()} solver"
-            lines.append(f"  {f.name()[2:]:<12} ({ins}) -> ({outs}); {ops}")
+                 f"({self.nb} barrier(s) x [sample, end of hold]), box; CasADi qrqp, max_iter {sqp.QP_MAX_ITER}",]
+        lines += self.kernel_lines()
         for b, t in zip(self.barriers, self.terms):
             lines.append(f"  barrier {b.name}: h = {b.expr}; L_g L_f h = {ca.simplify(t.LgLfh)}")
         return lines

@@ -172,12 +172,8 @@ class ClBlfController(ControllerMethod):
         """Lines for ``safegen show``: the derived kernels and their sizes."""
         M = self.manip
         lines = [f"model:       n = {self.n} joints, theta = [{', '.join(M.theta_names[:6])}"
-                 f"{', ...' if self.m > 6 else ''}] (m = {self.m}), history stack capacity P_MAX = {self.P_max}",
-                 "kernels:     (derived by CasADi; generated to <model>_controller_kernels.c)"]
-        for f in self.kernels("k_"):
-            ins = ", ".join(f"{f.name_in(i)}[{f.numel_in(i)}]" for i in range(f.n_in()))
-            outs = ", ".join(f"{f.name_out(i)}[{f.size1_out(i)}x{f.size2_out(i)}]" for i in range(f.n_out()))
-            lines.append(f"  {f.name()[2:]:<12} ({ins}) -> ({outs}); {f.n_instructions()} operations")
+                 f"{', ...' if self.m > 6 else ''}] (m = {self.m}), history stack capacity P_MAX = {self.P_max}",]
+        lines += self.kernel_lines()
         lines.append("  Y1 = d(M qd)/dtheta, Y2 = d(-Mdot qd + C qd + G + F)/dtheta (2.12); "
                      "X = d(M alpha' + C qd + G + F - Mdot e2/2)/dtheta (2.39)")
         return lines

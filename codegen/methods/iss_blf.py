@@ -128,12 +128,8 @@ class IssBlfController(ControllerMethod):
 
     def describe_symbolic(self) -> list[str]:
         lines = [f"task:        m = {self.m} coordinates [{', '.join(self.task_names)}], nu = {self.nu} inputs; "
-                 "measurement [p, p', p'']",
-                 "kernels:     (derived by CasADi; generated to <model>_controller_kernels.c)"]
-        for f in self.kernels("k_"):
-            ins = ", ".join(f"{f.name_in(i)}[{f.numel_in(i)}]" for i in range(f.n_in()))
-            outs = ", ".join(f"{f.name_out(i)}[{f.size1_out(i)}x{f.size2_out(i)}]" for i in range(f.n_out()))
-            lines.append(f"  {f.name()[2:]:<12} ({ins}) -> ({outs}); {f.n_instructions()} operations")
+                 "measurement [p, p', p'']",]
+        lines += self.kernel_lines()
         lines.append("  P = diag(s d(s e1)/de1) from V1 (3.15)-(3.16); z' by the chain rule; "
                      "du = g_bar^+ (z' - x2'_0 - L2 e2 - P e1) (3.21)")
         return lines

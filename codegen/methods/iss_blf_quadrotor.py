@@ -122,11 +122,7 @@ class IssBlfQuadrotorController(ControllerMethod):
         return [tde.pinv_kernel(f"{prefix}pinv3", 3, 3), law]
 
     def describe_symbolic(self) -> list[str]:
-        lines = ["kernels:     (derived by CasADi; generated to <model>_controller_kernels.c)"]
-        for f in self.kernels("k_"):
-            ins = ", ".join(f"{f.name_in(i)}[{f.numel_in(i)}]" for i in range(f.n_in()))
-            outs = ", ".join(f"{f.name_out(i)}[{f.size1_out(i)}x{f.size2_out(i)}]" for i in range(f.n_out()))
-            lines.append(f"  {f.name()[2:]:<10} ({ins}) -> ({outs}); {f.n_instructions()} operations")
+        lines = self.kernel_lines()
         return lines
 
     def template_context(self, prefix: str) -> dict:

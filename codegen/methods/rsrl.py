@@ -145,12 +145,8 @@ class RsrlController(ControllerMethod):
                  "  policy:    " + ("u = -beta tanh(R^-1 g' grad(Phi)' W / (2 beta)) (5.37), W(u) = "
                                     "2 beta^2 R (z tanh z - log cosh z) ((5.9) in z)" if c.saturated else
                                     "u = -1/2 R^-1 g' grad(Phi)' W (unsaturated), W(u) = u' R u")
-                 + ("; v = -1/(2 rho) h' grad(Phi)' W (5.38)" if c.h is not None else ""),
-                 "kernels:     (derived by CasADi; generated to <model>_controller_kernels.c)"]
-        for f in self.kernels("k_"):
-            ins = ", ".join(f"{f.name_in(i)}[{f.numel_in(i)}]" for i in range(f.n_in()))
-            outs = ", ".join(f"{f.name_out(i)}[{f.size1_out(i)}x{f.size2_out(i)}]" for i in range(f.n_out()))
-            lines.append(f"  {f.name()[2:]:<12} ({ins}) -> ({outs}); {f.n_instructions()} operations")
+                 + ("; v = -1/(2 rho) h' grad(Phi)' W (5.38)" if c.h is not None else ""),]
+        lines += self.kernel_lines()
         if self.weights_reference is not None:
             lines.append("  reference weights W* = " + np.array2string(self.weights_reference, precision=6))
         for note in self.origin_notes:
