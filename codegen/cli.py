@@ -71,6 +71,8 @@ def cmd_show(args) -> int:
         print("  monitors:    " + "; ".join(f"{mo.name} ({mo.doc})" for mo in s.monitors))
     for line in c.describe_symbolic():
         print("  " + line)
+    for line in c.describe_model(m, m.resolve()):
+        print("  " + line)
     if m.notes:
         print("  notes:       " + m.notes)
     print("\nparameters (override with --set NAME=VALUE; vectors as [a,b,...]):")
@@ -289,6 +291,11 @@ def main(argv=None) -> int:
     except SafegenError as exc:
         print(f"safegen: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:          # output piped into `head` and closed: not an error
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         print("safegen: interrupted", file=sys.stderr)
         return 130

@@ -383,6 +383,11 @@ class ControllerMethod(abc.ABC):
         """Lines ``safegen show`` prints about the derived kernels (by default :meth:`kernel_lines`)."""
         return self.kernel_lines()
 
+    def describe_model(self, model: "Model", values: Mapping[str, np.ndarray]) -> list[str]:
+        """Lines ``safegen show`` prints about this method on a concrete model (e.g. conditions checked
+        at the default parameters); none by default."""
+        return []
+
     def kernel_lines(self) -> list[str]:
         """One line per kernel: signature, sizes and operation count (or the solver's class)."""
         lines = ["kernels:     (derived by CasADi; generated to <model>_controller_kernels.c)"]

@@ -137,6 +137,16 @@ class IssBlfController(ControllerMethod):
     def template_context(self, prefix: str) -> dict:
         return dict(m=self.m)
 
+    def describe_model(self, model, values) -> list[str]:
+        """The TDE condition of Lemma 3.1 at the initial state (``run`` reports it over the whole run)."""
+        if model.sensor is None:
+            return []
+        x0 = model.initial_state(values)
+        f = tde_figures(model, values, x0[None, :], self.m, self.nu)
+        return [f"TDE at x(0): ||I - g_bar^+ g|| = {f['tde_condition']:.4g}, ||I - g g_bar^+|| = "
+                f"{f['tde_condition_task']:.4g}, spectral radius {f['tde_spectral_radius_task']:.4g}, "
+                f"min Re eig(g g_bar^+) = {f['tde_gain_min']:.4g} (Lemma 3.1; g = dp''/du of the true plant)"]
+
     # ---------------------------------------------------------- validation
     def validate(self, model, values) -> None:
         tde.check_gbar(values, "gbar", self.m, self.nu, model.name)
@@ -203,7 +213,15 @@ def input_matrix_function(model, m: int) -> ca.Function:
 
 
 def tde_condition(model, values, result, m: int, nu: int) -> dict:
-    """Lemma 3.1 on the states of the run (every logged sample).
+    """Lemma 3.1 on the states of the run (every logged sample), see :func:`tde_figures`."""
+    if model.sensor is None:
+        return {}
+    x = np.stack([result.col(n) for n in model.plant.state_names], axis=1)
+    return tde_figures(model, values, x, m, nu)
+
+
+def tde_figures(model, values, states: np.ndarray, m: int, nu: int) -> dict:
+    """Worst TDE figures over ``states`` (rows of plant states).
 
     ``tde_condition``: max ||I_nu - g_bar^+ g||_2 (the printed form, (3.31)); for nu > m (a redundant
     arm) it is >= 1 by rank, whatever g_bar.  ``tde_condition_task``: max ||I_m - g g_bar^+||_2, the
@@ -212,20 +230,15 @@ def tde_condition(model, values, result, m: int, nu: int) -> dict:
     ``tde_gain_min``: min real part of the eigenvalues of g g_bar^+, the fraction of the acceleration
     error the incremental loop removes per sample (its bandwidth is about tde_gain_min / h).
     """
-    if model.sensor is None:
-        return {}
     gf = input_matrix_function(model, m)
-    G = gbar_matrix(values, m, nu)
-    Gp = np.linalg.pinv(G)
-    x = result.block_states(model) if hasattr(result, "block_states") else \
-        np.stack([result.col(n) for n in model.plant.state_names], axis=1)
+    Gp = np.linalg.pinv(gbar_matrix(values, m, nu))
     from ..simulate import PlantSim
 
     p = PlantSim(model, values).p()
     sp = np.concatenate([np.asarray(values[n], float).reshape(-1) for n in model.sensor.param_names]) \
         if model.sensor.param_names else np.zeros(0)
     worst_in, worst_task, worst_rho, mu_min = 0.0, 0.0, 0.0, np.inf
-    for xi in x:
+    for xi in states:
         g = np.asarray(gf(xi, np.zeros(nu), p, 0.0, sp, np.zeros(model.sensor.nw)), float)
         worst_in = max(worst_in, np.linalg.norm(np.eye(nu) - Gp @ g, 2))
         A = np.eye(m) - g @ Gp
