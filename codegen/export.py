@@ -173,6 +173,7 @@ def generate(model) -> dict[str, str]:
         any_fine=any(m.fine for m in scen.monitors),
         sig_params=[(n, model.param_set[n].size) for n in scen.signal_param_names],
         nsigp=sum(model.param_set[n].size for n in scen.signal_param_names),
+        int_param_names=sorted(p.name for p in model.param_set if p.integer),
         **ctrl.template_context(name),
     )
     from .results import columns

@@ -199,3 +199,156 @@ def alpha_lp_grid(h: float, Lfh: float, amin: float, abar: float, guard: bool, n
     i = np.unravel_index(np.argmax(J), J.shape)
     best = (float(J[i]), float(A1[i]), float(A2[i]))
     return best
+
+
+# ------------------------------------------------------- exact small-QP fallback
+#: feasibility / dual tolerances of the enumeration (rows have unit norm, so absolute values)
+ENUM_TOL = 1e-9
+#: a (reduced) KKT matrix pivot below ENUM_PIVOT * (1 + its diagonal) marks dependent active rows
+ENUM_PIVOT = 1e-12
+
+
+def _chol_inplace(M: np.ndarray, n: int) -> bool:
+    """Lower Cholesky factor of the leading n x n block of M in place (C loop order); False if not PD."""
+    for j in range(n):
+        d = M[j, j]
+        for k in range(j):
+            d -= M[j, k] * M[j, k]
+        if not d > ENUM_PIVOT * (1.0 + abs(M[j, j])):
+            return False
+        d = math.sqrt(d)
+        M[j, j] = d
+        for i in range(j + 1, n):
+            v = M[i, j]
+            for k in range(j):
+                v -= M[i, k] * M[j, k]
+            M[i, j] = v / d
+    return True
+
+
+def _chol_solve_inplace(L: np.ndarray, n: int, b: np.ndarray) -> None:
+    for i in range(n):
+        v = b[i]
+        for k in range(i):
+            v -= L[i, k] * b[k]
+        b[i] = v / L[i, i]
+    for i in range(n - 1, -1, -1):
+        v = b[i]
+        for k in range(i + 1, n):
+            v -= L[k, i] * b[k]
+        b[i] = v / L[i, i]
+
+
+def enum_constraints(A, lba, lbx, ubx) -> tuple[np.ndarray, np.ndarray]:
+    """The QP's inequalities as ``G z >= c``: finite rows of ``A z >= lba`` (in row order), then
+    ``z_j >= lbx_j`` and ``-z_j >= -ubx_j`` for finite bounds (in variable order)."""
+    nz = A.shape[1]
+    G, c = [], []
+    for i in range(A.shape[0]):
+        if lba[i] > -math.inf:
+            G.append(np.array(A[i], float))
+            c.append(float(lba[i]))
+    for j in range(nz):
+        if lbx[j] > -math.inf:
+            e = np.zeros(nz)
+            e[j] = 1.0
+            G.append(e)
+            c.append(float(lbx[j]))
+        if ubx[j] < math.inf:
+            e = np.zeros(nz)
+            e[j] = -1.0
+            G.append(e)
+            c.append(-float(ubx[j]))
+    return np.array(G, float).reshape(-1, nz), np.array(c, float)
+
+
+def solve_enum(H, g, A, lba, lbx, ubx, tol: float = ENUM_TOL) -> tuple[np.ndarray, bool]:
+    """Exact solution of a small strictly convex QP ``min 1/2 z'Hz + g'z, A z >= lba, lbx <= z <= ubx``
+    by enumeration of active sets (the fallback when qrqp does not converge).
+
+    For a strictly convex QP the minimiser is unique and satisfies the KKT conditions with an active
+    set of at most nz linearly independent constraints (Caratheodory: -(Hz + g) lies in the cone of
+    some independent subset of the active normals).  Every subset S of the constraints ``G z >= c``
+    (:func:`enum_constraints`) with |S| <= nz is visited in a fixed order -- by size, then
+    lexicographically -- and the equality-constrained problem is solved by the range-space method,
+    ``z = H^-1 (G_S' lam - g)``, ``(G_S H^-1 G_S') lam = c_S + G_S H^-1 g``; the first S whose z is
+    feasible (``G z >= c - tol``) and whose multipliers are nonnegative (``lam >= -tol``) gives the
+    solution.  No such S: the QP is infeasible (returns ``(zeros, False)``).  Subsets with dependent
+    rows (a non-positive pivot of the reduced matrix) are skipped.  Work: sum_{k<=nz} C(m, k) small
+    solves, e.g. 470 for nz = 3 and m = 14.  The C twin ``sg_qp_enum`` (``templates/cbf.j2``) makes the
+    same operations in the same order, so both take the same active set.
+    """
+    H = np.asarray(H, float)
+    g = np.asarray(g, float)
+    nz = H.shape[0]
+    G, c = enum_constraints(np.asarray(A, float).reshape(-1, nz), np.asarray(lba, float), np.asarray(lbx, float),
+                            np.asarray(ubx, float))
+    m = G.shape[0]
+    L = H.copy()
+    if not _chol_inplace(L, nz):
+        return np.zeros(nz), False
+    # Y = H^-1 G' (nz x m), y0 = H^-1 g
+    Y = np.zeros((nz, m))
+    for i in range(m):
+        col = G[i].copy()
+        _chol_solve_inplace(L, nz, col)
+        Y[:, i] = col
+    y0 = g.copy()
+    _chol_solve_inplace(L, nz, y0)
+    idx = [0] * nz
+    for k in range(0, nz + 1):
+        if k > m:
+            break
+        for j in range(k):
+            idx[j] = j
+        while True:
+            z = _enum_try(G, c, Y, y0, idx, k, nz, m, tol)
+            if z is not None:
+                return z, True
+            # next k-subset in lexicographic order
+            j = k - 1
+            while j >= 0 and idx[j] == m - k + j:
+                j -= 1
+            if j < 0:
+                break
+            idx[j] += 1
+            for t in range(j + 1, k):
+                idx[t] = idx[t - 1] + 1
+    return np.zeros(nz), False
+
+
+def _enum_try(G, c, Y, y0, idx, k, nz, m, tol):
+    M = np.zeros((3, 3)) if k <= 3 else np.zeros((k, k))
+    lam = np.zeros(max(k, 1))
+    for a in range(k):
+        ia = idx[a]
+        v = c[ia]
+        for t in range(nz):
+            v += G[ia, t] * y0[t]
+        lam[a] = v
+        for b in range(k):
+            ib = idx[b]
+            s = 0.0
+            for t in range(nz):
+                s += G[ia, t] * Y[t, ib]
+            M[a, b] = s
+    if k > 0:
+        if not _chol_inplace(M, k):
+            return None
+        _chol_solve_inplace(M, k, lam)
+        for a in range(k):
+            if lam[a] < -tol:
+                return None
+    z = np.zeros(nz)
+    for t in range(nz):
+        v = -y0[t]
+        for a in range(k):
+            v += Y[t, idx[a]] * lam[a]
+        z[t] = v
+    for i in range(m):
+        r = 0.0
+        for t in range(nz):
+            r += G[i, t] * z[t]
+        if r < c[i] - tol:
+            return None
+    return z

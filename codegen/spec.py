@@ -296,17 +296,27 @@ class Sensor:
     param_syms: tuple[ca.SX, ...] = ()
     seed_param: str = "seed"
     description: str = ""
+    #: alternatively a prebuilt ``(t, x, u, p, sp, w) -> y`` Function (``expr`` is then ignored and
+    #: ``noise``/``param_syms`` only give sizes), e.g. an MX Function built with ``map`` so that the
+    #: generated C is a loop instead of an unrolled expression (a ray-casting lidar: ``lidar.py``)
+    fn: ca.Function | None = None
 
     def __post_init__(self) -> None:
-        _col(self.expr, "sensor expression")
-        if len(self.names) != self.expr.shape[0]:
-            raise DeclarationError(f"sensor: {len(self.names)} names for {self.expr.shape[0]} measurements")
+        if self.fn is not None:
+            if self.fn.n_in() != 6 or self.fn.n_out() != 1 or self.fn.size2_out(0) != 1:
+                raise DeclarationError("sensor: fn must map (t, x, u, p, sp, w) to one column y")
+            if self.fn.numel_in(5) != self.nw or self.fn.numel_in(4) != int(self.sp.numel()):
+                raise DeclarationError("sensor: fn's sp/w sizes differ from param_syms/noise")
+        else:
+            _col(self.expr, "sensor expression")
+        if len(self.names) != self.nmeas:
+            raise DeclarationError(f"sensor: {len(self.names)} names for {self.nmeas} measurements")
         if len(self.param_names) != len(self.param_syms):
             raise DeclarationError("sensor: param_names and param_syms differ in length")
 
     @property
     def nmeas(self) -> int:
-        return self.expr.shape[0]
+        return self.fn.size1_out(0) if self.fn is not None else self.expr.shape[0]
 
     @property
     def nw(self) -> int:
@@ -318,6 +328,13 @@ class Sensor:
 
     def function(self, fname: str, plant: "Plant") -> ca.Function:
         """``fname(t, x, u, p, sp, w) -> y``."""
+        if self.fn is not None:
+            sizes = (1, plant.nx, plant.nu, plant.np_, int(self.sp.numel()), self.nw)
+            if tuple(self.fn.numel_in(i) for i in range(6)) != sizes:
+                raise DeclarationError(f"sensor: fn inputs have sizes {[self.fn.numel_in(i) for i in range(6)]}, "
+                                       f"expected (t, x, u, p, sp, w) = {list(sizes)}")
+            ins = [ca.MX.sym(n, self.fn.size_in(i)) for i, n in enumerate(("t", "x", "u", "p", "sp", "w"))]
+            return ca.Function(fname, ins, [self.fn(*ins)], ["t", "x", "u", "p", "sp", "w"], ["y"])
         fn = ca.Function(fname, [self.t, plant.x, plant.u, plant.p, self.sp, self.noise], [ca.densify(self.expr)],
                          ["t", "x", "u", "p", "sp", "w"], ["y"])
         if fn.has_free():

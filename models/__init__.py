@@ -16,6 +16,8 @@ CATALOGUE = {
     "issblf_tool_2dof": "issblf_tool_2dof:issblf_tool_2dof",
     "issblf_3dof": "issblf_3dof:issblf_3dof",
     "cbf_reach_avoid": "ch4:cbf_reach_avoid",
+    "ilcbf_outdoor": "ch4_ilcbf:ilcbf_outdoor",
+    "ilcbf_maze": "ch4_ilcbf:ilcbf_maze",
     "rsrl_orp": "rsrl_orp:rsrl_orp",
     "rsrl_orp_alg4": "rsrl_orp:rsrl_orp_alg4",
     "rsrl_crsp_2dof": "rsrl_crsp_2dof:rsrl_crsp_2dof",

@@ -1,0 +1,504 @@
+"""Chapter 4 (Sec. 4.2-4.5): IL-CBFs learned from the latest lidar scan + GD-CLF subgoals in the QP (4.12).
+
+Scan in, command out -- all of it in the generated C step (``templates/ilcbf_controller.c.j2``, which
+mirrors :class:`IlcbfRuntime` line by line).  The measurement is ``[p, v, r_0 .. r_{N-1}]``: the state
+(perfect localisation, Sec. 4.1.1) and the N ranges of the 360-degree lidar of ``lidar.py`` (beam i at
+the world angle ``-pi + 2 pi i / N``).  Static bounds: N beams (from the sensor), ``K_MAX`` clusters,
+polynomial degree <= 2, ``n_irls <= N_IRLS_MAX`` IRLS iterations, QP of 3 variables and
+``2 K_MAX + 1`` rows.
+
+Per control step (period T):
+
+1. **Scan points** (kernel ``scan_points``): world points ``p + r_i d_i`` and the beam directions.
+2. **Obstacle data D** (Table 4.2 "IL-CBF": S_r = ``il_range``, S_theta = +-``il_fov`` around the
+   heading): beams with ``r_i < il_range`` and ``d_i . v >= cos(il_fov) |v|``.  A double integrator has
+   no heading at rest: for ``|v| <= v_eps`` every beam within ``il_range`` is used (a robot at rest
+   looks around).  Beam order is kept (DBSCAN visits points in that order).
+3. **Algorithm 2** (``ilcbf.learn`` / ``templates/ilcbf.j2``): DBSCAN, M-estimate fits (4.9), IL-CBFs
+   (4.10) ``h_k = eta - F(xi, zeta_k) - d_safe`` in each cluster's frame; K <= ``k_max`` barriers.
+4. **HO-CBF rows** (kernel ``ilcbf_terms``, Lie derivatives of (4.10) along (4.1) by CasADi,
+   ``symbolic/cbf.py``): (4.12b) at the sample and at the end of the hold interval (the sampled-data
+   row of ``cbf_qp``), one alpha per barrier from the exact LP (4.14) with the recursive-safety guard
+   (``qp.alpha_lp``); where the LP has no solution the barrier uses ``alpha0`` = alpha(t0) (the learned
+   barriers are new every period, so "the previous alpha" of ``cbf_qp`` has no meaning here).
+5. **Algorithm 3** (GD-CLF subgoals) from the collision-free data A (Table 4.2 "GD-CLF": S_r =
+   ``sub_range``, full circle): the free part of beam i is the segment from p of length ``sub_range``
+   (no return within it) or ``r_i - sub_clearance`` (a return); its point closest to p_d is the
+   candidate, and the subgoal is the candidate closest to p_d (line 1/3; first minimum in beam order).
+   A new subgoal is chosen only when ``||p - p~_d|| <= subgoal_tol`` (line 2), or when none exists yet.
+   When the best candidate lies within ``goal_snap`` of p_d the goal itself is visible and becomes the
+   (last) subgoal.
+6. **GD-CLF** (4.11) (kernel ``gdclf``): ``V = e'Pe + (v - v_d)'Q(v - v_d)``, e = p - p~_d, with the
+   velocity reference ``v_d = -k_v e / sqrt(1 + (k_v |e| / v_ref)^2)`` towards the subgoal (saturated at
+   ``v_ref``).  ``k_v = 0`` is the printed v_d = 0, under which ``L_g V = 2 (v - v_d)' Q`` vanishes at
+   rest -- the CLF then has no control authority at v = 0 (measured: the robot never starts from
+   v0 = 0; see README).  Row (4.12c): ``L_f V + L_g V u + c_2 V <= nu``.
+7. **QP (4.12)** in z = [u, nu]: ``min u'u + c_1 nu^2`` s.t. the HO-CBF rows, the CLF row, ``nu >= 0``
+   and the input box |u_i| <= u_max_i tightened by the velocity box |v_i + T u_i| <= v_max_i (the
+   v_max of the sensor-horizon rule (4.6), checked at declaration: ``il_range >= ||v_max||^2 / ||u_max||``).
+   Solved by qrqp (``qp.SafetyQP``); accepted if converged and every row/bound holds within
+   ``feas_tol``.  Otherwise, with ``qp_fallback = 1``, the exact active-set enumeration
+   (``qp.solve_enum``) decides: a solution, or infeasibility.  Infeasible / unsolved: the braking
+   command of Remark 4.1 and the advisory status BRAKING (never the nominal or a stale command).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import casadi as ca
+import numpy as np
+
+from .. import ilcbf as il
+from .. import qp as sqp
+from .. import status
+from ..errors import DeclarationError
+from ..params import Param, scalar
+from ..spec import ControllerMethod, LogSignal
+from ..symbolic import cbf
+from .cbf_qp import _alpha_ok, cbf_metrics, qp_sample
+
+N_IRLS_MAX = 50
+
+
+def _spd2(arr):
+    a, b, c, d = arr
+    if b != c:
+        return "must be symmetric ([a, b, b, d], row-major)"
+    if not (a > 0 and a * d - b * c > 0):
+        return "must be positive definite"
+    return None
+
+
+def ilcbf_barrier(p: ca.SX, frame: ca.SX, zeta: ca.SX, d_safe: ca.SX) -> ca.SX:
+    """(4.10) in the cluster frame: h = eta - (z0 + z1 xi + z2 xi^2) - d_safe, (xi, eta) = frame coords of p."""
+    q = p - frame[0:2]
+    xi = frame[2] * q[0] + frame[3] * q[1]
+    eta = frame[4] * q[0] + frame[5] * q[1]
+    return eta - (zeta[0] + zeta[1] * xi + zeta[2] * xi * xi) - d_safe
+
+
+def velocity_reference(e: ca.SX, k_v, v_ref) -> ca.SX:
+    """v_d = -k_v e / sqrt(1 + (k_v |e| / v_ref)^2): -k_v e near the subgoal, speed -> v_ref far away."""
+    return -k_v * e / ca.sqrt(1.0 + (k_v * k_v) * ca.sumsqr(e) / (v_ref * v_ref))
+
+
+class IlcbfController(ControllerMethod):
+    """IL-CBF + GD-CLF safety QP (4.12) from lidar scans, Algorithms 2 and 3, alpha LP (4.14) (Ch. 4)."""
+
+    template = "ilcbf_controller.c.j2"
+
+    def __init__(self, *, x: ca.SX, u: ca.SX, xdot: ca.SX, n_beams: int, k_max: int = 4, u_max=(20.0, 20.0),
+                 v_max=(1.5, 1.5), il_range=0.5, il_fov=math.pi / 2, sub_range=4.0, alpha0=(5.0, 6.0),
+                 alpha_bar=6.0, P=(25.0, 12.5, 12.5, 25.0), Q=(50.0, 25.0, 25.0, 50.0), c1=1.0, c2=1.5,
+                 k_v=1.0, v_ref=1.0, d_safe=0.05, dbscan_eps=0.1, sub_clearance=0.3, subgoal_tol=0.25,
+                 goal_snap=0.3):
+        self.name = "ilcbf"
+        self.x, self.u, self.xdot = x, u, xdot
+        self.n_beams = int(n_beams)
+        self.k_max = int(k_max)
+        if self.n_beams < 8 or self.k_max < 1:
+            raise DeclarationError("ilcbf: at least 8 beams and one cluster")
+        self.nu = u.shape[0]
+        if x.shape[0] != 4 or self.nu != 2:
+            raise DeclarationError("ilcbf is written for the planar double integrator (4.1): 4 states, 2 inputs")
+        self.nmeas = 4 + self.n_beams
+        self.nref = 4
+        self.nz = 3
+        self.nrow = 2 * self.k_max + 1
+        # symbolic pieces
+        self.frame = ca.SX.sym("frame", 6)
+        self.zeta = ca.SX.sym("zeta", 3)
+        self.dsafe = ca.SX.sym("d_safe")
+        self.terms = cbf.hocbf_terms(xdot, x, u, ilcbf_barrier(x[:2], self.frame, self.zeta, self.dsafe),
+                                     [self.frame, self.zeta, self.dsafe])
+        self.sg = ca.SX.sym("subgoal", 2)
+        self.Pm = ca.SX.sym("P", 4)
+        self.Qm = ca.SX.sym("Q", 4)
+        self.kv = ca.SX.sym("k_v")
+        self.vref = ca.SX.sym("v_ref")
+        e = x[:2] - self.sg
+        s = x[2:] - velocity_reference(e, self.kv, self.vref)
+        Pm = ca.reshape(self.Pm, 2, 2).T
+        Qm = ca.reshape(self.Qm, 2, 2).T
+        self.V = ca.bilin(Pm, e, e) + ca.bilin(Qm, s, s)
+        self.clf = cbf.clf_terms(xdot, x, u, self.V)
+        big = 1e3
+        self.params = (
+            Param("il_range", il_range, "m", "IL-CBF sensor horizon S_r: returns closer than this are obstacle data",
+                  "Table 4.2, (4.6)", positive=True),
+            Param("il_fov", il_fov, "rad", "IL-CBF half sensor angle: S_theta = [-il_fov, il_fov] around the heading "
+                  "(velocity direction)", "Table 4.2", positive=True, high=math.pi),
+            Param("v_eps", 1e-3, "m/s", "below this speed there is no heading: all beams within il_range are used",
+                  "Sec. 4.2", positive=True),
+            Param("dbscan_eps", dbscan_eps, "m", "DBSCAN neighbourhood radius", "Alg. 2 line 1", positive=True),
+            Param("min_pts", 2, "-", "DBSCAN core-point count (2: a single return is noise)", "Alg. 2 line 1",
+                  integer=True, low=2, high=self.n_beams),
+            Param("k_max", self.k_max, "-", f"clusters kept (nearest first), <= K_MAX = {self.k_max}", "Alg. 2",
+                  integer=True, low=1, high=self.k_max),
+            Param("degree", 2, "-", "polynomial degree of F (Phi = [1, x, x^2] of Table 4.2)", "(4.7)",
+                  integer=True, low=0, high=2),
+            Param("n_irls", 10, "-", "fixed IRLS iterations of the M-estimate", "(4.9)", integer=True, low=0,
+                  high=N_IRLS_MAX),
+            Param("gamma_min", 1e-3, "m", "floor of the M-estimate scale gamma (MAD = 0 for exact fits)", "(4.9)",
+                  positive=True),
+            Param("d_safe", d_safe, "m", "learned boundary shifted this far towards the robot", "(4.10)", low=0.0),
+            Param("alpha0", tuple(alpha0), "-", "alpha(t0); used by a barrier whose LP (4.14) has no solution",
+                  "Table 4.2", size=2, check=_alpha_ok),
+            Param("alpha_bar", alpha_bar, "-", "upper bound of alpha_1, alpha_2", "(4.14b)", positive=True),
+            Param("alpha_min", 0.01, "-", "lower bound of alpha_1, alpha_2 ((4.14b) made closed)", "(4.14b)",
+                  positive=True),
+            Param("alpha_guard", 1, "-", "1: LP keeps L_f h + l_max h >= 0 (see cbf_qp); 0: (4.14) as printed",
+                  "(4.14)", integer=True, low=0, high=1),
+            Param("sampled_row", 1, "-", "1: also enforce (4.12b) at the end of the hold interval", "(4.12b)",
+                  integer=True, low=0, high=1),
+            Param("cbf_margin", 0.0, "1/s^2", "margin added to every HO-CBF row", "(4.12b)", low=0.0),
+            Param("P", tuple(P), "1/m^2", "GD-CLF position weight (row-major 2 x 2)", "(4.11), Table 4.2", size=4,
+                  check=_spd2),
+            Param("Q", tuple(Q), "s^2/m^2", "GD-CLF velocity weight (row-major 2 x 2)", "(4.11), Table 4.2", size=4,
+                  check=_spd2),
+            Param("c1", c1, "-", "weight of the relaxation nu^2 in the cost", "(4.12a), Table 4.2", positive=True),
+            Param("c2", c2, "1/s", "GD-CLF decay rate", "(4.12c), Table 4.2", positive=True),
+            Param("k_v", k_v, "1/s", "velocity-reference gain towards the subgoal (0: the printed v_d = 0)",
+                  "(4.11)", low=0.0),
+            Param("v_ref", v_ref, "m/s", "speed of the velocity reference far from the subgoal", "(4.11)",
+                  positive=True),
+            Param("sub_range", sub_range, "m", "GD-CLF sensor horizon S_r for collision-free data", "Table 4.2",
+                  positive=True),
+            Param("sub_clearance", sub_clearance, "m", "free part of a beam with a return ends this far before it",
+                  "Alg. 3", low=0.0),
+            Param("subgoal_tol", subgoal_tol, "m", "subgoal reached: a new one is chosen (delta of Alg. 3 line 2)",
+                  "Alg. 3", positive=True),
+            Param("goal_snap", goal_snap, "m", "the goal is visible when the best free point is this close to it",
+                  "Alg. 3", positive=True),
+            Param("u_max", tuple(u_max), "m/s^2", "input box |u_i| <= u_max_i", "(4.2c), Table 4.2", size=2,
+                  positive=True, high=big),
+            Param("v_max", tuple(v_max), "m/s", "velocity box |v_i| <= v_max_i (enforced one period ahead); "
+                  "the v_max of (4.6)", "(4.6)", size=2, positive=True),
+            Param("feas_tol", 1e-7, "-", "largest row/bound violation of an accepted QP solution", "(4.12)",
+                  positive=True),
+            Param("qp_fallback", 1, "-", "1: exact active-set enumeration when qrqp fails; 0: brake then",
+                  "(4.12)", integer=True, low=0, high=1),
+        )
+        self.log_signals = (
+            LogSignal("alpha", 2, "HO-CBF coefficients of the most critical learned barrier (alpha0 if K = 0)"),
+            LogSignal("h", 1, "smallest learned barrier value h_k(x_k) (0 if K = 0)"),
+            LogSignal("Lfh", 1, "L_f h of that barrier (0 if K = 0)"),
+            LogSignal("n_clusters", 1, "K: learned IL-CBFs this step"),
+            LogSignal("n_obs", 1, "obstacle points (returns within il_range in the sensor angle)"),
+            LogSignal("subgoal", 2, "current subgoal p~_d (Algorithm 3)"),
+            LogSignal("subgoal_count", 1, "subgoals chosen so far (j of Algorithm 3)"),
+            LogSignal("V", 1, "GD-CLF value (4.11)"),
+            LogSignal("nu", 1, "relaxation of the GD-CLF row"),
+            LogSignal("qp_flag", 1, "qrqp: 0 solved and feasible; 1 solver flag; 2 residual above feas_tol; "
+                      "3 constant infeasible row"),
+            LogSignal("qp_solver", 1, "0: qrqp solution; 1: exact enumeration; -1: none (braking)"),
+            LogSignal("braking", 1, "1: this step applied the braking command (Remark 4.1)"),
+            LogSignal("braking_count", 1, "steps with the braking command so far"),
+            LogSignal("fallback_count", 1, "steps solved by the enumeration after qrqp failed"),
+            LogSignal("lp_fail_count", 1, "barrier-steps where (4.14) had no solution (alpha0 used)"),
+        )
+
+    # ------------------------------------------------------------ symbolic
+    def scan_points_function(self, name: str) -> ca.Function:
+        from ..lidar import beam_dirs
+
+        meas = ca.SX.sym("meas", self.nmeas)
+        dirs = beam_dirs(self.n_beams)
+        pts, ds = [], []
+        for i in range(self.n_beams):
+            r = meas[4 + i]
+            pts += [meas[0] + r * dirs[i, 0], meas[1] + r * dirs[i, 1]]
+            ds += [ca.SX(dirs[i, 0]), ca.SX(dirs[i, 1])]
+        return ca.Function(name, [meas], [ca.vertcat(*pts), ca.densify(ca.vertcat(*ds))], ["meas"], ["pts", "dirs"])
+
+    def kernels(self, prefix: str) -> list[ca.Function]:
+        terms = cbf.hocbf_function(f"{prefix}ilcbf_terms", self.terms, self.x,
+                                   [("frame", self.frame), ("zeta", self.zeta), ("d_safe", self.dsafe)])
+        V, LfV, LgV = self.clf
+        clf = ca.Function(f"{prefix}gdclf", [self.x, self.sg, self.Pm, self.Qm, self.kv, self.vref],
+                          [ca.densify(V), ca.densify(LfV), ca.densify(LgV)],
+                          ["x", "subgoal", "P", "Q", "k_v", "v_ref"], ["V", "LfV", "LgV"])
+        return [self.scan_points_function(f"{prefix}scan_points"), terms, clf,
+                sqp.SafetyQP(self.nz, self.nrow).function(f"{prefix}qp")]
+
+    def describe_symbolic(self) -> list[str]:
+        lines = [f"scan:        {self.n_beams} beams (world angles -pi + 2 pi i / N), K_MAX = {self.k_max} IL-CBFs, "
+                 f"degree <= 2, IRLS <= {N_IRLS_MAX}",
+                 f"QP:          (4.12) in [u, nu]: {self.nz} variables, {self.nrow} rows (2 per IL-CBF + GD-CLF); "
+                 f"qrqp (max_iter {sqp.QP_MAX_ITER}) + exact enumeration fallback",
+                 "kernels:     (derived by CasADi; generated to <model>_controller_kernels.c)"]
+        for f in self.kernels("k_"):
+            ins = ", ".join(f"{f.name_in(i)}[{f.numel_in(i)}]" for i in range(f.n_in()))
+            outs = ", ".join(f"{f.name_out(i)}[{f.size1_out(i)}x{f.size2_out(i)}]" for i in range(f.n_out()))
+            ops = f"{f.n_instructions()} operations" if f.is_a("SXFunction") else f"{f.class_name()} solver"
+            lines.append(f"  {f.name()[2:]:<12} ({ins}) -> ({outs}); {ops}")
+        return lines
+
+    def template_context(self, prefix: str) -> dict:
+        return dict(n_beams=self.n_beams, k_max=self.k_max, nrow=self.nrow, nz=self.nz,
+                    enum_m=self.nrow + 2 * self.nz, n_irls_max=N_IRLS_MAX,
+                    row_norm_min=repr(sqp.ROW_NORM_MIN), alpha_tie_rtol=repr(sqp.ALPHA_TIE_RTOL),
+                    enum_tol=repr(sqp.ENUM_TOL), enum_pivot=repr(sqp.ENUM_PIVOT))
+
+    def sample_kernel_input(self, fname: str, iname: str, shape, rng):
+        if not fname.endswith("_qp"):
+            return None
+        return qp_sample(self.nz, self.nrow, iname, shape, rng, self._qp_sample)
+
+    _qp_sample: dict = {}
+
+    # ---------------------------------------------------------- validation
+    def validate(self, model, values) -> None:
+        if scalar(values, "alpha_min") > scalar(values, "alpha_bar"):
+            raise DeclarationError(f"{model.name}: alpha_min > alpha_bar: (4.14b) has no solution")
+        vmax = np.asarray(values["v_max"], float)
+        umax = np.asarray(values["u_max"], float)
+        d_brake = float(vmax @ vmax) / float(np.linalg.norm(umax))
+        s_r = scalar(values, "il_range")
+        if s_r < d_brake:
+            raise DeclarationError(
+                f"{model.name}: sensor horizon rule (4.6) violated: S_r = il_range = {s_r:g} m < D_brake = "
+                f"||v_max||^2 / ||a_max|| = {d_brake:.4g} m (v_max = {vmax.tolist()}, a_max = u_max = "
+                f"{umax.tolist()}); raise il_range or lower v_max")
+        if "lidar_range" in values and scalar(values, "sub_range") > scalar(values, "lidar_range"):
+            raise DeclarationError(f"{model.name}: sub_range = {scalar(values, 'sub_range'):g} m exceeds the lidar's "
+                                   f"range {scalar(values, 'lidar_range'):g} m")
+        if "lidar_range" in values and s_r > scalar(values, "lidar_range"):
+            raise DeclarationError(f"{model.name}: il_range exceeds the lidar's range")
+        v0 = model.initial_state(values)[2:]
+        if np.any(np.abs(v0) > vmax):
+            raise DeclarationError(f"{model.name}: initial velocity {v0.tolist()} outside the velocity box "
+                                   f"v_max = {vmax.tolist()} ((4.6) assumes |v| <= v_max)")
+        if int(scalar(values, "k_max")) > self.k_max:
+            raise DeclarationError(f"{model.name}: k_max above the generated capacity K_MAX = {self.k_max}")
+
+    def metrics(self, model, values, result) -> dict:
+        out = cbf_metrics(model, values, result, self)
+        if "fallback_count" in result.columns and result.data.shape[0]:
+            out["qp_fallback_steps"] = int(result.final("fallback_count", 1)[0])
+            out["subgoals"] = int(result.final("subgoal_count", 1)[0])
+            out["max_clusters"] = int(result.col("n_clusters").max())
+            out["lp_fail_barrier_steps"] = out.pop("lp_fail_steps", 0)
+        return out
+
+    def python_runtime(self, values: Mapping[str, np.ndarray]):
+        return IlcbfRuntime(self, values)
+
+
+# ======================================================= Python reference runtime
+@dataclass
+class IlcbfState:
+    """Runtime state (the Python twin of ``<model>_state_t``)."""
+
+    initialised: bool = False
+    k: int = 0
+    alpha: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    h: float = 0.0
+    Lfh: float = 0.0
+    n_clusters: int = 0
+    n_obs: int = 0
+    have_subgoal: int = 0
+    subgoal_is_goal: int = 0
+    subgoal: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    subgoal_count: int = 0
+    V: float = 0.0
+    nu: float = 0.0
+    qp_flag: int = 0
+    qp_solver: int = 0
+    braking: int = 0
+    braking_count: int = 0
+    fallback_count: int = 0
+    lp_fail_count: int = 0
+    u_last: np.ndarray = field(default_factory=lambda: np.zeros(2))
+
+
+def select_subgoal(p, pd, r, dirs, sub_range, clearance):
+    """Algorithm 3 lines 1/3 on the free beam segments: (best index or -1, candidate, squared distance)."""
+    best, bc, bd2 = -1, np.zeros(2), 0.0
+    for i in range(len(r)):
+        L = sub_range if r[i] >= sub_range else r[i] - clearance
+        if not L > 0.0:
+            continue
+        s = dirs[i, 0] * (pd[0] - p[0]) + dirs[i, 1] * (pd[1] - p[1])
+        if s < 0.0:
+            s = 0.0
+        if s > L:
+            s = L
+        cx = p[0] + s * dirs[i, 0]
+        cy = p[1] + s * dirs[i, 1]
+        dx, dy = cx - pd[0], cy - pd[1]
+        d2 = dx * dx + dy * dy
+        if best < 0 or d2 < bd2:
+            best, bc, bd2 = i, np.array([cx, cy]), d2
+    return best, bc, bd2
+
+
+class IlcbfRuntime:
+    """Python reference of the generated ``init``/``step`` (same order of operations)."""
+
+    def __init__(self, method: IlcbfController, values: Mapping[str, np.ndarray]):
+        self.m = method
+        self.v = {k: np.asarray(v, float).reshape(-1) for k, v in values.items()}
+        self.f_scan, self.f_terms, self.f_clf, self.f_qp = method.kernels("py_")
+        self.state = IlcbfState()
+        self.last_fits: list = []
+
+    def init(self) -> int:
+        v = self.v
+        T = scalar(v, "control_period")
+        if not (T > 0 and np.all(v["u_max"] > 0) and np.all(v["v_max"] > 0) and scalar(v, "alpha_min") > 0
+                and scalar(v, "alpha_min") <= scalar(v, "alpha_bar") and 1 <= int(scalar(v, "k_max")) <= self.m.k_max
+                and 0 <= int(scalar(v, "degree")) <= 2 and 0 <= int(scalar(v, "n_irls")) <= N_IRLS_MAX
+                and int(scalar(v, "min_pts")) >= 1):
+            return status.BAD_PARAMS
+        s = IlcbfState()
+        s.alpha = v["alpha0"].copy()
+        s.initialised = True
+        self.state = s
+        return status.OK
+
+    def step(self, meas: np.ndarray, ref: np.ndarray):
+        s, v, m = self.state, self.v, self.m
+        if not s.initialised:
+            return status.NOT_INITIALISED, np.zeros(2)
+        if not (np.all(np.isfinite(meas)) and np.all(np.isfinite(ref))):
+            return status.NONFINITE_INPUT, s.u_last.copy()
+        T = scalar(v, "control_period")
+        N = m.n_beams
+        p = np.array([meas[0], meas[1]])
+        vel = np.array([meas[2], meas[3]])
+        r = np.asarray(meas[4:4 + N], float)
+        pd = np.array([ref[0], ref[1]])
+        # 1. scan points
+        pts_flat, dirs_flat = (np.asarray(o, float).reshape(-1) for o in self.f_scan(meas))
+        pts = pts_flat.reshape(N, 2)
+        dirs = dirs_flat.reshape(N, 2)
+        # 2. obstacle data D: returns within il_range inside the sensor angle around the heading
+        il_range = scalar(v, "il_range")
+        vn2 = vel[0] * vel[0] + vel[1] * vel[1]
+        veps = scalar(v, "v_eps")
+        vn = math.sqrt(vn2)
+        cf = math.cos(scalar(v, "il_fov"))
+        obs = []
+        for i in range(N):
+            if r[i] < il_range:
+                if vn2 > veps * veps:
+                    dot = dirs[i, 0] * vel[0] + dirs[i, 1] * vel[1]
+                    inside = dot >= cf * vn
+                else:
+                    inside = True
+                if inside:
+                    obs.append(pts[i])
+        obs = np.array(obs, float).reshape(-1, 2)
+        # 3. Algorithm 2
+        fits, _ = il.learn(obs, p, eps=scalar(v, "dbscan_eps"), min_pts=int(scalar(v, "min_pts")),
+                           k_max=int(scalar(v, "k_max")), degree=int(scalar(v, "degree")),
+                           n_irls=int(scalar(v, "n_irls")), gamma_min=scalar(v, "gamma_min"))
+        K = len(fits)
+        self.last_fits = fits
+        # 4. HO-CBF rows (4.12b) with per-barrier alpha (4.14)
+        A = np.zeros((m.nrow, m.nz))
+        lb = np.zeros(m.nrow)
+        alpha_crit = v["alpha0"].copy()
+        h_crit, Lfh_crit, jmin, lp_fail = 0.0, 0.0, -1, 0
+        for k, f in enumerate(fits):
+            frame = np.array([f.o[0], f.o[1], f.e_xi[0], f.e_xi[1], f.e_eta[0], f.e_eta[1]])
+            o = self.f_terms(meas[:4], frame, f.zeta, scalar(v, "d_safe"))
+            t = dict(zip(("h", "Lfh", "LgLfh", "Lf2h", "Ra", "Rb"), (np.asarray(x, float) for x in o)))
+            hk = float(t["h"].reshape(-1)[0])
+            Lfhk = float(t["Lfh"].reshape(-1)[0])
+            a = sqp.alpha_lp(hk, Lfhk, scalar(v, "alpha_min"), scalar(v, "alpha_bar"),
+                             int(scalar(v, "alpha_guard")) == 1)
+            if a is None:
+                a = v["alpha0"].copy()
+                lp_fail += 1
+            Ak, bk = cbf.hocbf_rows(t, a, T, int(scalar(v, "sampled_row")) == 1, scalar(v, "cbf_margin"))
+            A[2 * k:2 * k + 2, :2] = Ak
+            lb[2 * k:2 * k + 2] = bk
+            if jmin < 0 or hk < h_crit:
+                jmin, h_crit, Lfh_crit, alpha_crit = k, hk, Lfhk, a.copy()
+        # 5. Algorithm 3: subgoal
+        sg, have, is_goal, count = s.subgoal.copy(), s.have_subgoal, s.subgoal_is_goal, s.subgoal_count
+        if is_goal:
+            sg = pd.copy()
+        dx, dy = p[0] - sg[0], p[1] - sg[1]
+        tol = scalar(v, "subgoal_tol")
+        if not have or (not is_goal and dx * dx + dy * dy <= tol * tol):
+            best, cand, bd2 = select_subgoal(p, pd, r, dirs, scalar(v, "sub_range"), scalar(v, "sub_clearance"))
+            snap = scalar(v, "goal_snap")
+            if best >= 0:
+                if bd2 <= snap * snap:
+                    sg, is_goal = pd.copy(), 1
+                else:
+                    sg = cand
+                have = 1
+                count += 1
+            elif not have:
+                sg, have = p.copy(), 1
+        # 6. GD-CLF row (4.12c): -L_g V u + nu >= L_f V + c2 V
+        Vv, LfV, LgV = (np.asarray(x, float).reshape(-1) for x in
+                        self.f_clf(meas[:4], sg, v["P"], v["Q"], scalar(v, "k_v"), scalar(v, "v_ref")))
+        c2 = scalar(v, "c2")
+        ic = 2 * m.k_max
+        A[ic, 0] = -LgV[0]
+        A[ic, 1] = -LgV[1]
+        A[ic, 2] = 1.0
+        lb[ic] = LfV[0] + c2 * Vv[0]
+        A, lb, const_ok = sqp.normalise_rows(A, lb)
+        uba = np.full(m.nrow, np.inf)
+        # 7. bounds: input box tightened by the velocity box one period ahead; nu >= 0
+        umax, vmax = v["u_max"], v["v_max"]
+        lbx, ubx = np.zeros(3), np.zeros(3)
+        for i in range(2):
+            lo = (-vmax[i] - vel[i]) / T
+            hi = (vmax[i] - vel[i]) / T
+            lo = max(-umax[i], min(umax[i], lo))
+            hi = min(umax[i], max(-umax[i], hi))
+            lbx[i], ubx[i] = lo, hi
+        lbx[2], ubx[2] = 0.0, math.inf
+        H = np.diag([2.0, 2.0, 2.0 * scalar(v, "c1")])
+        g = np.zeros(3)
+        flag, viol, solver = 3, 0.0, -1
+        z = np.zeros(3)
+        feas_tol = scalar(v, "feas_tol")
+        fallback = 0
+        if const_ok:
+            z, sflag = sqp.solve(self.f_qp, H, g, A, lb, uba, lbx, ubx)
+            viol = sqp.max_violation(A, lb, uba, lbx, ubx, z) if np.all(np.isfinite(z)) else np.inf
+            flag = 1 if sflag != 0 else (2 if not viol <= feas_tol else 0)
+            if flag == 0:
+                solver = 0
+            elif int(scalar(v, "qp_fallback")) == 1:
+                ze, ok = sqp.solve_enum(H, g, A, lb, lbx, ubx)
+                if ok:
+                    ve = sqp.max_violation(A, lb, uba, lbx, ubx, ze)
+                    if ve <= feas_tol:
+                        z, viol, solver, fallback = ze, ve, 1, 1
+            if not np.isfinite(viol):
+                viol = 0.0
+        code = status.OK
+        if solver >= 0:
+            u = np.array([z[0], z[1]])
+            nu = float(z[2])
+        else:
+            u = sqp.braking_command(vel, umax, T)
+            nu = 0.0
+            code = status.BRAKING
+        if not np.all(np.isfinite(u)):
+            return status.NONFINITE_OUTPUT, s.u_last.copy()
+        # commit
+        s.alpha = alpha_crit
+        s.h, s.Lfh = h_crit, Lfh_crit
+        s.n_clusters, s.n_obs = K, obs.shape[0]
+        s.subgoal, s.have_subgoal, s.subgoal_is_goal, s.subgoal_count = sg, have, is_goal, count
+        s.V, s.nu = float(Vv[0]), nu
+        s.qp_flag, s.qp_solver = flag, solver
+        s.braking = 1 if solver < 0 else 0
+        s.braking_count += s.braking
+        s.fallback_count += fallback
+        s.lp_fail_count += lp_fail
+        s.u_last = u.copy()
+        s.k += 1
+        return code, u
