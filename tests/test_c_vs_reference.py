@@ -39,6 +39,8 @@ SHORT = {
     "issblf_3dof": {"duration": 2.0, "log_every": 1, "disturbance_torque": [5.0, 5.0, 2.0],
                     "disturbance_time": 1.0, "disturbance_end": 1.2, "tde_source": 1},
     "cbf_reach_avoid": {"duration": 20.0, "log_every": 1},
+    "ilcbf_outdoor": {"duration": 15.0, "log_every": 1},
+    "ilcbf_maze": {"duration": 15.0, "log_every": 1},
     "rsrl_orp": {"duration": 2.0, "log_every": 1},
     "rsrl_orp_alg4": {"duration": 3.0, "log_every": 1},
     "rsrl_crsp_2dof": {"duration": 2.0, "log_every": 1},
@@ -47,7 +49,7 @@ SHORT = {
 }
 
 #: the learned quantity of each method (the comparison must see it move)
-ESTIMATE = {"cl_blf": "theta_hat", "rsrl": "W"}
+ESTIMATE = {"cl_blf": "theta_hat", "rsrl": "W", "ilcbf": "h"}
 
 
 @pytest.mark.parametrize("name", MODELS)
