@@ -20,7 +20,7 @@ ranges.  Everything here is an SX expression of the robot position and scenario 
   ``min_barrier`` monitor (negative inside an obstacle), evaluated on every RK4 sub-step.
 * **Seeded outdoor field** (:func:`outdoor_field`): circles on a jittered lattice whose presence,
   jitter and radius come from the Park-Miller generator ``s <- 16807 s mod (2^31 - 1)`` evaluated in
-  doubles -- every intermediate is an integer below 2^53, so ``fmod`` is exact and the field is the
+  doubles -- every intermediate is an integer below 2^53, the remainder is exact (``_mod_exact``), so the field is the
   same in C and Python for any integer seed.  Lattice pitch, jitter and radius bound make every gap
   between two circles at least ``pitch - 2 jitter - 2 r_max`` wide (passable by construction);
   circles within a clearance of p0 or p_d are removed (a masked circle is no obstacle at all).
@@ -146,13 +146,21 @@ class FieldSpec:
         return self.pitch - 2.0 * self.jitter - 2.0 * self.r_max
 
 
+def _mod_exact(a, m):
+    """a mod m for integers 0 <= a < 2^53 stored in doubles, exactly: q = floor(a / m) may be off by one
+    where a / m rounds across an integer; m q and a - m q are exact, and one correction step fixes q."""
+    r = a - m * ca.floor(a / m)
+    r = ca.if_else(r < 0, r + m, r)
+    return ca.if_else(r >= m, r - m, r)
+
+
 def _pm_next(s):
-    return ca.fmod(PM_A * s, PM_M)
+    return _mod_exact(PM_A * s, PM_M)
 
 
 def outdoor_field(spec: FieldSpec, seed: ca.SX, p0: ca.SX, pd: ca.SX) -> Scene:
     """Circles (cx, cy, r, present) of the seeded field (module docstring), SX in seed, p0, p_d."""
-    s = ca.fmod(ca.fabs(ca.floor(seed)), PM_M - 1.0) + 1.0      # Park-Miller state in [1, M - 1]
+    s = _mod_exact(ca.fabs(ca.floor(seed)), PM_M - 1.0) + 1.0   # Park-Miller state in [1, M - 1]
     for _ in range(3):                                           # decorrelate neighbouring seeds
         s = _pm_next(s)
     circles = []
