@@ -17,6 +17,8 @@ CATALOGUE = {
     "issblf_3dof": "issblf_3dof:issblf_3dof",
     "issblf_quadrotor": "issblf_quadrotor:issblf_quadrotor",
     "cbf_reach_avoid": "ch4:cbf_reach_avoid",
+    "ilcbf_outdoor": "ch4_ilcbf:ilcbf_outdoor",
+    "ilcbf_maze": "ch4_ilcbf:ilcbf_maze",
     "rsrl_orp": "rsrl_orp:rsrl_orp",
     "rsrl_orp_alg4": "rsrl_orp:rsrl_orp_alg4",
     "rsrl_crsp_2dof": "rsrl_crsp_2dof:rsrl_crsp_2dof",

@@ -41,6 +41,8 @@ SHORT = {
     "cbf_reach_avoid": {"duration": 20.0, "log_every": 1},
     "issblf_quadrotor": {"duration": 3.0, "log_every": 1, "gust_time": 1.0, "gust_end": 2.0,
                          "gust_force": [2.0, 1.0, 0.0], "noise_std": 1e-4, "noise_std_att": 1e-4},
+    "ilcbf_outdoor": {"duration": 15.0, "log_every": 1},
+    "ilcbf_maze": {"duration": 15.0, "log_every": 1},
     "rsrl_orp": {"duration": 2.0, "log_every": 1},
     "rsrl_orp_alg4": {"duration": 3.0, "log_every": 1},
     "rsrl_crsp_2dof": {"duration": 2.0, "log_every": 1},
@@ -49,7 +51,7 @@ SHORT = {
 }
 
 #: the learned quantity of each method (the comparison must see it move)
-ESTIMATE = {"cl_blf": "theta_hat", "rsrl": "W"}
+ESTIMATE = {"cl_blf": "theta_hat", "rsrl": "W", "ilcbf": "h"}
 
 
 @pytest.mark.parametrize("name", MODELS)
