@@ -21,6 +21,9 @@ CATALOGUE = {
     "rsrl_crsp_2dof": "rsrl_crsp_2dof:rsrl_crsp_2dof",
     "rsrl_pp_otcp_2dof": "rsrl_pp_otcp_2dof:rsrl_pp_otcp_2dof",
     "rsrl_otcp_2dof_quadratic": "rsrl_pp_otcp_2dof:rsrl_otcp_2dof_quadratic",
+    "iadp_pendulum": "iadp_pendulum:iadp_pendulum",
+    "zsadp_pendulum": "iadp_pendulum:zsadp_pendulum",
+    "tadp_pendulum": "iadp_pendulum:tadp_pendulum",
 }
 
 
