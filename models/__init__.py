@@ -24,6 +24,7 @@ CATALOGUE = {
     "iadp_pendulum": "iadp_pendulum:iadp_pendulum",
     "zsadp_pendulum": "iadp_pendulum:zsadp_pendulum",
     "tadp_pendulum": "iadp_pendulum:tadp_pendulum",
+    "iadp_track_3dof": "iadp_track_3dof:iadp_track_3dof",
 }
 
 

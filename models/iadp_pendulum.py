@@ -243,3 +243,50 @@ def zsadp_pendulum() -> Model:
 
 def tadp_pendulum() -> Model:
     return _baseline("tadp")
+
+
+# ------------------------------------------------------------------ Sec. 6.4.2: sampling rates
+RATES = (1000, 500, 200, 100, 50)
+RATE_KEYS = ("max_state_norm", "max_state_norm_after_change", "rms_state_norm_after_change", "max_abs_command",
+             "effort", "min_barrier", "cbf_interventions", "cbf_infeasible", "input_violations")
+
+
+def rate_overrides(rate: int) -> dict:
+    """``iadp_pendulum_rates``: the same scenario at ``rate`` Hz (RK4 step kept at 0.5 ms, the buffer
+    recording interval kept at 0.1 s)."""
+    return {"control_period": 1.0 / rate, "substeps": max(1, int(round(2000 / rate))),
+            "record_every": max(1, int(round(100 * rate / 1000))), "log_every": max(1, int(round(10 * rate / 1000)))}
+
+
+def rate_sweep(extra: dict | None = None, backend: str = "c") -> dict:
+    """Sec. 6.4.2: iadp_pendulum at 1000, 500, 200, 100, 50 Hz; {rate: (status, metrics)}."""
+    from safegen import models as catalogue
+    from safegen.build import run_c
+    from safegen.simulate import run_python
+
+    m = catalogue.load("iadp_pendulum")
+    out = {}
+    for r in RATES:
+        values = m.resolve({**rate_overrides(r), **(extra or {})})
+        res = run_c(m, values) if backend == "c" else run_python(m, values)
+        out[r] = (res.status, m.controller.metrics(m, values, res))
+    return out
+
+
+if __name__ == "__main__":   # python -m safegen.models.iadp_pendulum [NAME=VALUE ...]
+    import sys
+
+    extra = {}
+    for arg in sys.argv[1:]:
+        k, v = arg.split("=", 1)
+        extra[k] = float(v)
+    res = rate_sweep(extra)
+    print("| rate [Hz] | status | " + " | ".join(RATE_KEYS) + " |")
+    print("|---" * (len(RATE_KEYS) + 2) + "|")
+    for r, (st, mt) in res.items():
+        cells = []
+        for k in RATE_KEYS:
+            val = mt.get(k)
+            val = val[0] if isinstance(val, list) else val
+            cells.append(f"{val:.4g}" if isinstance(val, float) else str(val))
+        print(f"| {r} | {st} | " + " | ".join(cells) + " |")

@@ -23,7 +23,8 @@ def test_every_kernel_matches_casadi(name):
     # per method: the kernels its template calls
     method_kernels = {"cl_blf": ["regressors", "blf_terms"], "cbf_qp": ["nominal", "qp"],
                       "ilcbf": ["scan_points", "qp"], "rsrl": ["coords", "model_terms", "replay"],
-                      "iss_blf": ["gbar_pinv", "iss_law"], "iss_blf_quadrotor": ["pinv3", "quad_law"]}
+                      "iss_blf": ["gbar_pinv", "iss_law"], "iss_blf_quadrotor": ["pinv3", "quad_law"],
+                      "iadp": ["terms", "eval", "applied"], "iadp_track": ["terms", "eval"]}
     assert {f"{name}_{k}" for k in method_kernels[m.controller.name]} <= names
     for r in results:
         assert r.ok, (r.name, r.worst_rel)
@@ -44,10 +45,15 @@ SHORT = {
     "rsrl_crsp_2dof": {"duration": 2.0, "log_every": 1},
     "rsrl_pp_otcp_2dof": {"duration": 1.5, "log_every": 1},
     "rsrl_otcp_2dof_quadratic": {"duration": 1.5, "log_every": 1},
+    "iadp_pendulum": {"duration": 2.0, "log_every": 1, "policy": 1, "change_time": 1.0, "dist_on": 1.0,
+                      "dist_off": 1.8},
+    "zsadp_pendulum": {"duration": 2.0, "log_every": 1},
+    "tadp_pendulum": {"duration": 2.0, "log_every": 1},
+    "iadp_track_3dof": {"duration": 1.5, "log_every": 1, "noise_std": 1e-4},
 }
 
 #: the learned quantity of each method (the comparison must see it move)
-ESTIMATE = {"cl_blf": "theta_hat", "rsrl": "W"}
+ESTIMATE = {"cl_blf": "theta_hat", "rsrl": "W", "iadp": "W", "iadp_track": "W"}
 
 
 @pytest.mark.parametrize("name", MODELS)

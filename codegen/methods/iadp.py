@@ -616,6 +616,10 @@ def tracking_metrics(model, values, result, method) -> dict:
         return out
     e1 = result.block("e1", n)
     out["rms_tracking_error"] = np.sqrt(np.mean(e1 ** 2, axis=0)).tolist()
+    if "kp_switch" in values:   # the printed reference jumps at the task change: the error before it
+        early = result.col("t") < float(values["kp_switch"][0])
+        if np.any(early):
+            out["max_abs_tracking_error_before_switch"] = np.abs(e1[early]).max(axis=0).tolist()
     du_f, du_b = result.block("du_f", n), result.block("du_b", n)
     applied = float(values["critic"][0]) > 0
     tot = du_f + (du_b if applied else 0.0)

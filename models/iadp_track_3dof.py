@@ -1,0 +1,79 @@
+"""``iadp_track_3dof`` (Sec. 7.5, in simulation): decoupled incremental tracking with parallel critics on
+the 3-DoF LSR arm of issue #3 (``models/lsr3dof.py``, point ``payload`` at the end effector).
+
+Printed and used: q_d = (1 + sin(t/2 - pi/2)) k_p, k_p = [0.3, 0.6, 1] for t < 5 s and [0.2, 0.5, 0.8]
+after (the reference jumps at 5 s, as printed), 10 s; Phi_i = [e1^2, e2^2, e1 e2, e2^3];
+Q_i = diag(300, 40000), cbar_i = 200, Gamma_i = diag(100, 4, 0.1, 16), k_t = 0.2, k_e = 0.01, P_i = 10,
+k_i1 = k_i2 = 8, beta = 0.1, g_bar = [40, 46, 54], 1 kHz, L = 1 ms; the angular velocity and
+acceleration from backward differences of the measured angles (``tde_source = 1``, as in the
+experiment; ``tde_source = 0`` measures them from the plant).
+
+Chosen here (not printed): W_i(0) = 0, x(0) = 0 (q_d(0) = 0, q_d'(0) = 0), record_every = 10 steps
+(the buffer spans the last 0.1 s), noise_std = 0 (``--set noise_std=...`` adds Gaussian angle noise).
+
+Note on the printed g_bar: g_i = 1/M_ii of this URDF's arm (torques in N m) is far below 40-54 for the
+inner joints, so the time-delay loop removes only g_i/g_bar_i of the acceleration error per sample --
+the run measures what that gives; ``safegen show`` lists the parameters.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from safegen.methods.iadp import IadpTrackController
+from safegen.params import Param
+from safegen.spec import Model, Monitor, Scenario, standard_scenario_params
+
+from . import ch3, lsr3dof
+
+SECTION = "Sec. 7.5"
+
+
+@lru_cache(maxsize=None)
+def _plant():
+    manip = lsr3dof.manipulator("lsr_3dof_iadp")
+    return lsr3dof.plant(manip)
+
+
+def scenario(name: str, x: ca.SX, duration: float = 10.0) -> Scenario:
+    t = ca.SX.sym("t")
+    kp1, kp2, ts = ca.SX.sym("kp1", 3), ca.SX.sym("kp2", 3), ca.SX.sym("kp_switch")
+    kp = ca.if_else(t < ts, kp1, kp2)
+    qd = (1.0 + ca.sin(t / 2.0 - np.pi / 2.0)) * kp
+    ref = ca.SX.sym("ref", 9)
+    params = standard_scenario_params(duration, 1e-3, substeps=2, log_every=10) + [
+        Param("kp1", (0.3, 0.6, 1.0), "rad", "k_p for t < kp_switch", SECTION, role="scenario", size=3),
+        Param("kp2", (0.2, 0.5, 0.8), "rad", "k_p from kp_switch on", SECTION, role="scenario", size=3),
+        Param("kp_switch", 5.0, "s", "time of the task change", SECTION, role="scenario", low=0.0),
+        Param("q0", (0.0, 0.0, 0.0), "rad", "initial joint angles", SECTION, role="scenario", size=3),
+        Param("qd0", (0.0, 0.0, 0.0), "rad/s", "initial joint velocities", SECTION, role="scenario", size=3),
+        Param("error_bound", 1e3, "rad", "bound of the tracking-error monitor (records max |e1|)", SECTION,
+              role="scenario", positive=True),
+        *ch3.sensor_params(SECTION),
+    ]
+    return Scenario(name=name, t=t, reference=qd, ref_order=2, ref_p=(kp1, kp2, ts),
+                    ref_p_names=("kp1", "kp2", "kp_switch"), initial_state=("q0", "qd0"), params=tuple(params),
+                    x_sym=x, signals=(("e1", x[:3] - ref[:3]),),
+                    monitors=(Monitor("tracking_error", "e1", "error_bound", "error_bound", lower_sign=-1.0,
+                                      doc="joint tracking error (records max |e1| per joint)"),),
+                    ref_names=tuple(f"qd{i}" for i in (1, 2, 3)) + tuple(f"qd{i}_d" for i in (1, 2, 3))
+                    + tuple(f"qd{i}_dd" for i in (1, 2, 3)), ref_sym=ref)
+
+
+def controller(**kw) -> IadpTrackController:
+    gains = dict(gbar=(40.0, 46.0, 54.0), k1=8.0, k2=8.0, Q=(300.0, 40000.0), cbar=200.0, beta=0.1,
+                 Gamma=(100.0, 4.0, 0.1, 16.0) * 3, kt=0.2, ke=0.01, P=10, record_every=10, tde_source=1,
+                 P_max=20)
+    gains.update(kw)
+    return IadpTrackController(3, joint_names=("q1", "q2", "q3"), **gains)
+
+
+def iadp_track_3dof() -> Model:
+    pl = _plant()
+    x = ca.SX.sym("x", pl.nx)
+    sensor = ch3.task_sensor(pl, pl.x[:3], ("q1", "q2", "q3"))
+    return Model(name="iadp_track_3dof", title="decoupled incremental tracking with parallel critics on the 3-DoF arm",
+                 section=SECTION, plant=pl, controller=controller(), scenario=scenario("iadp_track_3dof", x),
+                 sensor=sensor, notes=__doc__)
