@@ -82,7 +82,8 @@ def plant() -> Plant:
     tau = x[2]
     J = 4.0 / 3.0 * Mm * l ** 2
     # square wave d(t): amplitude amp, period per, on [on, off)
-    phase = ca.fmod(ca.floor(2.0 * (tau - on) / per), 2.0)
+    half = ca.floor(2.0 * (tau - on) / per)            # half periods since dist_on
+    phase = half - 2.0 * ca.floor(0.5 * half)           # 0 or 1 (no fmod: floor only)
     d = ca.if_else(ca.logic_and(tau >= on, tau < off), amp * (1.0 - 2.0 * phase), 0.0)
     # (6.54): theta' = vartheta + d, J vartheta' = u - M g l sin theta - f_d theta'
     th_d = x[1] + d

@@ -184,3 +184,41 @@ def test_riccati_cross_check_fails_with_cbar(rng):
                             np.array([1e3]), 2.0, 1)[0]
     assert np.abs(mem.W - W_star).max() > 0.005 * np.abs(W_star).max()   # measured 0.0096 (A_i is stable: P depends weakly on R)
     np.testing.assert_allclose(mem.W, W5, rtol=2e-4, atol=2e-4 * np.abs(W5).max())
+
+
+def test_backward_euler_is_needed_for_the_printed_gains(rng):
+    """(7.44) with Sec. 7.5's gains (Gamma = diag(100, 4, 0.1, 16), k_e = 0.01, Q = diag(300, 40000), g_bar = 40)
+    and held regressors: explicit Euler at h = 1 ms is unstable once the errors reach the size of the 5-s
+    reference jump (spectral radius of I - h Gamma A measured 7.6 for |e1| ~ 0.2 rad, |e2| ~ 2 rad/s), while the
+    backward-Euler step of CriticLearner contracts for any gain and keeps the continuous fixed point A W + c = 0."""
+    basis = si.tracking_basis()
+    F, G, K, s = si.tracking_terms(basis)
+    ft = ca.Function("t", [s["e"], s["k1"], s["k2"], s["gbar"], s["Q"]], [F, G, K])
+    ev = si.eval_function("ev", 4, 1)
+    learner = CriticLearner(ev, 4, 1)
+    mem = new_memory(4, 1, 10, np.zeros(4))
+    A = np.zeros((4, 4))
+    for l in range(10):
+        e = rng.uniform(-1, 1, 2) * np.array([0.2, 2.0])
+        Fl, Gl, Kl = (np.asarray(o, float) for o in ft(e, 8.0, 8.0, 40.0, [300.0, 40000.0]))
+        mem.bF[l], mem.bG[l], mem.bK[l] = Fl.reshape(-1), Gl, float(Kl.reshape(-1)[0])
+        Y = np.asarray(ev(Fl, Gl, Kl, 0.0, np.zeros(4), 0.1, 200.0, 1)[0]).reshape(-1)
+        A += 0.01 * np.outer(Y, Y)
+    mem.count = 10
+    Gamma, h = np.array([100.0, 4.0, 0.1, 16.0]), 1e-3
+    rad = np.max(np.abs(np.linalg.eigvals(np.eye(4) - h * np.diag(Gamma) @ A)))
+    assert rad > 1.5
+    # one learner step (current-sample weight 0) is the backward-Euler solve (Gamma^-1 + h A) W+ = Gamma^-1 W - h c
+    # with the buffer's regressors re-evaluated at W
+    W0 = rng.normal(size=4)
+    Yl = [np.asarray(ev(mem.bF[l], mem.bG[l], mem.bK[l], 0.0, W0, 0.1, 200.0, 1)[0]).reshape(-1) for l in range(10)]
+    Tl = [float(np.asarray(ev(mem.bF[l], mem.bG[l], mem.bK[l], 0.0, W0, 0.1, 200.0, 1)[1]).reshape(-1)[0])
+          for l in range(10)]
+    Al = sum(0.01 * np.outer(y, y) for y in Yl)
+    cl = sum(0.01 * y * t for y, t in zip(Yl, Tl))
+    mem.W = W0.copy()
+    Wn = learner.learn(mem, np.zeros(4), 0.0, None, False, 10, 0.0, 0.01, Gamma, h, np.array([0.1]), 200.0, 1)[0].W
+    np.testing.assert_allclose(Wn, np.linalg.solve(np.diag(1 / Gamma) + h * Al, W0 / Gamma - h * cl), rtol=1e-10)
+    # and the step contracts towards the held fixed point W_f = -A^-1 c, whatever the gain
+    Wf = np.linalg.solve(Al, -cl)
+    assert np.linalg.norm(Wn - Wf) < np.linalg.norm(W0 - Wf)

@@ -24,7 +24,8 @@ the optimal increment, not for the one recorded under older weights; re-evaluati
 point, which the Riccati cross-check tests).  For held regressors the law is linear in W:
 Wdot = -Gamma (A W + c), A = kc Y Y^T + ke sum Y_l Y_l^T, c = kc Y Theta + ke sum Y_l Theta_l,
 integrated by backward Euler (Gamma^-1 + h A) W+ = Gamma^-1 W - h c (as ``rsrl.py``: the continuous
-fixed point is kept and the step is stable for every gain; tests/test_iadp_discretisation.py).
+fixed point is kept and the step is stable for every gain; tests/test_iadp_identities.py measures explicit
+Euler unstable for Sec. 7.5's gains).
 
 A step is transactional: bad input, a failed solve or a non-finite result returns a status and
 leaves the state unchanged; an infeasible safety QP applies the row-maximising box vertex and returns

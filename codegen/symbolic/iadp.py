@@ -101,7 +101,7 @@ def sample(F, G, K, off, delta, z, beta, cbar):
 def applied_z(u, beta):
     """z = atanh(u/beta) of an applied command, |u|/beta clamped to 1 - U_CLAMP (W finite on the box)."""
     r = ca.fmin(ca.fmax(u / beta, -(1.0 - U_CLAMP)), 1.0 - U_CLAMP)
-    return ca.atanh(r)
+    return 0.5 * (ca.log1p(r) - ca.log1p(-r))      # atanh r, from functions every embedded libm has
 
 
 def eval_function(name: str, N: int, m: int) -> ca.Function:

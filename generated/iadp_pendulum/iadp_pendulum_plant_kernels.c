@@ -77,8 +77,11 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a4=arg[2]? arg[2][6] : 0;
   a1=(a1/a4);
   a1=floor(a1);
-  a4=2.;
-  a1=fmod(a1,a4);
+  a4=5.0000000000000000e-01;
+  a4=(a4*a1);
+  a4=floor(a4);
+  a4=(2.*a4);
+  a1=(a1-a4);
   a1=(2.*a1);
   a1=(a8-a1);
   a7=(a7*a1);

@@ -268,8 +268,11 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a5=arg[3]? arg[3][6] : 0;
   a3=(a3/a5);
   a3=floor(a3);
-  a5=2.;
-  a3=fmod(a3,a5);
+  a5=5.0000000000000000e-01;
+  a5=(a5*a3);
+  a5=floor(a5);
+  a5=(2.*a5);
+  a3=(a3-a5);
   a3=(2.*a3);
   a8=(a8-a3);
   a7=(a7*a8);

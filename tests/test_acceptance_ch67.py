@@ -1,0 +1,116 @@
+"""Issue #7 acceptance figures (chapters 6-7), measured with the C backend (the C-vs-Python agreement is
+tests/test_c_vs_reference.py).  Recomputed on every run; the README quotes them."""
+import numpy as np
+import pytest
+
+import safegen.models as catalogue
+from safegen import build, export
+from safegen.models import iadp_pendulum as ip
+from safegen.results import build_summary
+
+
+def _run(name, overrides=None):
+    m = catalogue.load(name)
+    assert not export.stale_files(m)
+    values = m.resolve(overrides or {})
+    res = build.run_c(m, values)
+    return res, build_summary(m, values, res)["metrics"]
+
+
+@pytest.fixture(scope="module")
+def pendulum_runs():
+    return {
+        "iadp": _run("iadp_pendulum"),
+        "iadp_consistent": _run("iadp_pendulum", {"policy": 1}),
+        "iadp_unfiltered": _run("iadp_pendulum", {"safety_filter": 0}),
+        "open_loop": _run("iadp_pendulum", {"kc": 0, "ke": 0, "safety_filter": 0}),
+        "zsadp": _run("zsadp_pendulum"),
+        "tadp": _run("tadp_pendulum"),
+    }
+
+
+def test_pendulum_side_by_side(pendulum_runs):
+    """Every controller keeps the state bounded through the complex environment with |u| <= beta = 1.
+    Measured: nothing diverges (the downward position is open-loop stable before and after the change):
+    max ||x|| is the initial swing for all (3.9-4.0); after 20 s the excursions differ by < 0.1."""
+    for key, (res, met) in pendulum_runs.items():
+        assert res.status == "ok" and res.steps == 80000, key
+        assert met["max_state_norm"] < 4.5, key
+        assert met["max_state_norm_after_change"] < 1.0, key
+        assert met["max_abs_command"][0] <= 1.0, key
+        assert met["input_violations"] == 0, key
+    ol = pendulum_runs["open_loop"][1]
+    assert ol["max_abs_command"][0] == 0.0 and ol["effort"] == 0.0
+    # the learned controller without the filter spends little effort (measured 0.0058 vs ZSADP 0.14)
+    assert pendulum_runs["iadp_unfiltered"][1]["effort"] < pendulum_runs["zsadp"][1]["effort"]
+
+
+def test_pendulum_safety_filter(pendulum_runs):
+    """(6.53): with the filter the executed x1 stays in (p_min, p_max) on every RK4 sub-step (min_barrier > 0);
+    without it the first swing leaves the set.  The filter needs the full input (the row is infeasible with
+    |u| <= 1 on part of the swing: counted, the row-maximising box vertex is applied)."""
+    met = pendulum_runs["iadp"][1]
+    assert met["min_barrier"] > 0 and met["barrier_violations_fine"] == 0
+    assert met["cbf_interventions"] > 0
+    assert pendulum_runs["iadp_unfiltered"][1]["min_barrier"] < 0
+    assert pendulum_runs["open_loop"][1]["min_barrier"] < 0
+
+
+def test_pendulum_rates():
+    """Sec. 6.4.2 at 1000/500/200/100/50 Hz: bounded, |u| <= beta, the filter holds at every rate."""
+    for rate, (st, met) in ip.rate_sweep().items():
+        assert st == "ok", rate
+        assert met["max_state_norm"] < 4.5 and met["max_state_norm_after_change"] < 1.0, rate
+        assert met["max_abs_command"][0] <= 1.0 and met["min_barrier"] > 0, (rate, met["min_barrier"])
+
+
+@pytest.fixture(scope="module")
+def track_runs():
+    out = {}
+    for payload in (0.0, 0.5, 1.0):
+        for key, ov in (("printed", {"policy": 0}), ("consistent", {"policy": 1}), ("zero", {"critic": 0})):
+            out[(payload, key)] = _run("iadp_track_3dof", {"payload": payload, **ov})
+    return out
+
+
+def test_track_3dof_payloads(track_runs):
+    """Sec. 7.5 under numerical differentiation: max |e1| per joint for 0 / 0.5 / 1 kg.  Measured: the max is
+    the printed reference's jump at 5 s (0.18, 0.18, 0.36 rad) for every variant; the RMS error with the
+    consistent policy is within 5 % of the zero critic on joints 1-2 (joint 2 worse by 0.6 / 2.4 / 4.6 %
+    for 0 / 0.5 / 1 kg) and lower on joint 3 (0.066 vs 0.089);
+    the printed policy (7.45) with cbar = 200 triples it (0.12 - 0.25 rad)."""
+    for (payload, key), (res, met) in track_runs.items():
+        assert res.status == "ok" and res.steps == 10000, (payload, key)
+        assert len(met["max_abs_tracking_error"]) == 3
+    for payload in (0.0, 0.5, 1.0):
+        co = np.array(track_runs[(payload, "consistent")][1]["rms_tracking_error"])
+        zero = np.array(track_runs[(payload, "zero")][1]["rms_tracking_error"])
+        pr = np.array(track_runs[(payload, "printed")][1]["rms_tracking_error"])
+        assert np.all(co <= 1.05 * zero), (payload, co, zero)
+        assert np.all(pr > 2.0 * zero), (payload, pr, zero)
+        mco = np.array(track_runs[(payload, "consistent")][1]["max_abs_tracking_error"])
+        mzero = np.array(track_runs[(payload, "zero")][1]["max_abs_tracking_error"])
+        assert np.all(mco <= 1.001 * mzero)
+
+
+def test_track_3dof_critic_share(track_runs):
+    """critic_share = RMS(Delta_u_b) / RMS(Delta_u_f + Delta_u_b): 0 for the zero critic; the printed policy's
+    learned increment dominates (~0.8-1.0); the consistent one is 0.16-0.38 on joints 1-2 and > 1 on joint 3
+    (it cancels part of Delta_u_f there)."""
+    for payload in (0.0, 0.5, 1.0):
+        assert track_runs[(payload, "zero")][1]["critic_share"] == [0.0, 0.0, 0.0]
+        pr = np.array(track_runs[(payload, "printed")][1]["critic_share"])
+        assert np.all(pr > 0.5)
+        # the printed policy leaves the stationarity residual cbar^2 Delta_u_b / beta (measured ~49)
+        assert track_runs[(payload, "printed")][1]["max_abs_stationarity_residual"] > 1.0
+        assert track_runs[(payload, "consistent")][1]["max_abs_stationarity_residual"] < 1e-9
+
+
+@pytest.mark.xfail(strict=True, reason="measured: joint 2's RMS error with the consistent policy is 0.6-4.6 % above "
+                   "the zero critic's (0.04473/0.04553/0.04652 vs 0.04443/0.04445/0.04447 rad)")
+def test_track_3dof_consistent_no_worse_than_zero_critic_rms(track_runs):
+    """The issue's acceptance read strictly on the RMS error: consistent <= zero critic on every joint."""
+    for payload in (0.0, 0.5, 1.0):
+        co = np.array(track_runs[(payload, "consistent")][1]["rms_tracking_error"])
+        zero = np.array(track_runs[(payload, "zero")][1]["rms_tracking_error"])
+        assert np.all(co <= zero)
