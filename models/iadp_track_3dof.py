@@ -11,9 +11,10 @@ experiment; ``tde_source = 0`` measures them from the plant).
 Chosen here (not printed): W_i(0) = 0, x(0) = 0 (q_d(0) = 0, q_d'(0) = 0), record_every = 10 steps
 (the buffer spans the last 0.1 s), noise_std = 0 (``--set noise_std=...`` adds Gaussian angle noise).
 
-Note on the printed g_bar: g_i = 1/M_ii of this URDF's arm (torques in N m) is far below 40-54 for the
-inner joints, so the time-delay loop removes only g_i/g_bar_i of the acceleration error per sample --
-the run measures what that gives; ``safegen show`` lists the parameters.
+Note on the printed g_bar: this URDF's g_i = 1/M_ii (torques in N m) is 0.38-1.15 (joint 1), 1.1-3.5
+(joint 2) and 3.9-7.2 (joint 3) at q = 0 and q = [0.5, 1, 1.8] for payloads 0-1 kg, so with g_bar = 40-54
+the time-delay loop removes only g_i / g_bar_i = 1-18 % of the acceleration error per sample (the TDE
+condition |1 - g_i/g_bar_i| < 1 of Remark 7.1 holds); the run measures what that gives.
 """
 from __future__ import annotations
 
