@@ -281,7 +281,7 @@ class IadpController(ControllerMethod):
 
             return qp_sample(self.m_in, 1, iname, shape, rng, self._qp_cache)
         if fname.endswith("_applied") and iname == "u":
-            return rng.uniform(-0.9, 0.9, shape)    # inside the box |u| < beta (beta sampled ~ U(-1, 1)?)
+            return rng.uniform(-0.45, 0.45, shape)  # inside the box |u| < beta (beta sampled from U(0.5, 2))
         if iname == "beta":
             return rng.uniform(0.5, 2.0, shape)
         return None
