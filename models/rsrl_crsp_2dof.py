@@ -22,6 +22,15 @@ Y, policies, Theta.  Chosen (the print leaves them open; ``safegen show`` prints
   Q + rho diag(1, 1, 0, 0) (r_d) + k(0) diag(1, 1, 0, 0) (the second-order term of k S at 0), input weight
   diag(R, rho I) (W(u) = u^T R u + O(u^4)); V = x^T P x mapped onto the basis.  W0 = 0 learns nothing
   (at rest Y = 0) and u = 0 does not hold the arm against the disturbance.
+
+Departure (``pd_guard = 1``, ``pd_floor = 0.1``; ``pd_guard = 0`` is the method as printed): each weight
+step (5.32) is scaled back (bisection on the step fraction) so that the critic's Hessian at 0 keeps
+lambda_min >= 0.1.  V* is positive definite (proof of Theorem 5.1); the learned quadratic critic must
+not lose that.  Why it is needed at the printed Gamma = I: the update is dominated by the current
+sample (kc = 0.2 against ke = 0.01 on P = 15 samples), whose regressor along one reach motion spans
+4-7 of the 10 basis directions, the quadratic basis cannot zero the HJB residual of the barrier cost
+along it, and the gradient lowers the qd2^2 weight below 0 within 0.4 s (lambda_min of the Hessian
+< 0 at 0.31 s from q0 = [0, 0.8], delta = [1, 1]): the policy (5.37) then anti-damps joint 2.
 """
 from __future__ import annotations
 
@@ -151,8 +160,12 @@ def rsrl_crsp_2dof() -> Model:
              f"linearised closed loop under W0 (max Re eig): delta2 = -1: "
              f"{closed_loop_linear_margin(W0, R_DEFAULT, (-1, -1)):.3f}, delta2 = 1: "
              f"{closed_loop_linear_margin(W0, R_DEFAULT, (1, 1)):.3f}")
+    notes += ("departure (pd_guard = 1, pd_floor = 0.1; pd_guard = 0 is the method as printed): each weight step "
+              "is scaled so that the critic's Hessian at 0 keeps lambda_min >= 0.1 (W0's: 0.30); without it the "
+              "printed Gamma = I drives the qd2^2 weight below 0 within 0.4 s from some starts (anti-damping of joint 2)",)
     ctrl = RsrlController(critic, meas=meas, ref=ref, s_expr=meas, aux_expr=ca.SX(0, 1), Gamma=1.0, kc=0.2,
-                          ke=0.01, P=15, xi=1e-3, W0=W0, replay=4, kernel_sampler=sampler, origin_notes=notes)
+                          ke=0.01, P=15, xi=1e-3, W0=W0, replay=4, pd_guard=1, pd_floor=0.1, kernel_sampler=sampler,
+                          origin_notes=notes)
     scen = regulation_scenario(
         "rsrl_crsp_2dof", ca.SX.sym("x", 4), x0=SWEEP_POSITIONS[0] + (0.0, 0.0), duration=20.0, section="Sec. 5.3.2",
         signals=(("radius_sq", ca.SX.sym("x", 4)[0] ** 2 + ca.SX.sym("x", 4)[1] ** 2),), monitors=(),
@@ -196,6 +209,8 @@ def sweep(positions=SWEEP_POSITIONS, deltas=SWEEP_DELTAS, overrides=None, durati
                              max_radius_sq=res.monitors["state_violations"]["max_abs"][0],
                              margin_min=met.get("condition_514_min_margin"),
                              margin_fail=met.get("condition_514_fail_fraction"),
+                             pd_guarded=float(np.mean(res.col("pd_scale") < 1.0)),
+                             buffer_rank_max=int(res.col("buffer_rank").max()),
                              ok=res.status == "ok" and met.get("state_violations") == 0
                              and met.get("input_violations") == 0 and met.get("final_state_norm", 1) <= 0.05))
     return rows
@@ -203,11 +218,12 @@ def sweep(positions=SWEEP_POSITIONS, deltas=SWEEP_DELTAS, overrides=None, durati
 
 def print_table(rows) -> None:
     print(f"{'delta':<12} {'q0':<18} {'status':<16} {'|x(T)|':>10} {'st.viol':>7} {'in.viol':>7} "
-          f"{'max r^2':>8} {'min (5.14)':>11} {'(5.14)<=0':>9}  pass")
+          f"{'max r^2':>8} {'min (5.14)':>11} {'(5.14)<=0':>9} {'guarded':>7} {'rank':>4}  pass")
     for r in rows:
         print(f"{str(list(r['delta'])):<12} {str([round(float(v), 3) for v in r['q0']]):<18} {r['status']:<16} "
               f"{r['final_norm']:10.2e} {r['state_violations']:7d} {r['input_violations']:7d} "
-              f"{r['max_radius_sq']:8.4f} {r['margin_min']:11.3e} {r['margin_fail']:9.3f}  {'yes' if r['ok'] else 'NO'}")
+              f"{r['max_radius_sq']:8.4f} {r['margin_min']:11.3e} {r['margin_fail']:9.3f} {r['pd_guarded']:7.3f} "
+              f"{r['buffer_rank_max']:4d}  {'yes' if r['ok'] else 'NO'}")
     print(f"passed {sum(r['ok'] for r in rows)} of {len(rows)}")
 
 

@@ -52,6 +52,10 @@ from ..symbolic.critic import Critic
 RANK_RTOL = 1e-10
 #: Algorithm 4's lambda_min comparisons treat differences below TIE_RTOL * trace(B) as ties
 TIE_RTOL = 1e-10
+#: probing frequencies [rad/s] of the optional exploration signal (probe_amp > 0), incommensurate
+PROBE_OMEGA = (1.3, 2.9, 6.1, 11.7)
+#: bisections of the positive-definiteness safeguard (pd_guard = 1)
+PD_BISECT = 30
 #: time_to_converge: first logged time after which max|W - W_ref| stays within this
 CONVERGED_TOL = 1e-2
 
@@ -70,7 +74,8 @@ class RsrlController(ControllerMethod):
     template = "rsrl_controller.c.j2"
 
     def __init__(self, critic: Critic, *, meas: ca.SX, ref: ca.SX, s_expr: ca.SX, aux_expr: ca.SX,
-                 Gamma, kc, ke, P, xi, W0, replay=4, grid=None, replace_every=0,
+                 Gamma, kc, ke, P, xi, W0, replay=4, xi_rate=1, alg4_data=1, probe_amp=0.0, probe_decay=0.0, pd_guard=0, pd_floor=0.0,
+                 grid=None, replace_every=0,
                  weights_reference=None, origin_notes: Sequence[str] = (),
                  kernel_sampler: Callable | None = None, P_max: int | None = None):
         self.critic = critic
@@ -96,6 +101,24 @@ class RsrlController(ControllerMethod):
                   "Alg. 4/5", integer=True, low=1, high=self.P_max),
             Param("xi", xi, "-", "Alg. 4: prioritised replay while ||W_k - W_k-1|| > xi, sequential otherwise",
                   "Alg. 4", low=0.0),
+            Param("xi_rate", xi_rate, "-", "Alg. 4 line 4: 1 = compare the rate ||W_k - W_k-1|| / h with xi "
+                  "(sampling-independent, ||Wdot|| of (5.32)); 0 = the per-step increment with xi (literal; at "
+                  "1 kHz prioritised only while ||Wdot|| > 1000 xi)", "Alg. 4", integer=True, low=0, high=1),
+            Param("alg4_data", alg4_data, "-", "Alg. 4 buffer content: 1 = the recorded state's model terms "
+                  "(F_l, G_l, H_l, K_l, rd_l), Y_l and Theta_l re-evaluated under W_k every step (exact off-policy "
+                  "residual, as Alg. 5); 0 = (Y_l, Theta_l) frozen as recorded (policy of the recording time)",
+                  "(5.29), Alg. 4", integer=True, low=0, high=1),
+            Param("probe_amp", probe_amp, "as u", "exploration added to the applied input: bound of |p_j(t)|, "
+                  "p_j = amp e^(-decay t) (1/4) sum_i sin(omega_i t + (i+1) j), omega = " + str(PROBE_OMEGA)
+                  + " rad/s; 0 = none (as printed: Sec. 5.2.2 uses no probing noise)", "Sec. 5.2.2 (departure)",
+                  low=0.0),
+            Param("probe_decay", probe_decay, "1/s", "decay rate of the exploration envelope", "Sec. 5.2.2 (departure)",
+                  low=0.0),
+            Param("pd_guard", pd_guard, "-", "safeguard (departure): scale each weight step so that the critic's "
+                  "Hessian at 0 keeps lambda_min >= pd_floor (V* > 0, proof of Theorem 5.1); 0 = off (as printed)",
+                  "Thm. 5.1 (departure)", integer=True, low=0, high=1),
+            Param("pd_floor", pd_floor, "-", "lambda_min floor of the critic's Hessian at 0 (pd_guard = 1)",
+                  "Thm. 5.1 (departure)", low=0.0),
             Param("replay", replay, "-", "experience buffer: 4 = Algorithm 4 (online), 5 = Algorithm 5 (grid)"
                   if self.has_grid else "experience buffer: 4 = Algorithm 4 (online prioritised replay)",
                   "Alg. 4/5", integer=True, low=4, high=5 if self.has_grid else 4),
@@ -124,6 +147,7 @@ class RsrlController(ControllerMethod):
             LogSignal("buffer_lmax", 1, "lambda_max of B"),
             LogSignal("replay_mode", 1, "Alg. 4 mode of this step: 0 fill, 1 prioritised, 2 sequential; "
                       "Alg. 5: 3"),
+            LogSignal("pd_scale", 1, "pd_guard: fraction of the step (5.32) taken (1 = the full step)"),
             LogSignal("input_violations", 1, "steps so far with |u_j| > beta_j (saturated policies)"),
         )
 
@@ -161,7 +185,8 @@ class RsrlController(ControllerMethod):
         cp = [dict(name=p.name, size=p.size) for p in self.critic.params]
         return dict(N=self.N, n=self.n, m=self.m_in, r=self.r, na=self.na, P_max=self.P_max,
                     has_grid=self.has_grid, critic_params=cp, saturated=self.critic.saturated,
-                    tie_rtol=repr(TIE_RTOL), rank_rtol=repr(RANK_RTOL))
+                    tie_rtol=repr(TIE_RTOL), rank_rtol=repr(RANK_RTOL),
+                    pd_bisect=PD_BISECT, probe_omega=", ".join(repr(float(w)) for w in PROBE_OMEGA))
 
     # ------------------------------------------------------------- runtime
     def python_runtime(self, values: Mapping[str, np.ndarray]):
@@ -271,6 +296,22 @@ def alg4_decision(count: int, P: int, dW: float, xi: float, cand_fn, lmin: float
     return nxt, 2, (nxt + 1) % P
 
 
+def probe_signal(t: float, m: int, amp: float, decay: float) -> np.ndarray:
+    """Exploration added to the behaviour input (a departure: Sec. 5.2.2 uses none), channel j:
+    p_j(t) = amp e^(-decay t) (1/4) sum_i sin(PROBE_OMEGA_i t + (i + 1) j), |p_j| <= amp.
+    The critic's data are re-evaluated under the target policy, so p moves only the visited states."""
+    out = np.zeros(m)
+    if amp == 0.0:
+        return out
+    env = amp * np.exp(-decay * t) * 0.25
+    for j in range(m):
+        acc = 0.0
+        for i, w in enumerate(PROBE_OMEGA):
+            acc += np.sin(w * t + (i + 1) * j)
+        out[j] = env * acc
+    return out
+
+
 def _eig_summary(B: np.ndarray) -> tuple[float, float, int]:
     ev = np.linalg.eigvalsh(B)
     lmax = float(ev[-1])
@@ -302,6 +343,7 @@ class RsrlState:
     input_violations: int = 0
     theta_err: float = 0.0
     margin: float = 0.0
+    pd_scale: float = 1.0
 
     @property
     def buffer_count(self) -> int:
@@ -319,7 +361,7 @@ class RsrlRuntime:
     def __init__(self, method: RsrlController, values: Mapping[str, np.ndarray]):
         self.method = method
         self.v = {k: np.asarray(v, float).reshape(-1) for k, v in values.items()}
-        self.f_coords, self.f_model, self.f_replay = method.kernels("py_")
+        self.f_coords, self.f_model, self.f_replay, self.f_hess = method.kernels("py_")
         self.cp = [self.v[p.name] for p in method.critic.params]
         self._map = {}
         self.state = RsrlState()
@@ -344,6 +386,26 @@ class RsrlRuntime:
         cp = [np.asarray(c).reshape(-1, 1) for c in self.cp]
         Y, Th, *_ = self._map[P](bF.T, Gc, Hc, bK.reshape(1, -1), bR.reshape(1, -1), W.reshape(-1, 1), *cp)
         return np.asarray(Y, float).T, np.asarray(Th, float).reshape(-1)
+
+    def hess_min(self, W) -> float:
+        """lambda_min of the critic's Hessian at the origin, d^2 (W^T Phi)/ds^2 (0)."""
+        return float(np.linalg.eigvalsh(np.asarray(self.f_hess(W), float))[0])
+
+    def pd_guard(self, W, Wn, floor):
+        """Safeguard (a departure, not in Ch. 5): W+ = W + a (Wn - W) with the largest a in [0, 1]
+        (PD_BISECT bisections) such that lambda_min(Hess(W+)) >= c = min(floor, lambda_min(Hess(W))).
+        lambda_min of an affine matrix function is concave in a, so {a : >= c} is an interval [0, a*]."""
+        if self.hess_min(Wn) >= floor:
+            return Wn, 1.0
+        c = min(floor, self.hess_min(W))
+        lo, hi = 0.0, 1.0
+        for _ in range(PD_BISECT):
+            mid = 0.5 * (lo + hi)
+            if self.hess_min(W + mid * (Wn - W)) >= c:
+                lo = mid
+            else:
+                hi = mid
+        return W + lo * (Wn - W), lo
 
     def init(self) -> int:
         M, v = self.method, self.v
@@ -389,24 +451,32 @@ class RsrlRuntime:
         # 2. current sample under W_k
         W = s0.W
         Y, Th, u, vv, margin = self.replay(F, G, H, K, rd, W)
-        cmd = uff + u
+        cmd = uff + u + probe_signal(s0.k * scalar(v, "control_period"), M.m_in, scalar(v, "probe_amp"),
+                                     scalar(v, "probe_decay"))
         s = s0.copy()
         P, replay = int(scalar(v, "P")), int(scalar(v, "replay"))
         h, kc, ke = scalar(v, "control_period"), scalar(v, "kc"), scalar(v, "ke")
         # 3. experience buffer
         if replay == 4:
+            reeval = int(scalar(v, "alg4_data")) == 1
+            if reeval and s.count > 0:   # stored model terms: Y_l, Theta_l under the current W_k
+                s.bY[:s.count], s.bT[:s.count] = self.replay_many(s.bF[:s.count], s.bG[:s.count], s.bH[:s.count],
+                                                                  s.bK[:s.count], s.bR[:s.count], W)
             gram = np.zeros((N, N))
             for l in range(s.count):
                 gram += np.outer(s.bY[l], s.bY[l])
             tie = TIE_RTOL * np.trace(gram)
             YY = np.outer(Y, Y)
             dW = float(np.linalg.norm(s.W - s.W_prev))
+            xi_eff = scalar(v, "xi") * (h if int(scalar(v, "xi_rate")) == 1 else 1.0)
+            lmin_now = float(np.linalg.eigvalsh(gram)[0]) if s.count >= P else 0.0
             slot, s.replay_mode, s.next = alg4_decision(
-                s.count, P, dW, scalar(v, "xi"),
+                s.count, P, dW, xi_eff,
                 lambda j: np.linalg.eigvalsh(gram - np.outer(s.bY[j], s.bY[j]) + YY)[0],
-                s.buffer_lmin, tie, s.next)
+                lmin_now, tie, s.next)
             if slot >= 0:
                 s.bY[slot], s.bT[slot] = Y, Th
+                s.bF[slot], s.bG[slot], s.bH[slot], s.bK[slot], s.bR[slot] = F, G, H, K, rd
                 s.count = max(s.count, slot + 1)
             Yl, Tl = s.bY[:s.count], s.bT[:s.count]
             kep = ke
@@ -434,6 +504,9 @@ class RsrlRuntime:
         except np.linalg.LinAlgError:
             return status.NUMERIC, s0.u_last.copy()
         Wn = np.linalg.solve(Lc.T, np.linalg.solve(Lc, rhs))
+        s.pd_scale = 1.0
+        if int(scalar(v, "pd_guard")) == 1 and np.all(np.isfinite(Wn)):
+            Wn, s.pd_scale = self.pd_guard(W, Wn, scalar(v, "pd_floor"))
         if not (np.all(np.isfinite(Wn)) and np.all(np.isfinite(cmd)) and np.isfinite(Th)):
             return status.NONFINITE_OUTPUT, s0.u_last.copy()
         # 5. monitoring

@@ -345,7 +345,8 @@ class Critic:
     # ------------------------------------------------------ kernels
     def kernels(self, prefix: str, meas: ca.SX, ref: ca.SX, s_expr: ca.SX, aux_expr: ca.SX) -> list[ca.Function]:
         """coords(meas, ref) -> (s, aux); model_terms(s, aux, p...) -> (F, G, H, K, rd, uff, hmax);
-        replay(F, G, H, K, rd, W, p...) -> (Y, Theta, u, v, margin)."""
+        replay(F, G, H, K, rd, W, p...) -> (Y, Theta, u, v, margin); hess(W) -> the critic's Hessian
+        d^2 (W^T Phi)/ds^2 at s = 0 (n x n, linear in W: the positive-definiteness safeguard)."""
         mt = self.model_terms()
         pn = [p.name for p in self.params]
         aux = self.aux if self.aux.numel() > 0 else ca.SX.sym("aux_unused", 1)
@@ -360,4 +361,7 @@ class Critic:
                                                    *self.p_syms],
                                [ca.densify(rt[k]) for k in ("Y", "Theta", "u", "v", "margin")],
                                ["F", "G", "H", "K", "rd", "W", *pn], ["Y", "Theta", "u", "v", "margin"])
-        return [f_coords, f_model, f_replay]
+        Wh = ca.SX.sym("W", self.N)
+        hess = ca.substitute(ca.hessian(ca.dot(Wh, self.basis.phi), self.s)[0], self.s, ca.DM.zeros(self.n))
+        f_hess = ca.Function(f"{prefix}hess", [Wh], [ca.densify(hess)], ["W"], ["Hs"])
+        return [f_coords, f_model, f_replay, f_hess]

@@ -32,6 +32,7 @@ extern "C" {
 #define casadi_f0 CASADI_PREFIX(f0)
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_f2 CASADI_PREFIX(f2)
+#define casadi_f3 CASADI_PREFIX(f3)
 #define casadi_fabs CASADI_PREFIX(fabs)
 #define casadi_log1p CASADI_PREFIX(log1p)
 #define casadi_s0 CASADI_PREFIX(s0)
@@ -39,6 +40,7 @@ extern "C" {
 #define casadi_s2 CASADI_PREFIX(s2)
 #define casadi_s3 CASADI_PREFIX(s3)
 #define casadi_s4 CASADI_PREFIX(s4)
+#define casadi_s5 CASADI_PREFIX(s5)
 #define casadi_sq CASADI_PREFIX(sq)
 
 casadi_real casadi_sq(casadi_real x) { return x*x;}
@@ -75,6 +77,7 @@ static const casadi_int casadi_s1[3] = {1, 1, 1};
 static const casadi_int casadi_s2[3] = {2, 1, 1};
 static const casadi_int casadi_s3[3] = {10, 1, 1};
 static const casadi_int casadi_s4[3] = {10, 2, 1};
+static const casadi_int casadi_s5[3] = {4, 4, 1};
 
 /* rsrl_crsp_2dof_coords:(meas[4],ref)->(s[4],aux) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
@@ -884,6 +887,115 @@ int rsrl_crsp_2dof_replay_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_in
 int rsrl_crsp_2dof_replay_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 10*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 5*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* rsrl_crsp_2dof_hess:(W[10])->(Hs[4x4]) */
+static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
+  casadi_real a0, a1, a2, a3;
+  a0=arg[0]? arg[0][0] : 0;
+  a0=(2.*a0);
+  if (res[0]!=0) res[0][0]=a0;
+  a0=arg[0]? arg[0][4] : 0;
+  if (res[0]!=0) res[0][1]=a0;
+  a1=arg[0]? arg[0][5] : 0;
+  if (res[0]!=0) res[0][2]=a1;
+  a2=arg[0]? arg[0][6] : 0;
+  if (res[0]!=0) res[0][3]=a2;
+  if (res[0]!=0) res[0][4]=a0;
+  a0=arg[0]? arg[0][1] : 0;
+  a0=(2.*a0);
+  if (res[0]!=0) res[0][5]=a0;
+  a0=arg[0]? arg[0][7] : 0;
+  if (res[0]!=0) res[0][6]=a0;
+  a3=arg[0]? arg[0][8] : 0;
+  if (res[0]!=0) res[0][7]=a3;
+  if (res[0]!=0) res[0][8]=a1;
+  if (res[0]!=0) res[0][9]=a0;
+  a0=arg[0]? arg[0][2] : 0;
+  a0=(2.*a0);
+  if (res[0]!=0) res[0][10]=a0;
+  a0=arg[0]? arg[0][9] : 0;
+  if (res[0]!=0) res[0][11]=a0;
+  if (res[0]!=0) res[0][12]=a2;
+  if (res[0]!=0) res[0][13]=a3;
+  if (res[0]!=0) res[0][14]=a0;
+  a0=arg[0]? arg[0][3] : 0;
+  a0=(2.*a0);
+  if (res[0]!=0) res[0][15]=a0;
+  return 0;
+}
+
+int rsrl_crsp_2dof_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f3(arg, res, iw, w, mem);
+}
+
+int rsrl_crsp_2dof_hess_checkout(void) {
+  return 0;
+}
+
+void rsrl_crsp_2dof_hess_release(int mem) {
+  (void)mem;
+}
+
+void rsrl_crsp_2dof_hess_incref(void) {
+}
+
+void rsrl_crsp_2dof_hess_decref(void) {
+}
+
+casadi_int rsrl_crsp_2dof_hess_n_in(void) { return 1;}
+
+casadi_int rsrl_crsp_2dof_hess_n_out(void) { return 1;}
+
+casadi_real rsrl_crsp_2dof_hess_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+const char* rsrl_crsp_2dof_hess_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "W";
+    default: return 0;
+  }
+}
+
+const char* rsrl_crsp_2dof_hess_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "Hs";
+    default: return 0;
+  }
+}
+
+const casadi_int* rsrl_crsp_2dof_hess_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s3;
+    default: return 0;
+  }
+}
+
+const casadi_int* rsrl_crsp_2dof_hess_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s5;
+    default: return 0;
+  }
+}
+
+int rsrl_crsp_2dof_hess_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 1;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+int rsrl_crsp_2dof_hess_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 1*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

@@ -20,7 +20,7 @@
 #define SG_NSIG_USED 1 /* declared signal entries */
 #define SG_NMON 1
 #define SG_NEVENTS 0
-#define SG_NCOLS 27
+#define SG_NCOLS 28
 #define SG_HAS_SENSOR 0 /* 0: the controller measures the plant state */
 #define SG_NMEAS 4
 #define SG_NW 0 /* standard normal draws per control sample (sensor noise) */
@@ -69,6 +69,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"Q", offsetof(sg_params_t, ctrl.Q), 4, 0},
     {"R", offsetof(sg_params_t, ctrl.R), 2, 0},
     {"W0", offsetof(sg_params_t, ctrl.W0), 10, 0},
+    {"alg4_data", offsetof(sg_params_t, ctrl.alg4_data), 1, 1},
     {"beta", offsetof(sg_params_t, ctrl.beta), 2, 0},
     {"control_period", offsetof(sg_params_t, ctrl.control_period), 1, 0},
     {"control_period", offsetof(sg_params_t, scen.control_period), 1, 0},
@@ -77,6 +78,10 @@ static const sg_param_entry_t sg_param_table[] = {
     {"kc", offsetof(sg_params_t, ctrl.kc), 1, 0},
     {"ke", offsetof(sg_params_t, ctrl.ke), 1, 0},
     {"log_every", offsetof(sg_params_t, scen.log_every), 1, 1},
+    {"pd_floor", offsetof(sg_params_t, ctrl.pd_floor), 1, 0},
+    {"pd_guard", offsetof(sg_params_t, ctrl.pd_guard), 1, 1},
+    {"probe_amp", offsetof(sg_params_t, ctrl.probe_amp), 1, 0},
+    {"probe_decay", offsetof(sg_params_t, ctrl.probe_decay), 1, 0},
     {"replay", offsetof(sg_params_t, ctrl.replay), 1, 1},
     {"rho", offsetof(sg_params_t, ctrl.rho), 1, 0},
     {"state_bound", offsetof(sg_params_t, scen.state_bound), 1, 0},
@@ -84,8 +89,9 @@ static const sg_param_entry_t sg_param_table[] = {
     {"theta_true", offsetof(sg_params_t, plant.theta_true), 5, 0},
     {"x0", offsetof(sg_params_t, scen.x0), 4, 0},
     {"xi", offsetof(sg_params_t, ctrl.xi), 1, 0},
+    {"xi_rate", offsetof(sg_params_t, ctrl.xi_rate), 1, 1},
 };
-#define SG_NPARAM_ENTRIES 20
+#define SG_NPARAM_ENTRIES 26
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
@@ -114,6 +120,7 @@ static const char *const sg_columns[SG_NCOLS] = {
     "buffer_lmin",
     "buffer_lmax",
     "replay_mode",
+    "pd_scale",
     "input_violations",
 };
 
@@ -231,6 +238,8 @@ static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
     out[n] = (double)s->buffer_lmax;
     n += 1;
     out[n] = (double)s->replay_mode;
+    n += 1;
+    out[n] = (double)s->pd_scale;
     n += 1;
     out[n] = (double)s->input_violations;
     n += 1;

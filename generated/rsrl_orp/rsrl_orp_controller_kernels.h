@@ -71,6 +71,24 @@ int rsrl_orp_replay_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_in
 #define rsrl_orp_replay_SZ_RES 5
 #define rsrl_orp_replay_SZ_IW 0
 #define rsrl_orp_replay_SZ_W 0
+int rsrl_orp_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int rsrl_orp_hess_checkout(void);
+void rsrl_orp_hess_release(int mem);
+void rsrl_orp_hess_incref(void);
+void rsrl_orp_hess_decref(void);
+casadi_int rsrl_orp_hess_n_in(void);
+casadi_int rsrl_orp_hess_n_out(void);
+casadi_real rsrl_orp_hess_default_in(casadi_int i);
+const char* rsrl_orp_hess_name_in(casadi_int i);
+const char* rsrl_orp_hess_name_out(casadi_int i);
+const casadi_int* rsrl_orp_hess_sparsity_in(casadi_int i);
+const casadi_int* rsrl_orp_hess_sparsity_out(casadi_int i);
+int rsrl_orp_hess_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int rsrl_orp_hess_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define rsrl_orp_hess_SZ_ARG 1
+#define rsrl_orp_hess_SZ_RES 1
+#define rsrl_orp_hess_SZ_IW 0
+#define rsrl_orp_hess_SZ_W 0
 void rsrl_orp_ck__casadi_version(int* major, int* minor, int* patch);
 int rsrl_orp_ck__casadi_int_size(void);
 int rsrl_orp_ck__casadi_real_size(void);

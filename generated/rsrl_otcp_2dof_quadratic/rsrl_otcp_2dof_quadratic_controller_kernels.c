@@ -32,6 +32,7 @@ extern "C" {
 #define casadi_f0 CASADI_PREFIX(f0)
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_f2 CASADI_PREFIX(f2)
+#define casadi_f3 CASADI_PREFIX(f3)
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s2 CASADI_PREFIX(s2)
@@ -40,6 +41,7 @@ extern "C" {
 #define casadi_s5 CASADI_PREFIX(s5)
 #define casadi_s6 CASADI_PREFIX(s6)
 #define casadi_s7 CASADI_PREFIX(s7)
+#define casadi_s8 CASADI_PREFIX(s8)
 #define casadi_sq CASADI_PREFIX(sq)
 
 casadi_real casadi_sq(casadi_real x) { return x*x;}
@@ -61,6 +63,7 @@ static const casadi_int casadi_s4[3] = {2, 1, 1};
 static const casadi_int casadi_s5[3] = {23, 1, 1};
 static const casadi_int casadi_s6[3] = {23, 2, 1};
 static const casadi_int casadi_s7[3] = {1, 1, 1};
+static const casadi_int casadi_s8[3] = {8, 8, 1};
 
 /* rsrl_otcp_2dof_quadratic_coords:(meas[4],ref[10])->(s[8],aux[5]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
@@ -1227,6 +1230,156 @@ int rsrl_otcp_2dof_quadratic_replay_work(casadi_int *sz_arg, casadi_int* sz_res,
 int rsrl_otcp_2dof_quadratic_replay_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 8*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 5*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* rsrl_otcp_2dof_quadratic_hess:(W[23])->(Hs[8x8]) */
+static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
+  casadi_real a0, a1, a2, a3, a4;
+  a0=arg[0]? arg[0][0] : 0;
+  if (res[0]!=0) res[0][0]=a0;
+  a0=0.;
+  if (res[0]!=0) res[0][1]=a0;
+  a1=arg[0]? arg[0][2] : 0;
+  if (res[0]!=0) res[0][2]=a1;
+  a2=arg[0]? arg[0][3] : 0;
+  if (res[0]!=0) res[0][3]=a2;
+  if (res[0]!=0) res[0][4]=a0;
+  if (res[0]!=0) res[0][5]=a0;
+  if (res[0]!=0) res[0][6]=a0;
+  if (res[0]!=0) res[0][7]=a0;
+  if (res[0]!=0) res[0][8]=a0;
+  a3=arg[0]? arg[0][1] : 0;
+  if (res[0]!=0) res[0][9]=a3;
+  a3=arg[0]? arg[0][4] : 0;
+  if (res[0]!=0) res[0][10]=a3;
+  a4=arg[0]? arg[0][5] : 0;
+  if (res[0]!=0) res[0][11]=a4;
+  if (res[0]!=0) res[0][12]=a0;
+  if (res[0]!=0) res[0][13]=a0;
+  if (res[0]!=0) res[0][14]=a0;
+  if (res[0]!=0) res[0][15]=a0;
+  if (res[0]!=0) res[0][16]=a1;
+  if (res[0]!=0) res[0][17]=a3;
+  if (res[0]!=0) res[0][18]=a0;
+  if (res[0]!=0) res[0][19]=a0;
+  if (res[0]!=0) res[0][20]=a0;
+  if (res[0]!=0) res[0][21]=a0;
+  if (res[0]!=0) res[0][22]=a0;
+  if (res[0]!=0) res[0][23]=a0;
+  if (res[0]!=0) res[0][24]=a2;
+  if (res[0]!=0) res[0][25]=a4;
+  if (res[0]!=0) res[0][26]=a0;
+  if (res[0]!=0) res[0][27]=a0;
+  if (res[0]!=0) res[0][28]=a0;
+  if (res[0]!=0) res[0][29]=a0;
+  if (res[0]!=0) res[0][30]=a0;
+  if (res[0]!=0) res[0][31]=a0;
+  if (res[0]!=0) res[0][32]=a0;
+  if (res[0]!=0) res[0][33]=a0;
+  if (res[0]!=0) res[0][34]=a0;
+  if (res[0]!=0) res[0][35]=a0;
+  if (res[0]!=0) res[0][36]=a0;
+  if (res[0]!=0) res[0][37]=a0;
+  if (res[0]!=0) res[0][38]=a0;
+  if (res[0]!=0) res[0][39]=a0;
+  if (res[0]!=0) res[0][40]=a0;
+  if (res[0]!=0) res[0][41]=a0;
+  if (res[0]!=0) res[0][42]=a0;
+  if (res[0]!=0) res[0][43]=a0;
+  if (res[0]!=0) res[0][44]=a0;
+  if (res[0]!=0) res[0][45]=a0;
+  if (res[0]!=0) res[0][46]=a0;
+  if (res[0]!=0) res[0][47]=a0;
+  if (res[0]!=0) res[0][48]=a0;
+  if (res[0]!=0) res[0][49]=a0;
+  if (res[0]!=0) res[0][50]=a0;
+  if (res[0]!=0) res[0][51]=a0;
+  if (res[0]!=0) res[0][52]=a0;
+  if (res[0]!=0) res[0][53]=a0;
+  if (res[0]!=0) res[0][54]=a0;
+  if (res[0]!=0) res[0][55]=a0;
+  if (res[0]!=0) res[0][56]=a0;
+  if (res[0]!=0) res[0][57]=a0;
+  if (res[0]!=0) res[0][58]=a0;
+  if (res[0]!=0) res[0][59]=a0;
+  if (res[0]!=0) res[0][60]=a0;
+  if (res[0]!=0) res[0][61]=a0;
+  if (res[0]!=0) res[0][62]=a0;
+  if (res[0]!=0) res[0][63]=a0;
+  return 0;
+}
+
+int rsrl_otcp_2dof_quadratic_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f3(arg, res, iw, w, mem);
+}
+
+int rsrl_otcp_2dof_quadratic_hess_checkout(void) {
+  return 0;
+}
+
+void rsrl_otcp_2dof_quadratic_hess_release(int mem) {
+  (void)mem;
+}
+
+void rsrl_otcp_2dof_quadratic_hess_incref(void) {
+}
+
+void rsrl_otcp_2dof_quadratic_hess_decref(void) {
+}
+
+casadi_int rsrl_otcp_2dof_quadratic_hess_n_in(void) { return 1;}
+
+casadi_int rsrl_otcp_2dof_quadratic_hess_n_out(void) { return 1;}
+
+casadi_real rsrl_otcp_2dof_quadratic_hess_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+const char* rsrl_otcp_2dof_quadratic_hess_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "W";
+    default: return 0;
+  }
+}
+
+const char* rsrl_otcp_2dof_quadratic_hess_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "Hs";
+    default: return 0;
+  }
+}
+
+const casadi_int* rsrl_otcp_2dof_quadratic_hess_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s5;
+    default: return 0;
+  }
+}
+
+const casadi_int* rsrl_otcp_2dof_quadratic_hess_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s8;
+    default: return 0;
+  }
+}
+
+int rsrl_otcp_2dof_quadratic_hess_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 1;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+int rsrl_otcp_2dof_quadratic_hess_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 1*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

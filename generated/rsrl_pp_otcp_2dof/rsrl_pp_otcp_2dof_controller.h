@@ -34,6 +34,12 @@ typedef struct {
     double ke; /* weight of the experience buffer [-] (5.32), (5.57) */
     int P; /* experience buffer volume (capacity 92; Alg. 5: the grid size) [-] Alg. 4/5 */
     double xi; /* Alg. 4: prioritised replay while ||W_k - W_k-1|| > xi, sequential otherwise [-] Alg. 4 */
+    int xi_rate; /* Alg. 4 line 4: 1 = compare the rate ||W_k - W_k-1|| / h with xi (sampling-independent, ||Wdot|| of (5.32)); 0 = the per-step increment with xi (literal; at 1 kHz prioritised only while ||Wdot|| > 1000 xi) [-] Alg. 4 */
+    int alg4_data; /* Alg. 4 buffer content: 1 = the recorded state's model terms (F_l, G_l, H_l, K_l, rd_l), Y_l and Theta_l re-evaluated under W_k every step (exact off-policy residual, as Alg. 5); 0 = (Y_l, Theta_l) frozen as recorded (policy of the recording time) [-] (5.29), Alg. 4 */
+    double probe_amp; /* exploration added to the applied input: bound of |p_j(t)|, p_j = amp e^(-decay t) (1/4) sum_i sin(omega_i t + (i+1) j), omega = (1.3, 2.9, 6.1, 11.7) rad/s; 0 = none (as printed: Sec. 5.2.2 uses no probing noise) [as u] Sec. 5.2.2 (departure) */
+    double probe_decay; /* decay rate of the exploration envelope [1/s] Sec. 5.2.2 (departure) */
+    int pd_guard; /* safeguard (departure): scale each weight step so that the critic's Hessian at 0 keeps lambda_min >= pd_floor (V* > 0, proof of Theorem 5.1); 0 = off (as printed) [-] Thm. 5.1 (departure) */
+    double pd_floor; /* lambda_min floor of the critic's Hessian at 0 (pd_guard = 1) [-] Thm. 5.1 (departure) */
     int replay; /* experience buffer: 4 = Algorithm 4 (online prioritised replay) [-] Alg. 4/5 */
     double W0[23]; /* initial critic weights W(0), basis [eta1^2, eta2^2, 2 eta1 eta3, 2 eta1 eta4, 2 eta2 eta3, 2 eta2 eta4, eta1^2 eta2^2, eta1^2 eta5^2, eta1^2 eta6^2, eta1^2 eta7^2, eta1^2 eta8^2, eta2^2 eta5^2, eta2^2 eta6^2, eta2^2 eta7^2, eta2^2 eta8^2, eta3^2 eta5^2, eta3^2 eta6^2, eta3^2 eta7^2, eta3^2 eta8^2, eta4^2 eta5^2, eta4^2 eta6^2, eta4^2 eta7^2, eta4^2 eta8^2] [-] (5.27) */
     double R[2]; /* input weight (diagonal of R) of the learned part; chosen [-] (5.7) */
@@ -55,8 +61,10 @@ const double *arg[11];
     double Y[23], Theta, u[2], v[1], margin;  /* current sample under W_k (5.29), (5.37), (5.38) */
     double Yl[23], Tl, ul[2], vl[1], ml;   /* one replayed sample */
     double cmd[2], cand[92];   /* command; Alg. 4 candidate lambda_min per slot */
+    double rY[92][23], rT[92]; /* Alg. 4: Y_l, Theta_l of this step */
     double gram[529], B[529], bt[23];  /* buffer Gram matrices, sum Y_l Theta_l */
     double A[529], rhs[23], tmp[529];
+    double Hs[64], Wt[23];               /* pd_guard: critic Hessian at 0, trial weights */
     double d[23], e[23], vv[23], pv[23];  /* tridiagonal eigenvalue scratch */
 } rsrl_pp_otcp_2dof_work_t;
 
@@ -68,14 +76,14 @@ typedef struct {
     double u_last[2];
     double bY[92][23];         /* Alg. 4: recorded Y_l (buffer B) */
     double bT[92];                  /* Alg. 4: recorded Theta_l (buffer E) */
-    double bF[92][23];         /* Alg. 5: grad(Phi) f at x_l */
+    double bF[92][23];         /* Alg. 4 (alg4_data = 1) and 5: grad(Phi) f at x_l */
     double bG[92][46];     /* Alg. 5: grad(Phi) g */
     double bH[92][23];     /* Alg. 5: grad(Phi) h */
     double bK[92], bR[92]; /* Alg. 5: L(x_l), r_d(x_l) */
     int buffer_count, next, buffer_rank, replay_mode;
     long input_violations;
     double buffer_lmin, buffer_lmax;         /* extreme eigenvalues of B = sum Y_l Y_l^T */
-    double theta_err, margin;
+    double theta_err, margin, pd_scale;      /* pd_scale: step fraction taken by pd_guard */
     rsrl_pp_otcp_2dof_work_t work;
 } rsrl_pp_otcp_2dof_state_t;
 
