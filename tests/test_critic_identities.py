@@ -108,7 +108,7 @@ def test_orp_reference_weights_solve_the_hjb(orp, rng):
     ctrl = orp.controller
     c = ctrl.critic
     Wst = np.array([0.5, 0.0, 1.0])
-    _, mt, rp = ctrl.kernels("t_")
+    _, mt, rp, _ = ctrl.kernels("t_")
     for _ in range(50):
         s = rng.uniform(-3, 3, 2)
         F, G, H, K, rd, uff, hmax = mt(s, 0.0, [1.0, 1.0], 1.0)
@@ -135,7 +135,7 @@ def test_Y_is_grad_phi_times_xdot(name, rng):
     sdot = c.f + c.g @ pol["u"] + (c.hh() @ pol["v"] if c.h is not None else 0)
     fn = ca.Function("sd", [c.s, aux, W, *c.p_syms], [sdot])
     phi = ca.Function("phi", [c.s], [c.basis.phi])
-    _, mt, rp = ctrl.kernels("t_")
+    _, mt, rp, _ = ctrl.kernels("t_")
     pv = [m.param_set[p.name].default_array() for p in c.params]
     for _ in range(10):
         if c.n == 8:
@@ -247,3 +247,54 @@ def test_crsp_printed_disturbance_bound_is_not_robust():
     assert closed_loop_linear_margin(W0, (1.0, 1.0), (1, 1)) < -0.3
     assert closed_loop_linear_margin(W0, (1.0, 1.0), (-1, -1)) < -0.3
     assert control is not None
+
+
+@pytest.mark.parametrize("name", ["rsrl_orp", "rsrl_crsp_2dof", "rsrl_pp_otcp_2dof"])
+def test_reevaluated_residual_gradient_is_Y(name, rng):
+    """The exact off-policy residual e_l(W) = Theta(F_l, G_l, H_l, K_l, rd_l; W) + W'Y(...; W), re-evaluated
+    under the current policy (Alg. 5, and Alg. 4 with alg4_data = 1), has de_l/dW = Y_l exactly: the
+    terms through u(W), v(W) vanish by stationarity (G'W + dW(u)/du = 0, H'W + 2 rho v = 0).  So (5.32)
+    with re-evaluated data is the gradient flow of E = 1/2 (kc e^2 + ke sum_l e_l^2) in the metric Gamma^-1,
+    with W* (e_l = 0) as its fixed point.  Frozen (Y_l, Theta_l) of an earlier policy u_l leave the
+    residual R (u_l - u*(x_l))^2 at W* (unsaturated), not 0 -- checked below on rsrl_orp."""
+    m = catalogue.load(name)
+    c = m.controller.critic
+    rt = c.replay_terms()
+    e = rt["Theta"] + ca.dot(rt["W"], rt["Y"])
+    ins = [rt["F"], rt["G"], rt["H"], rt["K"], rt["rd"], rt["W"], *c.p_syms]
+    fn = ca.Function("g", ins, [ca.jacobian(e, rt["W"]).T - rt["Y"], rt["Y"]])
+    pv = [m.param_set[p.name].default_array() for p in c.params]
+    for _ in range(20):
+        args = [rng.normal(size=a.shape) for a in ins[:6]]
+        args[3] = abs(args[3])
+        args[4] = abs(args[4])
+        diff, Y = (np.asarray(o, float) for o in fn(*args, *pv))
+        assert np.abs(diff).max() <= 1e-12 * (1 + np.abs(Y).max()), diff
+
+
+def test_frozen_data_bias_at_w_star(orp, rng):
+    """Alg. 4 with frozen (Y_l, Theta_l) recorded under weights W_l: at W* the residual is R (u_l - u*)^2."""
+    _, mt, rp, _ = orp.controller.kernels("t_")
+    Wst = np.array([0.5, 0.0, 1.0])
+    for _ in range(10):
+        s, Wl = rng.uniform(-2, 2, 2), rng.uniform(0, 2, 3)
+        F, G, H, K, rd, *_ = mt(s, 0.0, [1.0, 1.0], 1.0)
+        Yl, Tl, ul, *_ = rp(F, G, H, K, rd, Wl, [1.0, 1.0], 1.0)
+        us = rp(F, G, H, K, rd, Wst, [1.0, 1.0], 1.0)[2]
+        resid = float(Tl) + float(ca.dot(ca.DM(Wst), Yl))
+        assert resid == pytest.approx(float(ul - us) ** 2, rel=1e-9, abs=1e-12)
+
+
+def test_hess_kernel_is_the_quadratic_form(crsp, rng):
+    """hess(W) = d^2 (W'Phi)/ds^2 at 0 = 2 P(W) for the quadratic basis (the pd_guard safeguard's matrix)."""
+    from safegen.models.rsrl_crsp_2dof import PAIRS
+
+    fh = crsp.controller.kernels("t_")[3]
+    for _ in range(5):
+        W = rng.normal(size=10)
+        P = np.zeros((4, 4))
+        for w, (i, j) in zip(W, PAIRS):
+            P[i, j] += w / (1 if i == j else 2)
+            if i != j:
+                P[j, i] += w / 2
+        assert np.allclose(np.asarray(fh(W), float), 2 * P, atol=1e-14)

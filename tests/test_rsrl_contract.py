@@ -158,3 +158,21 @@ def test_critic_declaration_is_checked():
         from safegen.symbolic.critic import monomial_basis
 
         monomial_basis(s, [(1, (2, 0)), (2, (2, 0))])
+
+
+@pytest.mark.parametrize("name,overrides", [
+    ("rsrl_orp_alg4", {"probe_amp": 1.0, "probe_decay": 0.2, "duration": 1.0}),   # exploration signal
+    ("rsrl_orp_alg4", {"alg4_data": 0, "xi_rate": 0, "duration": 1.0}),           # Alg. 4, literal reading
+    ("rsrl_crsp_2dof", {"x0": [0.0, 0.8, 0.0, 0.0], "delta": [1.0, 1.0], "duration": 0.6}),  # pd_guard acting
+])
+def test_options_closed_loop_c_matches_python(name, overrides):
+    """The non-default chapter-5 options, C vs Python closed loop (strict, as tests/test_c_vs_reference.py)."""
+    from safegen import check
+
+    m = catalogue.load(name)
+    values = m.resolve(overrides)
+    lc, rc, rp = check.check_loop(m, values, floor=False)
+    assert rc.status == rp.status == "ok" and rc.steps == rp.steps
+    assert lc.ok, [(c, d, t) for c, d, t, _ in lc.worst if d > t]
+    if name == "rsrl_crsp_2dof":
+        assert rp.col("pd_scale").min() < 1.0      # the safeguard did act in this window
