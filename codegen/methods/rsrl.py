@@ -20,7 +20,12 @@ Runtime algorithm per control step (period h), in this order:
    (5.8) undefined) returns OUTSIDE_SET.
 2. Current sample under the current weights W_k: u_k (the command, plus uff), v_k, Y, Theta.
 3. Experience buffer:
-   * ``replay = 4``, Algorithm 4 (see :func:`alg4_decision`): stores (Y_l, Theta_l) as recorded.
+   * ``replay = 4``, Algorithm 4 (see :func:`alg4_decision`): ``alg4_data = 1`` (default) stores the
+     recorded state's model terms (F_l, G_l, H_l, K_l, rd_l) and re-evaluates Y_l, Theta_l under W_k every
+     step (the exact off-policy residual, with d(Theta_l + W'Y_l)/dW = Y_l by stationarity of the policy:
+     Theorem 5.2's Theta_l = -W*'Y_l + eps_h,l holds); ``alg4_data = 0`` keeps (Y_l, Theta_l) as recorded
+     (residual R (u_l - u*)^2 at W*).  Line 4 compares ||W_k - W_k-1|| / h (``xi_rate = 1``) or the
+     per-step increment (``xi_rate = 0``) with xi.
    * ``replay = 5``, Algorithm 5: a grid of P states built at init stores (F_l, G_l, H_l, K_l, rd_l);
      every step each Y_l, Theta_l is re-evaluated under W_k with the same ``replay`` kernel.
      ``replace_every = k > 0`` replaces one grid entry every k steps by the current state's terms
@@ -32,7 +37,12 @@ Runtime algorithm per control step (period h), in this order:
    (linearly implicit):  (Gamma^-1 + h A) W_k+1 = Gamma^-1 W_k - h c.  Unconditionally stable for
    the held regressors (explicit Euler with Gamma = 5 I diverges at 1 ms on rsrl_orp, see
    tests/test_rsrl_discretisation.py) and with the continuous law's fixed points (A W + c = 0).
+   Optional safeguard (``pd_guard = 1``, a departure): the step is scaled so that the critic's Hessian
+   at 0 keeps lambda_min >= min(pd_floor, its current value) (:meth:`RsrlRuntime.pd_guard`).
 5. Rank of B = sum_l Y_l Y_l^T (Assumption 5.5), its extreme eigenvalues, the input-violation count.
+
+The applied input may carry a documented exploration signal (:func:`probe_signal`, ``probe_amp`` > 0;
+Sec. 5.2.2 uses none); the critic's data are evaluated under the target policy, so it moves only the states.
 """
 from __future__ import annotations
 
