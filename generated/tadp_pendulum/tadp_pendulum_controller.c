@@ -14,6 +14,7 @@
 #define NR 6
 #define RANK_RTOL 1e-10
 #define TIE_RTOL 1e-10
+#define PD_BISECT 30
 
 /* ---- dense linear algebra on fixed-size column-major arrays (static: no symbols exported) ---- */
 
@@ -177,6 +178,20 @@ static double sg_lambda_min(const double *G, tadp_pendulum_work_t *w)
     return sg_tridiag_eig(NB, w->d, w->e, 0);
 }
 
+/* lambda_min of the critic's Hessian at 0 for weights Wt (hess kernel, n x n). */
+static int sg_hess_min(const double *Wt, tadp_pendulum_work_t *w, double *out)
+{
+    w->arg[0] = Wt;
+    w->res[0] = w->Hs;
+    if (tadp_pendulum_hess(w->arg, w->res, w->iw, w->w, 0) != 0) {
+        return -1;
+    }
+    memcpy(w->tmp, w->Hs, sizeof(w->Hs));
+    sg_tridiag(NS, w->tmp, w->d, w->e, w->vv, w->pv);
+    *out = sg_tridiag_eig(NS, w->d, w->e, 0);
+    return 0;
+}
+
 int tadp_pendulum_init(const tadp_pendulum_params_t *p, tadp_pendulum_state_t *s)
 {
     int i;
@@ -204,7 +219,7 @@ int tadp_pendulum_step(const tadp_pendulum_params_t *p, tadp_pendulum_state_t *s
 {
     tadp_pendulum_work_t *w = &s->work;
     const double h = p->control_period;
-    double kep;
+    double kep, pd_scale;
     int i, j, l, slot = -1, count = s->buffer_count, next = s->next, mode = 0;
 
     memcpy(cmd, s->u_last, sizeof(s->u_last));
@@ -266,8 +281,20 @@ int tadp_pendulum_step(const tadp_pendulum_params_t *p, tadp_pendulum_state_t *s
     if (tadp_pendulum_replay(w->arg, w->res, w->iw, w->w, 0) != 0) {
         return TADP_PENDULUM_STATUS_NUMERIC_FAILURE;
     }
-    for (i = 0; i < 1; ++i) {
-        w->cmd[i] = w->uff[i] + w->u[i];
+    if (p->probe_amp != 0.0) { /* optional exploration (probe_signal in rsrl.py; not in Sec. 5.2.2) */
+        const double t = (double)s->k * h, env = p->probe_amp * exp(-p->probe_decay * t) * 0.25;
+        const double omega[4] = { 1.3, 2.9, 6.1, 11.7 };
+        for (i = 0; i < 1; ++i) {
+            double acc = 0.0;
+            for (j = 0; j < 4; ++j) {
+                acc += sin(omega[j] * t + (double)((j + 1) * i));
+            }
+            w->cmd[i] = w->uff[i] + w->u[i] + env * acc;
+        }
+    } else {
+        for (i = 0; i < 1; ++i) {
+            w->cmd[i] = w->uff[i] + w->u[i];
+        }
     }
 
     /* 3. experience buffer and its Gram matrix B = sum_l Y_l Y_l^T, bt = sum_l Y_l Theta_l */
@@ -276,11 +303,41 @@ int tadp_pendulum_step(const tadp_pendulum_params_t *p, tadp_pendulum_state_t *s
     {
         /* Algorithm 4 (alg4_decision in rsrl.py): fill, prioritised (lambda_min) or sequential */
         double tie = 0.0, dW = 0.0;
+        const double xi_eff = p->xi_rate == 1 ? p->xi * h : p->xi;
+        if (p->alg4_data == 1) { /* stored model terms: Y_l, Theta_l re-evaluated under W_k (exact residual) */
+            for (l = 0; l < count; ++l) {
+            w->arg[0] = s->bF[l];
+            w->arg[1] = s->bG[l];
+            w->arg[2] = s->bH[l];
+            w->arg[3] = &s->bK[l];
+            w->arg[4] = &s->bR[l];
+            w->arg[5] = s->W;
+            w->arg[6] = p->Q;
+            w->arg[7] = &p->beta;
+            w->arg[8] = &p->R;
+            w->arg[9] = &p->rho;
+            w->arg[10] = &p->l_M;
+            w->arg[11] = &p->d_M;
+            w->res[0] = w->rY[l];
+            w->res[1] = &w->rT[l];
+            w->res[2] = w->ul;
+            w->res[3] = w->vl;
+            w->res[4] = &w->ml;
+            if (tadp_pendulum_replay(w->arg, w->res, w->iw, w->w, 0) != 0) {
+                return TADP_PENDULUM_STATUS_NUMERIC_FAILURE;
+            }
+            }
+        } else { /* (Y_l, Theta_l) frozen as recorded */
+            for (l = 0; l < count; ++l) {
+                memcpy(w->rY[l], s->bY[l], sizeof(w->rY[l]));
+                w->rT[l] = s->bT[l];
+            }
+        }
         memset(w->gram, 0, sizeof(w->gram));
         for (l = 0; l < count; ++l) {
             for (j = 0; j < NB; ++j) {
                 for (i = 0; i < NB; ++i) {
-                    w->gram[i + NB * j] += s->bY[l][i] * s->bY[l][j];
+                    w->gram[i + NB * j] += w->rY[l][i] * w->rY[l][j];
                 }
             }
         }
@@ -294,13 +351,14 @@ int tadp_pendulum_step(const tadp_pendulum_params_t *p, tadp_pendulum_state_t *s
         if (count < p->P) {
             slot = count;
             mode = 0;
-        } else if (dW > p->xi) {
+        } else if (dW > xi_eff) {
             double best = -HUGE_VAL;
+            const double lmin_now = sg_lambda_min(w->gram, w);
             mode = 1;
             for (l = 0; l < p->P; ++l) { /* lambda_min with slot l replaced by the current sample */
                 for (j = 0; j < NB; ++j) {
                     for (i = 0; i < NB; ++i) {
-                        w->A[i + NB * j] = (w->gram[i + NB * j] - s->bY[l][i] * s->bY[l][j]) + w->Y[i] * w->Y[j];
+                        w->A[i + NB * j] = (w->gram[i + NB * j] - w->rY[l][i] * w->rY[l][j]) + w->Y[i] * w->Y[j];
                     }
                 }
                 w->cand[l] = sg_lambda_min(w->A, w);
@@ -314,7 +372,7 @@ int tadp_pendulum_step(const tadp_pendulum_params_t *p, tadp_pendulum_state_t *s
                     break;
                 }
             }
-            if (!(best >= s->buffer_lmin - tie)) {
+            if (!(best >= lmin_now - tie)) {
                 slot = -1;
             }
         } else {
@@ -326,8 +384,8 @@ int tadp_pendulum_step(const tadp_pendulum_params_t *p, tadp_pendulum_state_t *s
             count = slot + 1;
         }
         for (l = 0; l < count; ++l) {
-            const double *yl = l == slot ? w->Y : s->bY[l];
-            const double tl = l == slot ? w->Theta : s->bT[l];
+            const double *yl = l == slot ? w->Y : w->rY[l];
+            const double tl = l == slot ? w->Theta : w->rT[l];
             for (j = 0; j < NB; ++j) {
                 for (i = 0; i < NB; ++i) {
                     w->B[i + NB * j] += yl[i] * yl[j];
@@ -353,14 +411,59 @@ int tadp_pendulum_step(const tadp_pendulum_params_t *p, tadp_pendulum_state_t *s
     if (sg_chol_solve(NB, w->A, w->rhs) != 0) {
         return TADP_PENDULUM_STATUS_NUMERIC_FAILURE;
     }
+    pd_scale = 1.0;
+    if (p->pd_guard == 1 && sg_all_finite(w->rhs, NB)) {
+        /* safeguard (departure, RsrlRuntime.pd_guard): largest step fraction a in [0, 1] keeping
+         * lambda_min(Hess(W + a (W+ - W))) >= min(pd_floor, lambda_min(Hess(W))) (concave in a: bisection) */
+        double lm, c0, lo = 0.0, hi = 1.0;
+        int it;
+        if (sg_hess_min(w->rhs, w, &lm) != 0) {
+            return TADP_PENDULUM_STATUS_NUMERIC_FAILURE;
+        }
+        if (!(lm >= p->pd_floor)) {
+            if (sg_hess_min(s->W, w, &c0) != 0) {
+                return TADP_PENDULUM_STATUS_NUMERIC_FAILURE;
+            }
+            c0 = p->pd_floor <= c0 ? p->pd_floor : c0;
+            for (it = 0; it < PD_BISECT; ++it) {
+                const double mid = 0.5 * (lo + hi);
+                for (i = 0; i < NB; ++i) {
+                    w->Wt[i] = s->W[i] + mid * (w->rhs[i] - s->W[i]);
+                }
+                if (sg_hess_min(w->Wt, w, &lm) != 0) {
+                    return TADP_PENDULUM_STATUS_NUMERIC_FAILURE;
+                }
+                if (lm >= c0) {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            for (i = 0; i < NB; ++i) {
+                w->rhs[i] = s->W[i] + lo * (w->rhs[i] - s->W[i]);
+            }
+            pd_scale = lo;
+        }
+    }
     if (!sg_all_finite(w->rhs, NB) || !sg_all_finite(w->cmd, 1) || !isfinite(w->Theta)) {
         return TADP_PENDULUM_STATUS_NONFINITE_OUTPUT;
     }
 
     /* 5. commit: buffer, monitoring of B (Assumption 5.5), weights, command */
-    if (slot >= 0) {
-        memcpy(s->bY[slot], w->Y, sizeof(w->Y));
-        s->bT[slot] = w->Theta;
+    {
+        for (l = 0; l < count; ++l) { /* Alg. 4: Y_l, Theta_l of this step (re-evaluated or as recorded) */
+            memcpy(s->bY[l], w->rY[l], sizeof(s->bY[l]));
+            s->bT[l] = w->rT[l];
+        }
+        if (slot >= 0) {
+            memcpy(s->bY[slot], w->Y, sizeof(w->Y));
+            s->bT[slot] = w->Theta;
+            memcpy(s->bF[slot], w->F, sizeof(w->F));
+            memcpy(s->bG[slot], w->G, sizeof(w->G));
+            memcpy(s->bH[slot], w->H, sizeof(w->H));
+            s->bK[slot] = w->K;
+            s->bR[slot] = w->rd;
+        }
     }
     s->buffer_count = count;
     s->next = next;
@@ -393,6 +496,7 @@ int tadp_pendulum_step(const tadp_pendulum_params_t *p, tadp_pendulum_state_t *s
         s->theta_err = te + acc;
     }
     s->margin = w->margin;
+    s->pd_scale = pd_scale;
     memcpy(s->W_prev, s->W, sizeof(s->W));
     memcpy(s->W, w->rhs, sizeof(s->W));
     memcpy(s->u_last, w->cmd, sizeof(w->cmd));

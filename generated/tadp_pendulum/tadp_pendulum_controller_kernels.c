@@ -32,12 +32,14 @@ extern "C" {
 #define casadi_f0 CASADI_PREFIX(f0)
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_f2 CASADI_PREFIX(f2)
+#define casadi_f3 CASADI_PREFIX(f3)
 #define casadi_fabs CASADI_PREFIX(fabs)
 #define casadi_log1p CASADI_PREFIX(log1p)
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s2 CASADI_PREFIX(s2)
 #define casadi_s3 CASADI_PREFIX(s3)
+#define casadi_s4 CASADI_PREFIX(s4)
 #define casadi_sq CASADI_PREFIX(sq)
 
 casadi_real casadi_sq(casadi_real x) { return x*x;}
@@ -73,6 +75,7 @@ static const casadi_int casadi_s0[3] = {4, 1, 1};
 static const casadi_int casadi_s1[3] = {1, 1, 1};
 static const casadi_int casadi_s2[3] = {2, 1, 1};
 static const casadi_int casadi_s3[3] = {6, 1, 1};
+static const casadi_int casadi_s4[3] = {2, 2, 1};
 
 /* tadp_pendulum_coords:(meas[4],ref)->(s[2],aux) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
@@ -574,6 +577,94 @@ int tadp_pendulum_replay_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int
 int tadp_pendulum_replay_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 12*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 5*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* tadp_pendulum_hess:(W[6])->(Hs[2x2]) */
+static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  (void)arg; (void)res; (void)iw; (void)w; (void)mem;
+  casadi_real a0;
+  a0=arg[0]? arg[0][0] : 0;
+  a0=(2.*a0);
+  if (res[0]!=0) res[0][0]=a0;
+  a0=arg[0]? arg[0][1] : 0;
+  if (res[0]!=0) res[0][1]=a0;
+  if (res[0]!=0) res[0][2]=a0;
+  a0=arg[0]? arg[0][2] : 0;
+  a0=(2.*a0);
+  if (res[0]!=0) res[0][3]=a0;
+  return 0;
+}
+
+int tadp_pendulum_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f3(arg, res, iw, w, mem);
+}
+
+int tadp_pendulum_hess_checkout(void) {
+  return 0;
+}
+
+void tadp_pendulum_hess_release(int mem) {
+  (void)mem;
+}
+
+void tadp_pendulum_hess_incref(void) {
+}
+
+void tadp_pendulum_hess_decref(void) {
+}
+
+casadi_int tadp_pendulum_hess_n_in(void) { return 1;}
+
+casadi_int tadp_pendulum_hess_n_out(void) { return 1;}
+
+casadi_real tadp_pendulum_hess_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+const char* tadp_pendulum_hess_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "W";
+    default: return 0;
+  }
+}
+
+const char* tadp_pendulum_hess_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "Hs";
+    default: return 0;
+  }
+}
+
+const casadi_int* tadp_pendulum_hess_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s3;
+    default: return 0;
+  }
+}
+
+const casadi_int* tadp_pendulum_hess_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s4;
+    default: return 0;
+  }
+}
+
+int tadp_pendulum_hess_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 1;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+int tadp_pendulum_hess_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 1*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

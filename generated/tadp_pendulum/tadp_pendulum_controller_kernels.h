@@ -71,6 +71,24 @@ int tadp_pendulum_replay_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casa
 #define tadp_pendulum_replay_SZ_RES 5
 #define tadp_pendulum_replay_SZ_IW 0
 #define tadp_pendulum_replay_SZ_W 0
+int tadp_pendulum_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int tadp_pendulum_hess_checkout(void);
+void tadp_pendulum_hess_release(int mem);
+void tadp_pendulum_hess_incref(void);
+void tadp_pendulum_hess_decref(void);
+casadi_int tadp_pendulum_hess_n_in(void);
+casadi_int tadp_pendulum_hess_n_out(void);
+casadi_real tadp_pendulum_hess_default_in(casadi_int i);
+const char* tadp_pendulum_hess_name_in(casadi_int i);
+const char* tadp_pendulum_hess_name_out(casadi_int i);
+const casadi_int* tadp_pendulum_hess_sparsity_in(casadi_int i);
+const casadi_int* tadp_pendulum_hess_sparsity_out(casadi_int i);
+int tadp_pendulum_hess_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int tadp_pendulum_hess_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define tadp_pendulum_hess_SZ_ARG 1
+#define tadp_pendulum_hess_SZ_RES 1
+#define tadp_pendulum_hess_SZ_IW 0
+#define tadp_pendulum_hess_SZ_W 0
 void tadp_pendulum_ck__casadi_version(int* major, int* minor, int* patch);
 int tadp_pendulum_ck__casadi_int_size(void);
 int tadp_pendulum_ck__casadi_real_size(void);

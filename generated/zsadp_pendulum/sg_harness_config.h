@@ -20,7 +20,7 @@
 #define SG_NSIG_USED 2 /* declared signal entries */
 #define SG_NMON 2
 #define SG_NEVENTS 0
-#define SG_NCOLS 22
+#define SG_NCOLS 23
 #define SG_HAS_SENSOR 1 /* 0: the controller measures the plant state */
 #define SG_NMEAS 4
 #define SG_NW 4 /* standard normal draws per control sample (sensor noise) */
@@ -75,6 +75,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"Q", offsetof(sg_params_t, ctrl.Q), 2, 0},
     {"R", offsetof(sg_params_t, ctrl.R), 1, 0},
     {"W0", offsetof(sg_params_t, ctrl.W0), 6, 0},
+    {"alg4_data", offsetof(sg_params_t, ctrl.alg4_data), 1, 1},
     {"beta", offsetof(sg_params_t, ctrl.beta), 1, 0},
     {"change_time", offsetof(sg_params_t, plant.change_time), 1, 0},
     {"clock0", offsetof(sg_params_t, scen.clock0), 1, 0},
@@ -96,6 +97,10 @@ static const sg_param_entry_t sg_param_table[] = {
     {"noise_std_rate", offsetof(sg_params_t, scen.noise_std_rate), 1, 0},
     {"p_max", offsetof(sg_params_t, scen.p_max), 1, 0},
     {"p_min", offsetof(sg_params_t, scen.p_min), 1, 0},
+    {"pd_floor", offsetof(sg_params_t, ctrl.pd_floor), 1, 0},
+    {"pd_guard", offsetof(sg_params_t, ctrl.pd_guard), 1, 1},
+    {"probe_amp", offsetof(sg_params_t, ctrl.probe_amp), 1, 0},
+    {"probe_decay", offsetof(sg_params_t, ctrl.probe_decay), 1, 0},
     {"replay", offsetof(sg_params_t, ctrl.replay), 1, 1},
     {"rho", offsetof(sg_params_t, ctrl.rho), 1, 0},
     {"seed", offsetof(sg_params_t, scen.seed), 1, 1},
@@ -105,8 +110,9 @@ static const sg_param_entry_t sg_param_table[] = {
     {"w2", offsetof(sg_params_t, plant.w2), 1, 0},
     {"x0", offsetof(sg_params_t, scen.x0), 2, 0},
     {"xi", offsetof(sg_params_t, ctrl.xi), 1, 0},
+    {"xi_rate", offsetof(sg_params_t, ctrl.xi_rate), 1, 1},
 };
-#define SG_NPARAM_ENTRIES 35
+#define SG_NPARAM_ENTRIES 41
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
@@ -130,6 +136,7 @@ static const char *const sg_columns[SG_NCOLS] = {
     "buffer_lmin",
     "buffer_lmax",
     "replay_mode",
+    "pd_scale",
     "input_violations",
 };
 
@@ -260,6 +267,8 @@ static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
     out[n] = (double)s->buffer_lmax;
     n += 1;
     out[n] = (double)s->replay_mode;
+    n += 1;
+    out[n] = (double)s->pd_scale;
     n += 1;
     out[n] = (double)s->input_violations;
     n += 1;

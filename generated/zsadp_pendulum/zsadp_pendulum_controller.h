@@ -34,6 +34,12 @@ typedef struct {
     double ke; /* weight of the experience buffer [-] (5.32), (5.57) */
     int P; /* experience buffer volume (capacity 16; Alg. 5: the grid size) [-] Alg. 4/5 */
     double xi; /* Alg. 4: prioritised replay while ||W_k - W_k-1|| > xi, sequential otherwise [-] Alg. 4 */
+    int xi_rate; /* Alg. 4 line 4: 1 = compare the rate ||W_k - W_k-1|| / h with xi (sampling-independent, ||Wdot|| of (5.32)); 0 = the per-step increment with xi (literal; at 1 kHz prioritised only while ||Wdot|| > 1000 xi) [-] Alg. 4 */
+    int alg4_data; /* Alg. 4 buffer content: 1 = the recorded state's model terms (F_l, G_l, H_l, K_l, rd_l), Y_l and Theta_l re-evaluated under W_k every step (exact off-policy residual, as Alg. 5); 0 = (Y_l, Theta_l) frozen as recorded (policy of the recording time) [-] (5.29), Alg. 4 */
+    double probe_amp; /* exploration added to the applied input: bound of |p_j(t)|, p_j = amp e^(-decay t) (1/4) sum_i sin(omega_i t + (i+1) j), omega = (1.3, 2.9, 6.1, 11.7) rad/s; 0 = none (as printed: Sec. 5.2.2 uses no probing noise) [as u] Sec. 5.2.2 (departure) */
+    double probe_decay; /* decay rate of the exploration envelope [1/s] Sec. 5.2.2 (departure) */
+    int pd_guard; /* safeguard (departure): scale each weight step so that the critic's Hessian at 0 keeps lambda_min >= pd_floor (V* > 0, proof of Theorem 5.1); 0 = off (as printed) [-] Thm. 5.1 (departure) */
+    double pd_floor; /* lambda_min floor of the critic's Hessian at 0 (pd_guard = 1) [-] Thm. 5.1 (departure) */
     int replay; /* experience buffer: 4 = Algorithm 4 (online prioritised replay) [-] Alg. 4/5 */
     double W0[6]; /* initial critic weights W(0), basis [x1^2, x1*x2, x2^2, x1^4, x1*x2^2, x1^2*x2] [-] (5.27) */
     double Q[2]; /* state weight (diagonal of Q) [-] Sec. 6.4.1 */
@@ -54,8 +60,10 @@ const double *arg[10];
     double Y[6], Theta, u[1], v[1], margin;  /* current sample under W_k (5.29), (5.37), (5.38) */
     double Yl[6], Tl, ul[1], vl[1], ml;   /* one replayed sample */
     double cmd[1], cand[16];   /* command; Alg. 4 candidate lambda_min per slot */
+    double rY[16][6], rT[16]; /* Alg. 4: Y_l, Theta_l of this step */
     double gram[36], B[36], bt[6];  /* buffer Gram matrices, sum Y_l Theta_l */
     double A[36], rhs[6], tmp[36];
+    double Hs[4], Wt[6];               /* pd_guard: critic Hessian at 0, trial weights */
     double d[6], e[6], vv[6], pv[6];  /* tridiagonal eigenvalue scratch */
 } zsadp_pendulum_work_t;
 
@@ -67,14 +75,14 @@ typedef struct {
     double u_last[1];
     double bY[16][6];         /* Alg. 4: recorded Y_l (buffer B) */
     double bT[16];                  /* Alg. 4: recorded Theta_l (buffer E) */
-    double bF[16][6];         /* Alg. 5: grad(Phi) f at x_l */
+    double bF[16][6];         /* Alg. 4 (alg4_data = 1) and 5: grad(Phi) f at x_l */
     double bG[16][6];     /* Alg. 5: grad(Phi) g */
     double bH[16][6];     /* Alg. 5: grad(Phi) h */
     double bK[16], bR[16]; /* Alg. 5: L(x_l), r_d(x_l) */
     int buffer_count, next, buffer_rank, replay_mode;
     long input_violations;
     double buffer_lmin, buffer_lmax;         /* extreme eigenvalues of B = sum Y_l Y_l^T */
-    double theta_err, margin;
+    double theta_err, margin, pd_scale;      /* pd_scale: step fraction taken by pd_guard */
     zsadp_pendulum_work_t work;
 } zsadp_pendulum_state_t;
 

@@ -71,6 +71,24 @@ int zsadp_pendulum_replay_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, cas
 #define zsadp_pendulum_replay_SZ_RES 5
 #define zsadp_pendulum_replay_SZ_IW 0
 #define zsadp_pendulum_replay_SZ_W 0
+int zsadp_pendulum_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int zsadp_pendulum_hess_checkout(void);
+void zsadp_pendulum_hess_release(int mem);
+void zsadp_pendulum_hess_incref(void);
+void zsadp_pendulum_hess_decref(void);
+casadi_int zsadp_pendulum_hess_n_in(void);
+casadi_int zsadp_pendulum_hess_n_out(void);
+casadi_real zsadp_pendulum_hess_default_in(casadi_int i);
+const char* zsadp_pendulum_hess_name_in(casadi_int i);
+const char* zsadp_pendulum_hess_name_out(casadi_int i);
+const casadi_int* zsadp_pendulum_hess_sparsity_in(casadi_int i);
+const casadi_int* zsadp_pendulum_hess_sparsity_out(casadi_int i);
+int zsadp_pendulum_hess_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int zsadp_pendulum_hess_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define zsadp_pendulum_hess_SZ_ARG 1
+#define zsadp_pendulum_hess_SZ_RES 1
+#define zsadp_pendulum_hess_SZ_IW 0
+#define zsadp_pendulum_hess_SZ_W 0
 void zsadp_pendulum_ck__casadi_version(int* major, int* minor, int* patch);
 int zsadp_pendulum_ck__casadi_int_size(void);
 int zsadp_pendulum_ck__casadi_real_size(void);
