@@ -28,6 +28,7 @@ CATALOGUE = {
     "zsadp_pendulum": "iadp_pendulum:zsadp_pendulum",
     "tadp_pendulum": "iadp_pendulum:tadp_pendulum",
     "iadp_track_3dof": "iadp_track_3dof:iadp_track_3dof",
+    "iadp_circles_3dof": "iadp_circles_3dof:iadp_circles_3dof",
 }
 
 
