@@ -29,6 +29,7 @@ CATALOGUE = {
     "tadp_pendulum": "iadp_pendulum:tadp_pendulum",
     "iadp_track_3dof": "iadp_track_3dof:iadp_track_3dof",
     "iadp_circles_3dof": "iadp_circles_3dof:iadp_circles_3dof",
+    "iadp_track_quadrotor": "iadp_track_quadrotor:iadp_track_quadrotor",
 }
 
 
