@@ -114,3 +114,86 @@ def test_track_3dof_consistent_no_worse_than_zero_critic_rms(track_runs):
         co = np.array(track_runs[(payload, "consistent")][1]["rms_tracking_error"])
         zero = np.array(track_runs[(payload, "zero")][1]["rms_tracking_error"])
         assert np.all(co <= zero)
+
+
+@pytest.fixture(scope="module")
+def circle_runs():
+    out = {(p, "printed"): _run("iadp_circles_3dof", {"payload": p}) for p in (0.0, 0.5, 1.0)}
+    out[(0.0, "consistent")] = _run("iadp_circles_3dof", {"policy": 1})
+    out[(0.0, "zero")] = _run("iadp_circles_3dof", {"critic": 0})
+    return out
+
+
+def test_circles_3dof_task_space_error(circle_runs):
+    """Sec. 7.5, three CLIK circles, Table 7.1, numerical differentiation: task-space error of the true arm in mm.
+    Measured: against the reachable (dented, fitted) path max 3.46-3.56 mm (during the lead-in from the stretched
+    q(0) = 0), RMS on the loops 0.81-0.88 mm; against the printed circles max 11.9 mm = the 12.0 mm dent."""
+    for (payload, key), (res, met) in circle_runs.items():
+        assert res.status == "ok" and res.steps == 37000, (payload, key)
+        assert met["max_task_error_mm"] < 5.0, (payload, key, met["max_task_error_mm"])
+        assert met["rms_task_error_on_circles_mm"] < 1.5, (payload, key)
+        # the printed circle is farther than the reachable path by about the dent
+        ref = met["reference"]
+        assert 10.0 < met["max_circle_error_mm"] < max(ref["dent_mm"]) + met["max_task_error_mm"]
+        assert met["max_path_deviation_mm"] <= max(ref["dent_mm"]) + ref["fit_error_task_mm"] + 1e-6
+
+
+def test_circles_3dof_reference_figures(circle_runs):
+    """The reference: dents 12.0 / 11.9 / 1.7 mm keep every point 10 mm inside the 0.88 m reach; the CLIK of the
+    dented path converges (< 1e-9 m); the Chebyshev fit is within 0.05 mm in task space (measured 0.006)."""
+    ref = circle_runs[(0.0, "printed")][1]["reference"]
+    assert 11.0 < ref["dent_mm"][0] < 13.0 and 11.0 < ref["dent_mm"][1] < 13.0 and 0.5 < ref["dent_mm"][2] < 3.0
+    assert ref["ik_residual_m"] < 1e-9
+    assert ref["fit_error_task_mm"] < 0.05 and ref["fit_error_joint_rad"] < 1e-4
+
+
+def test_circles_3dof_critic_share(circle_runs):
+    """With Table 7.1's Gamma (0.01-0.03) the weights move by ~1e-5 in 37 s: critic_share < 1e-3 on every joint
+    (measured 1.7e-4 at most), and the three variants track within 0.1 % of each other."""
+    base = circle_runs[(0.0, "zero")][1]
+    assert base["critic_share"] == [0.0, 0.0, 0.0]
+    for key in ("printed", "consistent"):
+        met = circle_runs[(0.0, key)][1]
+        assert max(met["critic_share"]) < 1e-3, key
+        assert abs(met["rms_task_error_mm"] - base["rms_task_error_mm"]) < 1e-3 * base["rms_task_error_mm"], key
+        assert max(abs(w) for row in met["weights_final"] for w in row) < 1e-3
+
+
+@pytest.fixture(scope="module")
+def quad_runs():
+    return {
+        "printed_policy": _run("iadp_track_quadrotor"),
+        "consistent": _run("iadp_track_quadrotor", {"policy": 1}),
+        "zero": _run("iadp_track_quadrotor", {"critic": 0}),
+        "differentiated": _run("iadp_track_quadrotor", {"tde_source": 1}),
+    }
+
+
+def test_track_quadrotor_no_divergence(quad_runs):
+    """Sec. 7.6 spiral, 50 s: every variant runs to the end; position RMS error measured 14.0-14.6 mm (the
+    initial 0.14 m offset included), 4.1-6.1 mm over the second half, attitude below 0.13 rad."""
+    for key, (res, met) in quad_runs.items():
+        assert res.status == "ok" and res.steps == 50000, key
+        assert met["position_rms_error"] < 0.03, (key, met["position_rms_error"])
+        assert met["position_rms_error_second_half"] < 0.01, key
+        assert max(met["max_abs_attitude"]) < 0.2, key
+        assert met["input_violations"] == 0, key
+
+
+def test_track_quadrotor_critic_share(quad_runs):
+    """critic_share: ~0 on the translational subsystems (g_bar = 2/m makes G_i small: Delta_u_ib <= 1e-4 of the
+    increment), 0.15 / 0.07 on roll / pitch with the printed policy, shrunk ~10x by the consistent one."""
+    pr = quad_runs["printed_policy"][1]["critic_share"]
+    co = quad_runs["consistent"][1]["critic_share"]
+    assert quad_runs["zero"][1]["critic_share"] == [0.0] * 6
+    assert max(pr[:3]) < 1e-2 and 0.05 < pr[3] < 0.5
+    assert co[3] < 0.5 * pr[3] and co[4] < 0.5 * pr[4]
+
+
+def test_track_quadrotor_printed_parameters_fail():
+    """Measured limits of Table 7.2 on this vehicle: all printed values (g_bar = 300 / 60000, k = 3 for all six)
+    fail (U_3 <= 0) after 1.1 s; the printed g_bar = 300 alone (fast attitude) after 18 s."""
+    res, _ = _run("iadp_track_quadrotor", {"gbar": [300, 300, 300, 60000, 60000, 60000], "k1": 3, "k2": 3})
+    assert res.status != "ok" and res.steps < 5000
+    res, _ = _run("iadp_track_quadrotor", {"gbar": [300, 300, 300, 173.611111, 173.611111, 91.743119]})
+    assert res.status != "ok" and res.steps < 50000

@@ -24,7 +24,8 @@ def test_every_kernel_matches_casadi(name):
     method_kernels = {"cl_blf": ["regressors", "blf_terms"], "cbf_qp": ["nominal", "qp"],
                       "ilcbf": ["scan_points", "qp"], "rsrl": ["coords", "model_terms", "replay"],
                       "iss_blf": ["gbar_pinv", "iss_law"], "iss_blf_quadrotor": ["pinv3", "quad_law"],
-                      "iadp": ["terms", "eval", "applied"], "iadp_track": ["terms", "eval"]}
+                      "iadp": ["terms", "eval", "applied"], "iadp_track": ["terms", "eval"],
+                      "iadp_track_quadrotor": ["terms", "eval", "realised", "decouple"]}
     assert {f"{name}_{k}" for k in method_kernels[m.controller.name]} <= names
     for r in results:
         assert r.ok, (r.name, r.worst_rel)
@@ -54,10 +55,14 @@ SHORT = {
     "zsadp_pendulum": {"duration": 2.0, "log_every": 1},
     "tadp_pendulum": {"duration": 2.0, "log_every": 1},
     "iadp_track_3dof": {"duration": 1.5, "log_every": 1, "noise_std": 1e-4},
+    # Table 7.1's Gamma moves W by ~1e-5 in 37 s: a larger gain so the comparison sees the critic learn
+    "iadp_circles_3dof": {"duration": 1.5, "log_every": 1, "Gamma": 100.0, "policy": 1, "noise_std": 1e-5},
+    "iadp_track_quadrotor": {"duration": 1.0, "log_every": 1, "tde_source": 1, "Gamma": 1.0, "policy": 1},
 }
 
 #: the learned quantity of each method (the comparison must see it move)
-ESTIMATE = {"cl_blf": "theta_hat", "rsrl": "W", "ilcbf": "h", "iadp": "W", "iadp_track": "W"}
+ESTIMATE = {"cl_blf": "theta_hat", "rsrl": "W", "ilcbf": "h", "iadp": "W", "iadp_track": "W",
+            "iadp_track_quadrotor": "W"}
 
 
 @pytest.mark.parametrize("name", MODELS)

@@ -67,7 +67,10 @@ class IadpTrackQuadController(IadpTrackController):
                   "first sample, before any difference exists (default: free fall under the zero initial thrust)",
                   "(7.5)", size=6),
         )
-        self.log_signals = self.log_signals + (
+        logs = tuple(LogSignal(sg.name, sg.size, sg.doc, scale_of="buffer_lmax") if sg.name == "buffer_lmin" else sg
+                     for sg in self.log_signals)
+        self.log_signals = logs + (
+            LogSignal("buffer_lmax", NSUB, "lambda_max of B_i per subsystem (the scale lambda_min is compared at)"),
             LogSignal("U", 3, "pseudo-control force [u1, u2, u3] (A.5)"),
             LogSignal("eta_des", 3, "reference angles [phi_d, theta_d, psi_d] (A.9)-(A.10)"),
         )
@@ -124,6 +127,7 @@ class QuadState(TrackState):
     U: np.ndarray = field(default_factory=lambda: np.zeros(3))
     eta_des: np.ndarray = field(default_factory=lambda: np.zeros(3))
     tau_last: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    buffer_lmax: np.ndarray = field(default_factory=lambda: np.zeros(NSUB))
     T_last: float = 0.0
 
     def copy(self) -> "QuadState":
@@ -175,7 +179,7 @@ class IadpTrackQuadRuntime:
                                  v["Gamma"][i * N:(i + 1) * N], scalar(v, "control_period"), beta, cbar, pol)
         if res is None:
             return None
-        return du_f, d[0], r[0], res[0], res[1]
+        return du_f, d[0], r[0], res[0], res[1], res[2]
 
     def step(self, meas, ref):
         s0, v = self.state, self.v
@@ -196,7 +200,7 @@ class IadpTrackQuadRuntime:
         rec = s0.k % int(scalar(v, "record_every")) == 0
         on = 1.0 if int(scalar(v, "critic")) == 1 else 0.0
         s = s0.copy()
-        e1, e2, du_f, du_b, resid, lmin = (np.zeros(NSUB) for _ in range(6))
+        e1, e2, du_f, du_b, resid, lmin, lmax = (np.zeros(NSUB) for _ in range(7))
         # 1. translational subsystems (A.6) on the realised pseudo-control (A.5)
         U0 = np.asarray(self.f_real(s0.T_last, eta), float).reshape(-1)
         for i in range(3):
@@ -204,7 +208,7 @@ class IadpTrackQuadRuntime:
             out = self._subsystem(s, i, e1[i], e2[i], acc[i], ref[6 + i], rec)
             if out is None:
                 return status.NUMERIC, s0.u_last.copy()
-            du_f[i], du_b[i], resid[i], s.mems[i], lmin[i] = out
+            du_f[i], du_b[i], resid[i], s.mems[i], lmin[i], lmax[i] = out
         U = U0 + du_f[:3] + on * du_b[:3]                                         # (7.46)
         if not U[2] > 0.0:
             return status.NUMERIC, s0.u_last.copy()                               # (A.10) needs an upward force
@@ -217,7 +221,7 @@ class IadpTrackQuadRuntime:
             out = self._subsystem(s, i, e1[i], e2[i], acc[i], 0.0, rec)
             if out is None:
                 return status.NUMERIC, s0.u_last.copy()
-            du_f[i], du_b[i], resid[i], s.mems[i], lmin[i] = out
+            du_f[i], du_b[i], resid[i], s.mems[i], lmin[i], lmax[i] = out
         tau = s0.tau_last + du_f[3:] + on * du_b[3:]                              # (7.46)
         u = np.concatenate([T, tau])
         if not (np.all(np.isfinite(u)) and all(np.all(np.isfinite(mm.W)) for mm in s.mems)):
@@ -226,7 +230,7 @@ class IadpTrackQuadRuntime:
             s.input_violations += 1
         s.q_prev, s.vel, s.acc = q.copy(), vel, acc
         s.e1, s.e2, s.du_f, s.du_b, s.resid, s.buffer_lmin = e1, e2, du_f, du_b, resid, lmin
-        s.U, s.eta_des = U, eta_des
+        s.U, s.eta_des, s.buffer_lmax = U, eta_des, lmax
         s.T_last, s.tau_last = float(T[0]), tau.copy()
         s.u_last = u.copy()
         s.k += 1

@@ -312,7 +312,6 @@ static int sg_subsystem(const iadp_track_quadrotor_params_t *p, iadp_track_quadr
                         double e1, double e2, double acc, double rdd, int record)
 {
     const double h = p->control_period, pol = (double)p->policy;
-    double lmax = 0.0;
     int rank = 0, rc;
     w->du_f[i] = (rdd - acc - p->k1[i] * e1 - p->k2[i] * e2) / p->gbar[i];                /* (7.10) */
     w->ee[0] = e1;
@@ -345,7 +344,7 @@ static int sg_subsystem(const iadp_track_quadrotor_params_t *p, iadp_track_quadr
         return IADP_TRACK_QUADROTOR_STATUS_NUMERIC_FAILURE;
     }
     rc = sg_learn(&s->crit[i], &w->crit[i], w->Y, w->Theta, w->F, w->G, w->K, &w->off, record, p->P, p->kc[i],
-                  p->ke[i], p->Gamma + i * NB, h, &p->beta, p->cbar[i], pol, w, &w->lmin[i], &lmax, &rank);
+                  p->ke[i], p->Gamma + i * NB, h, &p->beta, p->cbar[i], pol, w, &w->lmin[i], &w->lmax[i], &rank);
     if (rc != IADP_TRACK_QUADROTOR_STATUS_OK) {
         return rc;
     }
@@ -451,6 +450,7 @@ int iadp_track_quadrotor_step(const iadp_track_quadrotor_params_t *p, iadp_track
     memcpy(s->du_b, w->du_b, sizeof(s->du_b));
     memcpy(s->resid, w->rsd, sizeof(s->resid));
     memcpy(s->buffer_lmin, w->lmin, sizeof(s->buffer_lmin));
+    memcpy(s->buffer_lmax, w->lmax, sizeof(s->buffer_lmax));
     memcpy(s->U, w->U, sizeof(s->U));
     memcpy(s->eta_des, w->eta_des, sizeof(s->eta_des));
     for (i = 0; i < NJ; ++i) {

@@ -66,7 +66,7 @@ const double *arg[8];
     double w[16];
     double q[6], vel[6], acc[6], ee[2], F[4], G[4], K;
     double Y[4], Theta, delta, z, resid, off, u[4], U0[3], U[3], T, eta_des[3];
-    double e1[6], e2[6], du_f[6], du_b[6], rsd[6], lmin[6];
+    double e1[6], e2[6], du_f[6], du_b[6], rsd[6], lmin[6], lmax[6];
 double A[16], B[16], cc[4], L[16], rhs[4], tmp[16];
     double d[4], e[4], vv[4], pv[4];       /* eigenvalue scratch */
     double Yl[4], Tl, dl[1], zl[1], rl[1];  /* one re-evaluated buffer entry */
@@ -81,7 +81,7 @@ typedef struct {
     double W[24];                    /* copy of the weights, subsystem after subsystem (logged) */
     double u_last[4], T_last, tau_last[3];    /* T_(k-1) (realised U_0 (A.5)) and tau_0 (7.46) */
     double q_prev[6], vel[6], acc[6], fc;   /* differentiation memory */
-    double e1[6], e2[6], du_f[6], du_b[6], resid[6], buffer_lmin[6];
+    double e1[6], e2[6], du_f[6], du_b[6], resid[6], buffer_lmin[6], buffer_lmax[6];
     double U[3], eta_des[3];
     long input_violations;
     iadp_track_quadrotor_work_t work;

@@ -20,7 +20,7 @@
 #define SG_NSIG_USED 3 /* declared signal entries */
 #define SG_NMON 1
 #define SG_NEVENTS 0
-#define SG_NCOLS 96
+#define SG_NCOLS 102
 #define SG_HAS_SENSOR 1 /* 0: the controller measures the plant state */
 #define SG_NMEAS 18
 #define SG_NW 6 /* standard normal draws per control sample (sensor noise) */
@@ -203,6 +203,12 @@ static const char *const sg_columns[SG_NCOLS] = {
     "buffer_lmin_5",
     "buffer_lmin_6",
     "input_violations",
+    "buffer_lmax_1",
+    "buffer_lmax_2",
+    "buffer_lmax_3",
+    "buffer_lmax_4",
+    "buffer_lmax_5",
+    "buffer_lmax_6",
     "U_1",
     "U_2",
     "U_3",
@@ -339,6 +345,8 @@ static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
     n += 6;
     out[n] = (double)s->input_violations;
     n += 1;
+    memcpy(out + n, s->buffer_lmax, sizeof(double) * 6);
+    n += 6;
     memcpy(out + n, s->U, sizeof(double) * 3);
     n += 3;
     memcpy(out + n, s->eta_des, sizeof(double) * 3);
