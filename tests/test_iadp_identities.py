@@ -222,3 +222,32 @@ def test_backward_euler_is_needed_for_the_printed_gains(rng):
     # and the step contracts towards the held fixed point W_f = -A^-1 c, whatever the gain
     Wf = np.linalg.solve(Al, -cl)
     assert np.linalg.norm(Wn - Wf) < np.linalg.norm(W0 - Wf)
+
+
+def test_quadrotor_decoupling_inverts_the_pseudo_control():
+    """(A.8)-(A.10) invert (A.5): decouple(T R(eta) e3, psi, psi) = (T, eta) for |phi|, |theta| < pi/2, and the
+    realised kernel is the z column of rotation_zyx times T (checked against the Newton-Euler plant's force)."""
+    import casadi as ca
+
+    from safegen.methods.iadp_quadrotor import IadpTrackQuadController
+    from safegen.models import iadp_track_quadrotor as mq
+
+    ker = {f.name(): f for f in mq.controller().kernels("k_")}
+    assert isinstance(mq.controller(), IadpTrackQuadController)
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        eta = np.array([rng.uniform(-1.4, 1.4), rng.uniform(-1.4, 1.4), rng.uniform(-3.0, 3.0)])
+        T = rng.uniform(0.1, 40.0)
+        U0 = np.asarray(ker["k_realised"](T, eta), float).reshape(-1)
+        Tn, eta_d = (np.asarray(o, float).reshape(-1) for o in ker["k_decouple"](U0, eta[2], eta[2]))
+        assert abs(Tn[0] - T) < 1e-12 * T
+        np.testing.assert_allclose(eta_d, eta, atol=1e-11)
+    # the plant's translational acceleration is U0/m - g e3 (A.5)
+    pl = mq.iq.plant()
+    m, _ = mq.iq.vehicle()
+    f = ca.Function("f", [pl.x, pl.u, *pl.p_syms], [pl.xdot[6:9]])
+    eta = np.array([0.3, -0.2, 0.7])
+    x = np.concatenate([np.zeros(3), eta, np.zeros(6)])
+    acc = np.asarray(f(x, [12.0, 0, 0, 0], np.zeros(3)), float).reshape(-1)
+    U0 = np.asarray(ker["k_realised"](12.0, eta), float).reshape(-1)
+    np.testing.assert_allclose(acc, U0 / m - np.array([0, 0, 9.81]), atol=1e-12)
