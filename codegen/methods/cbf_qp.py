@@ -282,6 +282,47 @@ class CbfQpRuntime:
         self.state = s
         return status.OK
 
+    def select_alpha(self, terms, hs, Lfhs, j: int, u_nom):
+        """Step 2: ``(alpha, lp_fail)`` -- the fixed ``alpha`` or (4.14) with the guard on barrier ``j``.
+
+        (Overridden only by the alternative readings of (4.14) measured in ``models/ch4.py:study``;
+        the generated C implements exactly this method.)
+        """
+        v, s = self.v, self.state
+        if int(scalar(v, "alpha_mode")) != 1:
+            return v["alpha"].copy(), 0
+        a = sqp.alpha_lp(hs[j], Lfhs[j], scalar(v, "alpha_min"), scalar(v, "alpha_bar"),
+                         int(scalar(v, "alpha_guard")) == 1)
+        if a is None:
+            return s.alpha.copy(), 1
+        return a, 0
+
+    def solve_qp(self, terms, alpha, u_nom):
+        """Steps 3-4: rows ``a u >= b`` for ``alpha`` (scaled to unit norm) and qrqp on (4.15).
+
+        Returns ``(z, flag, viol)``: flag 0 = accepted, 1 = solver flag, 2 = residual above
+        ``feas_tol``, 3 = constant infeasible row.
+        """
+        v, m = self.v, self.m
+        T = scalar(v, "control_period")
+        A = np.zeros((m.nrow, m.nu))
+        lb = np.zeros(m.nrow)
+        for i, t in enumerate(terms):
+            Ai, bi = cbf.hocbf_rows(t, alpha, T, int(scalar(v, "sampled_row")) == 1, scalar(v, "cbf_margin"))
+            A[2 * i:2 * i + 2], lb[2 * i:2 * i + 2] = Ai, bi
+        A, lb, const_ok = sqp.normalise_rows(A, lb)
+        uba = np.full(m.nrow, np.inf)
+        umax = v["u_max"]
+        flag, viol = 3, 0.0
+        z = np.zeros(m.nu)
+        if const_ok:
+            z, sflag = sqp.solve(self.f_qp, 2.0 * np.eye(m.nu), -2.0 * u_nom, A, lb, uba, -umax, umax)
+            viol = sqp.max_violation(A, lb, uba, -umax, umax, z) if np.all(np.isfinite(z)) else np.inf
+            flag = 1 if sflag != 0 else (2 if not viol <= scalar(v, "feas_tol") else 0)
+            if not np.isfinite(viol):
+                viol = 0.0
+        return z, flag, viol
+
     def step(self, meas: np.ndarray, ref: np.ndarray):
         s, v, m = self.state, self.v, self.m
         if not s.initialised:
@@ -297,36 +338,11 @@ class CbfQpRuntime:
         hs = np.array([float(t["h"].reshape(-1)[0]) for t in terms])
         Lfhs = np.array([float(t["Lfh"].reshape(-1)[0]) for t in terms])
         # 2. alpha: fixed, or (4.14) on the most critical barrier (smallest h) -- one alpha for all rows
-        alpha = s.alpha.copy()
-        lp_fail = 0
         j = int(np.argmin(hs))   # first minimum, as the C loop
-        if int(scalar(v, "alpha_mode")) == 1:
-            a = sqp.alpha_lp(hs[j], Lfhs[j], scalar(v, "alpha_min"), scalar(v, "alpha_bar"),
-                             int(scalar(v, "alpha_guard")) == 1)
-            if a is None:
-                lp_fail = 1
-            else:
-                alpha = a
-        else:
-            alpha = v["alpha"].copy()
-        # 3. rows
-        A = np.zeros((m.nrow, m.nu))
-        lb = np.zeros(m.nrow)
-        for i, t in enumerate(terms):
-            Ai, bi = cbf.hocbf_rows(t, alpha, T, int(scalar(v, "sampled_row")) == 1, scalar(v, "cbf_margin"))
-            A[2 * i:2 * i + 2], lb[2 * i:2 * i + 2] = Ai, bi
-        A, lb, const_ok = sqp.normalise_rows(A, lb)
-        uba = np.full(m.nrow, np.inf)
+        alpha, lp_fail = self.select_alpha(terms, hs, Lfhs, j, u_nom)
+        # 3.-4. rows and QP (4.15)
+        z, flag, viol = self.solve_qp(terms, alpha, u_nom)
         umax = v["u_max"]
-        # 4. QP (4.15)
-        flag, viol = 3, 0.0
-        z = np.zeros(m.nu)
-        if const_ok:
-            z, sflag = sqp.solve(self.f_qp, 2.0 * np.eye(m.nu), -2.0 * u_nom, A, lb, uba, -umax, umax)
-            viol = sqp.max_violation(A, lb, uba, -umax, umax, z) if np.all(np.isfinite(z)) else np.inf
-            flag = 1 if sflag != 0 else (2 if not viol <= scalar(v, "feas_tol") else 0)
-            if not np.isfinite(viol):
-                viol = 0.0
         code = status.OK
         if flag == 0:
             u = z.copy()
