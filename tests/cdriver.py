@@ -20,9 +20,9 @@ def controller_assignments(model, values) -> str:
     return "\n".join(c_assign(p, values[p.name]) for p in model.controller.params)
 
 
-def run_driver(model, source: str, workdir: Path) -> dict[str, list[int]]:
-    """Generate and compile ``model`` into ``workdir``, compile ``source`` against its controller objects,
-    run it (must exit 0) and return {label: [ints]} from its output lines."""
+def compile_driver(model, source: str, workdir: Path) -> Path:
+    """Generate and compile ``model`` into ``workdir`` and compile ``source`` against its controller
+    objects with the strict flags; returns the executable."""
     workdir = Path(workdir)
     export.write(model, workdir)
     build.make(model, "all", workdir)
@@ -32,6 +32,12 @@ def run_driver(model, source: str, workdir: Path) -> dict[str, list[int]]:
     subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", f"-I{gen}", str(workdir / "drv.c"),
                     str(gen / "build" / f"{model.name}_controller.o"),
                     str(gen / "build" / f"{model.name}_controller_kernels.o"), "-lm", "-o", str(exe)], check=True)
+    return exe
+
+
+def run_driver(model, source: str, workdir: Path) -> dict[str, list[int]]:
+    """:func:`compile_driver`, run it (must exit 0) and return {label: [ints]} from its output lines."""
+    exe = compile_driver(model, source, workdir)
     proc = subprocess.run([str(exe)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return {line.split()[0]: [int(x) for x in line.split()[1:] if x.lstrip("-").isdigit()]

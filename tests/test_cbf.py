@@ -12,9 +12,10 @@ import subprocess
 import casadi as ca
 import numpy as np
 import pytest
+from cdriver import compile_driver, controller_assignments
 
 import safegen.models as catalogue
-from safegen import build, export, qp as sqp, status
+from safegen import qp as sqp, status
 from safegen.errors import DeclarationError
 from safegen.symbolic import cbf
 
@@ -241,22 +242,7 @@ int main(void) {
 
 def test_generated_c_brakes_on_infeasible_qp(ra, tmp_path):
     values = ra.resolve({"alpha_mode": 0, "alpha": [4.0, 1.0]})
-    d = tmp_path / "gen"
-    export.write(ra, d)
-    build.make(ra, "all", d)
-    gen = d / ra.name
-    lines = []
-    for p in ra.controller.params:
-        arr = np.asarray(values[p.name]).reshape(-1)
-        if p.size == 1:
-            lines.append(f"    P.{p.name} = {int(arr[0]) if p.integer else repr(float(arr[0]))};")
-        else:
-            lines += [f"    P.{p.name}[{i}] = {repr(float(a))};" for i, a in enumerate(arr)]
-    (tmp_path / "drv.c").write_text(DRIVER % {"assign": "\n".join(lines)})
-    exe = tmp_path / "drv"
-    subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", f"-I{gen}", str(tmp_path / "drv.c"),
-                    str(gen / "build" / f"{ra.name}_controller.o"), str(gen / "build" / f"{ra.name}_controller_kernels.o"),
-                    "-lm", "-o", str(exe)], check=True)
+    exe = compile_driver(ra, DRIVER % {"assign": controller_assignments(ra, values)}, tmp_path / "gen")
     out = {ln.split()[0]: ln.split()[1:] for ln in subprocess.run([str(exe)], capture_output=True, text=True,
                                                                     check=True).stdout.splitlines()}
     assert out["not_init"] == [str(status.NOT_INITIALISED)]

@@ -7,9 +7,10 @@ import subprocess
 import casadi as ca
 import numpy as np
 import pytest
+from cdriver import compile_driver, controller_assignments
 
 import safegen.models as catalogue
-from safegen import build, export, ilcbf, lidar, status
+from safegen import export, ilcbf, lidar, status
 from safegen import qp as sqp
 from safegen.errors import DeclarationError
 from safegen.models import ch4_ilcbf as M
@@ -349,22 +350,7 @@ int main(void) {
 
 def test_generated_c_same_on_degenerate_and_infeasible(outdoor, python_steps, tmp_path):
     values, out = python_steps
-    d = tmp_path / "gen"
-    export.write(outdoor, d)
-    build.make(outdoor, "all", d)
-    gen = d / outdoor.name
-    lines = []
-    for p in outdoor.controller.params:
-        arr = np.asarray(values[p.name]).reshape(-1)
-        if p.size == 1:
-            lines.append(f"    P.{p.name} = {int(arr[0]) if p.integer else repr(float(arr[0]))};")
-        else:
-            lines += [f"    P.{p.name}[{i}] = {repr(float(a))};" for i, a in enumerate(arr)]
-    (tmp_path / "drv.c").write_text(DRIVER % {"assign": "\n".join(lines)})
-    exe = tmp_path / "drv"
-    subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", f"-I{gen}", str(tmp_path / "drv.c"),
-                    str(gen / "build" / f"{outdoor.name}_controller.o"),
-                    str(gen / "build" / f"{outdoor.name}_controller_kernels.o"), "-lm", "-o", str(exe)], check=True)
+    exe = compile_driver(outdoor, DRIVER % {"assign": controller_assignments(outdoor, values)}, tmp_path / "gen")
     cases = _cases()
     text = f"{len(cases)}\n" + "\n".join(" ".join(repr(float(v)) for v in np.r_[m, r]) for _, m, r in cases) + "\n"
     res = subprocess.run([str(exe)], input=text, capture_output=True, text=True, check=True).stdout.splitlines()

@@ -1,13 +1,12 @@
 """Chapter-5 controller contract: bad declarations are refused, a bad measurement returns a status and
 leaves the state unchanged (C and Python), init rejects parameters it cannot run with."""
-import subprocess
-
 import casadi as ca
 import numpy as np
 import pytest
+from cdriver import controller_assignments, run_driver
 
 import safegen.models as catalogue
-from safegen import build, export, status
+from safegen import status
 from safegen.errors import DeclarationError, ParameterError
 from safegen.params import Param
 from safegen.symbolic.critic import Critic, quadratic_basis
@@ -55,13 +54,6 @@ int main(void) {{
 """
 
 
-def _c_init(p, v):
-    arr = np.asarray(v).reshape(-1)
-    if p.size == 1:
-        return f"    P.{p.name} = {int(arr[0]) if p.integer else repr(float(arr[0]))};"
-    return "\n".join(f"    P.{p.name}[{i}] = {int(x) if p.integer else repr(float(x))};" for i, x in enumerate(arr))
-
-
 @pytest.fixture(scope="module")
 def crsp():
     return catalogue.load("rsrl_crsp_2dof")
@@ -72,22 +64,11 @@ def driver_output(crsp, tmp_path_factory):
     m = crsp
     values = m.resolve()
     d = tmp_path_factory.mktemp("rsrl_drv")
-    export.write(m, d)
-    build.make(m, "all", d)
-    gen = d / m.name
     meas = [0.5, 0.2, 0.0, 0.0]
-    assign = "\n".join(_c_init(p, values[p.name]) for p in m.controller.params)
-    src = DRIVER.format(m=m.name, M=m.name.upper(), meas=", ".join(map(str, meas)), assign=assign,
-                        h=repr(float(values["control_period"][0])), Pdef=int(values["P"][0]))
-    (d / "drv.c").write_text(src)
-    exe = d / "drv"
-    subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", f"-I{gen}", str(d / "drv.c"),
-                    str(gen / "build" / f"{m.name}_controller.o"), str(gen / "build" / f"{m.name}_controller_kernels.o"),
-                    "-lm", "-o", str(exe)], check=True)
-    proc = subprocess.run([str(exe)], capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stdout
-    return {line.split()[0]: [int(x) for x in line.split()[1:] if x.lstrip("-").isdigit()]
-            for line in proc.stdout.splitlines()}, values, meas
+    src = DRIVER.format(m=m.name, M=m.name.upper(), meas=", ".join(map(str, meas)),
+                        assign=controller_assignments(m, values), h=repr(float(values["control_period"][0])),
+                        Pdef=int(values["P"][0]))
+    return run_driver(m, src, d), values, meas
 
 
 def test_c_status_codes(driver_output):

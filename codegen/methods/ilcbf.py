@@ -227,13 +227,8 @@ class IlcbfController(ControllerMethod):
         lines = [f"scan:        {self.n_beams} beams (world angles -pi + 2 pi i / N), K_MAX = {self.k_max} IL-CBFs, "
                  f"degree <= 2, IRLS <= {N_IRLS_MAX}",
                  f"QP:          (4.12) in [u, nu]: {self.nz} variables, {self.nrow} rows (2 per IL-CBF + GD-CLF); "
-                 f"qrqp (max_iter {sqp.QP_MAX_ITER}) + exact enumeration fallback",
-                 "kernels:     (derived by CasADi; generated to <model>_controller_kernels.c)"]
-        for f in self.kernels("k_"):
-            ins = ", ".join(f"{f.name_in(i)}[{f.numel_in(i)}]" for i in range(f.n_in()))
-            outs = ", ".join(f"{f.name_out(i)}[{f.size1_out(i)}x{f.size2_out(i)}]" for i in range(f.n_out()))
-            ops = f"{f.n_instructions()} operations" if f.is_a("SXFunction") else f"{f.class_name()} solver"
-            lines.append(f"  {f.name()[2:]:<12} ({ins}) -> ({outs}); {ops}")
+                 f"qrqp (max_iter {sqp.QP_MAX_ITER}) + exact enumeration fallback"]
+        lines += self.kernel_lines()
         return lines
 
     def template_context(self, prefix: str) -> dict:
