@@ -36,11 +36,21 @@ def test_printed_clf_without_velocity_reference_does_not_start():
     assert r["path_length_total"] == 0.0 and not r["goal_reached"]
 
 
-def test_maze_safe_goal_not_reached():
-    """Measured: zero collisions, but the shortest-distance subgoal rule of Algorithm 3 traps the robot
-    at the wall between rooms 2 and 3 (the door is 13 m away from the goal); the goal is not reached."""
-    r = _run("ilcbf_maze", {})
+def test_maze_printed_rule_trapped():
+    """Algorithm 3 as printed (sub_memory = 0): zero collisions, but the shortest-distance subgoal rule traps
+    the robot at the wall between rooms 2 and 3 (the door is 13 m away from the goal): goal not reached."""
+    r = _run("ilcbf_maze", {"sub_memory": 0})
     assert r["status"] == "ok"
     assert r["collisions"] == 0 and r["min_barrier"] > 0.0
     assert r["input_violations"] == 0
     assert not r["goal_reached"] and r["final_goal_distance"] > 5.0
+
+
+def test_maze_visited_subgoal_memory_reaches_goal():
+    """Default extension (sub_memory = 64, sub_memory_radius = 2.5 m): measured goal at 92.7 s, path 86.5 m,
+    min distance 0.059 m, 20 subgoals, zero collisions."""
+    r = _run("ilcbf_maze", {})
+    assert r["status"] == "ok"
+    assert r["collisions"] == 0 and r["min_barrier"] > 0.0
+    assert r["input_violations"] == 0
+    assert r["goal_reached"] and r["time_to_goal"] < 120.0

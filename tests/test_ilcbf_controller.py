@@ -363,3 +363,23 @@ def test_generated_c_same_on_degenerate_and_infeasible(outdoor, python_steps, tm
                                                                          s.braking_count), name
         assert float(tok[7]) == s.h and tok[8] == "1"
         assert res[2 * k + 1].split() == ["nan", str(status.NONFINITE_INPUT), "1"]
+
+
+def test_select_subgoal_memory_excludes_visited_points():
+    """Algorithm 3 extension: without memory the printed rule (nearest free point to p_d); a remembered
+    subgoal excludes candidates within the radius and the far end of a free segment becomes eligible;
+    everything excluded -> the printed rule's choice; the goal-visibility distance is always the printed one."""
+    from safegen.methods.ilcbf import select_subgoal
+
+    p, pd = np.array([0.0, 0.0]), np.array([10.0, 0.0])
+    dirs = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]])    # east (blocked), north, west
+    r = np.array([0.35, 4.0, 4.0])                             # east: free length 0.05 m
+    best, c, d2, fd2 = select_subgoal(p, pd, r, dirs, 4.0, 0.3)
+    assert best == 0 and np.allclose(c, [0.05, 0.0]) and d2 == fd2    # printed rule: the trap
+    mem = np.array([[0.0, 0.0]])
+    best, c, d2, fd2 = select_subgoal(p, pd, r, dirs, 4.0, 0.3, mem, 2.5)
+    assert best == 1 and np.allclose(c, [0.0, 4.0])                   # far end of the north segment
+    assert np.isclose(d2, 116.0) and np.isclose(fd2, 9.95 ** 2)
+    best, c, d2, fd2 = select_subgoal(p, pd, r, dirs, 4.0, 0.3, mem, 5.0)   # all excluded: printed rule
+    assert best == 0 and np.allclose(c, [0.05, 0.0])
+    assert select_subgoal(p, pd, r, dirs, 4.0, 0.3, mem[:0], 2.5)[0] == 0  # empty memory = printed rule

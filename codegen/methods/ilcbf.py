@@ -28,6 +28,13 @@ Per control step (period T):
    A new subgoal is chosen only when ``||p - p~_d|| <= subgoal_tol`` (line 2), or when none exists yet.
    When the best candidate lies within ``goal_snap`` of p_d the goal itself is visible and becomes the
    (last) subgoal.
+   *Extension (not in the dissertation), ``sub_memory`` = M > 0*: the last M chosen subgoals are kept in
+   a ring buffer (static capacity ``SUB_MEM_MAX``); a candidate within ``sub_memory_radius`` of any of
+   them is excluded, and each free segment offers a second candidate, its far end (it can only win when
+   the nearest point is excluded: it is never closer to p_d).  If every candidate is excluded the
+   printed rule decides; the goal-visibility test (``goal_snap``) always uses the printed rule's
+   candidate (so a remembered subgoal near p_d cannot hide the goal).  ``sub_memory = 0`` is Algorithm 3 as printed (bit for bit).  This escapes the
+   local minimum of the shortest-distance rule in ``ilcbf_maze`` (see README).
 6. **GD-CLF** (4.11) (kernel ``gdclf``): ``V = e'Pe + (v - v_d)'Q(v - v_d)``, e = p - p~_d, with the
    velocity reference ``v_d = -k_v e / sqrt(1 + (k_v |e| / v_ref)^2)`` towards the subgoal (saturated at
    ``v_ref``).  ``k_v = 0`` is the printed v_d = 0, under which ``L_g V = 2 (v - v_d)' Q`` vanishes at
@@ -60,6 +67,8 @@ from ..symbolic import cbf
 from .cbf_qp import _alpha_ok, cbf_metrics, qp_sample
 
 N_IRLS_MAX = 50
+#: static capacity of the visited-subgoal memory (extension of Algorithm 3, parameter ``sub_memory``)
+SUB_MEM_MAX = 64
 
 
 def _spd2(arr):
@@ -93,7 +102,7 @@ class IlcbfController(ControllerMethod):
                  v_max=(1.5, 1.5), il_range=0.5, il_fov=math.pi / 2, sub_range=4.0, alpha0=(5.0, 6.0),
                  alpha_bar=6.0, P=(25.0, 12.5, 12.5, 25.0), Q=(50.0, 25.0, 25.0, 50.0), c1=1.0, c2=1.5,
                  k_v=1.0, v_ref=1.0, d_safe=0.05, dbscan_eps=0.1, sub_clearance=0.3, subgoal_tol=0.25,
-                 goal_snap=0.3):
+                 goal_snap=0.3, sub_memory=SUB_MEM_MAX, sub_memory_radius=2.5):
         self.name = "ilcbf"
         self.x, self.u, self.xdot = x, u, xdot
         self.n_beams = int(n_beams)
@@ -172,6 +181,11 @@ class IlcbfController(ControllerMethod):
                   "Alg. 3", positive=True),
             Param("goal_snap", goal_snap, "m", "the goal is visible when the best free point is this close to it",
                   "Alg. 3", positive=True),
+            Param("sub_memory", sub_memory, "-", f"extension: remember the last M chosen subgoals (<= SUB_MEM_MAX = "
+                  f"{SUB_MEM_MAX}) and exclude free points near them; 0: Algorithm 3 as printed",
+                  "Alg. 3 (extension)", integer=True, low=0, high=SUB_MEM_MAX),
+            Param("sub_memory_radius", sub_memory_radius, "m", "extension: a free point closer than this to a "
+                  "remembered subgoal is excluded", "Alg. 3 (extension)", positive=True),
             Param("u_max", tuple(u_max), "m/s^2", "input box |u_i| <= u_max_i", "(4.2c), Table 4.2", size=2,
                   positive=True, high=big),
             Param("v_max", tuple(v_max), "m/s", "velocity box |v_i| <= v_max_i (enforced one period ahead); "
@@ -233,7 +247,7 @@ class IlcbfController(ControllerMethod):
 
     def template_context(self, prefix: str) -> dict:
         return dict(n_beams=self.n_beams, k_max=self.k_max, nrow=self.nrow, nz=self.nz,
-                    enum_m=self.nrow + 2 * self.nz, n_irls_max=N_IRLS_MAX,
+                    enum_m=self.nrow + 2 * self.nz, n_irls_max=N_IRLS_MAX, sub_mem_max=SUB_MEM_MAX,
                     row_norm_min=repr(sqp.ROW_NORM_MIN), alpha_tie_rtol=repr(sqp.ALPHA_TIE_RTOL),
                     enum_tol=repr(sqp.ENUM_TOL), enum_pivot=repr(sqp.ENUM_PIVOT))
 
@@ -307,11 +321,22 @@ class IlcbfState:
     fallback_count: int = 0
     lp_fail_count: int = 0
     u_last: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    mem: np.ndarray = field(default_factory=lambda: np.zeros((SUB_MEM_MAX, 2)))
+    mem_n: int = 0                # remembered subgoals (<= sub_memory)
+    mem_head: int = 0             # next ring slot to write
 
 
-def select_subgoal(p, pd, r, dirs, sub_range, clearance):
-    """Algorithm 3 lines 1/3 on the free beam segments: (best index or -1, candidate, squared distance)."""
-    best, bc, bd2 = -1, np.zeros(2), 0.0
+def select_subgoal(p, pd, r, dirs, sub_range, clearance, mem=None, mem_radius=0.0):
+    """Algorithm 3 lines 1/3 on the free beam segments: (best index or -1, candidate, its squared distance
+    to p_d, squared distance of the printed rule's candidate -- the goal-visibility test uses the latter).
+
+    ``mem`` (n x 2, n >= 1): the extension -- candidates within ``mem_radius`` of a row of ``mem`` are
+    excluded, and the far end of each free segment is a second candidate; if all are excluded, the
+    printed rule's choice is returned.  ``mem`` None or empty: the printed rule."""
+    n_mem = 0 if mem is None else len(mem)
+    rho2 = mem_radius * mem_radius
+    best, bc, bd2 = -1, np.zeros(2), 0.0          # best admissible candidate
+    fb, fc, fd2 = -1, np.zeros(2), 0.0            # printed rule (nearest points, no exclusion)
     for i in range(len(r)):
         L = sub_range if r[i] >= sub_range else r[i] - clearance
         if not L > 0.0:
@@ -321,13 +346,27 @@ def select_subgoal(p, pd, r, dirs, sub_range, clearance):
             s = 0.0
         if s > L:
             s = L
-        cx = p[0] + s * dirs[i, 0]
-        cy = p[1] + s * dirs[i, 1]
-        dx, dy = cx - pd[0], cy - pd[1]
-        d2 = dx * dx + dy * dy
-        if best < 0 or d2 < bd2:
-            best, bc, bd2 = i, np.array([cx, cy]), d2
-    return best, bc, bd2
+        for j in range(2 if n_mem > 0 else 1):
+            sj = s if j == 0 else L
+            cx = p[0] + sj * dirs[i, 0]
+            cy = p[1] + sj * dirs[i, 1]
+            dx, dy = cx - pd[0], cy - pd[1]
+            d2 = dx * dx + dy * dy
+            if j == 0 and (fb < 0 or d2 < fd2):
+                fb, fc, fd2 = i, np.array([cx, cy]), d2
+            excluded = False
+            for k in range(n_mem):
+                mx, my = cx - mem[k, 0], cy - mem[k, 1]
+                if mx * mx + my * my < rho2:
+                    excluded = True
+                    break
+            if excluded:
+                continue
+            if best < 0 or d2 < bd2:
+                best, bc, bd2 = i, np.array([cx, cy]), d2
+    if best < 0:
+        return fb, fc, fd2, fd2
+    return best, bc, bd2, fd2
 
 
 class IlcbfRuntime:
@@ -346,7 +385,8 @@ class IlcbfRuntime:
         if not (T > 0 and np.all(v["u_max"] > 0) and np.all(v["v_max"] > 0) and scalar(v, "alpha_min") > 0
                 and scalar(v, "alpha_min") <= scalar(v, "alpha_bar") and 1 <= int(scalar(v, "k_max")) <= self.m.k_max
                 and 0 <= int(scalar(v, "degree")) <= 2 and 0 <= int(scalar(v, "n_irls")) <= N_IRLS_MAX
-                and int(scalar(v, "min_pts")) >= 1):
+                and int(scalar(v, "min_pts")) >= 1 and 0 <= int(scalar(v, "sub_memory")) <= SUB_MEM_MAX
+                and scalar(v, "sub_memory_radius") > 0):
             return status.BAD_PARAMS
         s = IlcbfState()
         s.alpha = v["alpha0"].copy()
@@ -420,14 +460,18 @@ class IlcbfRuntime:
             sg = pd.copy()
         dx, dy = p[0] - sg[0], p[1] - sg[1]
         tol = scalar(v, "subgoal_tol")
+        pushed = 0
         if not have or (not is_goal and dx * dx + dy * dy <= tol * tol):
-            best, cand, bd2 = select_subgoal(p, pd, r, dirs, scalar(v, "sub_range"), scalar(v, "sub_clearance"))
+            mem = s.mem[:s.mem_n] if int(scalar(v, "sub_memory")) > 0 else None
+            best, cand, bd2, fd2 = select_subgoal(p, pd, r, dirs, scalar(v, "sub_range"), scalar(v, "sub_clearance"),
+                                             mem, scalar(v, "sub_memory_radius"))
             snap = scalar(v, "goal_snap")
             if best >= 0:
-                if bd2 <= snap * snap:
+                if fd2 <= snap * snap:       # goal visible (printed rule's candidate, never excluded)
                     sg, is_goal = pd.copy(), 1
                 else:
                     sg = cand
+                    pushed = 1
                 have = 1
                 count += 1
             elif not have:
@@ -495,5 +539,11 @@ class IlcbfRuntime:
         s.fallback_count += fallback
         s.lp_fail_count += lp_fail
         s.u_last = u.copy()
+        M = int(scalar(v, "sub_memory"))
+        if pushed and M > 0:          # remember the new subgoal (ring buffer of the last M)
+            s.mem[s.mem_head] = sg
+            s.mem_head = s.mem_head + 1 if s.mem_head + 1 < M else 0
+            if s.mem_n < M:
+                s.mem_n += 1
         s.k += 1
         return code, u

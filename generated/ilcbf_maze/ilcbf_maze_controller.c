@@ -666,7 +666,8 @@ int ilcbf_maze_init(const ilcbf_maze_params_t *p, ilcbf_maze_state_t *s)
     memset(s, 0, sizeof(*s));
     if (!(p->control_period > 0.0) || !(p->alpha_min > 0.0) || !(p->alpha_min <= p->alpha_bar)
         || p->k_max < 1 || p->k_max > KMAX || p->degree < 0 || p->degree > 2 || p->n_irls < 0
-        || p->n_irls > ILCBF_MAZE_N_IRLS_MAX || p->min_pts < 1) {
+        || p->n_irls > ILCBF_MAZE_N_IRLS_MAX || p->min_pts < 1 || p->sub_memory < 0
+        || p->sub_memory > ILCBF_MAZE_SUB_MEM_MAX || !(p->sub_memory_radius > 0.0)) {
         return ILCBF_MAZE_STATUS_BAD_PARAMS;
     }
     for (i = 0; i < 2; ++i) {
@@ -689,7 +690,7 @@ int ilcbf_maze_step(const ilcbf_maze_params_t *p, ilcbf_maze_state_t *s,
     const double *r = meas + 4;
     double vn2, vn, cf, h_crit = 0.0, Lfh_crit = 0.0, dx, dy, viol = 0.0, nu = 0.0;
     int i, k, K, n_obs = 0, jmin = -1, lp_fail = 0, flag, sflag, solver = -1, fallback = 0;
-    int have, is_goal, code = ILCBF_MAZE_STATUS_OK;
+    int have, is_goal, pushed = 0, code = ILCBF_MAZE_STATUS_OK;
     long count;
 
     memcpy(cmd, s->u_last, sizeof(double) * 2);
@@ -785,11 +786,16 @@ int ilcbf_maze_step(const ilcbf_maze_params_t *p, ilcbf_maze_state_t *s,
     dx = meas[0] - w->sg[0];
     dy = meas[1] - w->sg[1];
     if (!have || (!is_goal && dx * dx + dy * dy <= p->subgoal_tol * p->subgoal_tol)) {
-        int best = -1;
-        double bd2 = 0.0;
-        for (i = 0; i < NB; ++i) { /* free part of beam i, its point closest to p_d */
+        /* extension (sub_memory > 0): free points near a remembered subgoal are excluded and the far end
+         * of each free segment is a second candidate; all excluded -> the printed rule (fb) decides */
+        const int n_mem = p->sub_memory > 0 ? s->mem_n : 0;
+        const double rho2 = p->sub_memory_radius * p->sub_memory_radius;
+        int best = -1, fb = -1;
+        double bd2 = 0.0, fd2 = 0.0;
+        for (i = 0; i < NB; ++i) { /* free part of beam i, its point closest to p_d (and its far end) */
             const double L = r[i] >= p->sub_range ? p->sub_range : r[i] - p->sub_clearance;
-            double sv, cx, cy, ex, ey, d2;
+            double sv;
+            int j, m;
             if (!(L > 0.0)) {
                 continue;
             }
@@ -800,26 +806,53 @@ int ilcbf_maze_step(const ilcbf_maze_params_t *p, ilcbf_maze_state_t *s,
             if (sv > L) {
                 sv = L;
             }
-            cx = meas[0] + sv * w->dirs[2 * i];
-            cy = meas[1] + sv * w->dirs[2 * i + 1];
-            ex = cx - ref[0];
-            ey = cy - ref[1];
-            d2 = ex * ex + ey * ey;
-            if (best < 0 || d2 < bd2) {
-                best = i;
-                bd2 = d2;
-                w->cand[0] = cx;
-                w->cand[1] = cy;
+            for (j = 0; j < (n_mem > 0 ? 2 : 1); ++j) {
+                const double sj = j == 0 ? sv : L;
+                const double cx = meas[0] + sj * w->dirs[2 * i];
+                const double cy = meas[1] + sj * w->dirs[2 * i + 1];
+                const double ex = cx - ref[0];
+                const double ey = cy - ref[1];
+                const double d2 = ex * ex + ey * ey;
+                int excluded = 0;
+                if (j == 0 && (fb < 0 || d2 < fd2)) {
+                    fb = i;
+                    fd2 = d2;
+                    w->fcand[0] = cx;
+                    w->fcand[1] = cy;
+                }
+                for (m = 0; m < n_mem; ++m) {
+                    const double mx = cx - s->mem[m][0];
+                    const double my = cy - s->mem[m][1];
+                    if (mx * mx + my * my < rho2) {
+                        excluded = 1;
+                        break;
+                    }
+                }
+                if (excluded) {
+                    continue;
+                }
+                if (best < 0 || d2 < bd2) {
+                    best = i;
+                    bd2 = d2;
+                    w->cand[0] = cx;
+                    w->cand[1] = cy;
+                }
             }
         }
+        if (best < 0) {
+            best = fb;
+            w->cand[0] = w->fcand[0];
+            w->cand[1] = w->fcand[1];
+        }
         if (best >= 0) {
-            if (bd2 <= p->goal_snap * p->goal_snap) {
+            if (fd2 <= p->goal_snap * p->goal_snap) { /* goal visible: printed rule's candidate */
                 w->sg[0] = ref[0];
                 w->sg[1] = ref[1];
                 is_goal = 1;
             } else {
                 w->sg[0] = w->cand[0];
                 w->sg[1] = w->cand[1];
+                pushed = 1;
             }
             have = 1;
             ++count;
@@ -953,6 +986,14 @@ int ilcbf_maze_step(const ilcbf_maze_params_t *p, ilcbf_maze_state_t *s,
     s->lp_fail_count += lp_fail;
     memcpy(s->u_last, w->u, sizeof(w->u));
     memcpy(cmd, w->u, sizeof(w->u));
+    if (pushed && p->sub_memory > 0) { /* remember the new subgoal (ring buffer of the last sub_memory) */
+        s->mem[s->mem_head][0] = w->sg[0];
+        s->mem[s->mem_head][1] = w->sg[1];
+        s->mem_head = s->mem_head + 1 < p->sub_memory ? s->mem_head + 1 : 0;
+        if (s->mem_n < p->sub_memory) {
+            s->mem_n += 1;
+        }
+    }
     s->k += 1;
     return code;
 }

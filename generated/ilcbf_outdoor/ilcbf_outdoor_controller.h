@@ -12,6 +12,7 @@
 #define ILCBF_OUTDOOR_K_MAX 4    /* learned IL-CBFs per step (static bound) */
 #define ILCBF_OUTDOOR_N_IRLS_MAX 50 /* IRLS iterations (static bound) */
 #define ILCBF_OUTDOOR_NROW 9     /* QP rows: 2 per IL-CBF + the GD-CLF row */
+#define ILCBF_OUTDOOR_SUB_MEM_MAX 64 /* visited-subgoal memory (Algorithm 3 extension, static bound) */
 
 /* Status codes returned by ilcbf_outdoor_init / ilcbf_outdoor_step (0 = ok). On a non-zero status the
  * command output holds the last valid command and the state is unchanged. */
@@ -53,6 +54,8 @@ typedef struct {
     double sub_clearance; /* free part of a beam with a return ends this far before it [m] Alg. 3 */
     double subgoal_tol; /* subgoal reached: a new one is chosen (delta of Alg. 3 line 2) [m] Alg. 3 */
     double goal_snap; /* the goal is visible when the best free point is this close to it [m] Alg. 3 */
+    int sub_memory; /* extension: remember the last M chosen subgoals (<= SUB_MEM_MAX = 64) and exclude free points near them; 0: Algorithm 3 as printed [-] Alg. 3 (extension) */
+    double sub_memory_radius; /* extension: a free point closer than this to a remembered subgoal is excluded [m] Alg. 3 (extension) */
     double u_max[2]; /* input box |u_i| <= u_max_i [m/s^2] (4.2c), Table 4.2 */
     double v_max[2]; /* velocity box |v_i| <= v_max_i (enforced one period ahead); the v_max of (4.6) [m/s] (4.6) */
     double feas_tol; /* largest row/bound violation of an accepted QP solution [-] (4.12) */
@@ -98,7 +101,7 @@ const double *arg[12];
     sg_il_work_t il;
     sg_il_fit_t fits[4];
     double frame[6], h, Lfh, LgLfh[2], Lf2h, Ra[2], Rb, alpha[2], alpha_crit[2];
-    double V, LfV, LgV[2], sg[2], cand[2];
+    double V, LfV, LgV[2], sg[2], cand[2], fcand[2];
     double H[9], g[3], A[27], lba[9], uba[9];
     double Ab[4], lbb[2];
     double lbx[3], ubx[3], z0[3], lam_x0[3], lam_a0[9];
@@ -122,6 +125,8 @@ typedef struct {
     int braking;                  /* 1: the last step applied the braking command (Remark 4.1) */
     long braking_count, fallback_count, lp_fail_count;
     double u_last[2];
+    double mem[64][2];       /* last chosen subgoals (ring buffer; extension of Algorithm 3) */
+    int mem_n, mem_head;          /* entries held (<= sub_memory), next slot to write */
     ilcbf_outdoor_work_t work;
 } ilcbf_outdoor_state_t;
 
