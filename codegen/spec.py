@@ -504,11 +504,7 @@ class Model:
         s = self.scenario
         if not s.monitors:
             return
-        rp = np.concatenate([np.asarray(values[n], float).reshape(-1) for n in s.ref_p_names]) \
-            if s.ref_p_names else np.zeros(0)
-        ref = np.asarray(s.reference_function("ref")(0.0, rp), float).reshape(-1)
-        args = [0.0, self.initial_state(values), ref] + ([s.signal_param_vector(values)] if s.signal_param_names else [])
-        sig = np.asarray(s.signals_function("sig")(*args), float).reshape(-1)
+        sig = self.signals_at(values, 0.0, self.initial_state(values))
         offs, off = {}, 0
         for nm, sz in s.signal_layout():
             offs[nm] = (off, sz)
@@ -525,6 +521,28 @@ class Model:
                     f"{mon.signal}(0) = {np.round(v, 6).tolist()} is not inside ({np.round(lo, 6).tolist()}, "
                     f"{np.round(hi, 6).tolist()}) in entries {bad.tolist()}; change the initial state, the "
                     "reference start or the bounds")
+
+    def reference_at(self, values: Mapping[str, np.ndarray], t: float) -> np.ndarray:
+        """The reference stack [y_d, y_d', ...] at time t (numeric)."""
+        s = self.scenario
+        rp = np.concatenate([np.asarray(values[n], float).reshape(-1) for n in s.ref_p_names]) \
+            if s.ref_p_names else np.zeros(0)
+        return np.asarray(s.reference_function("ref")(t, rp), float).reshape(-1)
+
+    def signals_at(self, values: Mapping[str, np.ndarray], t: float, x: np.ndarray) -> np.ndarray:
+        """The stacked scenario signals at (t, x, reference(t)) (numeric)."""
+        s = self.scenario
+        args = [t, x, self.reference_at(values, t)] + ([s.signal_param_vector(values)] if s.signal_param_names else [])
+        return np.asarray(s.signals_function("sig")(*args), float).reshape(-1)
+
+    def signal_at(self, values: Mapping[str, np.ndarray], name: str, t: float, x: np.ndarray) -> np.ndarray:
+        """One named scenario signal at (t, x)."""
+        off = 0
+        for nm, sz in self.scenario.signal_layout():
+            if nm == name:
+                return self.signals_at(values, t, x)[off:off + sz]
+            off += sz
+        raise DeclarationError(f"{self.name}: the scenario declares no signal {name!r}")
 
     def initial_state(self, values: Mapping[str, np.ndarray]) -> np.ndarray:
         return np.concatenate([np.asarray(values[n], float).reshape(-1) for n in self.scenario.initial_state])

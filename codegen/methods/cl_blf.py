@@ -261,12 +261,8 @@ class ClBlfController(ControllerMethod):
 
 
 def model_reference(model, values, t: float) -> np.ndarray:
-    """The scenario reference stack [y_d, y_d', y_d''] at time t (numeric)."""
-    sc = model.scenario
-    fn = sc.reference_function("ref")
-    rp = np.concatenate([np.asarray(values[n], float).reshape(-1) for n in sc.ref_p_names]) \
-        if sc.ref_p_names else np.zeros(0)
-    return np.asarray(fn(t, rp), float).reshape(-1)
+    """The scenario reference stack [y_d, y_d', y_d''] at time t (numeric); see ``Model.reference_at``."""
+    return model.reference_at(values, t)
 
 
 # ======================================================= Python reference runtime

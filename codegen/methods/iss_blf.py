@@ -191,17 +191,7 @@ def initial_error(model, values, m: int) -> np.ndarray:
     names = [n for n, _ in sc.signals]
     if "e1" not in names:
         raise DeclarationError(f"{model.name}: the ISS-PS-BLF scenario must declare the signal 'e1'")
-    from .cl_blf import model_reference
-
-    ref = model_reference(model, values, 0.0)
-    args = [0.0, model.initial_state(values), ref] + ([sc.signal_param_vector(values)] if sc.signal_param_names else [])
-    sig = np.asarray(sc.signals_function("s")(*args), float).reshape(-1)
-    off = 0
-    for n, sz in sc.signal_layout():
-        if n == "e1":
-            return sig[off:off + sz]
-        off += sz
-    raise AssertionError
+    return model.signal_at(values, "e1", 0.0, model.initial_state(values))
 
 
 def input_matrix_function(model, m: int) -> ca.Function:

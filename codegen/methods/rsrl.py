@@ -231,10 +231,8 @@ class RsrlController(ControllerMethod):
                     raise DeclarationError(f"{model.name}: Algorithm 5 grid point {pt.tolist()} is outside the "
                                            "constraint set or makes a model term non-finite; shrink the grid")
         # the barriers (5.8) are undefined outside the constraint set: refuse such initial states
-        from .cl_blf import model_reference
-
         x0 = model.initial_state(values)
-        ref0 = model_reference(model, values, 0.0)
+        ref0 = model.reference_at(values, 0.0)
         meas0 = x0
         if model.sensor is not None:   # the controller measures the sensor's output (noise-free, u = 0)
             from ..simulate import PlantSim
