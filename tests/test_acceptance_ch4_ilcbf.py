@@ -47,10 +47,32 @@ def test_maze_printed_rule_trapped():
 
 
 def test_maze_visited_subgoal_memory_reaches_goal():
-    """Default extension (sub_memory = 64, sub_memory_radius = 2.5 m): measured goal at 92.7 s, path 86.5 m,
-    min distance 0.059 m, 20 subgoals, zero collisions."""
+    """Default extension (sub_memory = 64, sub_memory_radius = 3.0 m): measured goal at 92.1 s, path 81.7 m,
+    min distance 0.050 m, 17 subgoals, zero collisions."""
     r = _run("ilcbf_maze", {})
     assert r["status"] == "ok"
     assert r["collisions"] == 0 and r["min_barrier"] > 0.0
     assert r["input_violations"] == 0
     assert r["goal_reached"] and r["time_to_goal"] < 120.0
+
+
+def test_maze_printed_sensor_angle_collides_sampled_one_does_not():
+    """The printed S_theta = +-pi/2 around the heading loses a wall the robot is backing away from; one
+    period of full command then drives it back in (noise seed 2, printed Algorithm 3: measured -0.004 m at
+    t = 197 s).  The sampled-data sensor angle (default) keeps every direction reachable within the hold
+    interval: no collision."""
+    printed = _run("ilcbf_maze", {"seed": 2, "sub_memory": 0, "sampled_fov": 0})
+    assert printed["collisions"] > 0 and printed["min_barrier"] < 0.0
+    sampled = _run("ilcbf_maze", {"seed": 2, "sub_memory": 0})
+    assert sampled["collisions"] == 0 and sampled["min_barrier"] > 0.0
+
+
+@pytest.mark.parametrize("seed", range(1, 11))
+def test_maze_no_collision_over_noise_seeds(seed):
+    """400 s in the maze with the default controller, ten noise realisations: zero collisions every time
+    (before the sampled-data sensor angle seed 2 collided, -0.146 m).  Goal reached for seeds 1, 3, 4, 5,
+    7, 9, 10 (README); not asserted: the subgoal heuristic, not safety, decides that."""
+    r = _run("ilcbf_maze", {"seed": seed, "duration": 400.0})
+    assert r["status"] == "ok"
+    assert r["collisions"] == 0 and r["min_barrier"] > 0.0, r["min_barrier"]
+    assert r["input_violations"] == 0   # braking (Remark 4.1) is allowed: seeds 3 and 8 brake once each

@@ -383,3 +383,18 @@ def test_select_subgoal_memory_excludes_visited_points():
     best, c, d2, fd2 = select_subgoal(p, pd, r, dirs, 4.0, 0.3, mem, 5.0)   # all excluded: printed rule
     assert best == 0 and np.allclose(c, [0.05, 0.0])
     assert select_subgoal(p, pd, r, dirs, 4.0, 0.3, mem[:0], 2.5)[0] == 0  # empty memory = printed rule
+
+
+def test_fov_threshold_sampled_data_sensor_angle():
+    """fov_threshold: printed +-il_fov cone; widened by asin(reach / |v|); full circle at rest or once the
+    command can reverse the motion within one period (reach >= |v|)."""
+    import math
+    from safegen.methods.ilcbf import fov_threshold
+    half = math.pi / 2
+    assert fov_threshold(1.0, 1.0, half, 1e-3, False, 5.0) == (False, math.cos(half))
+    assert fov_threshold(0.0, 0.0, half, 1e-3, True, 0.1) == (True, 1.0)
+    assert fov_threshold(1.0, 1.0, half, 1e-3, True, 1.0) == (True, 1.0)
+    full, c = fov_threshold(4.0, 2.0, math.pi / 4, 1e-3, True, 1.0)
+    assert not full and c == pytest.approx(math.cos(math.pi / 4 + math.pi / 6))
+    assert fov_threshold(4.0, 2.0, 2.5, 1e-3, True, 1.5) == (True, 1.0)    # 2.5 + asin(0.75) > pi
+    assert not fov_threshold(4.0, 2.0, half, 1e-3, True, 1.5)[0]          # pi/2 + asin(0.75) < pi

@@ -11,9 +11,11 @@ Per control step (period T):
 
 1. **Scan points** (kernel ``scan_points``): world points ``p + r_i d_i`` and the beam directions.
 2. **Obstacle data D** (Table 4.2 "IL-CBF": S_r = ``il_range``, S_theta = +-``il_fov`` around the
-   heading): beams with ``r_i < il_range`` and ``d_i . v >= cos(il_fov) |v|``.  A double integrator has
-   no heading at rest: for ``|v| <= v_eps`` every beam within ``il_range`` is used (a robot at rest
-   looks around).  Beam order is kept (DBSCAN visits points in that order).
+   heading): beams with ``r_i < il_range`` and ``d_i . v >= cos(theta) |v|``; with ``sampled_fov = 1``
+   (default) theta = il_fov + asin(T ||u_max|| / (2 |v|)) widens the printed angle by every direction
+   the robot can move in during the hold interval (full circle once that reaches pi; ``fov_threshold``).
+   A double integrator has no heading at rest: for ``|v| <= v_eps`` every beam within ``il_range`` is
+   used (a robot at rest looks around).  Beam order is kept (DBSCAN visits points in that order).
 3. **Algorithm 2** (``ilcbf.learn`` / ``templates/ilcbf.j2``): DBSCAN, M-estimate fits (4.9), IL-CBFs
    (4.10) ``h_k = eta - F(xi, zeta_k) - d_safe`` in each cluster's frame; K <= ``k_max`` barriers.
 4. **HO-CBF rows** (kernel ``ilcbf_terms``, Lie derivatives of (4.10) along (4.1) by CasADi,
@@ -88,6 +90,30 @@ def ilcbf_barrier(p: ca.SX, frame: ca.SX, zeta: ca.SX, d_safe: ca.SX) -> ca.SX:
     return eta - (zeta[0] + zeta[1] * xi + zeta[2] * xi * xi) - d_safe
 
 
+def fov_threshold(vn2: float, vn: float, il_fov: float, v_eps: float, sampled: bool, reach: float):
+    """Which beams within ``il_range`` are obstacle data: ``(full, c)``; full circle, or ``d . v >= c |v|``.
+
+    Printed rule (Table 4.2): S_theta = +-il_fov around the heading v/|v|.  Under a zero-order hold the
+    robot moves by ``v t + u t^2 / 2`` during the interval, i.e. in the directions of ``v + w`` with
+    ``|w| <= reach = T ||u_max|| / 2``: a cone of half-angle ``beta = asin(reach / |v|)`` around v, the
+    whole circle when ``reach >= |v|`` (the command can reverse the motion within one period).  With
+    ``sampled`` every beam within il_fov of one of those directions is kept: half-angle il_fov + beta.
+    Without it an obstacle the robot is backing away from leaves S_theta, the QP is unconstrained and one
+    period of full command drives the robot back into it (``ilcbf_maze``, seed 2: -0.004 m, README).
+    At rest (``|v| <= v_eps``) there is no heading and every beam is kept.
+    """
+    if vn2 <= v_eps * v_eps:
+        return True, 1.0
+    half = il_fov
+    if sampled:
+        if reach >= vn:
+            return True, 1.0
+        half = il_fov + math.asin(reach / vn)
+    if half >= math.pi:
+        return True, 1.0
+    return False, math.cos(half)
+
+
 def velocity_reference(e: ca.SX, k_v, v_ref) -> ca.SX:
     """v_d = -k_v e / sqrt(1 + (k_v |e| / v_ref)^2): -k_v e near the subgoal, speed -> v_ref far away."""
     return -k_v * e / ca.sqrt(1.0 + (k_v * k_v) * ca.sumsqr(e) / (v_ref * v_ref))
@@ -102,7 +128,7 @@ class IlcbfController(ControllerMethod):
                  v_max=(1.5, 1.5), il_range=0.5, il_fov=math.pi / 2, sub_range=4.0, alpha0=(5.0, 6.0),
                  alpha_bar=6.0, P=(25.0, 12.5, 12.5, 25.0), Q=(50.0, 25.0, 25.0, 50.0), c1=1.0, c2=1.5,
                  k_v=1.0, v_ref=1.0, d_safe=0.05, dbscan_eps=0.1, sub_clearance=0.3, subgoal_tol=0.25,
-                 goal_snap=0.3, sub_memory=SUB_MEM_MAX, sub_memory_radius=2.5):
+                 goal_snap=0.3, sub_memory=SUB_MEM_MAX, sub_memory_radius=3.0):
         self.name = "ilcbf"
         self.x, self.u, self.xdot = x, u, xdot
         self.n_beams = int(n_beams)
@@ -141,6 +167,9 @@ class IlcbfController(ControllerMethod):
                   "(velocity direction)", "Table 4.2", positive=True, high=math.pi),
             Param("v_eps", 1e-3, "m/s", "below this speed there is no heading: all beams within il_range are used",
                   "Sec. 4.2", positive=True),
+            Param("sampled_fov", 1, "-", "1: widen S_theta by the directions the robot can move in during one hold "
+                  "interval (il_fov + asin(T ||u_max|| / (2 |v|)), full circle when that reaches pi); 0: the "
+                  "printed S_theta around the current heading", "Table 4.2, Sec. 4.2", integer=True, low=0, high=1),
             Param("dbscan_eps", dbscan_eps, "m", "DBSCAN neighbourhood radius", "Alg. 2 line 1", positive=True),
             Param("min_pts", 2, "-", "DBSCAN core-point count (2: a single return is noise)", "Alg. 2 line 1",
                   integer=True, low=2, high=self.n_beams),
@@ -415,11 +444,12 @@ class IlcbfRuntime:
         vn2 = vel[0] * vel[0] + vel[1] * vel[1]
         veps = scalar(v, "v_eps")
         vn = math.sqrt(vn2)
-        cf = math.cos(scalar(v, "il_fov"))
+        full, cf = fov_threshold(vn2, vn, scalar(v, "il_fov"), veps, int(scalar(v, "sampled_fov")) == 1,
+                                 0.5 * T * math.sqrt(v["u_max"][0] ** 2 + v["u_max"][1] ** 2))
         obs = []
         for i in range(N):
             if r[i] < il_range:
-                if vn2 > veps * veps:
+                if not full:
                     dot = dirs[i, 0] * vel[0] + dirs[i, 1] * vel[1]
                     inside = dot >= cf * vn
                 else:

@@ -31,6 +31,7 @@ typedef struct {
     double il_range; /* IL-CBF sensor horizon S_r: returns closer than this are obstacle data [m] Table 4.2, (4.6) */
     double il_fov; /* IL-CBF half sensor angle: S_theta = [-il_fov, il_fov] around the heading (velocity direction) [rad] Table 4.2 */
     double v_eps; /* below this speed there is no heading: all beams within il_range are used [m/s] Sec. 4.2 */
+    int sampled_fov; /* 1: widen S_theta by the directions the robot can move in during one hold interval (il_fov + asin(T ||u_max|| / (2 |v|)), full circle when that reaches pi); 0: the printed S_theta around the current heading [-] Table 4.2, Sec. 4.2 */
     double dbscan_eps; /* DBSCAN neighbourhood radius [m] Alg. 2 line 1 */
     int min_pts; /* DBSCAN core-point count (2: a single return is noise) [-] Alg. 2 line 1 */
     int k_max; /* clusters kept (nearest first), <= K_MAX = 4 [-] Alg. 2 */

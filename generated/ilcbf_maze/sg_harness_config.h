@@ -109,6 +109,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"p_d", offsetof(sg_params_t, scen.p_d), 2, 0},
     {"qp_fallback", offsetof(sg_params_t, ctrl.qp_fallback), 1, 1},
     {"range_sigma", offsetof(sg_params_t, scen.range_sigma), 1, 0},
+    {"sampled_fov", offsetof(sg_params_t, ctrl.sampled_fov), 1, 1},
     {"sampled_row", offsetof(sg_params_t, ctrl.sampled_row), 1, 1},
     {"seed", offsetof(sg_params_t, scen.seed), 1, 1},
     {"sub_clearance", offsetof(sg_params_t, ctrl.sub_clearance), 1, 0},
@@ -123,7 +124,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"v_max", offsetof(sg_params_t, ctrl.v_max), 2, 0},
     {"v_ref", offsetof(sg_params_t, ctrl.v_ref), 1, 0},
 };
-#define SG_NPARAM_ENTRIES 48
+#define SG_NPARAM_ENTRIES 49
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",

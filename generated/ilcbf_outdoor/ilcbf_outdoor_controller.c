@@ -16,6 +16,7 @@
 #define ALPHA_TIE_RTOL 1e-12
 #define ENUM_TOL 1e-09
 #define ENUM_PIVOT 1e-12
+#define IL_PI 3.141592653589793 /* the double nearest pi, = Python math.pi */
 
 static int sg_all_finite(const double *v, int n)
 {
@@ -688,6 +689,7 @@ int ilcbf_outdoor_step(const ilcbf_outdoor_params_t *p, ilcbf_outdoor_state_t *s
     ilcbf_outdoor_work_t *w = &s->work;
     const double T = p->control_period;
     const double *r = meas + 4;
+    int full;
     double vn2, vn, cf, h_crit = 0.0, Lfh_crit = 0.0, dx, dy, viol = 0.0, nu = 0.0;
     int i, k, K, n_obs = 0, jmin = -1, lp_fail = 0, flag, sflag, solver = -1, fallback = 0;
     int have, is_goal, pushed = 0, code = ILCBF_OUTDOOR_STATUS_OK;
@@ -712,11 +714,31 @@ int ilcbf_outdoor_step(const ilcbf_outdoor_params_t *p, ilcbf_outdoor_state_t *s
     /* 2. obstacle data D: returns within il_range inside the sensor angle around the heading */
     vn2 = meas[2] * meas[2] + meas[3] * meas[3];
     vn = sqrt(vn2);
-    cf = cos(p->il_fov);
+    /* sensor angle: il_fov around the heading, widened by the directions reachable in one hold interval
+       (sampled_fov = 1, fov_threshold in the Python reference); full circle at rest or when that is >= pi */
+    full = vn2 <= p->v_eps * p->v_eps;
+    cf = 1.0;
+    if (!full) {
+        double half = p->il_fov;
+        if (p->sampled_fov == 1) {
+            const double reach = 0.5 * T * sqrt(p->u_max[0] * p->u_max[0] + p->u_max[1] * p->u_max[1]);
+            if (reach >= vn) {
+                full = 1;
+            } else {
+                half = p->il_fov + asin(reach / vn);
+            }
+        }
+        if (!full && half >= IL_PI) {
+            full = 1;
+        }
+        if (!full) {
+            cf = cos(half);
+        }
+    }
     for (i = 0; i < NB; ++i) {
         if (r[i] < p->il_range) {
             int inside = 1;
-            if (vn2 > p->v_eps * p->v_eps) {
+            if (!full) {
                 const double dot = w->dirs[2 * i] * meas[2] + w->dirs[2 * i + 1] * meas[3];
                 inside = dot >= cf * vn;
             }
