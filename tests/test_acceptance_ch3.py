@@ -85,3 +85,19 @@ def test_quadrotor_wind_gust(tde_source):
     res, mt, _ = _run("issblf_quadrotor", {"gust_force": [4.0, -3.0, 1.0], "tde_source": tde_source})
     assert res.status == "ok"
     assert mt["safety_violations"] == 0 and mt["performance_violations"] == 0 and mt["goal_reached"]
+
+
+def test_noisy_encoders_need_the_synchronised_pair():
+    """LSR arm, differentiated encoder angles with 1e-4 rad noise through a 10 ms filter: with the
+    synchronised u_0 (tde_sync = 1, default) zero violations and a smooth command (measured: max |e1| 3.1
+    mm of the 10 mm set, r.m.s. torque increment 1.4 N m per step, vs 221 N m unfiltered); the printed
+    pairing u_0 = u_(k-1) with the same filter leaves the set (measured at ~0.2 s)."""
+    noisy = {"tde_source": 1, "noise_std": 1e-4, "diff_filter": 0.01}
+    res, mt, _ = _run("issblf_3dof", noisy)
+    assert res.status == "ok" and mt["performance_violations"] == 0
+    assert max(mt["max_abs_tracking_error"]) < 0.005
+    assert max(mt["rms_command_increment"]) < 3.0
+    _, raw, _ = _run("issblf_3dof", {"tde_source": 1, "noise_std": 1e-4})
+    assert max(raw["rms_command_increment"]) > 50 * max(mt["rms_command_increment"])
+    res0, _, _ = _run("issblf_3dof", noisy | {"tde_sync": 0})
+    assert res0.status == "outside_set"

@@ -221,3 +221,30 @@ def test_noisy_run_and_fine_monitor_agree_between_c_and_python(tool):
 
     clean = run_python(tool, {**values, "noise_std": np.array([0.0])})
     assert np.max(np.abs(clean.block("du", 2) - rp.block("du", 2))) > 1e-4
+
+
+def test_synchronised_u0_makes_the_differentiated_pair_exact():
+    """tde.synchronise: for x'' = f + g u with constant f, g under the zero-order hold, the filtered
+    backward-difference acceleration equals f + g u_0 with the synchronised u_0 -- exactly, for any filter
+    coefficient (module doc of methods/tde.py); the printed pairing u_0 = u_(k-1) does not."""
+    from safegen.methods import tde
+    rng = np.random.default_rng(3)
+    h, f, g = 1e-3, np.array([-9.81, 2.0]), np.array([[2.0, 0.3], [-0.4, 1.5]])
+    for c in (0.0, tde.filter_coefficient(h, 0.005), tde.filter_coefficient(h, 0.02)):
+        u_init = -np.linalg.solve(g, f)                      # at rest before t0: f + g u_init = 0
+        p, v = np.zeros(2), np.zeros(2)
+        p_prev, vel, acc = p.copy(), np.zeros(2), np.zeros(2)
+        u_last, u_prev2, y1, y2 = u_init.copy(), u_init.copy(), u_init.copy(), u_init.copy()
+        worst_sync, worst_printed = 0.0, 0.0
+        for k in range(400):
+            vel, acc = tde.differentiate(p, p_prev, vel, acc, h, c, k == 0)
+            y1, y2 = tde.synchronise(u_last, u_prev2, y1, y2, c)
+            if k > 0:
+                worst_sync = max(worst_sync, np.abs(acc - (f + g @ y2)).max())
+                worst_printed = max(worst_printed, np.abs(acc - (f + g @ u_last)).max())
+            u = u_init + rng.normal(size=2)                   # any command sequence
+            a = f + g @ u                                     # exact ZOH step of the double integrator
+            p_prev, p, v = p.copy(), p + h * v + 0.5 * h * h * a, v + h * a
+            u_prev2, u_last = u_last, u
+        assert worst_sync < 1e-6, (c, worst_sync)
+        assert worst_printed > 0.1, (c, worst_printed)

@@ -16,7 +16,10 @@ while it was produced): u_0 = u_(k-1), and x2'_0 is, selectable by ``tde_source`
   differentiate encoder angles: v_k = (p_k - p_(k-1))/h, a_k = (v_k - v_(k-1))/h, each optionally
   low-pass filtered (``diff_filter`` = T_f > 0: y+ = c y + (1 - c) raw, c = e^{-h/T_f}, exact for a
   piecewise-constant input).  The robot starts at rest: v_0 = a_0 = 0.  The velocity used for e2
-  is then the (filtered) difference as well.
+  is then the (filtered) difference as well.  That acceleration belongs to the input
+  F(z) (u_(k-1) + u_(k-2)) / 2, not to u_(k-1): with ``tde_sync = 1`` (default) u_0 is that
+  synchronised input (``tde.synchronise``; exact for constant f, g), which keeps the loop stable under
+  the filter lag (README, chapter 3: the LSR arm takes T_f = 20 ms, the printed pairing fails at 2 ms).
 
 **Control** (3.15)-(3.21): e1 = p - p_d, z = p_d' - P^{-1} L1 e1, e2 = x2 - z,
 Delta_u = g_bar^+ (z' - x2'_0 - L2 e2 - P e1).
@@ -64,7 +67,7 @@ class IssBlfController(ControllerMethod):
     template = "iss_blf_controller.c.j2"
 
     def __init__(self, m: int, nu: int, *, gbar, L1, L2, eps, tde_source: int = 0, diff_filter: float = 0.0,
-                 u_init=None, task_names: tuple[str, ...] | None = None):
+                 tde_sync: int = 1, u_init=None, task_names: tuple[str, ...] | None = None):
         self.name = "iss_blf"
         self.m, self.nu_ = m, nu
         self.nmeas, self.nref, self.nu = 3 * m, 3 * m, nu
@@ -86,6 +89,9 @@ class IssBlfController(ControllerMethod):
                   "1 = backward differences of the measured position", "(3.6)", integer=True, low=0, high=1),
             Param("diff_filter", diff_filter, "s", "time constant of the first-order filter on the differenced "
                   "velocity and acceleration (0: none; tde_source = 1 only)", "(3.6)", low=0.0),
+            Param("tde_sync", tde_sync, "-", "1: u_0 synchronised with the differentiated x2'_0 (F(z) (u_(k-1) + "
+                  "u_(k-2)) / 2, the same filter; tde.synchronise); 0: u_0 = u_(k-1) as printed (tde_source = 1 only)",
+                  "(3.6), (3.22)", integer=True, low=0, high=1),
             Param("u_init", tuple(np.zeros(nu) if u_init is None else np.broadcast_to(u_init, (nu,))), "as u",
                   "command before the first step (u_0 of the first increment)", "(3.22)", size=nu),
         )
@@ -258,6 +264,9 @@ class IssBlfState:
     xi: np.ndarray = field(default_factory=lambda: np.zeros(0))
     xi_max: float = 0.0
     fc: float = 0.0                                                    # filter coefficient e^{-h/T_f}
+    u_prev2: np.ndarray = field(default_factory=lambda: np.zeros(0))  # u_(k-2) (synchronised u_0)
+    sy1: np.ndarray = field(default_factory=lambda: np.zeros(0))      # synchroniser stages
+    sy2: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 class IssBlfRuntime:
@@ -281,7 +290,8 @@ class IssBlfRuntime:
         z = np.zeros(m)
         self.state = IssBlfState(True, 0, v["u_init"].copy(), gp, z.copy(), z.copy(), z.copy(), z.copy(),
                                  z.copy(), z.copy(), 0.0, np.zeros(nu), z.copy(), np.zeros(nu), 0.0,
-                                 tde.filter_coefficient(h, tf))
+                                 tde.filter_coefficient(h, tf), v["u_init"].copy(), v["u_init"].copy(),
+                                 v["u_init"].copy())
         return status.OK
 
     def step(self, meas: np.ndarray, ref: np.ndarray):
@@ -299,9 +309,12 @@ class IssBlfRuntime:
             vel, acc = meas[m:2 * m].copy(), meas[2 * m:3 * m].copy()
         else:
             vel, acc = tde.differentiate(p, s.p_prev, s.vel, s.acc, h, s.fc, s.k == 0)
+        sync = int(scalar(v, "tde_source")) == 1 and int(scalar(v, "tde_sync")) == 1
+        sy1, sy2 = tde.synchronise(s.u_last, s.u_prev2, s.sy1, s.sy2, s.fc) if sync else (s.sy1, s.sy2)
+        u0 = sy2 if sync else s.u_last
         du, e1, e2, vdes, V1 = (np.asarray(o, float).reshape(-1) for o in self.f_law(
             p, vel, acc, ref, v["eps_lo"], v["eps_hi"], v["L1"], v["L2"], s.gpinv))
-        u = s.u_last + du                                   # (3.22)
+        u = u0 + du                                         # (3.22)
         xi = s.gpinv @ (acc - s.v_des) if s.k > 0 else np.zeros(self.method.nu)
         if not (np.all(np.isfinite(u)) and np.all(np.isfinite(vdes))):
             return status.NONFINITE_OUTPUT, s.u_last.copy()
@@ -309,6 +322,7 @@ class IssBlfRuntime:
         s.p_prev, s.vel, s.acc, s.v_des = p.copy(), vel, acc, vdes
         s.e1, s.e2, s.V1, s.du, s.a0, s.xi = e1, e2, float(V1[0]), du, acc, xi
         s.xi_max = max(s.xi_max, float(np.sqrt(sum(float(x) * float(x) for x in xi))))
+        s.sy1, s.sy2, s.u_prev2 = sy1.copy(), sy2.copy(), s.u_last.copy()
         s.u_last = u.copy()
         s.k += 1
         return status.OK, u

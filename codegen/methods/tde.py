@@ -13,7 +13,20 @@ Pieces (Python here; the C twins are the macros of ``templates/tde.j2``):
 * :func:`differentiate` -- v_k = c v_(k-1) + (1 - c)(p_k - p_(k-1))/h, a_k = c a_(k-1) + (1 - c)(v_k -
   v_(k-1))/h with c = e^{-h/T_f} (T_f = 0: c = 0, plain differences; the filter is exact for a
   piecewise-constant input), at rest before the first sample (v_0 = a_0 = 0);
+* :func:`synchronise` -- the u_0 that belongs to a differentiated x2'_0 (below);
 * :func:`check_gbar` -- the full-row-rank declaration check.
+
+**Synchronised delayed pair** (``tde_sync = 1``, with ``tde_source = 1``).  The differentiator is the
+linear filter ``a_k = F(z) (1 - z^-1)^2 p_k / h^2`` with ``F = ((1 - c) / (1 - c z^-1))^2``.  Under the
+zero-order hold, ``(1 - z^-1)^2 p_k / h^2 = (a(t_(k-1)) + a(t_(k-2))) / 2`` exactly for constant f, g
+(p_k - 2 p_(k-1) + p_(k-2) = h^2 (a_(k-1) + a_(k-2)) / 2), i.e. the estimate is F applied to
+``f + g (u_(k-1) + u_(k-2)) / 2``.  The input of the same instant is therefore
+``u_0 = F(z) (u_(k-1) + u_(k-2)) / 2`` -- the same two first-order stages on the same samples.  With it
+h_hat = g_bar^+ x2'_0 - u_0 = F[g_bar^+ (f + g u) - u] is a filtered estimate of the lumped term, and the
+loop u_k = u_0 + Delta_u feeds u back only through (I - g_bar^+ g) F, a contraction where the TDE
+condition holds; without it (u_0 = u_(k-1), the printed pairing) the feedback is an integrator closed
+through the lag of F, unstable once T_f is a few samples (README, chapter 3).  This is the
+synchronisation of incremental nonlinear dynamic inversion with filtered measurements.
 """
 from __future__ import annotations
 
@@ -28,6 +41,17 @@ def pinv_kernel(name: str, m: int, nu: int) -> ca.Function:
     g = ca.SX.sym("gbar", m * nu)
     G = ca.reshape(g, nu, m).T
     return ca.Function(name, [g], [ca.densify(G.T @ ca.inv(G @ G.T))], ["gbar"], ["gpinv"])
+
+
+def synchronise(u_raw: np.ndarray, u_raw_prev: np.ndarray, y1_prev: np.ndarray, y2_prev: np.ndarray,
+                c: float) -> tuple[np.ndarray, np.ndarray]:
+    """u_0 synchronised with :func:`differentiate` (module doc): ``x = (u_raw + u_raw_prev) / 2``,
+    ``y1 = c y1_prev + (1 - c) x``, ``y2 = c y2_prev + (1 - c) y1``; returns (y1, y2), u_0 = y2.
+    ``u_raw`` is the u_0 of the printed pairing (the command held over the last period)."""
+    x = 0.5 * (u_raw + u_raw_prev)
+    y1 = c * y1_prev + (1.0 - c) * x
+    y2 = c * y2_prev + (1.0 - c) * y1
+    return y1, y2
 
 
 def check_gbar(values, name: str, m: int, nu: int, model_name: str) -> None:

@@ -40,6 +40,19 @@ static int sg_finite(const double *a, int n)
     return 1;
 }
 
+/* u_0 synchronised with the differentiator (codegen/methods/tde.py: synchronise): y1, y2 updated in
+ * place, u_0 = y2. */
+static void sg_tde_synchronise(int n, const double *u_raw, const double *u_raw_prev, double c, double *y1,
+                                  double *y2)
+{
+    int i;
+    for (i = 0; i < n; ++i) {
+        const double x = 0.5 * (u_raw[i] + u_raw_prev[i]);
+        y1[i] = c * y1[i] + (1.0 - c) * x;
+        y2[i] = c * y2[i] + (1.0 - c) * y1[i];
+    }
+}
+
 int issblf_tool_2dof_init(const issblf_tool_2dof_params_t *p, issblf_tool_2dof_state_t *s)
 {
     issblf_tool_2dof_work_t *w = &s->work;
@@ -60,6 +73,9 @@ int issblf_tool_2dof_init(const issblf_tool_2dof_params_t *p, issblf_tool_2dof_s
         return ISSBLF_TOOL_2DOF_STATUS_BAD_PARAMS;
     }
     memcpy(s->u_last, p->u_init, sizeof(s->u_last));
+    memcpy(s->u_prev2, p->u_init, sizeof(s->u_prev2));
+    memcpy(s->sy1, p->u_init, sizeof(s->sy1));
+    memcpy(s->sy2, p->u_init, sizeof(s->sy2));
     s->fc = p->diff_filter > 0.0 ? exp(-p->control_period / p->diff_filter) : 0.0;
     s->initialised = 1;
     return ISSBLF_TOOL_2DOF_STATUS_OK;
@@ -73,7 +89,7 @@ int issblf_tool_2dof_step(const issblf_tool_2dof_params_t *p, issblf_tool_2dof_s
     const double h = p->control_period;
     const double *pos = meas;
     double xi_norm = 0.0;
-    int i, j;
+    int i, j, sync;
     if (!s->initialised) {
         memset(cmd, 0, sizeof(double) * NU);
         return ISSBLF_TOOL_2DOF_STATUS_NOT_INITIALISED;
@@ -112,8 +128,15 @@ int issblf_tool_2dof_step(const issblf_tool_2dof_params_t *p, issblf_tool_2dof_s
     if (issblf_tool_2dof_iss_law(w->arg, w->res, w->iw, w->w, 0) != 0) {
         return ISSBLF_TOOL_2DOF_STATUS_NUMERIC_FAILURE;
     }
+    /* u_0 of (3.22): the command held over the last period, or synchronised with the differentiator */
+    memcpy(w->sy1, s->sy1, sizeof(w->sy1));
+    memcpy(w->sy2, s->sy2, sizeof(w->sy2));
+    sync = p->tde_source == 1 && p->tde_sync == 1;
+    if (sync) {
+        sg_tde_synchronise(NU, s->u_last, s->u_prev2, s->fc, w->sy1, w->sy2);
+    }
     for (i = 0; i < NU; ++i) {
-        w->u[i] = s->u_last[i] + w->du[i];             /* (3.22) */
+        w->u[i] = (sync ? w->sy2[i] : s->u_last[i]) + w->du[i];     /* (3.22) */
     }
     for (i = 0; i < NU; ++i) {                          /* xi_(k-1) = g_bar^+ (x2'_0 - v_(k-1)) (3.28) */
         double v = 0.0;
@@ -145,6 +168,9 @@ int issblf_tool_2dof_step(const issblf_tool_2dof_params_t *p, issblf_tool_2dof_s
     if (xi_norm > s->xi_max) {
         s->xi_max = xi_norm;
     }
+    memcpy(s->sy1, w->sy1, sizeof(s->sy1));
+    memcpy(s->sy2, w->sy2, sizeof(s->sy2));
+    memcpy(s->u_prev2, s->u_last, sizeof(s->u_prev2));
     memcpy(s->u_last, w->u, sizeof(s->u_last));
     memcpy(cmd, w->u, sizeof(double) * NU);
     s->k += 1;

@@ -31,6 +31,7 @@ typedef struct {
     double eps_hi[2]; /* upper performance bound: e1 < eps_hi [m] (3.15) */
     int tde_source; /* x2'_0 for the time-delay estimate: 0 = measured (plant), 1 = backward differences of the measured position [-] (3.6) */
     double diff_filter; /* time constant of the first-order filter on the differenced velocity and acceleration (0: none; tde_source = 1 only) [s] (3.6) */
+    int tde_sync; /* 1: u_0 synchronised with the differentiated x2'_0 (F(z) (u_(k-1) + u_(k-2)) / 2, the same filter; tde.synchronise); 0: u_0 = u_(k-1) as printed (tde_source = 1 only) [-] (3.6), (3.22) */
     double u_init[2]; /* command before the first step (u_0 of the first increment) [as u] (3.22) */
     double control_period; /* sampling period h [s] */
 } issblf_tool_2dof_params_t;
@@ -42,7 +43,7 @@ const double *arg[9];
     long long int iw[1]; /* casadi_int */
     double w[26];
     double vel[2], acc[2], du[2], e1[2], e2[2], vdes[2], V1;
-    double u[2], xi[2];
+    double u[2], xi[2], sy1[2], sy2[2];
 } issblf_tool_2dof_work_t;
 
 /* Controller state: delayed data of the incremental system (Python twin: IssBlfState). */
@@ -57,6 +58,8 @@ typedef struct {
     double e1[2], e2[2], V1;
     double du[2], a0[2], xi[2], xi_max;
     double fc;                    /* e^{-h/T_f} of the differentiation filter (0: none) */
+    double u_prev2[2];     /* u_(k-2), for the synchronised u_0 (tde_sync) */
+    double sy1[2], sy2[2];  /* synchroniser stages; u_0 = sy2 (tde_sync) */
     issblf_tool_2dof_work_t work;
 } issblf_tool_2dof_state_t;
 

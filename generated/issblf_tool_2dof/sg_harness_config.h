@@ -96,13 +96,14 @@ static const sg_param_entry_t sg_param_table[] = {
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
     {"task", offsetof(sg_params_t, scen.task), 1, 1},
     {"tde_source", offsetof(sg_params_t, ctrl.tde_source), 1, 1},
+    {"tde_sync", offsetof(sg_params_t, ctrl.tde_sync), 1, 1},
     {"tool_angle0", offsetof(sg_params_t, scen.tool_angle0), 1, 0},
     {"tool_angle_rate", offsetof(sg_params_t, plant.tool_angle_rate), 1, 0},
     {"tool_length0", offsetof(sg_params_t, scen.tool_length0), 1, 0},
     {"tool_length_rate", offsetof(sg_params_t, plant.tool_length_rate), 1, 0},
     {"u_init", offsetof(sg_params_t, ctrl.u_init), 2, 0},
 };
-#define SG_NPARAM_ENTRIES 27
+#define SG_NPARAM_ENTRIES 28
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
