@@ -101,3 +101,28 @@ def test_noisy_encoders_need_the_synchronised_pair():
     assert max(raw["rms_command_increment"]) > 50 * max(mt["rms_command_increment"])
     res0, _, _ = _run("issblf_3dof", noisy | {"tde_sync": 0})
     assert res0.status == "outside_set"
+
+
+def test_quadrotor_synchronised_tde_takes_filtered_noisy_differences():
+    """Quadrotor, tde_source = 1, position and angle noise 1e-5 through a 2 ms filter: with the
+    synchronised U_0 / tau_0 (default) the flight succeeds; with the printed pairing it fails at once
+    (numeric status: no upward force)."""
+    noisy = {"tde_source": 1, "noise_std": 1e-5, "noise_std_att": 1e-5, "diff_filter": 0.002}
+    res, mt, _ = _run("issblf_quadrotor", noisy)
+    assert res.status == "ok" and mt["goal_reached"]
+    assert mt["performance_violations"] == 0 and mt["safety_violations"] == 0
+    res0, _, _ = _run("issblf_quadrotor", noisy | {"tde_sync": 0})
+    assert res0.status == "numeric_failure"
+
+
+def test_quadrotor_gbar_near_g_takes_a_10_ms_filter():
+    """With g_bar = 0.7 I (near the vehicle's 1/m = 0.68 /kg instead of the default 6.5) the synchronised
+    loop is fast enough for a 10 ms filter: noise 1e-4 (m and rad), goal reached, zero violations;
+    the printed pairing fails within 20 steps."""
+    noisy = {"gbar": [0.7, 0, 0, 0, 0.7, 0, 0, 0, 0.7], "tde_source": 1, "noise_std": 1e-4,
+             "noise_std_att": 1e-4, "diff_filter": 0.01}
+    res, mt, _ = _run("issblf_quadrotor", noisy)
+    assert res.status == "ok" and mt["goal_reached"]
+    assert mt["performance_violations"] == 0 and mt["safety_violations"] == 0
+    res0, _, _ = _run("issblf_quadrotor", noisy | {"tde_sync": 0})
+    assert res0.status == "numeric_failure" and res0.steps < 20

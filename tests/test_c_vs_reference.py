@@ -23,7 +23,7 @@ def test_every_kernel_matches_casadi(name):
     # per method: the kernels its template calls
     method_kernels = {"cl_blf": ["regressors", "blf_terms"], "cbf_qp": ["nominal", "qp"],
                       "ilcbf": ["scan_points", "qp"], "rsrl": ["coords", "model_terms", "replay"],
-                      "iss_blf": ["gbar_pinv", "iss_law"], "iss_blf_quadrotor": ["pinv3", "quad_law"],
+                      "iss_blf": ["gbar_pinv", "iss_law"], "iss_blf_quadrotor": ["pinv3", "quad_law", "realised"],
                       "iadp": ["terms", "eval", "applied"], "iadp_track": ["terms", "eval"],
                       "iadp_track_quadrotor": ["terms", "eval", "realised", "decouple"]}
     assert {f"{name}_{k}" for k in method_kernels[m.controller.name]} <= names
@@ -89,6 +89,29 @@ def test_closed_loop_c_matches_python(name):
         assert np.ptp(rp.col("h")) > 0.1 and np.ptp(rp.block("alpha", 2), axis=0).max() > 0.1
     else:
         assert max(np.ptp(rp.block(sg.name, sg.size), axis=0).max() for sg in m.controller.log_signals) > 1e-3
+
+
+#: non-default code paths the SHORT windows do not take (name, overrides)
+VARIANTS = {
+    "quadrotor_synchronised_tde": ("issblf_quadrotor", {"duration": 2.0, "log_every": 1, "tde_source": 1,
+                                                       "diff_filter": 0.002, "noise_std": 1e-6,
+                                                       "noise_std_att": 1e-6}),
+    "tool_synchronised_tde": ("issblf_tool_2dof", {"duration": 2.0, "log_every": 1, "tde_source": 1,
+                                                  "diff_filter": 0.003, "noise_std": 1e-5}),
+    "maze_printed_sensor_angle": ("ilcbf_maze", {"duration": 15.0, "log_every": 1, "sampled_fov": 0}),
+}
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_closed_loop_variants_c_matches_python(variant):
+    name, overrides = VARIANTS[variant]
+    m = catalogue.load(name)
+    values = m.resolve(overrides)
+    lc, rc, rp = check.check_loop(m, values, floor=False)
+    assert rc.status == rp.status == "ok"
+    assert rc.steps == rp.steps == m.scenario.steps(values)
+    assert lc.ok, [(c, d, t) for c, d, t, _ in lc.worst if d > t]
+    assert max(np.ptp(rp.col(u)) for u in m.plant.input_names) > 0.1
 
 
 def test_check_detects_a_difference(model_2dof):

@@ -55,6 +55,7 @@ def test_decoupling_a8_a10_inverts_a5(quad, rng):
     S = ex["sym"]
     f = ca.Function("d", [S[n] for n in ctrl.INPUTS], [ex["U"], ex["T"], ex["eta_des"]])
     values = quad.resolve()
+    realised = ctrl.kernels("t_")[2]
     for _ in range(50):
         args = {n: rng.normal(size=S[n].numel()) * 0.1 for n in ctrl.INPUTS}
         args["zeta"] = args["ref"][:3] = rng.normal(size=3)
@@ -62,7 +63,7 @@ def test_decoupling_a8_a10_inverts_a5(quad, rng):
         args["eps_lo"], args["eps_hi"] = values["eps_lo"], values["eps_hi"]
         args["L1"], args["L2"] = values["L1"], values["L2"]
         args["gpinv"], args["gpinv_att"] = np.eye(3) / 6.5, np.eye(3)
-        args["T0"] = np.array([rng.uniform(5, 20)])
+        args["U0"] = np.asarray(realised(args["eta"], rng.uniform(5, 20)), float).ravel()   # (A.5)
         U, T, eta_d = (np.asarray(o).ravel() for o in f(*[args[n] for n in ctrl.INPUTS]))
         assert U[2] > 0
         R = np.asarray(ca.Function("R", [S["eta"]], [quadrotor.rotation_zyx(S["eta"])])(

@@ -22,6 +22,11 @@ Per step:
    nu = kp_att (eta_d - eta) - kd_att eta', tau = tau_0 + g_att^+ (nu - eta''_0).
 
 The command is u = [T, tau]; T_(k-1) and tau_0 = tau_(k-1) are kept in the state.
+
+With differentiated accelerations (``tde_source = 1``) and ``tde_sync = 1`` (default) both delayed
+inputs are synchronised with the differentiator (``tde.synchronise``, README chapter 3): the position
+loop's U_0 = F(z) (U_r,k + U_r,k-1) / 2 of the realised forces U_r,k = T_(k-1) R(eta_k) e3 (kernel
+``realised``), the attitude loop's tau_0 = F(z) (tau_(k-1) + tau_(k-2)) / 2.
 """
 from __future__ import annotations
 
@@ -47,7 +52,7 @@ class IssBlfQuadrotorController(ControllerMethod):
     template = "iss_blf_quadrotor_controller.c.j2"
 
     def __init__(self, *, gbar, L1, L2, eps, gbar_att, kp_att, kd_att, tde_source: int = 0,
-                 diff_filter: float = 0.0, yaw_ref: float = 0.0, acc_init=(0.0, 0.0, -9.81, 0.0, 0.0, 0.0)):
+                 diff_filter: float = 0.0, tde_sync: int = 1, yaw_ref: float = 0.0, acc_init=(0.0, 0.0, -9.81, 0.0, 0.0, 0.0)):
         self.name = "iss_blf_quadrotor"
         self.m = 3
         self.nmeas, self.nref, self.nu = 18, 9, 4
@@ -75,6 +80,9 @@ class IssBlfQuadrotorController(ControllerMethod):
                   "(3.6)", integer=True, low=0, high=1),
             Param("diff_filter", diff_filter, "s", "filter time constant on differenced signals (0: none)",
                   "(3.6)", low=0.0),
+            Param("tde_sync", tde_sync, "-", "1: U_0 and tau_0 synchronised with the differentiated accelerations "
+                  "(tde.synchronise); 0: U_0 = T_(k-1) R(eta_k) e3, tau_0 = tau_(k-1) (tde_source = 1 only)",
+                  "(3.6), (3.22)", integer=True, low=0, high=1),
             Param("acc_init", tuple(acc_init), "m/s^2, rad/s^2", "tde_source = 1: [zeta'', eta''] assumed at the "
                   "first sample, before any difference exists (default: free fall under the zero initial thrust "
                   "-- gravity, not a vehicle model)", "(3.6)", size=6),
@@ -95,10 +103,9 @@ class IssBlfQuadrotorController(ControllerMethod):
                                           "eps_lo", "eps_hi", "L1", "L2", "kp_att", "kd_att")}
         S["ref"] = ca.SX.sym("ref", 9)
         S["gpinv"], S["gpinv_att"] = ca.SX.sym("gpinv", 3, 3), ca.SX.sym("gpinv_att", 3, 3)
-        S["yaw_ref"], S["T0"] = ca.SX.sym("yaw_ref"), ca.SX.sym("T0")
+        S["yaw_ref"], S["U0"] = ca.SX.sym("yaw_ref"), ca.SX.sym("U0", 3)
         ex = iss_blf.law(S["zeta"], S["zeta_v"], S["ref"], S["eps_lo"], S["eps_hi"], S["L1"], S["L2"])
-        U0 = quadrotor.rotation_zyx(S["eta"]) @ ca.DM([0, 0, 1]) * S["T0"]     # realised (A.5)
-        U = U0 + S["gpinv"] @ (ex["v"] - S["zeta_a0"])                            # (3.21)-(3.22)
+        U = S["U0"] + S["gpinv"] @ (ex["v"] - S["zeta_a0"])                       # (3.21)-(3.22)
         T = ca.norm_2(U)                                                          # (A.8)
         psi = S["eta"][2]
         a = U[0] * ca.cos(psi) + U[1] * ca.sin(psi)
@@ -110,7 +117,7 @@ class IssBlfQuadrotorController(ControllerMethod):
         ex.update(U=U, T=T, eta_des=eta_des, tau=tau, u=ca.vertcat(T, tau), sym=S)
         return ex
 
-    INPUTS = ("zeta", "zeta_v", "zeta_a0", "eta", "eta_v", "eta_a0", "ref", "T0", "tau0", "eps_lo", "eps_hi",
+    INPUTS = ("zeta", "zeta_v", "zeta_a0", "eta", "eta_v", "eta_a0", "ref", "U0", "tau0", "eps_lo", "eps_hi",
               "L1", "L2", "gpinv", "gpinv_att", "kp_att", "kd_att", "yaw_ref")
     OUTPUTS = ("u", "U", "e1", "e2", "V1", "eta_des", "v")
 
@@ -119,7 +126,11 @@ class IssBlfQuadrotorController(ControllerMethod):
         S = ex["sym"]
         law = ca.Function(f"{prefix}quad_law", [S[n] for n in self.INPUTS], [ca.densify(ex[n]) for n in self.OUTPUTS],
                           list(self.INPUTS), list(self.OUTPUTS))
-        return [tde.pinv_kernel(f"{prefix}pinv3", 3, 3), law]
+        eta, T0 = ca.SX.sym("eta", 3), ca.SX.sym("T0")
+        realised = ca.Function(f"{prefix}realised", [eta, T0],
+                               [ca.densify(quadrotor.rotation_zyx(eta) @ ca.DM([0, 0, 1]) * T0)],  # (A.5)
+                               ["eta", "T0"], ["U0"])
+        return [tde.pinv_kernel(f"{prefix}pinv3", 3, 3), law, realised]
 
     def describe_symbolic(self) -> list[str]:
         lines = self.kernel_lines()
@@ -179,6 +190,12 @@ class IssBlfQuadState:
     xi: np.ndarray = field(default_factory=lambda: np.zeros(3))
     xi_max: float = 0.0
     fc: float = 0.0
+    Ur_prev: np.ndarray = field(default_factory=lambda: np.zeros(3))    # realised U of the last step (sync)
+    sy1: np.ndarray = field(default_factory=lambda: np.zeros(3))        # synchroniser of U_0
+    sy2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    tau_prev2: np.ndarray = field(default_factory=lambda: np.zeros(3))  # tau_(k-2)
+    ty1: np.ndarray = field(default_factory=lambda: np.zeros(3))        # synchroniser of tau_0
+    ty2: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 class IssBlfQuadRuntime:
@@ -187,7 +204,7 @@ class IssBlfQuadRuntime:
     def __init__(self, method: IssBlfQuadrotorController, values: Mapping[str, np.ndarray]):
         self.method = method
         self.v = {k: np.asarray(v, float).reshape(-1) for k, v in values.items()}
-        self.f_pinv, self.f_law = method.kernels("py_")
+        self.f_pinv, self.f_law, self.f_realised = method.kernels("py_")
         self.state = IssBlfQuadState()
 
     def init(self) -> int:
@@ -220,7 +237,16 @@ class IssBlfQuadRuntime:
             vel, acc = tde.differentiate(q, s.q_prev, s.vel, s.acc, scalar(v, "control_period"), s.fc, s.k == 0)
             if s.k == 0:
                 acc = v["acc_init"].copy()
-        outs = self.f_law(zeta, vel[:3], acc[:3], eta, vel[3:], acc[3:], ref, s.u_last[0], s.tau_last, v["eps_lo"],
+        Ur = np.asarray(self.f_realised(eta, s.u_last[0]), float).reshape(-1)
+        sync = int(scalar(v, "tde_source")) == 1 and int(scalar(v, "tde_sync")) == 1
+        if sync:
+            sy1, sy2 = tde.synchronise(Ur, s.Ur_prev, s.sy1, s.sy2, s.fc)
+            ty1, ty2 = tde.synchronise(s.tau_last, s.tau_prev2, s.ty1, s.ty2, s.fc)
+            U0, tau0 = sy2, ty2
+        else:
+            sy1, sy2, ty1, ty2 = s.sy1, s.sy2, s.ty1, s.ty2
+            U0, tau0 = Ur, s.tau_last
+        outs = self.f_law(zeta, vel[:3], acc[:3], eta, vel[3:], acc[3:], ref, U0, tau0, v["eps_lo"],
                           v["eps_hi"], v["L1"], v["L2"], s.gpinv, s.gpinv_att, v["kp_att"], v["kd_att"],
                           scalar(v, "yaw_ref"))
         u, U, e1k, e2, V1, eta_des, vdes = (np.asarray(o, float).reshape(-1) for o in outs)
@@ -232,6 +258,8 @@ class IssBlfQuadRuntime:
         s.q_prev, s.vel, s.acc, s.v_des = q, vel, acc, vdes
         s.e1, s.e2, s.V1, s.U, s.eta_des, s.xi = e1k, e2, float(V1[0]), U, eta_des, xi
         s.xi_max = max(s.xi_max, float(np.sqrt(sum(float(x) * float(x) for x in xi))))
+        s.Ur_prev, s.sy1, s.sy2, s.ty1, s.ty2 = Ur, sy1.copy(), sy2.copy(), ty1.copy(), ty2.copy()
+        s.tau_prev2 = s.tau_last.copy()
         s.tau_last, s.u_last = u[1:4].copy(), u.copy()
         s.k += 1
         return status.OK, u

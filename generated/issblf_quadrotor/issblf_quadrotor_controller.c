@@ -37,6 +37,19 @@ static int sg_finite(const double *a, int n)
     return 1;
 }
 
+/* u_0 synchronised with the differentiator (codegen/methods/tde.py: synchronise): y1, y2 updated in
+ * place, u_0 = y2. */
+static void sg_tde_synchronise(int n, const double *u_raw, const double *u_raw_prev, double c, double *y1,
+                                  double *y2)
+{
+    int i;
+    for (i = 0; i < n; ++i) {
+        const double x = 0.5 * (u_raw[i] + u_raw_prev[i]);
+        y1[i] = c * y1[i] + (1.0 - c) * x;
+        y2[i] = c * y2[i] + (1.0 - c) * y1[i];
+    }
+}
+
 int issblf_quadrotor_init(const issblf_quadrotor_params_t *p, issblf_quadrotor_state_t *s)
 {
     issblf_quadrotor_work_t *w = &s->work;
@@ -74,7 +87,7 @@ int issblf_quadrotor_step(const issblf_quadrotor_params_t *p, issblf_quadrotor_s
 {
     issblf_quadrotor_work_t *w = &s->work;
     double xi_norm = 0.0;
-    int i, j;
+    int i, j, sync;
     if (!s->initialised) {
         memset(cmd, 0, sizeof(double) * 4);
         return ISSBLF_QUADROTOR_STATUS_NOT_INITIALISED;
@@ -102,6 +115,27 @@ int issblf_quadrotor_step(const issblf_quadrotor_params_t *p, issblf_quadrotor_s
             memcpy(w->acc, p->acc_init, sizeof(double) * 6);
         }
     }
+    /* delayed inputs: realised U_r = T_(k-1) R(eta_k) e3 (A.5) and tau_(k-1), or synchronised (tde_sync) */
+    w->arg[0] = w->q + 3;
+    w->arg[1] = &s->u_last[0];
+    w->res[0] = w->Ur;
+    if (issblf_quadrotor_realised(w->arg, w->res, w->iw, w->w, 0) != 0) {
+        return ISSBLF_QUADROTOR_STATUS_NUMERIC_FAILURE;
+    }
+    memcpy(w->sy1, s->sy1, sizeof(w->sy1));
+    memcpy(w->sy2, s->sy2, sizeof(w->sy2));
+    memcpy(w->ty1, s->ty1, sizeof(w->ty1));
+    memcpy(w->ty2, s->ty2, sizeof(w->ty2));
+    sync = p->tde_source == 1 && p->tde_sync == 1;
+    if (sync) {
+        sg_tde_synchronise(3, w->Ur, s->Ur_prev, s->fc, w->sy1, w->sy2);
+        sg_tde_synchronise(3, s->tau_last, s->tau_prev2, s->fc, w->ty1, w->ty2);
+        memcpy(w->U0, w->sy2, sizeof(w->U0));
+        memcpy(w->tau0, w->ty2, sizeof(w->tau0));
+    } else {
+        memcpy(w->U0, w->Ur, sizeof(w->U0));
+        memcpy(w->tau0, s->tau_last, sizeof(w->tau0));
+    }
     w->arg[0] = w->q;
     w->arg[1] = w->vel;
     w->arg[2] = w->acc;
@@ -109,8 +143,8 @@ int issblf_quadrotor_step(const issblf_quadrotor_params_t *p, issblf_quadrotor_s
     w->arg[4] = w->vel + 3;
     w->arg[5] = w->acc + 3;
     w->arg[6] = ref;
-    w->arg[7] = &s->u_last[0];
-    w->arg[8] = s->tau_last;
+    w->arg[7] = w->U0;
+    w->arg[8] = w->tau0;
     w->arg[9] = p->eps_lo;
     w->arg[10] = p->eps_hi;
     w->arg[11] = p->L1;
@@ -161,6 +195,12 @@ int issblf_quadrotor_step(const issblf_quadrotor_params_t *p, issblf_quadrotor_s
     if (xi_norm > s->xi_max) {
         s->xi_max = xi_norm;
     }
+    memcpy(s->Ur_prev, w->Ur, sizeof(s->Ur_prev));
+    memcpy(s->sy1, w->sy1, sizeof(s->sy1));
+    memcpy(s->sy2, w->sy2, sizeof(s->sy2));
+    memcpy(s->ty1, w->ty1, sizeof(s->ty1));
+    memcpy(s->ty2, w->ty2, sizeof(s->ty2));
+    memcpy(s->tau_prev2, s->tau_last, sizeof(s->tau_prev2));
     memcpy(s->tau_last, w->u + 1, sizeof(s->tau_last));
     memcpy(s->u_last, w->u, sizeof(s->u_last));
     memcpy(cmd, w->u, sizeof(double) * 4);

@@ -34,6 +34,7 @@ typedef struct {
     double yaw_ref; /* reference yaw psi_d [rad] (A.8) */
     int tde_source; /* 0 = measured second derivatives, 1 = backward differences [-] (3.6) */
     double diff_filter; /* filter time constant on differenced signals (0: none) [s] (3.6) */
+    int tde_sync; /* 1: U_0 and tau_0 synchronised with the differentiated accelerations (tde.synchronise); 0: U_0 = T_(k-1) R(eta_k) e3, tau_0 = tau_(k-1) (tde_source = 1 only) [-] (3.6), (3.22) */
     double acc_init[6]; /* tde_source = 1: [zeta'', eta''] assumed at the first sample, before any difference exists (default: free fall under the zero initial thrust -- gravity, not a vehicle model) [m/s^2, rad/s^2] (3.6) */
     double control_period; /* sampling period h [s] */
 } issblf_quadrotor_params_t;
@@ -43,9 +44,10 @@ typedef struct {
 const double *arg[18];
     double *res[7];
     long long int iw[1]; /* casadi_int */
-    double w[42];
+    double w[33];
     double q[6], vel[6], acc[6];
     double u[4], U[3], e1[3], e2[3], V1, eta_des[3], vdes[3], xi[3];
+    double Ur[3], U0[3], tau0[3], sy1[3], sy2[3], ty1[3], ty2[3];
 } issblf_quadrotor_work_t;
 
 /* Controller state (Python twin: IssBlfQuadState). */
@@ -58,6 +60,8 @@ typedef struct {
     double v_des[3];
     double e1[3], e2[3], V1, U[3], eta_des[3], xi[3], xi_max;
     double fc;
+    double Ur_prev[3], sy1[3], sy2[3];         /* U_0 synchroniser (tde_sync): last realised U, stages */
+    double tau_prev2[3], ty1[3], ty2[3];       /* tau_0 synchroniser: tau_(k-2), stages */
     issblf_quadrotor_work_t work;
 } issblf_quadrotor_state_t;
 

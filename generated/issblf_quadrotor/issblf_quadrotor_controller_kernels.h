@@ -53,6 +53,24 @@ int issblf_quadrotor_quad_law_work_bytes(casadi_int *sz_arg, casadi_int* sz_res,
 #define issblf_quadrotor_quad_law_SZ_RES 7
 #define issblf_quadrotor_quad_law_SZ_IW 0
 #define issblf_quadrotor_quad_law_SZ_W 0
+int issblf_quadrotor_realised(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int issblf_quadrotor_realised_checkout(void);
+void issblf_quadrotor_realised_release(int mem);
+void issblf_quadrotor_realised_incref(void);
+void issblf_quadrotor_realised_decref(void);
+casadi_int issblf_quadrotor_realised_n_in(void);
+casadi_int issblf_quadrotor_realised_n_out(void);
+casadi_real issblf_quadrotor_realised_default_in(casadi_int i);
+const char* issblf_quadrotor_realised_name_in(casadi_int i);
+const char* issblf_quadrotor_realised_name_out(casadi_int i);
+const casadi_int* issblf_quadrotor_realised_sparsity_in(casadi_int i);
+const casadi_int* issblf_quadrotor_realised_sparsity_out(casadi_int i);
+int issblf_quadrotor_realised_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int issblf_quadrotor_realised_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define issblf_quadrotor_realised_SZ_ARG 2
+#define issblf_quadrotor_realised_SZ_RES 1
+#define issblf_quadrotor_realised_SZ_IW 0
+#define issblf_quadrotor_realised_SZ_W 0
 void issblf_quadrotor_ck__casadi_version(int* major, int* minor, int* patch);
 int issblf_quadrotor_ck__casadi_int_size(void);
 int issblf_quadrotor_ck__casadi_real_size(void);
