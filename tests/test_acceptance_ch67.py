@@ -197,3 +197,19 @@ def test_track_quadrotor_printed_parameters_fail():
     assert res.status != "ok" and res.steps < 5000
     res, _ = _run("iadp_track_quadrotor", {"gbar": [300, 300, 300, 173.611111, 173.611111, 91.743119]})
     assert res.status != "ok" and res.steps < 50000
+
+
+def test_track_3dof_synchronised_tde_takes_a_filter():
+    """Chapter 7 on noisy encoders (1e-4 rad) through a 10 ms differentiation filter: with the synchronised
+    u_i,0 (tde_sync = 1) the tracking is close to the unfiltered loop's (measured r.m.s. 0.24 vs 0.16 rad,
+    joint 3) and the command 40x smoother (r.m.s. increment 0.16 vs 6.2 N m per step); with the printed pairing
+    the same filter ruins the tracking (measured r.m.s. 0.66-2.5 rad, increments 70-240 N m)."""
+    noisy = {"noise_std": 1e-4}
+    _, raw = _run("iadp_track_3dof", noisy)
+    _, syn = _run("iadp_track_3dof", noisy | {"diff_filter": 0.01, "tde_sync": 1})
+    _, pri = _run("iadp_track_3dof", noisy | {"diff_filter": 0.01, "tde_sync": 0})
+    assert syn["tracking_error"] == 0 and syn["input_violations"] == 0
+    assert max(syn["rms_command_increment"]) < max(raw["rms_command_increment"]) / 20
+    assert max(syn["rms_tracking_error"]) < max(raw["rms_tracking_error"]) * 1.6
+    assert min(pri["rms_tracking_error"]) > 2 * max(syn["rms_tracking_error"])
+    assert min(pri["rms_command_increment"]) > 100 * max(syn["rms_command_increment"])

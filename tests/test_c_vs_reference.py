@@ -98,6 +98,12 @@ VARIANTS = {
                                                        "noise_std_att": 1e-6}),
     "tool_synchronised_tde": ("issblf_tool_2dof", {"duration": 2.0, "log_every": 1, "tde_source": 1,
                                                   "diff_filter": 0.003, "noise_std": 1e-5}),
+    "track_3dof_synchronised_tde": ("iadp_track_3dof", {"duration": 1.5, "log_every": 1, "noise_std": 1e-4,
+                                                        "diff_filter": 0.005, "tde_sync": 1}),
+    "track_quadrotor_synchronised_tde": ("iadp_track_quadrotor", {"duration": 1.0, "log_every": 1, "tde_source": 1,
+                                                                  "tde_sync": 1, "diff_filter": 0.005,
+                                                                  "noise_std": 1e-5, "noise_std_att": 1e-5,
+                                                                  "Gamma": 1.0, "policy": 1}),
     "maze_printed_sensor_angle": ("ilcbf_maze", {"duration": 15.0, "log_every": 1, "sampled_fov": 0}),
 }
 

@@ -525,8 +525,8 @@ class IadpTrackController(ControllerMethod):
     template = "iadp_track_controller.c.j2"
 
     def __init__(self, n: int, *, gbar, k1, k2, Q, cbar, beta, Gamma, kt, ke, P, record_every, W0=0.0,
-                 policy: int = 0, tde_source: int = 1, diff_filter: float = 0.0, P_max: int | None = None,
-                 joint_names: Sequence[str] | None = None, origin_notes: Sequence[str] = ()):
+                 policy: int = 0, tde_source: int = 1, diff_filter: float = 0.0, tde_sync: int = 0,
+                 P_max: int | None = None, joint_names: Sequence[str] | None = None, origin_notes: Sequence[str] = ()):
         self.name = "iadp_track"
         self.basis = si.tracking_basis()
         self.n, self.N, self.m_in = n, self.basis.N, 1
@@ -554,6 +554,9 @@ class IadpTrackController(ControllerMethod):
                   "measured angles (the experiment)", "(7.5)", integer=True, low=0, high=1),
             Param("diff_filter", diff_filter, "s", "time constant of the differentiation filter (0: none)",
                   "(7.5)", low=0.0),
+            Param("tde_sync", tde_sync, "-", "1: u_i,0 synchronised with the differentiated x'_i2,0 (F(z) "
+                  "(u_(k-1) + u_(k-2)) / 2; tde.synchronise); 0: u_i,0 = u_i(k-1) as printed (tde_source = 1 only)",
+                  "(7.5), (7.46)", integer=True, low=0, high=1),
             Param("u_init", _vec(0.0, n), "N m", "command before the first step (u_i,0)", "(7.46)", size=n),
         )
         self.log_signals = (
@@ -651,6 +654,9 @@ class TrackState:
     resid: np.ndarray = None
     buffer_lmin: np.ndarray = None
     input_violations: int = 0
+    u_prev2: np.ndarray = None      # u_(k-2) and the synchroniser stages (tde_sync)
+    sy1: np.ndarray = None
+    sy2: np.ndarray = None
 
     @property
     def W(self):
@@ -685,7 +691,8 @@ class IadpTrackRuntime:
         self.state = TrackState(True, 0, [new_memory(N, 1, M.P_max, v["W0"][i * N:(i + 1) * N]) for i in range(n)],
                                 v["u_init"].copy(), z.copy(), z.copy(), z.copy(),
                                 tde.filter_coefficient(h, scalar(v, "diff_filter")), z.copy(), z.copy(), z.copy(),
-                                z.copy(), z.copy(), z.copy(), 0)
+                                z.copy(), z.copy(), z.copy(), 0, v["u_init"].copy(), v["u_init"].copy(),
+                                v["u_init"].copy())
         return status.OK
 
     def step(self, meas, ref):
@@ -724,13 +731,19 @@ class IadpTrackRuntime:
             s.mems[i], lmin[i] = res[0], res[1]
             du_b[i], resid[i] = d[0], r[0]
         on = 1.0 if int(scalar(v, "critic")) == 1 else 0.0
-        u = s0.u_last + du_f + on * du_b                                            # (7.46)
+        if int(scalar(v, "tde_source")) == 1 and int(scalar(v, "tde_sync")) == 1:
+            s.sy1, s.sy2 = tde.synchronise(s0.u_last, s0.u_prev2, s0.sy1, s0.sy2, s0.fc)
+            u0 = s.sy2
+        else:
+            u0 = s0.u_last
+        u = u0 + du_f + on * du_b                                                   # (7.46)
         if not (np.all(np.isfinite(u)) and all(np.all(np.isfinite(mm.W)) for mm in s.mems)):
             return status.NONFINITE_OUTPUT, s0.u_last.copy()
         if np.any(np.abs(du_b) > beta[0]):
             s.input_violations += 1
         s.q_prev, s.vel, s.acc = q.copy(), vel, acc
         s.e1, s.e2, s.du_f, s.du_b, s.resid, s.buffer_lmin = e1, e2, du_f, du_b, resid, lmin
+        s.u_prev2 = s0.u_last.copy()
         s.u_last = u.copy()
         s.k += 1
         self.state = s

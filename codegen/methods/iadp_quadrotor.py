@@ -162,6 +162,8 @@ class IadpTrackQuadRuntime:
                       tde.filter_coefficient(h, scalar(v, "diff_filter")), z.copy(), z.copy(), z.copy(), z.copy(),
                       z.copy(), z.copy(), 0)
         s.T_last = scalar(v, "T_init")
+        rest = np.array([0.0, 0.0, scalar(v, "T_init"), 0.0, 0.0, 0.0])   # [U_0, tau_0] before t0 (level)
+        s.u_prev2, s.sy1, s.sy2 = rest.copy(), rest.copy(), rest.copy()
         self.state = s
         return status.OK
 
@@ -203,6 +205,13 @@ class IadpTrackQuadRuntime:
         e1, e2, du_f, du_b, resid, lmin, lmax = (np.zeros(NSUB) for _ in range(7))
         # 1. translational subsystems (A.6) on the realised pseudo-control (A.5)
         U0 = np.asarray(self.f_real(s0.T_last, eta), float).reshape(-1)
+        raw = np.concatenate([U0, s0.tau_last])       # the delayed inputs [U_0, tau_0] of the six subsystems
+        if int(scalar(v, "tde_source")) == 1 and int(scalar(v, "tde_sync")) == 1:
+            s.sy1, s.sy2 = tde.synchronise(raw, s0.u_prev2, s0.sy1, s0.sy2, s0.fc)
+            d0 = s.sy2
+        else:
+            d0 = raw
+        U0 = d0[:3]
         for i in range(3):
             e1[i], e2[i] = zeta[i] - ref[i], vel[i] - ref[3 + i]
             out = self._subsystem(s, i, e1[i], e2[i], acc[i], ref[6 + i], rec)
@@ -222,7 +231,7 @@ class IadpTrackQuadRuntime:
             if out is None:
                 return status.NUMERIC, s0.u_last.copy()
             du_f[i], du_b[i], resid[i], s.mems[i], lmin[i], lmax[i] = out
-        tau = s0.tau_last + du_f[3:] + on * du_b[3:]                              # (7.46)
+        tau = d0[3:] + du_f[3:] + on * du_b[3:]                                   # (7.46)
         u = np.concatenate([T, tau])
         if not (np.all(np.isfinite(u)) and all(np.all(np.isfinite(mm.W)) for mm in s.mems)):
             return status.NONFINITE_OUTPUT, s0.u_last.copy()
@@ -231,6 +240,7 @@ class IadpTrackQuadRuntime:
         s.q_prev, s.vel, s.acc = q.copy(), vel, acc
         s.e1, s.e2, s.du_f, s.du_b, s.resid, s.buffer_lmin = e1, e2, du_f, du_b, resid, lmin
         s.U, s.eta_des, s.buffer_lmax = U, eta_des, lmax
+        s.u_prev2 = raw
         s.T_last, s.tau_last = float(T[0]), tau.copy()
         s.u_last = u.copy()
         s.k += 1

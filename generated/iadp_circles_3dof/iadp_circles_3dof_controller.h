@@ -42,6 +42,7 @@ typedef struct {
     int critic; /* 1: apply the learned Delta_u_ib (7.45); 0: zero critic (Delta_u_ib = 0, learning still runs) [-] (7.46) */
     int tde_source; /* x'_i2,0: 0 = measured (plant), 1 = backward differences of the measured angles (the experiment) [-] (7.5) */
     double diff_filter; /* time constant of the differentiation filter (0: none) [s] (7.5) */
+    int tde_sync; /* 1: u_i,0 synchronised with the differentiated x'_i2,0 (F(z) (u_(k-1) + u_(k-2)) / 2; tde.synchronise); 0: u_i,0 = u_i(k-1) as printed (tde_source = 1 only) [-] (7.5), (7.46) */
     double u_init[3]; /* command before the first step (u_i,0) [N m] (7.46) */
     double control_period; /* sampling period h [s] */
 } iadp_circles_3dof_params_t;
@@ -65,6 +66,7 @@ const double *arg[8];
     double vel[3], acc[3], ee[2], F[4], G[4], K;
     double Y[4], Theta, delta, z, resid, off, u[3];
     double e1[3], e2[3], du_f[3], du_b[3], rsd[3], lmin[3];
+    double sy1[3], sy2[3];
 double A[16], B[16], cc[4], L[16], rhs[4], tmp[16];
     double d[4], e[4], vv[4], pv[4];       /* eigenvalue scratch */
     double Yl[4], Tl, dl[1], zl[1], rl[1];  /* one re-evaluated buffer entry */
@@ -81,6 +83,7 @@ typedef struct {
     double q_prev[3], vel[3], acc[3], fc;   /* differentiation memory */
     double e1[3], e2[3], du_f[3], du_b[3], resid[3], buffer_lmin[3];
     long input_violations;
+    double u_prev2[3], sy1[3], sy2[3];   /* synchronised u_i,0 (tde_sync): u_(k-2), stages */
     iadp_circles_3dof_work_t work;
 } iadp_circles_3dof_state_t;
 

@@ -196,6 +196,19 @@ static int sg_finite(const double *a, int n)
     return 1;
 }
 
+/* u_0 synchronised with the differentiator (codegen/methods/tde.py: synchronise): y1, y2 updated in
+ * place, u_0 = y2. */
+static void sg_tde_synchronise(int n, const double *u_raw, const double *u_raw_prev, double c, double *y1,
+                                  double *y2)
+{
+    int i;
+    for (i = 0; i < n; ++i) {
+        const double x = 0.5 * (u_raw[i] + u_raw_prev[i]);
+        y1[i] = c * y1[i] + (1.0 - c) * x;
+        y2[i] = c * y2[i] + (1.0 - c) * y1[i];
+    }
+}
+
 /* One learning step of one critic (Python twin: CriticLearner.learn): record the model terms into
  * the next slot (if record), re-evaluate every buffer entry under the current weights, and update
  * W by backward Euler: (Gamma^-1 + h A) W+ = Gamma^-1 W - h c, A = kc Y Y' + ke sum Y_l Y_l',
@@ -300,6 +313,9 @@ int iadp_track_3dof_init(const iadp_track_3dof_params_t *p, iadp_track_3dof_stat
         }
     }
     memcpy(s->u_last, p->u_init, sizeof(s->u_last));
+    memcpy(s->u_prev2, p->u_init, sizeof(s->u_prev2));
+    memcpy(s->sy1, p->u_init, sizeof(s->sy1));
+    memcpy(s->sy2, p->u_init, sizeof(s->sy2));
     s->fc = p->diff_filter > 0.0 ? exp(-p->control_period / p->diff_filter) : 0.0;
     s->initialised = 1;
     return IADP_TRACK_3DOF_STATUS_OK;
@@ -314,7 +330,7 @@ int iadp_track_3dof_step(const iadp_track_3dof_params_t *p, iadp_track_3dof_stat
     const double *q = meas, *qd = ref, *qdd = ref + NJ, *qddd = ref + 2 * NJ;
     const int record = s->k % p->record_every == 0;
     double lmax = 0.0, on;
-    int i, rank = 0, rc, viol = 0;
+    int i, rank = 0, rc, viol = 0, sync;
 
     memcpy(cmd, s->u_last, sizeof(s->u_last));
     if (!s->initialised) {
@@ -374,8 +390,15 @@ int iadp_track_3dof_step(const iadp_track_3dof_params_t *p, iadp_track_3dof_stat
         w->rsd[i] = w->resid;
     }
     on = p->critic == 1 ? 1.0 : 0.0;
+    /* u_i,0: the command held over the last period, or synchronised with the differentiator (tde_sync) */
+    memcpy(w->sy1, s->sy1, sizeof(w->sy1));
+    memcpy(w->sy2, s->sy2, sizeof(w->sy2));
+    sync = p->tde_source == 1 && p->tde_sync == 1;
+    if (sync) {
+        sg_tde_synchronise(NJ, s->u_last, s->u_prev2, s->fc, w->sy1, w->sy2);
+    }
     for (i = 0; i < NJ; ++i) {
-        w->u[i] = s->u_last[i] + w->du_f[i] + on * w->du_b[i];                              /* (7.46) */
+        w->u[i] = (sync ? w->sy2[i] : s->u_last[i]) + w->du_f[i] + on * w->du_b[i];         /* (7.46) */
         if (fabs(w->du_b[i]) > p->beta) {
             viol = 1;
         }
@@ -403,6 +426,9 @@ int iadp_track_3dof_step(const iadp_track_3dof_params_t *p, iadp_track_3dof_stat
         memcpy(&s->crit[i], &w->crit[i], sizeof(s->crit[i]));
         memcpy(s->W + i * NB, s->crit[i].W, sizeof(double) * NB);
     }
+    memcpy(s->sy1, w->sy1, sizeof(s->sy1));
+    memcpy(s->sy2, w->sy2, sizeof(s->sy2));
+    memcpy(s->u_prev2, s->u_last, sizeof(s->u_prev2));
     memcpy(s->u_last, w->u, sizeof(w->u));
     memcpy(cmd, w->u, sizeof(w->u));
     s->k += 1;

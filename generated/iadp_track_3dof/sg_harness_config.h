@@ -100,9 +100,10 @@ static const sg_param_entry_t sg_param_table[] = {
     {"seed", offsetof(sg_params_t, scen.seed), 1, 1},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
     {"tde_source", offsetof(sg_params_t, ctrl.tde_source), 1, 1},
+    {"tde_sync", offsetof(sg_params_t, ctrl.tde_sync), 1, 1},
     {"u_init", offsetof(sg_params_t, ctrl.u_init), 3, 0},
 };
-#define SG_NPARAM_ENTRIES 31
+#define SG_NPARAM_ENTRIES 32
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",

@@ -196,6 +196,19 @@ static int sg_finite(const double *a, int n)
     return 1;
 }
 
+/* u_0 synchronised with the differentiator (codegen/methods/tde.py: synchronise): y1, y2 updated in
+ * place, u_0 = y2. */
+static void sg_tde_synchronise(int n, const double *u_raw, const double *u_raw_prev, double c, double *y1,
+                                  double *y2)
+{
+    int i;
+    for (i = 0; i < n; ++i) {
+        const double x = 0.5 * (u_raw[i] + u_raw_prev[i]);
+        y1[i] = c * y1[i] + (1.0 - c) * x;
+        y2[i] = c * y2[i] + (1.0 - c) * y1[i];
+    }
+}
+
 /* One learning step of one critic (Python twin: CriticLearner.learn): record the model terms into
  * the next slot (if record), re-evaluate every buffer entry under the current weights, and update
  * W by backward Euler: (Gamma^-1 + h A) W+ = Gamma^-1 W - h c, A = kc Y Y' + ke sum Y_l Y_l',
@@ -301,6 +314,11 @@ int iadp_track_quadrotor_init(const iadp_track_quadrotor_params_t *p, iadp_track
     }
     s->u_last[0] = p->T_init;
     s->T_last = p->T_init;
+    for (i = 0; i < NJ; ++i) {                 /* [U_0, tau_0] before t0: level, thrust T_init */
+        s->u_prev2[i] = i == 2 ? p->T_init : 0.0;
+        s->sy1[i] = s->u_prev2[i];
+        s->sy2[i] = s->u_prev2[i];
+    }
     s->fc = p->diff_filter > 0.0 ? exp(-p->control_period / p->diff_filter) : 0.0;
     s->initialised = 1;
     return IADP_TRACK_QUADROTOR_STATUS_OK;
@@ -393,6 +411,17 @@ int iadp_track_quadrotor_step(const iadp_track_quadrotor_params_t *p, iadp_track
     if (iadp_track_quadrotor_realised(w->arg, w->res, w->iw, w->w, 0) != 0) {
         return IADP_TRACK_QUADROTOR_STATUS_NUMERIC_FAILURE;
     }
+    /* delayed inputs [U_0, tau_0], or synchronised with the differentiator (tde_sync) */
+    memcpy(w->raw, w->U0, sizeof(double) * 3);
+    memcpy(w->raw + 3, s->tau_last, sizeof(double) * 3);
+    memcpy(w->sy1, s->sy1, sizeof(w->sy1));
+    memcpy(w->sy2, s->sy2, sizeof(w->sy2));
+    if (p->tde_source == 1 && p->tde_sync == 1) {
+        sg_tde_synchronise(NJ, w->raw, s->u_prev2, s->fc, w->sy1, w->sy2);
+        memcpy(w->d0, w->sy2, sizeof(w->d0));
+    } else {
+        memcpy(w->d0, w->raw, sizeof(w->d0));
+    }
     for (i = 0; i < 3; ++i) {
         w->e1[i] = zeta[i] - ref[i];
         w->e2[i] = w->vel[i] - ref[3 + i];
@@ -400,7 +429,7 @@ int iadp_track_quadrotor_step(const iadp_track_quadrotor_params_t *p, iadp_track
         if (rc != IADP_TRACK_QUADROTOR_STATUS_OK) {
             return rc;
         }
-        w->U[i] = w->U0[i] + w->du_f[i] + on * w->du_b[i];                                 /* (7.46) */
+        w->U[i] = w->d0[i] + w->du_f[i] + on * w->du_b[i];                                 /* (7.46) */
     }
     if (!(w->U[2] > 0.0)) {
         return IADP_TRACK_QUADROTOR_STATUS_NUMERIC_FAILURE;                  /* (A.10) needs an upward force */
@@ -423,7 +452,7 @@ int iadp_track_quadrotor_step(const iadp_track_quadrotor_params_t *p, iadp_track
         if (rc != IADP_TRACK_QUADROTOR_STATUS_OK) {
             return rc;
         }
-        w->u[1 + j] = s->tau_last[j] + w->du_f[i] + on * w->du_b[i];                       /* (7.46) */
+        w->u[1 + j] = w->d0[i] + w->du_f[i] + on * w->du_b[i];                       /* (7.46) */
     }
     w->u[0] = w->T;
     for (i = 0; i < NJ; ++i) {
@@ -457,6 +486,9 @@ int iadp_track_quadrotor_step(const iadp_track_quadrotor_params_t *p, iadp_track
         memcpy(&s->crit[i], &w->crit[i], sizeof(s->crit[i]));
         memcpy(s->W + i * NB, s->crit[i].W, sizeof(double) * NB);
     }
+    memcpy(s->u_prev2, w->raw, sizeof(s->u_prev2));
+    memcpy(s->sy1, w->sy1, sizeof(s->sy1));
+    memcpy(s->sy2, w->sy2, sizeof(s->sy2));
     s->T_last = w->T;
     memcpy(s->tau_last, w->u + 1, sizeof(s->tau_last));
     memcpy(s->u_last, w->u, sizeof(w->u));

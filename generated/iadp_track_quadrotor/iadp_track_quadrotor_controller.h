@@ -42,6 +42,7 @@ typedef struct {
     int critic; /* 1: apply the learned Delta_u_ib (7.45); 0: zero critic (Delta_u_ib = 0, learning still runs) [-] (7.46) */
     int tde_source; /* x'_i2,0: 0 = measured (plant), 1 = backward differences of the measured angles (the experiment) [-] (7.5) */
     double diff_filter; /* time constant of the differentiation filter (0: none) [s] (7.5) */
+    int tde_sync; /* 1: u_i,0 synchronised with the differentiated x'_i2,0 (F(z) (u_(k-1) + u_(k-2)) / 2; tde.synchronise); 0: u_i,0 = u_i(k-1) as printed (tde_source = 1 only) [-] (7.5), (7.46) */
     double yaw_ref; /* reference yaw psi_d [rad] (A.8)-(A.10) */
     double T_init; /* thrust before the first step (T_0 of the first realised pseudo-control) [N] (A.5) */
     double acc_init[6]; /* tde_source = 1: [zeta'', eta''] assumed at the first sample, before any difference exists (default: free fall under the zero initial thrust) [m/s^2, rad/s^2] (7.5) */
@@ -67,6 +68,7 @@ const double *arg[8];
     double q[6], vel[6], acc[6], ee[2], F[4], G[4], K;
     double Y[4], Theta, delta, z, resid, off, u[4], U0[3], U[3], T, eta_des[3];
     double e1[6], e2[6], du_f[6], du_b[6], rsd[6], lmin[6], lmax[6];
+    double raw[6], d0[6], sy1[6], sy2[6];   /* delayed inputs [U_0, tau_0] (tde_sync) */
 double A[16], B[16], cc[4], L[16], rhs[4], tmp[16];
     double d[4], e[4], vv[4], pv[4];       /* eigenvalue scratch */
     double Yl[4], Tl, dl[1], zl[1], rl[1];  /* one re-evaluated buffer entry */
@@ -84,6 +86,7 @@ typedef struct {
     double e1[6], e2[6], du_f[6], du_b[6], resid[6], buffer_lmin[6], buffer_lmax[6];
     double U[3], eta_des[3];
     long input_violations;
+    double u_prev2[6], sy1[6], sy2[6];   /* [U_0, tau_0] of the last step, synchroniser stages */
     iadp_track_quadrotor_work_t work;
 } iadp_track_quadrotor_state_t;
 

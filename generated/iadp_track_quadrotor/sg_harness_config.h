@@ -105,12 +105,13 @@ static const sg_param_entry_t sg_param_table[] = {
     {"spiral_rate", offsetof(sg_params_t, scen.spiral_rate), 1, 0},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
     {"tde_source", offsetof(sg_params_t, ctrl.tde_source), 1, 1},
+    {"tde_sync", offsetof(sg_params_t, ctrl.tde_sync), 1, 1},
     {"v0", offsetof(sg_params_t, scen.v0), 3, 0},
     {"w0", offsetof(sg_params_t, scen.w0), 3, 0},
     {"wind", offsetof(sg_params_t, plant.wind), 3, 0},
     {"yaw_ref", offsetof(sg_params_t, ctrl.yaw_ref), 1, 0},
 };
-#define SG_NPARAM_ENTRIES 36
+#define SG_NPARAM_ENTRIES 37
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
