@@ -12,8 +12,9 @@ the learning runtime here (:class:`CriticLearner`, C twin: the macros of ``templ
   Template ``iadp_controller.c.j2``.
 * :class:`IadpTrackController` (``iadp_track``, Sec. 7.2-7.4): one 2-D critic per joint on the error
   subsystem (7.13) with Phi_i(e_i), u_i = u_i,0 + Delta_u_if (7.10) + Delta_u_ib (7.45), (7.46); the
-  accelerations x'_i2,0 measured (plant) or from backward differences of the measured angles.
-  Template ``iadp_track_controller.c.j2``.
+  accelerations x'_i2,0 measured (plant) or from backward differences of the measured angles; with
+  ``tde_sync = 1`` u_i,0 is synchronised with the differentiator (``tde.synchronise``; default 0, the
+  printed u_i,0 = u_i(k-1)).  Template ``iadp_track_controller.c.j2``.
 
 **Learning** (6.33)/(7.44), per critic: Wdot = -Gamma (kc Y Theta~ + ke sum_l Y_l Theta~_l) with
 Theta~ = Theta + W^T Y.  The buffer holds P entries of *model terms* (F_l, G_l, K_l, off_l), recorded
