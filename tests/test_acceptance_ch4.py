@@ -66,6 +66,32 @@ def test_optimised_path_not_longer_than_fixed(runs):
     assert runs["optimised"]["path_length"] <= min(runs["fixed_4_1"]["path_length"], runs["fixed_4_2"]["path_length"])
 
 
+def test_optimised_is_closest_to_the_desired_trajectory(runs):
+    """Fig. 4.5a's claim as worded: the optimised trajectory is "closer to the desired trajectory (the cyan
+    line) associated with u_pd" -- mean distance to the nominal closed loop at the same instants (measured
+    0.841 m vs 0.917 m for [4, 1] and 0.865 m for [4, 2])."""
+    opt = runs["optimised"]["nominal_deviation_mean"]
+    assert opt < min(runs["fixed_4_1"]["nominal_deviation_mean"], runs["fixed_4_2"]["nominal_deviation_mean"])
+
+
+def test_nominal_trajectory_is_the_pd_closed_loop():
+    """nominal_trajectory: the double integrator under u = -Kp (p - p_d) - Kd v from rest, checked against the
+    exact solution of the linear ODE (matrix exponential; the ZOH sampling error at T = 0.1 s is O(T))."""
+    import numpy as np
+    m = catalogue.load("cbf_reach_avoid")
+    v = m.resolve({})
+    p = m.controller.nominal_trajectory(m, v, 201)
+    kp, kd = float(v["Kp"][0]), float(v["Kd"][0])
+    A = np.array([[0.0, 1.0], [-kp, -kd]])
+    lam, V = np.linalg.eig(A)
+    e0 = np.array([[v["p0"][i] - v["p_d"][i], 0.0] for i in range(2)]).T     # per axis [e, e']
+    for k in (0, 50, 200):
+        t = 0.1 * k
+        exact = (V @ np.diag(np.exp(lam * t)) @ np.linalg.solve(V, e0)).real[0] + v["p_d"]
+        assert np.abs(p[k] - exact).max() < 0.02 * np.abs(e0[0]).max()
+    assert np.linalg.norm(p[200] - v["p_d"]) < 0.05    # the nominal loop converges (through the obstacle)
+
+
 def test_optimised_reaches_goal_first(runs):
     assert runs["optimised"]["time_to_goal"] <= min(runs["fixed_4_1"]["time_to_goal"], runs["fixed_4_2"]["time_to_goal"])
 

@@ -177,7 +177,30 @@ class CbfQpController(ControllerMethod):
 
     # ------------------------------------------------------------- metrics
     def metrics(self, model, values, result) -> dict:
-        return cbf_metrics(model, values, result, self)
+        out = cbf_metrics(model, values, result, self)
+        if result.data.shape[0]:
+            out.update(nominal_deviation(model, values, result, self))
+        return out
+
+    def nominal_trajectory(self, model, values, steps: int) -> np.ndarray:
+        """Positions of the *nominal* closed loop (u = u_nom, no barrier, no box) at the control samples
+        t_k = k T: Fig. 4.5's "desired trajectory associated with u_pd", on the same zero-order hold and
+        RK4 grid as the harness."""
+        from ..simulate import PlantSim, rk4_step
+        h = float(values["control_period"][0])
+        nsub = int(values["substeps"][0])
+        f_nom = self.kernels("nd_")[0]
+        nargs = [np.asarray(values[p.name], float) for p, _ in self.nominal_params]
+        plant = PlantSim(model, values)
+        p = plant.p()
+        x = model.initial_state(values).astype(float)
+        out = np.zeros((steps, 2))
+        for k in range(steps):
+            out[k] = x[:2]
+            u = np.asarray(f_nom(x, model.reference_at(values, k * h), *nargs), float).reshape(-1)
+            for _ in range(nsub):
+                x = rk4_step(plant.deriv, x, u, p, h / nsub)
+        return out
 
     def python_runtime(self, values: Mapping[str, np.ndarray]):
         return CbfQpRuntime(self, values)
@@ -238,6 +261,23 @@ def cbf_metrics(model, values, result, method) -> dict:
                           "alpha2_max": float(al[:, 1].max()), "alpha2_mean": float(al[:, 1].mean())}
     out["advisory_steps"] = int(result.extra.get("advisory_steps", 0))
     return out
+
+
+def nominal_deviation(model, values, result, method) -> dict:
+    """How close the safe run stays to the nominal one (Fig. 4.5: "closer to the desired trajectory"):
+    ||p(t_k) - p_nom(t_k)|| over the logged samples up to the goal (or the end); mean and max."""
+    t = result.col("t")
+    h = float(values["control_period"][0])
+    k = np.rint(t / h).astype(int)
+    nom = method.nominal_trajectory(model, values, int(k[-1]) + 1)[k]
+    p = np.stack([result.col(model.plant.state_names[0]), result.col(model.plant.state_names[1])], axis=1)
+    d = np.linalg.norm(p - nom, axis=1)
+    pd = np.asarray(values["p_d"], float)
+    hit = np.flatnonzero(np.linalg.norm(p - pd, axis=1) <= float(values["goal_tol"][0]))
+    end = hit[0] + 1 if hit.size else d.size
+    return {"nominal_deviation_mean": float(d[:end].mean()), "nominal_deviation_max": float(d[:end].max()),
+            "nominal_deviation_note": "||p - p_nom|| at the logged samples up to the goal; p_nom: u = u_nom "
+                                      "without barrier and box (Fig. 4.5's desired trajectory)"}
 
 
 # ======================================================= Python reference runtime
