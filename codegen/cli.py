@@ -221,9 +221,13 @@ def cmd_bench(args) -> int:
     rp = run_python(m, values, max_steps=nsteps)
     py = timing_summary(rp.step_time_ns)
     ratio = py["median_us"] / c["median_us"] if c.get("median_us") else float("nan")
+    from .footprint import controller_footprint
+
+    _say(f"{m.name}: controller footprint (RAM, code, stack)")
     out = {"model": m.name, "c_step_us": c, "python_step_us": py, "python_over_c_median": ratio,
            "control_period_us": float(values["control_period"][0]) * 1e6,
-           "c_worst_fraction_of_period": c["worst_step_min_of_repeats_us"] / (float(values["control_period"][0]) * 1e6)}
+           "c_worst_fraction_of_period": c["worst_step_min_of_repeats_us"] / (float(values["control_period"][0]) * 1e6),
+           "memory": controller_footprint(m)}
     print(json.dumps(out, indent=2))
     return 0
 
@@ -274,7 +278,8 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--samples", type=int, default=200, help="random inputs per function (default 200)")
     sp.set_defaults(fn=cmd_check)
 
-    sp = sub.add_parser("bench", help="controller step time in C and in the Python reference")
+    sp = sub.add_parser("bench", help="controller step time in C and in the Python reference; RAM, code and "
+                                      "stack of the generated controller")
     sp.add_argument("model")
     add_set(sp)
     sp.add_argument("--python-steps", type=int, default=3000, help="Python reference steps to time (default 3000)")

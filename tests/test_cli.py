@@ -59,6 +59,9 @@ def test_check_and_bench(capsys):
     assert main(["bench", "blf_cl_2dof", "--set", "duration=1", "--python-steps", "200"]) == 0
     b = json.loads(capsys.readouterr().out)
     assert b["c_step_us"]["median_us"] > 0 and b["python_over_c_median"] > 1
+    mem = b["memory"]
+    assert mem["ram_bytes"] == mem["params_bytes"] + mem["state_bytes"] > 0
+    assert mem["data_bytes"] == mem["bss_bytes"] == 0 and mem["stack_bound_bytes"] > 0
 
 
 def test_build_check_reports_current(capsys):
