@@ -266,6 +266,12 @@ def model_reference(model, values, t: float) -> np.ndarray:
 
 
 # ======================================================= Python reference runtime
+def spectrum(G: np.ndarray) -> tuple[float, float, int]:
+    """(lambda_min, lambda_max, rank) of the symmetric G; rank = eigenvalues above RANK_RTOL lambda_max."""
+    ev = np.linalg.eigvalsh(G)
+    return float(ev[0]), float(ev[-1]), int(np.sum(ev > RANK_RTOL * max(ev[-1], 1e-300)))
+
+
 class HistoryStack:
     """Algorithm 1 (history stack management), as read from its pseudocode and text.
 
@@ -287,7 +293,9 @@ class HistoryStack:
     until all P are evaluated; samples arriving meanwhile are not considered (Algorithm 1 on a
     subsampled stream).  With ``evals >= P`` the decision is made in the step the sample arrives,
     exactly as printed.  The Gram matrix sum_j Yf_j^T Yf_j and sum_j Yf_j^T tau_fj are updated by
-    the rank-n change of each commit (not recomputed: O(n m^2) instead of O(P n m^2)).
+    the rank-n change of each commit (not recomputed: O(n m^2) instead of O(P n m^2)); a replacement's
+    spectrum (lambda_min, lambda_max, rank) is the one computed for its candidate -- the same matrix, built
+    by the same operations in C -- so a commit costs no eigenvalue problem of its own (only appends do).
 
     Stored per slot: Yf_j and tau_fj (not e_fj), so that e_fj = Yf_j theta_hat - tau_fj is
     re-evaluated under the current estimate in the update law, as in the proof (2.48).
@@ -309,6 +317,8 @@ class HistoryStack:
         self.pend_T = np.zeros(n)
         self.pend_next = 0
         self.cand = np.zeros(capacity)
+        self.cand_lmax = np.zeros(capacity)
+        self.cand_rank = np.zeros(capacity, dtype=int)
 
     def copy(self) -> "HistoryStack":
         out = HistoryStack.__new__(HistoryStack)
@@ -334,7 +344,7 @@ class HistoryStack:
         stop = min(self.pend_next + evals, P)
         for j in range(self.pend_next, stop):
             G = self.gram - self.H[j].T @ self.H[j] + YtY
-            self.cand[j] = np.linalg.eigvalsh(G)[0]
+            self.cand[j], self.cand_lmax[j], self.cand_rank[j] = spectrum(G)
         self.pend_next = stop
         if stop < P:
             return None
@@ -345,7 +355,8 @@ class HistoryStack:
         return (slot, self.pend_Y, self.pend_T) if best >= self.lmin - tie else None
 
     def commit(self, slot: int, Yf: np.ndarray, tauf: np.ndarray) -> None:
-        if slot < self.count:   # replacement: remove the old sample's contribution
+        replaced = slot < self.count
+        if replaced:            # replacement: remove the old sample's contribution
             self.gram -= self.H[slot].T @ self.H[slot]
             self.target -= self.H[slot].T @ self.T[slot]
         self.gram += Yf.T @ Yf
@@ -354,10 +365,11 @@ class HistoryStack:
         self.T[slot] = tauf
         self.last = slot
         self.count = max(self.count, slot + 1)
-        ev = np.linalg.eigvalsh(self.gram)
-        self.lmin = float(ev[0])
-        self.lmax = float(ev[-1])
-        self.rank = int(np.sum(ev > RANK_RTOL * max(ev[-1], 1e-300)))
+        if replaced:   # the new Gram matrix is the candidate evaluated for this slot: reuse its spectrum
+            self.lmin, self.lmax, self.rank = float(self.cand[slot]), float(self.cand_lmax[slot]), \
+                int(self.cand_rank[slot])
+        else:
+            self.lmin, self.lmax, self.rank = spectrum(self.gram)
 
 
 @dataclass

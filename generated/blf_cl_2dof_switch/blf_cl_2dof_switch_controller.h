@@ -57,7 +57,8 @@ const double *arg[9];
     double A[25], rhs[5], tmp[25];
     double d[5], e[5], v[5], pv[5];  /* tridiagonal eigenvalue scratch */
     int pend_active, pend_next;              /* pending Algorithm-1 decision (copy, see state) */
-    double pend_Y[10], pend_tau[2], cand[14];
+    double pend_Y[10], pend_tau[2], cand[14], cand_lmax[14];
+    int cand_rank[14];
     double tau[2];
 } blf_cl_2dof_switch_work_t;
 
@@ -79,6 +80,8 @@ typedef struct {
     int pend_active, pend_next;              /* a novel sample whose P candidate slots are being evaluated */
     double pend_Y[10], pend_tau[2];
     double cand[14];                /* lambda_min with slot j replaced by the pending sample */
+    double cand_lmax[14];           /* ... its lambda_max and rank (reused when slot j is committed) */
+    int cand_rank[14];
     int stack_count, stack_last, stack_rank;
     double stack_lmin, stack_lmax;           /* extreme eigenvalues of gram */
     blf_cl_2dof_switch_work_t work;

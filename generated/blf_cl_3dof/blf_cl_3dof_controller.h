@@ -57,7 +57,8 @@ const double *arg[9];
     double A[121], rhs[11], tmp[121];
     double d[11], e[11], v[11], pv[11];  /* tridiagonal eigenvalue scratch */
     int pend_active, pend_next;              /* pending Algorithm-1 decision (copy, see state) */
-    double pend_Y[33], pend_tau[3], cand[30];
+    double pend_Y[33], pend_tau[3], cand[30], cand_lmax[30];
+    int cand_rank[30];
     double tau[3];
 } blf_cl_3dof_work_t;
 
@@ -79,6 +80,8 @@ typedef struct {
     int pend_active, pend_next;              /* a novel sample whose P candidate slots are being evaluated */
     double pend_Y[33], pend_tau[3];
     double cand[30];                /* lambda_min with slot j replaced by the pending sample */
+    double cand_lmax[30];           /* ... its lambda_max and rank (reused when slot j is committed) */
+    int cand_rank[30];
     int stack_count, stack_last, stack_rank;
     double stack_lmin, stack_lmax;           /* extreme eigenvalues of gram */
     blf_cl_3dof_work_t work;

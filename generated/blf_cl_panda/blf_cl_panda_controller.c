@@ -168,12 +168,23 @@ static int sg_all_finite(const double *v, int n)
     return 1;
 }
 
-/* lambda_min of the symmetric G (M x M); tmp (M*M), d, e, v, p (M) are scratch. */
-static double sg_lambda_min(const double *G, blf_cl_panda_work_t *w)
+/* Spectrum summary of the symmetric G (M x M): lambda_min, lambda_max and the rank (eigenvalues above
+ * RANK_RTOL lambda_max, Assumption 2.2), from one tridiagonal reduction; tmp (M*M), d, e, v, pv are
+ * scratch. */
+static void sg_spectrum(const double *G, blf_cl_panda_work_t *w, double *lmin, double *lmax, int *rank)
 {
+    double thr, scale = 0.0;
+    int i;
     memcpy(w->tmp, G, sizeof(double) * M * M);
     sg_tridiag(M, w->tmp, w->d, w->e, w->v, w->pv);
-    return sg_tridiag_eig(M, w->d, w->e, 0);
+    *lmin = sg_tridiag_eig(M, w->d, w->e, 0);
+    *lmax = sg_tridiag_eig(M, w->d, w->e, M - 1);
+    thr = RANK_RTOL * (*lmax > 1e-300 ? *lmax : 1e-300);
+    for (i = 0; i < M; ++i) {
+        double rad = (i > 0 ? fabs(w->e[i - 1]) : 0.0) + (i + 1 < M ? fabs(w->e[i]) : 0.0);
+        if (fabs(w->d[i]) + rad > scale) scale = fabs(w->d[i]) + rad;
+    }
+    *rank = M - sg_sturm_count(M, w->d, w->e, thr, 1e-300 + 1e-290 * scale);
 }
 
 /* G += Y^T Y for Y (N x M, column-major). */
@@ -273,7 +284,7 @@ static int sg_stack_advance(const blf_cl_panda_params_t *p, const blf_cl_panda_s
         memcpy(w->A, s->gram, sizeof(w->A));
         sg_add_gram(w->A, s->stack_Y[j], -1.0);
         sg_add_gram(w->A, w->pend_Y, 1.0);
-        w->cand[j] = sg_lambda_min(w->A, w);
+        sg_spectrum(w->A, w, &w->cand[j], &w->cand_lmax[j], &w->cand_rank[j]);
     }
     w->pend_next = stop;
     if (stop < p->P) {
@@ -359,6 +370,8 @@ int blf_cl_panda_step(const blf_cl_panda_params_t *p, blf_cl_panda_state_t *s,
     memcpy(w->pend_Y, s->pend_Y, sizeof(w->pend_Y));
     memcpy(w->pend_tau, s->pend_tau, sizeof(w->pend_tau));
     memcpy(w->cand, s->cand, sizeof(w->cand));
+    memcpy(w->cand_lmax, s->cand_lmax, sizeof(w->cand_lmax));
+    memcpy(w->cand_rank, s->cand_rank, sizeof(w->cand_rank));
     slot = sg_stack_advance(p, s, w, &dY, &dT);
     memcpy(w->gram, s->gram, sizeof(w->gram));
     memcpy(w->target, s->target, sizeof(w->target));
@@ -426,7 +439,7 @@ int blf_cl_panda_step(const blf_cl_panda_params_t *p, blf_cl_panda_state_t *s,
 
     /* 6. commit */
     if (slot >= 0) {
-        double lmax, thr;
+        const int replaced = slot < s->stack_count;
         if (dY != s->stack_Y[slot]) {
             memcpy(s->stack_Y[slot], dY, sizeof(double) * NM);
         }
@@ -437,19 +450,14 @@ int blf_cl_panda_step(const blf_cl_panda_params_t *p, blf_cl_panda_state_t *s,
         }
         memcpy(s->gram, w->gram, sizeof(w->gram));
         memcpy(s->target, w->target, sizeof(w->target));
-        memcpy(w->tmp, w->gram, sizeof(w->gram));
-        sg_tridiag(M, w->tmp, w->d, w->e, w->v, w->pv);
-        s->stack_lmin = sg_tridiag_eig(M, w->d, w->e, 0);
-        lmax = sg_tridiag_eig(M, w->d, w->e, M - 1);
-        s->stack_lmax = lmax;
-        thr = RANK_RTOL * (lmax > 1e-300 ? lmax : 1e-300);
-        { /* rank: eigenvalues above thr (Assumption 2.2) */
-            double scale = 0.0;
-            for (i = 0; i < M; ++i) {
-                double rad = (i > 0 ? fabs(w->e[i - 1]) : 0.0) + (i + 1 < M ? fabs(w->e[i]) : 0.0);
-                if (fabs(w->d[i]) + rad > scale) scale = fabs(w->d[i]) + rad;
-            }
-            s->stack_rank = M - sg_sturm_count(M, w->d, w->e, thr, 1e-300 + 1e-290 * scale);
+        if (replaced) {
+            /* the new Gram matrix is, operation for operation, the candidate matrix Algorithm 1 reduced
+             * for this slot (gram - Y_slot'Y_slot + Y'Y, same order): reuse its spectrum, no O(m^3) here */
+            s->stack_lmin = w->cand[slot];
+            s->stack_lmax = w->cand_lmax[slot];
+            s->stack_rank = w->cand_rank[slot];
+        } else {
+            sg_spectrum(w->gram, w, &s->stack_lmin, &s->stack_lmax, &s->stack_rank);
         }
     }
     s->pend_active = w->pend_active;
@@ -457,6 +465,8 @@ int blf_cl_panda_step(const blf_cl_panda_params_t *p, blf_cl_panda_state_t *s,
     memcpy(s->pend_Y, w->pend_Y, sizeof(w->pend_Y));
     memcpy(s->pend_tau, w->pend_tau, sizeof(w->pend_tau));
     memcpy(s->cand, w->cand, sizeof(w->cand));
+    memcpy(s->cand_lmax, w->cand_lmax, sizeof(w->cand_lmax));
+    memcpy(s->cand_rank, w->cand_rank, sizeof(w->cand_rank));
     memcpy(s->Y1f, w->Y1f, sizeof(w->Y1f));
     memcpy(s->Y2f, w->Y2f, sizeof(w->Y2f));
     memcpy(s->Yf, w->Yf, sizeof(w->Yf));

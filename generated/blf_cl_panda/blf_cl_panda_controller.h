@@ -57,7 +57,8 @@ const double *arg[9];
     double A[2500], rhs[50], tmp[2500];
     double d[50], e[50], v[50], pv[50];  /* tridiagonal eigenvalue scratch */
     int pend_active, pend_next;              /* pending Algorithm-1 decision (copy, see state) */
-    double pend_Y[350], pend_tau[7], cand[100];
+    double pend_Y[350], pend_tau[7], cand[100], cand_lmax[100];
+    int cand_rank[100];
     double tau[7];
 } blf_cl_panda_work_t;
 
@@ -79,6 +80,8 @@ typedef struct {
     int pend_active, pend_next;              /* a novel sample whose P candidate slots are being evaluated */
     double pend_Y[350], pend_tau[7];
     double cand[100];                /* lambda_min with slot j replaced by the pending sample */
+    double cand_lmax[100];           /* ... its lambda_max and rank (reused when slot j is committed) */
+    int cand_rank[100];
     int stack_count, stack_last, stack_rank;
     double stack_lmin, stack_lmax;           /* extreme eigenvalues of gram */
     blf_cl_panda_work_t work;

@@ -57,7 +57,8 @@ const double *arg[9];
     double A[1764], rhs[42], tmp[1764];
     double d[42], e[42], v[42], pv[42];  /* tridiagonal eigenvalue scratch */
     int pend_active, pend_next;              /* pending Algorithm-1 decision (copy, see state) */
-    double pend_Y[252], pend_tau[6], cand[84];
+    double pend_Y[252], pend_tau[6], cand[84], cand_lmax[84];
+    int cand_rank[84];
     double tau[6];
 } blf_cl_ur5_work_t;
 
@@ -79,6 +80,8 @@ typedef struct {
     int pend_active, pend_next;              /* a novel sample whose P candidate slots are being evaluated */
     double pend_Y[252], pend_tau[6];
     double cand[84];                /* lambda_min with slot j replaced by the pending sample */
+    double cand_lmax[84];           /* ... its lambda_max and rank (reused when slot j is committed) */
+    int cand_rank[84];
     int stack_count, stack_last, stack_rank;
     double stack_lmin, stack_lmax;           /* extreme eigenvalues of gram */
     blf_cl_ur5_work_t work;
