@@ -123,6 +123,9 @@ def test_history_stack_algorithm1():
     assert lmins[-1] > lmins[0]
     # the incrementally updated Gram matrix and target equal the recomputed ones
     np.testing.assert_allclose(st.gram, sum(Y.T @ Y for Y in st.H[:P]), rtol=1e-10, atol=1e-10)
+    # the spectrum a replacement reuses from its candidate is the committed Gram matrix's
+    ev = np.linalg.eigvalsh(sum(Y.T @ Y for Y in st.H[:P]))
+    assert st.lmin == pytest.approx(ev[0], rel=1e-9) and st.lmax == pytest.approx(ev[-1], rel=1e-12)
     np.testing.assert_allclose(st.target, sum(Y.T @ t for Y, t in zip(st.H[:P], st.T[:P])), rtol=1e-10, atol=1e-10)
 
 
