@@ -1,6 +1,7 @@
 """Controller-step scaling of the chapter-2 controller (issue #3's scaling table, controller column).
 
     python -m safegen.benchmarks.controller_step [--out runs/benchmarks] [--duration 10] [--repeat 3]
+        [--only NAME[,NAME]] [--stack-evals K[,K...]]
 
 For the catalogue's blf_cl_2dof (2 DoF), blf_cl_3dof (3), blf_cl_ur5 (6), blf_cl_panda (7) and an
 ad-hoc 12-DoF synthetic chain (``_cbench.synthetic_chain``, same scenario recipe as the UR5/Panda
@@ -23,15 +24,19 @@ from .. import build, export
 from ._cbench import synthetic_chain
 
 
-def _models():
+def _models(only=None):
     import safegen.models as catalogue
     from safegen.models.blf_cl_robots import chapter2_model
 
     out = []
     for name in ("blf_cl_2dof", "blf_cl_3dof", "blf_cl_ur5", "blf_cl_panda"):
+        if only is not None and name not in only:
+            continue
         t0 = time.perf_counter()
         m = catalogue.load(name)
         out.append((m, time.perf_counter() - t0))
+    if only is not None and "bench_chain12" not in only:
+        return out
     n = 12
     t0 = time.perf_counter()
     m = chapter2_model("bench_chain12", "chain12", q_mid=np.zeros(n), amp=np.full(n, 0.3),
@@ -40,7 +45,7 @@ def _models():
     return out
 
 
-def measure(model, root: Path, duration: float, repeat: int, decl_s: float) -> dict:
+def measure(model, root: Path, duration: float, repeat: int, decl_s: float, stack_evals: int | None = None) -> dict:
     t0 = time.perf_counter()
     files = export.generate(model)
     gen_s = time.perf_counter() - t0
@@ -50,7 +55,10 @@ def measure(model, root: Path, duration: float, repeat: int, decl_s: float) -> d
     t0 = time.perf_counter()
     build.make(model, "all", root)
     compile_s = time.perf_counter() - t0
-    values = model.resolve({"duration": min(duration, float(model.param_set["duration"].default))})
+    over = {"duration": min(duration, float(model.param_set["duration"].default))}
+    if stack_evals is not None:
+        over["stack_evals"] = stack_evals
+    values = model.resolve(over)
     runs = []
     for r in range(repeat):
         tf = d / "build" / f"times{r}.bin"
@@ -72,14 +80,20 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="runs/benchmarks")
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run (default 10)")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--only", help="comma-separated model names (default: all five)")
+    ap.add_argument("--stack-evals", help="comma-separated stack_evals values to time (default: each model's own)")
     args = ap.parse_args(argv)
+    only = set(args.only.split(",")) if args.only else None
+    evals = [int(k) for k in args.stack_evals.split(",")] if args.stack_evals else [None]
     out = Path(args.out)
     root = out / "controller_gen"
     rows = []
-    for model, decl_s in _models():
-        print(f"{model.name}: generating, compiling, timing ...", flush=True)
-        rows.append(measure(model, root, args.duration, args.repeat, decl_s))
-        print(f"  {rows[-1]}", flush=True)
+    for model, decl_s in _models(only):
+        for k in evals:
+            print(f"{model.name}: generating, compiling, timing{'' if k is None else f' (stack_evals {k})'} ...",
+                  flush=True)
+            rows.append(measure(model, root, args.duration, args.repeat, decl_s, k))
+            print(f"  {rows[-1]}", flush=True)
     lines = ["| model | n | theta | P | stack_evals | symbolic build s | generated C KiB | gcc -O2 s | step median us | "
              "p99 us | worst us (min of repeats) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
