@@ -52,3 +52,15 @@ def test_scaling_kernels_agree(tmp_path):
     assert set(errors) == set(scaling.CASES) | {"rnea_vs_model"}
     assert max(errors.values()) < 1e-12
     assert facts["all"]["lines"] > facts["kernels"]["lines"] > 0
+
+
+def test_controller_step_only_and_stack_evals(tmp_path, capsys):
+    """The controller-step benchmark's selection options: one model, two stack_evals values, one row each."""
+    import json
+
+    from safegen.benchmarks import controller_step
+    assert controller_step.main(["--only", "blf_cl_2dof", "--stack-evals", "1,14", "--duration", "0.2",
+                                 "--repeat", "1", "--out", str(tmp_path)]) == 0
+    rows = json.loads((tmp_path / "controller_step.json").read_text())
+    assert [(r["model"], r["stack_evals"]) for r in rows] == [("blf_cl_2dof", 1), ("blf_cl_2dof", 14)]
+    assert all(r["status"] == "ok" and r["steps"] == 200 for r in rows)
