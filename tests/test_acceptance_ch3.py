@@ -89,10 +89,10 @@ def test_quadrotor_wind_gust(tde_source):
 
 def test_noisy_encoders_need_the_synchronised_pair():
     """LSR arm, differentiated encoder angles with 1e-4 rad noise through a 10 ms filter: with the
-    synchronised u_0 (tde_sync = 1, default) zero violations and a smooth command (measured: max |e1| 3.1
+    synchronised u_0 (tde_sync = 1) zero violations and a smooth command (measured: max |e1| 3.1
     mm of the 10 mm set, r.m.s. torque increment 1.4 N m per step, vs 221 N m unfiltered); the printed
     pairing u_0 = u_(k-1) with the same filter leaves the set (measured at ~0.2 s)."""
-    noisy = {"tde_source": 1, "noise_std": 1e-4, "diff_filter": 0.01}
+    noisy = {"tde_source": 1, "noise_std": 1e-4, "diff_filter": 0.01, "tde_sync": 1}
     res, mt, _ = _run("issblf_3dof", noisy)
     assert res.status == "ok" and mt["performance_violations"] == 0
     assert max(mt["max_abs_tracking_error"]) < 0.005
@@ -105,9 +105,9 @@ def test_noisy_encoders_need_the_synchronised_pair():
 
 def test_quadrotor_synchronised_tde_takes_filtered_noisy_differences():
     """Quadrotor, tde_source = 1, position and angle noise 1e-5 through a 2 ms filter: with the
-    synchronised U_0 / tau_0 (default) the flight succeeds; with the printed pairing it fails at once
+    synchronised U_0 / tau_0 (tde_sync = 1) the flight succeeds; with the printed pairing it fails at once
     (numeric status: no upward force)."""
-    noisy = {"tde_source": 1, "noise_std": 1e-5, "noise_std_att": 1e-5, "diff_filter": 0.002}
+    noisy = {"tde_source": 1, "noise_std": 1e-5, "noise_std_att": 1e-5, "diff_filter": 0.002, "tde_sync": 1}
     res, mt, _ = _run("issblf_quadrotor", noisy)
     assert res.status == "ok" and mt["goal_reached"]
     assert mt["performance_violations"] == 0 and mt["safety_violations"] == 0
@@ -120,7 +120,7 @@ def test_quadrotor_gbar_near_g_takes_a_10_ms_filter():
     loop is fast enough for a 10 ms filter: noise 1e-4 (m and rad), goal reached, zero violations;
     the printed pairing fails within 20 steps."""
     noisy = {"gbar": [0.7, 0, 0, 0, 0.7, 0, 0, 0, 0.7], "tde_source": 1, "noise_std": 1e-4,
-             "noise_std_att": 1e-4, "diff_filter": 0.01}
+             "noise_std_att": 1e-4, "diff_filter": 0.01, "tde_sync": 1}
     res, mt, _ = _run("issblf_quadrotor", noisy)
     assert res.status == "ok" and mt["goal_reached"]
     assert mt["performance_violations"] == 0 and mt["safety_violations"] == 0

@@ -40,7 +40,7 @@ SHORT = {
     "issblf_tool_2dof": {"duration": 3.0, "log_every": 1, "task": 2},
     "issblf_3dof": {"duration": 2.0, "log_every": 1, "disturbance_torque": [5.0, 5.0, 2.0],
                     "disturbance_time": 1.0, "disturbance_end": 1.2, "tde_source": 1,
-                    "noise_std": 1e-5, "diff_filter": 0.005},   # synchronised u_0 (tde_sync = 1) with a filter
+                    "noise_std": 1e-5, "diff_filter": 0.005, "tde_sync": 1},   # synchronised u_0, filter
     "cbf_reach_avoid": {"duration": 20.0, "log_every": 1},
     "issblf_quadrotor": {"duration": 3.0, "log_every": 1, "gust_time": 1.0, "gust_end": 2.0,
                          "gust_force": [2.0, 1.0, 0.0], "noise_std": 1e-4, "noise_std_att": 1e-4},
@@ -95,9 +95,9 @@ def test_closed_loop_c_matches_python(name):
 VARIANTS = {
     "quadrotor_synchronised_tde": ("issblf_quadrotor", {"duration": 2.0, "log_every": 1, "tde_source": 1,
                                                        "diff_filter": 0.002, "noise_std": 1e-6,
-                                                       "noise_std_att": 1e-6}),
+                                                       "noise_std_att": 1e-6, "tde_sync": 1}),
     "tool_synchronised_tde": ("issblf_tool_2dof", {"duration": 2.0, "log_every": 1, "tde_source": 1,
-                                                  "diff_filter": 0.003, "noise_std": 1e-5}),
+                                                  "diff_filter": 0.003, "noise_std": 1e-5, "tde_sync": 1}),
     "track_3dof_synchronised_tde": ("iadp_track_3dof", {"duration": 1.5, "log_every": 1, "noise_std": 1e-4,
                                                         "diff_filter": 0.005, "tde_sync": 1}),
     "track_quadrotor_synchronised_tde": ("iadp_track_quadrotor", {"duration": 1.0, "log_every": 1, "tde_source": 1,

@@ -17,9 +17,10 @@ while it was produced): u_0 = u_(k-1), and x2'_0 is, selectable by ``tde_source`
   low-pass filtered (``diff_filter`` = T_f > 0: y+ = c y + (1 - c) raw, c = e^{-h/T_f}, exact for a
   piecewise-constant input).  The robot starts at rest: v_0 = a_0 = 0.  The velocity used for e2
   is then the (filtered) difference as well.  That acceleration belongs to the input
-  F(z) (u_(k-1) + u_(k-2)) / 2, not to u_(k-1): with ``tde_sync = 1`` (default) u_0 is that
+  F(z) (u_(k-1) + u_(k-2)) / 2, not to u_(k-1): with ``tde_sync = 1`` u_0 is that
   synchronised input (``tde.synchronise``; exact for constant f, g), which keeps the loop stable under
   the filter lag (README, chapter 3: the LSR arm takes T_f = 20 ms, the printed pairing fails at 2 ms).
+  Default 0 (the printed pairing): without a filter it tracks slightly better (measured, README).
 
 **Control** (3.15)-(3.21): e1 = p - p_d, z = p_d' - P^{-1} L1 e1, e2 = x2 - z,
 Delta_u = g_bar^+ (z' - x2'_0 - L2 e2 - P e1).
@@ -67,7 +68,7 @@ class IssBlfController(ControllerMethod):
     template = "iss_blf_controller.c.j2"
 
     def __init__(self, m: int, nu: int, *, gbar, L1, L2, eps, tde_source: int = 0, diff_filter: float = 0.0,
-                 tde_sync: int = 1, u_init=None, task_names: tuple[str, ...] | None = None):
+                 tde_sync: int = 0, u_init=None, task_names: tuple[str, ...] | None = None):
         self.name = "iss_blf"
         self.m, self.nu_ = m, nu
         self.nmeas, self.nref, self.nu = 3 * m, 3 * m, nu

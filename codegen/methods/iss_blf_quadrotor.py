@@ -23,7 +23,7 @@ Per step:
 
 The command is u = [T, tau]; T_(k-1) and tau_0 = tau_(k-1) are kept in the state.
 
-With differentiated accelerations (``tde_source = 1``) and ``tde_sync = 1`` (default) both delayed
+With differentiated accelerations (``tde_source = 1``) and ``tde_sync = 1`` (default 0) both delayed
 inputs are synchronised with the differentiator (``tde.synchronise``, README chapter 3): the position
 loop's U_0 = F(z) (U_r,k + U_r,k-1) / 2 of the realised forces U_r,k = T_(k-1) R(eta_k) e3 (kernel
 ``realised``), the attitude loop's tau_0 = F(z) (tau_(k-1) + tau_(k-2)) / 2.
@@ -52,7 +52,7 @@ class IssBlfQuadrotorController(ControllerMethod):
     template = "iss_blf_quadrotor_controller.c.j2"
 
     def __init__(self, *, gbar, L1, L2, eps, gbar_att, kp_att, kd_att, tde_source: int = 0,
-                 diff_filter: float = 0.0, tde_sync: int = 1, yaw_ref: float = 0.0, acc_init=(0.0, 0.0, -9.81, 0.0, 0.0, 0.0)):
+                 diff_filter: float = 0.0, tde_sync: int = 0, yaw_ref: float = 0.0, acc_init=(0.0, 0.0, -9.81, 0.0, 0.0, 0.0)):
         self.name = "iss_blf_quadrotor"
         self.m = 3
         self.nmeas, self.nref, self.nu = 18, 9, 4
