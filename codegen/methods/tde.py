@@ -26,7 +26,9 @@ h_hat = g_bar^+ x2'_0 - u_0 = F[g_bar^+ (f + g u) - u] is a filtered estimate of
 loop u_k = u_0 + Delta_u feeds u back only through (I - g_bar^+ g) F, a contraction where the TDE
 condition holds; without it (u_0 = u_(k-1), the printed pairing) the feedback is an integrator closed
 through the lag of F, unstable once T_f is a few samples (README, chapter 3).  This is the
-synchronisation of incremental nonlinear dynamic inversion with filtered measurements.
+synchronisation of incremental nonlinear dynamic inversion with filtered measurements.  Default
+``tde_sync = 0`` in every method: without a filter the printed pairing measures slightly better
+(the averaging adds half a sample of delay); use 1 with any ``diff_filter`` > 0.
 """
 from __future__ import annotations
 
