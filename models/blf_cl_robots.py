@@ -76,8 +76,10 @@ def _k2_for(manip, theta_b, q_mid, amp, h: float) -> np.ndarray:
     return np.full(len(q_mid), round(0.9 * lmin / h, 3))
 
 
-def chapter2_model(name: str, robot: str, q_mid, amp, omega, duration: float, pin_model=None) -> Model:
-    """The chapter-2 scenario on any serial robot (``pin_model``, or the catalogue's ur5/panda)."""
+def chapter2_model(name: str, robot: str, q_mid, amp, omega, duration: float, pin_model=None,
+                   capacity: int | None = None) -> Model:
+    """The chapter-2 scenario on any serial robot (``pin_model``, or the catalogue's ur5/panda);
+    ``capacity``: the history stack's compile-time size (default 2 max(P, m), see ``ClBlfController``)."""
     model, manip, base, theta_b = _robot(robot, pin_model)
     n = manip.n
     q_mid, amp, omega = (np.asarray(v, float) for v in (q_mid, amp, omega))
@@ -99,7 +101,7 @@ def chapter2_model(name: str, robot: str, q_mid, amp, omega, duration: float, pi
     h = 1e-3
     ctrl = ch2.controller(manip, Gamma=1.0, kt=1.0, kh=1.0, P=manip.m, eps=0.1, k=0.001, k1=20.0, stack_evals=4, cross_term=1,
                           k2=tuple(_k2_for(manip, theta_b, q_mid, amp, h)), ka=kab, kb=kab,
-                          theta_hat0=tuple((0.8 * theta_b).tolist()))
+                          theta_hat0=tuple((0.8 * theta_b).tolist()), capacity=capacity)
     return ch2.Ch2Model(name=name, title=f"TF-CL + asymmetric BLF on {robot} (base parameters, gravity)",
                         section="Sec. 2.4 (issue #3)", plant=_plant(manip, theta_b), controller=ctrl, scenario=scen,
                         notes=f"{manip.m} base parameters; see models/blf_cl_robots.py for every choice")

@@ -29,3 +29,22 @@ def test_parsers():
             "   6000\t      0\t      0\t   6000\t   1770\ta.o\n"
             "    379\t      8\t     16\t    403\t    193\tb.o\n")
     assert footprint.parse_size(size) == {"text": 6379, "data": 8, "bss": 16}
+
+
+def test_history_stack_capacity_sets_the_ram(tmp_path):
+    """A board with less RAM declares P_MAX = P: the Panda controller's state shrinks by the 50 unused slots
+    of 7 x 50 doubles (140000 B); a capacity below P is refused."""
+    import numpy as np
+
+    from safegen import export
+    from safegen.errors import DeclarationError
+    from safegen.models.blf_cl_robots import chapter2_model
+    args = dict(q_mid=(0.0, -0.3, 0.0, -2.0, 0.0, 1.6, 0.8), amp=np.full(7, 0.4), omega=np.full(7, 0.5),
+                duration=1.0)
+    small = chapter2_model("panda_small_stack", "panda", capacity=50, **args)
+    export.write(small, tmp_path)
+    fp = footprint.controller_footprint(small, tmp_path)
+    default = footprint.controller_footprint(catalogue.load("blf_cl_panda"))
+    assert default["state_bytes"] - fp["state_bytes"] >= 50 * 7 * 50 * 8
+    with pytest.raises(DeclarationError, match="capacity"):
+        chapter2_model("panda_bad_stack", "panda", capacity=10, **args)

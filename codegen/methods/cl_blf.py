@@ -44,6 +44,7 @@ import casadi as ca
 import numpy as np
 
 from .. import status
+from ..errors import DeclarationError
 from ..params import Param, scalar
 from ..spec import ControllerMethod, LogSignal
 from ..symbolic import blf
@@ -69,9 +70,11 @@ class ClBlfController(ControllerMethod):
     def __init__(self, manip: ManipulatorModel, *, Gamma, kt, kh, P, eps, k, k1, k2, ka, kb,
                  theta_hat0, pinv_delta=1e-3, cross_term=0, Yf_min=1e-6, stack_evals=None,
                  theta_true_param="theta_true",
-                 true_theta=None):
+                 true_theta=None, capacity: int | None = None):
         """``true_theta(values, t)`` gives theta* in the controller's coordinates for the metrics; by
-        default it is the plant parameter ``theta_true_param`` after the scenario's events."""
+        default it is the plant parameter ``theta_true_param`` after the scenario's events.
+        ``capacity`` is the compile-time history-stack size P_MAX (default 2 max(P, m)); it dominates the
+        state's RAM for large robots (``safegen bench`` reports it), so a small board declares P_MAX = P."""
         self.manip = manip
         self.name = "cl_blf"
         n, m = manip.n, manip.m
@@ -81,7 +84,9 @@ class ClBlfController(ControllerMethod):
         self.true_theta = true_theta
         self.P_default = int(P)
         #: compile-time capacity of the history stack; P may be raised up to this without rebuilding
-        self.P_max = 2 * max(int(P), m)
+        self.P_max = 2 * max(int(P), m) if capacity is None else int(capacity)
+        if self.P_max < int(P) or self.P_max < 1:
+            raise DeclarationError(f"history-stack capacity {self.P_max} must be >= P = {int(P)}")
         self.params = (
             Param("Gamma", tuple(np.broadcast_to(Gamma, (m,)).tolist()), "-", "adaptation gain (diagonal of Gamma)",
                   "(2.41)", size=m, check=_positive),
