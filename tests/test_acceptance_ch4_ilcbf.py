@@ -37,9 +37,9 @@ def test_printed_clf_without_velocity_reference_does_not_start():
 
 
 def test_maze_printed_rule_trapped():
-    """Algorithm 3 as printed (sub_memory = 0): zero collisions, but the shortest-distance subgoal rule traps
+    """Algorithm 3 as printed (sub_memory = 0, subgoal_timeout = 0): zero collisions, but the shortest-distance subgoal rule traps
     the robot at the wall between rooms 2 and 3 (the door is 13 m away from the goal): goal not reached."""
-    r = _run("ilcbf_maze", {"sub_memory": 0})
+    r = _run("ilcbf_maze", {"sub_memory": 0, "subgoal_timeout": 0.0})
     assert r["status"] == "ok"
     assert r["collisions"] == 0 and r["min_barrier"] > 0.0
     assert r["input_violations"] == 0
@@ -61,18 +61,29 @@ def test_maze_printed_sensor_angle_collides_sampled_one_does_not():
     period of full command then drives it back in (noise seed 2, printed Algorithm 3: measured -0.004 m at
     t = 197 s).  The sampled-data sensor angle (default) keeps every direction reachable within the hold
     interval: no collision."""
-    printed = _run("ilcbf_maze", {"seed": 2, "sub_memory": 0, "sampled_fov": 0})
+    printed = _run("ilcbf_maze", {"seed": 2, "sub_memory": 0, "subgoal_timeout": 0.0, "sampled_fov": 0})
     assert printed["collisions"] > 0 and printed["min_barrier"] < 0.0
-    sampled = _run("ilcbf_maze", {"seed": 2, "sub_memory": 0})
+    sampled = _run("ilcbf_maze", {"seed": 2, "sub_memory": 0, "subgoal_timeout": 0.0})
     assert sampled["collisions"] == 0 and sampled["min_barrier"] > 0.0
 
 
 @pytest.mark.parametrize("seed", range(1, 11))
 def test_maze_no_collision_over_noise_seeds(seed):
     """400 s in the maze with the default controller, ten noise realisations: zero collisions every time
-    (before the sampled-data sensor angle seed 2 collided, -0.146 m).  Goal reached for seeds 1, 3, 4, 5,
-    7, 9, 10 (README); not asserted: the subgoal heuristic, not safety, decides that."""
+    (before the sampled-data sensor angle seed 2 collided, -0.146 m), and the goal is reached every time
+    (measured 81.8-327.8 s; seed 7 only with the subgoal timeout, see the next test)."""
     r = _run("ilcbf_maze", {"seed": seed, "duration": 400.0})
     assert r["status"] == "ok"
     assert r["collisions"] == 0 and r["min_barrier"] > 0.0, r["min_barrier"]
     assert r["input_violations"] == 0   # braking (Remark 4.1) is allowed: seeds 3 and 8 brake once each
+    assert r["goal_reached"]
+
+
+def test_maze_subgoal_timeout_breaks_the_wall_corner_deadlock():
+    """Noise seed 7: the robot slides round the end of the wall between rooms 2 and 3 onto the side from
+    which its subgoal is behind the wall; GD-CLF and IL-CBF balance there for the remaining 320 s without
+    the timeout.  With subgoal_timeout = 10 s (default) it reaches the goal (measured 233.4 s)."""
+    stuck = _run("ilcbf_maze", {"seed": 7, "duration": 400.0, "subgoal_timeout": 0.0})
+    assert not stuck["goal_reached"] and stuck["collisions"] == 0
+    freed = _run("ilcbf_maze", {"seed": 7, "duration": 400.0})
+    assert freed["goal_reached"] and freed["collisions"] == 0

@@ -104,6 +104,9 @@ VARIANTS = {
                                                                   "tde_sync": 1, "diff_filter": 0.005,
                                                                   "noise_std": 1e-5, "noise_std_att": 1e-5,
                                                                   "Gamma": 1.0, "policy": 1}),
+    # a short, strict timeout so that the window re-selects often (37 subgoals instead of 9 in 40 s)
+    "maze_subgoal_timeout": ("ilcbf_maze", {"duration": 40.0, "log_every": 1, "subgoal_timeout": 0.5,
+                                            "subgoal_progress": 0.3}),
     "maze_printed_sensor_angle": ("ilcbf_maze", {"duration": 15.0, "log_every": 1, "sampled_fov": 0}),
 }
 

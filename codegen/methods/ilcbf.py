@@ -35,8 +35,13 @@ Per control step (period T):
    them is excluded, and each free segment offers a second candidate, its far end (it can only win when
    the nearest point is excluded: it is never closer to p_d).  If every candidate is excluded the
    printed rule decides; the goal-visibility test (``goal_snap``) always uses the printed rule's
-   candidate (so a remembered subgoal near p_d cannot hide the goal).  ``sub_memory = 0`` is Algorithm 3 as printed (bit for bit).  This escapes the
-   local minimum of the shortest-distance rule in ``ilcbf_maze`` (see README).
+   candidate (so a remembered subgoal near p_d cannot hide the goal).  This escapes the local minimum
+   of the shortest-distance rule in ``ilcbf_maze`` (see README).
+   *Extension, ``subgoal_timeout`` = T_s > 0*: a subgoal the robot has not come ``subgoal_progress``
+   closer to within T_s is given up and a new one chosen (with the memory the stale one is excluded):
+   the robot can slide around a wall corner onto the side from which its subgoal is behind the wall,
+   where the GD-CLF and the IL-CBFs balance forever (measured: ``ilcbf_maze`` noise seed 7, 320 s).
+   ``sub_memory = 0`` with ``subgoal_timeout = 0`` is Algorithm 3 as printed (bit for bit).
 6. **GD-CLF** (4.11) (kernel ``gdclf``): ``V = e'Pe + (v - v_d)'Q(v - v_d)``, e = p - p~_d, with the
    velocity reference ``v_d = -k_v e / sqrt(1 + (k_v |e| / v_ref)^2)`` towards the subgoal (saturated at
    ``v_ref``).  ``k_v = 0`` is the printed v_d = 0, under which ``L_g V = 2 (v - v_d)' Q`` vanishes at
@@ -128,7 +133,8 @@ class IlcbfController(ControllerMethod):
                  v_max=(1.5, 1.5), il_range=0.5, il_fov=math.pi / 2, sub_range=4.0, alpha0=(5.0, 6.0),
                  alpha_bar=6.0, P=(25.0, 12.5, 12.5, 25.0), Q=(50.0, 25.0, 25.0, 50.0), c1=1.0, c2=1.5,
                  k_v=1.0, v_ref=1.0, d_safe=0.05, dbscan_eps=0.1, sub_clearance=0.3, subgoal_tol=0.25,
-                 goal_snap=0.3, sub_memory=SUB_MEM_MAX, sub_memory_radius=3.0):
+                 goal_snap=0.3, sub_memory=SUB_MEM_MAX, sub_memory_radius=3.0,
+                 subgoal_timeout=10.0):
         self.name = "ilcbf"
         self.x, self.u, self.xdot = x, u, xdot
         self.n_beams = int(n_beams)
@@ -215,6 +221,11 @@ class IlcbfController(ControllerMethod):
                   "Alg. 3 (extension)", integer=True, low=0, high=SUB_MEM_MAX),
             Param("sub_memory_radius", sub_memory_radius, "m", "extension: a free point closer than this to a "
                   "remembered subgoal is excluded", "Alg. 3 (extension)", positive=True),
+            Param("subgoal_timeout", subgoal_timeout, "s", "extension: a subgoal the robot has not come "
+                  "subgoal_progress closer to for this long is given up and a new one chosen (deadlock behind a "
+                  "wall corner); 0: never, Algorithm 3 as printed", "Alg. 3 (extension)", low=0.0),
+            Param("subgoal_progress", 0.1, "m", "extension: approach that counts as progress towards the subgoal",
+                  "Alg. 3 (extension)", positive=True),
             Param("u_max", tuple(u_max), "m/s^2", "input box |u_i| <= u_max_i", "(4.2c), Table 4.2", size=2,
                   positive=True, high=big),
             Param("v_max", tuple(v_max), "m/s", "velocity box |v_i| <= v_max_i (enforced one period ahead); "
@@ -353,6 +364,8 @@ class IlcbfState:
     mem: np.ndarray = field(default_factory=lambda: np.zeros((SUB_MEM_MAX, 2)))
     mem_n: int = 0                # remembered subgoals (<= sub_memory)
     mem_head: int = 0             # next ring slot to write
+    sub_best: float = 0.0         # closest approach to the current subgoal since the last progress
+    sub_stall: int = 0            # steps since the last progress (subgoal_timeout)
 
 
 def select_subgoal(p, pd, r, dirs, sub_range, clearance, mem=None, mem_radius=0.0):
@@ -491,7 +504,11 @@ class IlcbfRuntime:
         dx, dy = p[0] - sg[0], p[1] - sg[1]
         tol = scalar(v, "subgoal_tol")
         pushed = 0
-        if not have or (not is_goal and dx * dx + dy * dy <= tol * tol):
+        best_d, stall = s.sub_best, s.sub_stall
+        tmo = scalar(v, "subgoal_timeout")
+        stalled = tmo > 0.0 and have and not is_goal and (stall + 1) * T >= tmo
+        if not have or (not is_goal and dx * dx + dy * dy <= tol * tol) or stalled:
+            stall = 0
             mem = s.mem[:s.mem_n] if int(scalar(v, "sub_memory")) > 0 else None
             best, cand, bd2, fd2 = select_subgoal(p, pd, r, dirs, scalar(v, "sub_range"), scalar(v, "sub_clearance"),
                                              mem, scalar(v, "sub_memory_radius"))
@@ -506,6 +523,13 @@ class IlcbfRuntime:
                 count += 1
             elif not have:
                 sg, have = p.copy(), 1
+            best_d = math.sqrt((p[0] - sg[0]) * (p[0] - sg[0]) + (p[1] - sg[1]) * (p[1] - sg[1]))
+        else:                           # extension: progress towards the subgoal (subgoal_timeout)
+            d = math.sqrt(dx * dx + dy * dy)
+            if d < best_d - scalar(v, "subgoal_progress"):
+                best_d, stall = d, 0
+            else:
+                stall += 1
         # 6. GD-CLF row (4.12c): -L_g V u + nu >= L_f V + c2 V
         Vv, LfV, LgV = (np.asarray(x, float).reshape(-1) for x in
                         self.f_clf(meas[:4], sg, v["P"], v["Q"], scalar(v, "k_v"), scalar(v, "v_ref")))
@@ -562,6 +586,7 @@ class IlcbfRuntime:
         s.h, s.Lfh = h_crit, Lfh_crit
         s.n_clusters, s.n_obs = K, obs.shape[0]
         s.subgoal, s.have_subgoal, s.subgoal_is_goal, s.subgoal_count = sg, have, is_goal, count
+        s.sub_best, s.sub_stall = best_d, stall
         s.V, s.nu = float(Vv[0]), nu
         s.qp_flag, s.qp_solver = flag, solver
         s.braking = 1 if solver < 0 else 0

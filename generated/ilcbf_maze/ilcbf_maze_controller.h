@@ -57,6 +57,8 @@ typedef struct {
     double goal_snap; /* the goal is visible when the best free point is this close to it [m] Alg. 3 */
     int sub_memory; /* extension: remember the last M chosen subgoals (<= SUB_MEM_MAX = 64) and exclude free points near them; 0: Algorithm 3 as printed [-] Alg. 3 (extension) */
     double sub_memory_radius; /* extension: a free point closer than this to a remembered subgoal is excluded [m] Alg. 3 (extension) */
+    double subgoal_timeout; /* extension: a subgoal the robot has not come subgoal_progress closer to for this long is given up and a new one chosen (deadlock behind a wall corner); 0: never, Algorithm 3 as printed [s] Alg. 3 (extension) */
+    double subgoal_progress; /* extension: approach that counts as progress towards the subgoal [m] Alg. 3 (extension) */
     double u_max[2]; /* input box |u_i| <= u_max_i [m/s^2] (4.2c), Table 4.2 */
     double v_max[2]; /* velocity box |v_i| <= v_max_i (enforced one period ahead); the v_max of (4.6) [m/s] (4.6) */
     double feas_tol; /* largest row/bound violation of an accepted QP solution [-] (4.12) */
@@ -120,6 +122,8 @@ typedef struct {
     int have_subgoal, subgoal_is_goal;
     double subgoal[2];            /* current subgoal of Algorithm 3 */
     long subgoal_count;           /* j of Algorithm 3 */
+    double sub_best;              /* closest approach to the subgoal since the last progress (subgoal_timeout) */
+    long sub_stall;               /* steps since the last progress */
     double V, nu;                 /* GD-CLF value (4.11) and the relaxation of (4.12c) */
     int qp_flag;                  /* qrqp: 0 solved; 1 solver flag; 2 residual > feas_tol; 3 constant infeasible row */
     int qp_solver;                /* 0 qrqp; 1 exact enumeration; -1 none (braking) */

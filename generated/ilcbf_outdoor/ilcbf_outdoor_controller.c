@@ -692,8 +692,9 @@ int ilcbf_outdoor_step(const ilcbf_outdoor_params_t *p, ilcbf_outdoor_state_t *s
     int full;
     double vn2, vn, cf, h_crit = 0.0, Lfh_crit = 0.0, dx, dy, viol = 0.0, nu = 0.0;
     int i, k, K, n_obs = 0, jmin = -1, lp_fail = 0, flag, sflag, solver = -1, fallback = 0;
-    int have, is_goal, pushed = 0, code = ILCBF_OUTDOOR_STATUS_OK;
-    long count;
+    int have, is_goal, pushed = 0, stalled, code = ILCBF_OUTDOOR_STATUS_OK;
+    long count, stall;
+    double best_d;
 
     memcpy(cmd, s->u_last, sizeof(double) * 2);
     if (!s->initialised) {
@@ -807,7 +808,11 @@ int ilcbf_outdoor_step(const ilcbf_outdoor_params_t *p, ilcbf_outdoor_state_t *s
     }
     dx = meas[0] - w->sg[0];
     dy = meas[1] - w->sg[1];
-    if (!have || (!is_goal && dx * dx + dy * dy <= p->subgoal_tol * p->subgoal_tol)) {
+    best_d = s->sub_best;
+    stall = s->sub_stall;
+    stalled = p->subgoal_timeout > 0.0 && have && !is_goal && (double)(stall + 1) * T >= p->subgoal_timeout;
+    if (!have || (!is_goal && dx * dx + dy * dy <= p->subgoal_tol * p->subgoal_tol) || stalled) {
+        stall = 0;
         /* extension (sub_memory > 0): free points near a remembered subgoal are excluded and the far end
          * of each free segment is a second candidate; all excluded -> the printed rule (fb) decides */
         const int n_mem = p->sub_memory > 0 ? s->mem_n : 0;
@@ -882,6 +887,15 @@ int ilcbf_outdoor_step(const ilcbf_outdoor_params_t *p, ilcbf_outdoor_state_t *s
             w->sg[0] = meas[0];
             w->sg[1] = meas[1];
             have = 1;
+        }
+        best_d = sqrt((meas[0] - w->sg[0]) * (meas[0] - w->sg[0]) + (meas[1] - w->sg[1]) * (meas[1] - w->sg[1]));
+    } else { /* extension: progress towards the subgoal (subgoal_timeout) */
+        const double d = sqrt(dx * dx + dy * dy);
+        if (d < best_d - p->subgoal_progress) {
+            best_d = d;
+            stall = 0;
+        } else {
+            ++stall;
         }
     }
 
@@ -998,6 +1012,8 @@ int ilcbf_outdoor_step(const ilcbf_outdoor_params_t *p, ilcbf_outdoor_state_t *s
     s->have_subgoal = have;
     s->subgoal_is_goal = is_goal;
     s->subgoal_count = count;
+    s->sub_best = best_d;
+    s->sub_stall = stall;
     s->V = w->V;
     s->nu = nu;
     s->qp_flag = flag;

@@ -116,6 +116,8 @@ static const sg_param_entry_t sg_param_table[] = {
     {"sub_memory", offsetof(sg_params_t, ctrl.sub_memory), 1, 1},
     {"sub_memory_radius", offsetof(sg_params_t, ctrl.sub_memory_radius), 1, 0},
     {"sub_range", offsetof(sg_params_t, ctrl.sub_range), 1, 0},
+    {"subgoal_progress", offsetof(sg_params_t, ctrl.subgoal_progress), 1, 0},
+    {"subgoal_timeout", offsetof(sg_params_t, ctrl.subgoal_timeout), 1, 0},
     {"subgoal_tol", offsetof(sg_params_t, ctrl.subgoal_tol), 1, 0},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
     {"u_max", offsetof(sg_params_t, ctrl.u_max), 2, 0},
@@ -124,7 +126,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"v_max", offsetof(sg_params_t, ctrl.v_max), 2, 0},
     {"v_ref", offsetof(sg_params_t, ctrl.v_ref), 1, 0},
 };
-#define SG_NPARAM_ENTRIES 49
+#define SG_NPARAM_ENTRIES 51
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
