@@ -281,7 +281,11 @@ class IlcbfController(ControllerMethod):
         lines = [f"scan:        {self.n_beams} beams (world angles -pi + 2 pi i / N), K_MAX = {self.k_max} IL-CBFs, "
                  f"degree <= 2, IRLS <= {N_IRLS_MAX}",
                  f"QP:          (4.12) in [u, nu]: {self.nz} variables, {self.nrow} rows (2 per IL-CBF + GD-CLF); "
-                 f"qrqp (max_iter {sqp.QP_MAX_ITER}) + exact enumeration fallback"]
+                 f"qrqp (max_iter {sqp.QP_MAX_ITER}) + exact enumeration fallback",
+                 "departures:  (defaults; each can be --set back to the print) sampled-data sensor angle "
+                 "(sampled_fov=0: printed S_theta), velocity reference in the GD-CLF (k_v=0: printed v_d = 0), "
+                 "visited-subgoal memory (sub_memory=0) and subgoal timeout (subgoal_timeout=0), alpha LP guard "
+                 "(alpha_guard=0), sampled-data HO-CBF row (sampled_row=0)"]
         lines += self.kernel_lines()
         return lines
 
