@@ -122,11 +122,14 @@ class CbfQpController(ControllerMethod):
         )
 
     # ------------------------------------------------------------ symbolic
+    def nominal_function(self, prefix: str) -> ca.Function:
+        """``nominal(x, ref, <nominal params>) -> u_nom``."""
+        return ca.Function(f"{prefix}nominal", [self.x, self.ref, *[s for _, s in self.nominal_params]],
+                           [ca.densify(self.nominal_expr)], ["x", "ref", *[p.name for p, _ in self.nominal_params]],
+                           ["u_nom"])
+
     def kernels(self, prefix: str) -> list[ca.Function]:
-        nom = ca.Function(f"{prefix}nominal", [self.x, self.ref, *[s for _, s in self.nominal_params]],
-                          [ca.densify(self.nominal_expr)], ["x", "ref", *[p.name for p, _ in self.nominal_params]],
-                          ["u_nom"])
-        out = [nom]
+        out = [self.nominal_function(prefix)]
         for b, t in zip(self.barriers, self.terms):
             out.append(cbf.hocbf_function(f"{prefix}hocbf_{b.name}", t, self.x, [(p.name, s) for p, s in b.params]))
         out.append(sqp.SafetyQP(self.nu, self.nrow).function(f"{prefix}qp"))
@@ -189,7 +192,7 @@ class CbfQpController(ControllerMethod):
         from ..simulate import PlantSim, rk4_step
         h = float(values["control_period"][0])
         nsub = int(values["substeps"][0])
-        f_nom = self.kernels("nd_")[0]
+        f_nom = self.nominal_function("nd_")
         nargs = [np.asarray(values[p.name], float) for p, _ in self.nominal_params]
         plant = PlantSim(model, values)
         p = plant.p()

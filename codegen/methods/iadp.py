@@ -555,9 +555,7 @@ class IadpTrackController(ControllerMethod):
                   "measured angles (the experiment)", "(7.5)", integer=True, low=0, high=1),
             Param("diff_filter", diff_filter, "s", "time constant of the differentiation filter (0: none)",
                   "(7.5)", low=0.0),
-            Param("tde_sync", tde_sync, "-", "1: u_i,0 synchronised with the differentiated x'_i2,0 (F(z) "
-                  "(u_(k-1) + u_(k-2)) / 2; tde.synchronise); 0: u_i,0 = u_i(k-1) as printed (tde_source = 1 only)",
-                  "(7.5), (7.46)", integer=True, low=0, high=1),
+            tde.sync_param(tde_sync, "u_i,0", "(7.5), (7.46)"),
             Param("u_init", _vec(0.0, n), "N m", "command before the first step (u_i,0)", "(7.46)", size=n),
         )
         self.log_signals = (
@@ -732,7 +730,7 @@ class IadpTrackRuntime:
             s.mems[i], lmin[i] = res[0], res[1]
             du_b[i], resid[i] = d[0], r[0]
         on = 1.0 if int(scalar(v, "critic")) == 1 else 0.0
-        if int(scalar(v, "tde_source")) == 1 and int(scalar(v, "tde_sync")) == 1:
+        if tde.sync_enabled(v):
             s.sy1, s.sy2 = tde.synchronise(s0.u_last, s0.u_prev2, s0.sy1, s0.sy2, s0.fc)
             u0 = s.sy2
         else:

@@ -206,7 +206,7 @@ class IadpTrackQuadRuntime:
         # 1. translational subsystems (A.6) on the realised pseudo-control (A.5)
         U0 = np.asarray(self.f_real(s0.T_last, eta), float).reshape(-1)
         raw = np.concatenate([U0, s0.tau_last])       # the delayed inputs [U_0, tau_0] of the six subsystems
-        if int(scalar(v, "tde_source")) == 1 and int(scalar(v, "tde_sync")) == 1:
+        if tde.sync_enabled(v):
             s.sy1, s.sy2 = tde.synchronise(raw, s0.u_prev2, s0.sy1, s0.sy2, s0.fc)
             d0 = s.sy2
         else:

@@ -90,9 +90,7 @@ class IssBlfController(ControllerMethod):
                   "1 = backward differences of the measured position", "(3.6)", integer=True, low=0, high=1),
             Param("diff_filter", diff_filter, "s", "time constant of the first-order filter on the differenced "
                   "velocity and acceleration (0: none; tde_source = 1 only)", "(3.6)", low=0.0),
-            Param("tde_sync", tde_sync, "-", "1: u_0 synchronised with the differentiated x2'_0 (F(z) (u_(k-1) + "
-                  "u_(k-2)) / 2, the same filter; tde.synchronise); 0: u_0 = u_(k-1) as printed (tde_source = 1 only)",
-                  "(3.6), (3.22)", integer=True, low=0, high=1),
+            tde.sync_param(tde_sync, "u_0", "(3.6), (3.22)"),
             Param("u_init", tuple(np.zeros(nu) if u_init is None else np.broadcast_to(u_init, (nu,))), "as u",
                   "command before the first step (u_0 of the first increment)", "(3.22)", size=nu),
         )
@@ -310,7 +308,7 @@ class IssBlfRuntime:
             vel, acc = meas[m:2 * m].copy(), meas[2 * m:3 * m].copy()
         else:
             vel, acc = tde.differentiate(p, s.p_prev, s.vel, s.acc, h, s.fc, s.k == 0)
-        sync = int(scalar(v, "tde_source")) == 1 and int(scalar(v, "tde_sync")) == 1
+        sync = tde.sync_enabled(v)
         sy1, sy2 = tde.synchronise(s.u_last, s.u_prev2, s.sy1, s.sy2, s.fc) if sync else (s.sy1, s.sy2)
         u0 = sy2 if sync else s.u_last
         du, e1, e2, vdes, V1 = (np.asarray(o, float).reshape(-1) for o in self.f_law(

@@ -80,9 +80,7 @@ class IssBlfQuadrotorController(ControllerMethod):
                   "(3.6)", integer=True, low=0, high=1),
             Param("diff_filter", diff_filter, "s", "filter time constant on differenced signals (0: none)",
                   "(3.6)", low=0.0),
-            Param("tde_sync", tde_sync, "-", "1: U_0 and tau_0 synchronised with the differentiated accelerations "
-                  "(tde.synchronise); 0: U_0 = T_(k-1) R(eta_k) e3, tau_0 = tau_(k-1) (tde_source = 1 only)",
-                  "(3.6), (3.22)", integer=True, low=0, high=1),
+            tde.sync_param(tde_sync, "U_0 (realised T_(k-1) R(eta_k) e3) and tau_0", "(3.6), (3.22)"),
             Param("acc_init", tuple(acc_init), "m/s^2, rad/s^2", "tde_source = 1: [zeta'', eta''] assumed at the "
                   "first sample, before any difference exists (default: free fall under the zero initial thrust "
                   "-- gravity, not a vehicle model)", "(3.6)", size=6),
@@ -238,7 +236,7 @@ class IssBlfQuadRuntime:
             if s.k == 0:
                 acc = v["acc_init"].copy()
         Ur = np.asarray(self.f_realised(eta, s.u_last[0]), float).reshape(-1)
-        sync = int(scalar(v, "tde_source")) == 1 and int(scalar(v, "tde_sync")) == 1
+        sync = tde.sync_enabled(v)
         if sync:
             sy1, sy2 = tde.synchronise(Ur, s.Ur_prev, s.sy1, s.sy2, s.fc)
             ty1, ty2 = tde.synchronise(s.tau_last, s.tau_prev2, s.ty1, s.ty2, s.fc)

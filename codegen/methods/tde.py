@@ -36,6 +36,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import DeclarationError
+from ..params import Param, scalar
 
 
 def pinv_kernel(name: str, m: int, nu: int) -> ca.Function:
@@ -54,6 +55,18 @@ def synchronise(u_raw: np.ndarray, u_raw_prev: np.ndarray, y1_prev: np.ndarray, 
     y1 = c * y1_prev + (1.0 - c) * x
     y2 = c * y2_prev + (1.0 - c) * y1
     return y1, y2
+
+
+def sync_param(default: int, inputs: str, eq: str) -> Param:
+    """The ``tde_sync`` switch of a TDE method (module doc); ``inputs`` names its delayed inputs."""
+    return Param("tde_sync", default, "-", f"1: {inputs} synchronised with the differentiated accelerations "
+                 "(F(z) (u_(k-1) + u_(k-2)) / 2, tde.synchronise); 0: the printed pairing u_0 = u_(k-1) "
+                 "(tde_source = 1 only; use 1 with diff_filter > 0)", eq, integer=True, low=0, high=1)
+
+
+def sync_enabled(values) -> bool:
+    """Whether the delayed inputs are synchronised: ``tde_sync = 1`` with differentiated accelerations."""
+    return int(scalar(values, "tde_source")) == 1 and int(scalar(values, "tde_sync")) == 1
 
 
 def check_gbar(values, name: str, m: int, nu: int, model_name: str) -> None:

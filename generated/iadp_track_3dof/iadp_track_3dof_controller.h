@@ -42,7 +42,7 @@ typedef struct {
     int critic; /* 1: apply the learned Delta_u_ib (7.45); 0: zero critic (Delta_u_ib = 0, learning still runs) [-] (7.46) */
     int tde_source; /* x'_i2,0: 0 = measured (plant), 1 = backward differences of the measured angles (the experiment) [-] (7.5) */
     double diff_filter; /* time constant of the differentiation filter (0: none) [s] (7.5) */
-    int tde_sync; /* 1: u_i,0 synchronised with the differentiated x'_i2,0 (F(z) (u_(k-1) + u_(k-2)) / 2; tde.synchronise); 0: u_i,0 = u_i(k-1) as printed (tde_source = 1 only) [-] (7.5), (7.46) */
+    int tde_sync; /* 1: u_i,0 synchronised with the differentiated accelerations (F(z) (u_(k-1) + u_(k-2)) / 2, tde.synchronise); 0: the printed pairing u_0 = u_(k-1) (tde_source = 1 only; use 1 with diff_filter > 0) [-] (7.5), (7.46) */
     double u_init[3]; /* command before the first step (u_i,0) [N m] (7.46) */
     double control_period; /* sampling period h [s] */
 } iadp_track_3dof_params_t;

@@ -34,7 +34,7 @@ typedef struct {
     double yaw_ref; /* reference yaw psi_d [rad] (A.8) */
     int tde_source; /* 0 = measured second derivatives, 1 = backward differences [-] (3.6) */
     double diff_filter; /* filter time constant on differenced signals (0: none) [s] (3.6) */
-    int tde_sync; /* 1: U_0 and tau_0 synchronised with the differentiated accelerations (tde.synchronise); 0: U_0 = T_(k-1) R(eta_k) e3, tau_0 = tau_(k-1) (tde_source = 1 only) [-] (3.6), (3.22) */
+    int tde_sync; /* 1: U_0 (realised T_(k-1) R(eta_k) e3) and tau_0 synchronised with the differentiated accelerations (F(z) (u_(k-1) + u_(k-2)) / 2, tde.synchronise); 0: the printed pairing u_0 = u_(k-1) (tde_source = 1 only; use 1 with diff_filter > 0) [-] (3.6), (3.22) */
     double acc_init[6]; /* tde_source = 1: [zeta'', eta''] assumed at the first sample, before any difference exists (default: free fall under the zero initial thrust -- gravity, not a vehicle model) [m/s^2, rad/s^2] (3.6) */
     double control_period; /* sampling period h [s] */
 } issblf_quadrotor_params_t;

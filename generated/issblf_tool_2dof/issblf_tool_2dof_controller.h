@@ -31,7 +31,7 @@ typedef struct {
     double eps_hi[2]; /* upper performance bound: e1 < eps_hi [m] (3.15) */
     int tde_source; /* x2'_0 for the time-delay estimate: 0 = measured (plant), 1 = backward differences of the measured position [-] (3.6) */
     double diff_filter; /* time constant of the first-order filter on the differenced velocity and acceleration (0: none; tde_source = 1 only) [s] (3.6) */
-    int tde_sync; /* 1: u_0 synchronised with the differentiated x2'_0 (F(z) (u_(k-1) + u_(k-2)) / 2, the same filter; tde.synchronise); 0: u_0 = u_(k-1) as printed (tde_source = 1 only) [-] (3.6), (3.22) */
+    int tde_sync; /* 1: u_0 synchronised with the differentiated accelerations (F(z) (u_(k-1) + u_(k-2)) / 2, tde.synchronise); 0: the printed pairing u_0 = u_(k-1) (tde_source = 1 only; use 1 with diff_filter > 0) [-] (3.6), (3.22) */
     double u_init[2]; /* command before the first step (u_0 of the first increment) [as u] (3.22) */
     double control_period; /* sampling period h [s] */
 } issblf_tool_2dof_params_t;
