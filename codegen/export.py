@@ -153,7 +153,7 @@ def generate(model) -> dict[str, str]:
     sk_info = [KernelInfo.of(f) for f in sk]
     ctx = dict(
         model=name, MODEL=name.upper(), version=__version__, title=model.title, section=model.section,
-        statuses=status.c_defines(name),
+        statuses=status.c_defines(name), advisory_min=status.ADVISORY_MIN,
         ctrl_params=c_param_fields(ctrl.params), kernels={k.name[len(name) + 1:]: k for k in ck_info},
         ctrl_work=work_sizes(ck_info), nmeas=ctrl.nmeas, nref=ctrl.nref, nu=ctrl.nu,
         log_signals=ctrl.log_signals, method=ctrl.name, cflags=CFLAGS,

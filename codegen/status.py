@@ -15,11 +15,13 @@ OUTSIDE_SET = 2         #: the tracking error left the BLF performance set (the 
 NONFINITE_OUTPUT = 3    #: the computed command or estimate is not finite (nothing was committed)
 NUMERIC = 4             #: a linear solve failed (matrix not positive definite)
 NOT_INITIALISED = 5     #: step called before a successful init
-BAD_PARAMS = 6          #: init found parameters it cannot run with (e.g. P above capacity)
-BRAKING = 7             #: advisory: safety QP infeasible or unsolved; the braking command (Remark 4.1) was applied
+BAD_PARAMS = 6          #: init found a parameter outside its declared domain (``<model>_param_name`` names it)
+IMPLAUSIBLE_INPUT = 7   #: a measurement or reference entry is outside its declared physical range
+BRAKING = 8             #: advisory: safety QP infeasible or unsolved; the braking command (Remark 4.1) was applied
+COMMAND_LIMITED = 9     #: advisory: the command was saturated at the declared actuator limits
 
 #: codes >= ADVISORY_MIN come with a valid new command (the run continues)
-ADVISORY_MIN = 7
+ADVISORY_MIN = 8
 
 NAMES = {
     OK: "ok",
@@ -29,7 +31,9 @@ NAMES = {
     NUMERIC: "numeric_failure",
     NOT_INITIALISED: "not_initialised",
     BAD_PARAMS: "bad_params",
+    IMPLAUSIBLE_INPUT: "implausible_input",
     BRAKING: "braking",
+    COMMAND_LIMITED: "command_limited",
 }
 
 
@@ -52,6 +56,16 @@ def c_defines(prefix: str) -> list[tuple[str, int, str]]:
         NUMERIC: "linear solve failed; command held, state unchanged",
         NOT_INITIALISED: "step before successful init",
         BAD_PARAMS: "init rejected the parameters",
+        IMPLAUSIBLE_INPUT: "measurement or reference outside its declared physical range; command held, state unchanged",
         BRAKING: "advisory: QP infeasible/unsolved, braking command (Remark 4.1) applied; state advanced",
+        COMMAND_LIMITED: "advisory: command saturated at the declared actuator limits; state advanced",
     }
     return [(f"{prefix.upper()}_STATUS_{NAMES[c].upper()}", c, docs[c]) for c in sorted(NAMES)]
+
+
+def _contiguous() -> None:
+    # The generated status-name tables are indexed by code: codes must be 0..len-1.
+    assert sorted(NAMES) == list(range(len(NAMES))), "status codes must be contiguous from 0"
+
+
+_contiguous()

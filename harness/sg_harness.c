@@ -29,9 +29,6 @@
 
 #include "sg_harness_config.h"
 
-/* Status codes from 7 up are advisory (codegen/status.py ADVISORY_MIN): the step produced a valid
- * new command (e.g. the braking command of Remark 4.1 after an infeasible safety QP); the run goes on. */
-#define SG_STATUS_ADVISORY_MIN 7
 
 static sg_params_t g_params;       /* harness-side world: parameters (events mutate plant params) */
 static sg_ctrl_state_t g_ctrl;     /* controller state (large: kept out of the stack) */

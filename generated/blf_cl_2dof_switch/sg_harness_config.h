@@ -150,9 +150,14 @@ static const char *const sg_status_names[] = {
     "numeric_failure",
     "not_initialised",
     "bad_params",
+    "implausible_input",
     "braking",
+    "command_limited",
 };
-#define SG_NSTATUS 8
+#define SG_NSTATUS 10
+/* Status codes from SG_STATUS_ADVISORY_MIN up are advisory (codegen/status.py ADVISORY_MIN): the step
+ * produced a valid new command (e.g. the braking command of Remark 4.1); the run goes on. */
+#define SG_STATUS_ADVISORY_MIN 8
 
 static const char *const sg_monitor_names[SG_NMON] = {
     "performance_violations",

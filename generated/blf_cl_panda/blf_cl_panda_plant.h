@@ -18,7 +18,7 @@ typedef struct {
 const double *arg[3];
     double *res[1];
     long long int iw[1]; /* casadi_int */
-    double w[187];
+    double w[186];
     double p[50];
 } blf_cl_panda_plant_work_t;
 

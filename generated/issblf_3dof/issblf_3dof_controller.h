@@ -19,7 +19,9 @@
 #define ISSBLF_3DOF_STATUS_NUMERIC_FAILURE 4 /* linear solve failed; command held, state unchanged */
 #define ISSBLF_3DOF_STATUS_NOT_INITIALISED 5 /* step before successful init */
 #define ISSBLF_3DOF_STATUS_BAD_PARAMS 6 /* init rejected the parameters */
-#define ISSBLF_3DOF_STATUS_BRAKING 7 /* advisory: QP infeasible/unsolved, braking command (Remark 4.1) applied; state advanced */
+#define ISSBLF_3DOF_STATUS_IMPLAUSIBLE_INPUT 7 /* measurement or reference outside its declared physical range; command held, state unchanged */
+#define ISSBLF_3DOF_STATUS_BRAKING 8 /* advisory: QP infeasible/unsolved, braking command (Remark 4.1) applied; state advanced */
+#define ISSBLF_3DOF_STATUS_COMMAND_LIMITED 9 /* advisory: command saturated at the declared actuator limits; state advanced */
 
 
 /* Runtime parameters (read-only for the controller); see `safegen show issblf_3dof`. */
