@@ -128,6 +128,28 @@ def c_param_fields(params) -> list[dict]:
     return out
 
 
+def param_checks(model) -> list[dict]:
+    """Rows {name, index, size, domain, conds} of ``<model>_param_check``: every controller parameter in
+    struct order, then the control period; ``conds`` are C conditions on entry ``i`` (``Param.c_conditions``)."""
+    params = [*model.controller_params, model.param_set["control_period"]]
+    sizes = {p.name: p.size for p in params}
+
+    def member(n: str, indexed: bool) -> str:
+        return f"p->{n}[i]" if indexed else f"p->{n}"
+
+    rows = []
+    for i, p in enumerate(params):
+        if p.check is not None:
+            raise BuildError(f"{model.name}: controller parameter {p.name} has a Python-only check; declare its "
+                             "domain with positive/above/low/high/require so that init checks it too")
+        try:
+            conds = p.c_conditions(member, sizes)
+        except ValueError as exc:
+            raise BuildError(f"{model.name}: {exc}") from None
+        rows.append(dict(name=p.name, index=i, size=p.size, domain=p.domain_text(), conds=conds or ["1"]))
+    return rows
+
+
 # ------------------------------------------------------------------ generate
 def generate(model) -> dict[str, str]:
     """Render every file of ``generated/<model>/`` in memory: {relative name: text}."""
@@ -154,7 +176,9 @@ def generate(model) -> dict[str, str]:
     ctx = dict(
         model=name, MODEL=name.upper(), version=__version__, title=model.title, section=model.section,
         statuses=status.c_defines(name), advisory_min=status.ADVISORY_MIN,
-        ctrl_params=c_param_fields(ctrl.params), kernels={k.name[len(name) + 1:]: k for k in ck_info},
+        ctrl_params=c_param_fields(model.controller_params), param_checks=param_checks(model),
+        input_ranges=model.input_ranges is not None, command_limits=model.command_limits is not None,
+        kernels={k.name[len(name) + 1:]: k for k in ck_info},
         ctrl_work=work_sizes(ck_info), nmeas=ctrl.nmeas, nref=ctrl.nref, nu=ctrl.nu,
         log_signals=ctrl.log_signals, method=ctrl.name, cflags=CFLAGS,
         plant_params=c_param_fields(plant.params), nx=plant.nx, np_=plant.np_, plant_kernel=pk_info[0],

@@ -18,14 +18,29 @@ from .errors import ParameterError
 
 ROLES = ("plant", "controller", "scenario")
 
+#: upper bound of step-count parameters ("every k steps"): more than eleven days at 1 kHz, and far
+#: below INT_MAX, so no counter arithmetic on them can overflow a 32-bit int
+STEP_COUNT_MAX = 1_000_000_000
+
 
 @dataclass(frozen=True)
 class Param:
-    """One declared parameter.
+    """One declared parameter and its domain.
 
     ``size`` is the number of entries (1 for a scalar); values are float64 arrays of that size,
-    or ints for ``integer=True``.  ``low``/``high`` are inclusive bounds checked per entry;
-    ``check`` is an extra validator returning an error message or None.
+    or ints for ``integer=True``.  The domain is declared once and enforced twice from the same
+    declaration: by ``--set`` validation here and by the generated C ``<model>_init`` (through
+    ``<model>_param_check``, :func:`c_conditions`):
+
+    * every entry is finite;
+    * ``positive``: > 0; ``above``: > above (strict); ``low``/``high``: inclusive bounds per entry
+      (integer controller parameters must declare both, so no step can overflow or divide by them);
+    * ``require``: conditions ``(expression, reason)`` over this and other parameters of the same
+      struct, elementwise (a scalar broadcasts), e.g. ``("alpha_min <= alpha_bar", "...")``; the
+      expression language is :data:`EXPR_HELP`.
+
+    ``check`` is a Python-only validator (returning an error message or None) for conditions the
+    generated C cannot state (e.g. on scenario geometry); controller parameters must not use it.
     """
 
     name: str
@@ -40,12 +55,16 @@ class Param:
     high: float | None = None
     positive: bool = False
     check: Callable[[np.ndarray], str | None] | None = None
+    above: float | None = None
+    require: tuple[tuple[str, str], ...] = ()
 
     def __post_init__(self) -> None:
         if self.role not in ROLES:
             raise ValueError(f"parameter {self.name}: role must be one of {ROLES}")
         if not self.name.isidentifier():
             raise ValueError(f"parameter name {self.name!r} is not an identifier")
+        for expr, _ in self.require:
+            parse_condition(expr)   # a malformed condition is a declaration bug
         # Validate the default itself: a declaration with an invalid default is a bug.
         self.coerce(self.default)
 
@@ -65,6 +84,8 @@ class Param:
                 raise ParameterError(f"{self.name}: expected an integer, got {arr.tolist()}")
         if self.positive and np.any(arr <= 0):
             raise ParameterError(f"{self.name}: must be > 0, got {arr.tolist()}")
+        if self.above is not None and np.any(arr <= self.above):
+            raise ParameterError(f"{self.name}: must be > {self.above}, got {arr.tolist()}")
         if self.low is not None and np.any(arr < self.low):
             raise ParameterError(f"{self.name}: must be >= {self.low}, got {arr.tolist()}")
         if self.high is not None and np.any(arr > self.high):
@@ -81,6 +102,157 @@ class Param:
 
     def default_array(self) -> np.ndarray:
         return self.coerce(self.default)
+
+    def domain_text(self) -> str:
+        """The declared domain in words (``safegen show``, error messages)."""
+        parts = ["integer" if self.integer else "finite"]
+        if self.positive:
+            parts.append("> 0")
+        if self.above is not None:
+            parts.append(f"> {self.above:g}")
+        if self.low is not None:
+            parts.append(f">= {self.low:g}")
+        if self.high is not None:
+            parts.append(f"<= {self.high:g}")
+        parts += [expr for expr, _ in self.require]
+        return ", ".join(parts)
+
+    def c_conditions(self, member: Callable[[str, bool], str], sizes: Mapping[str, int]) -> list[str]:
+        """C conditions (true = inside the domain) on entry ``i`` of this parameter.
+
+        ``member(name, indexed)`` renders a parameter of the same struct (``p->k1[i]`` or ``p->kt``);
+        ``sizes`` gives every parameter's size (a scalar broadcasts in ``require``).  Finiteness is
+        tested on the IEEE bit pattern (``sg_isfinite``), so the check survives ``-ffast-math``.
+        """
+        v = member(self.name, self.size > 1)
+        conds = [] if self.integer else [f"sg_isfinite({v})"]
+        if self.integer and (self.low is None or self.high is None):
+            raise ValueError(f"parameter {self.name}: an integer controller parameter needs low and high "
+                             "(no step may overflow, divide or index by an unbounded value)")
+        if self.positive:
+            conds.append(f"{v} > {_c_num(0, self.integer)}")
+        if self.above is not None:
+            conds.append(f"{v} > {_c_num(self.above, self.integer)}")
+        if self.low is not None:
+            conds.append(f"{v} >= {_c_num(self.low, self.integer)}")
+        if self.high is not None:
+            conds.append(f"{v} <= {_c_num(self.high, self.integer)}")
+        for expr, _ in self.require:
+            conds.append(condition_to_c(expr, member, sizes, self.size))
+        return conds
+
+
+def _c_num(x: float, integer: bool) -> str:
+    if integer:
+        if float(x) != int(x):
+            raise ValueError(f"integer bound {x} is not an integer")
+        return str(int(x))
+    r = repr(float(x))
+    return r if any(ch in r for ch in ".e") else r + ".0"
+
+
+# ------------------------------------------------------- domain conditions
+#: what a ``Param.require`` expression may contain
+EXPR_HELP = ("parameter names of the same struct, entries name[k], numbers, + - * /, abs(), sqrt(), "
+             "comparisons (< <= > >= == !=), and/or/not; evaluated per entry, scalars broadcast")
+_CMP = {ast.Lt: ("<", operator.lt), ast.LtE: ("<=", operator.le), ast.Gt: (">", operator.gt),
+        ast.GtE: (">=", operator.ge), ast.Eq: ("==", operator.eq), ast.NotEq: ("!=", operator.ne)}
+_ARITH = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/"}
+_COND_FUNCS = {"abs": ("fabs", np.abs), "sqrt": ("sqrt", np.sqrt)}
+
+
+def parse_condition(expr: str) -> ast.AST:
+    """Parse and check a ``require`` expression (raises ValueError naming what is not allowed)."""
+    tree = ast.parse(expr, mode="eval").body
+
+    def visit(n):
+        if isinstance(n, ast.BoolOp) and isinstance(n.op, (ast.And, ast.Or)):
+            for v in n.values:
+                visit(v)
+        elif isinstance(n, ast.UnaryOp) and isinstance(n.op, (ast.Not, ast.USub)):
+            visit(n.operand)
+        elif isinstance(n, ast.Compare) and len(n.ops) == 1 and type(n.ops[0]) in _CMP:
+            visit(n.left)
+            visit(n.comparators[0])
+        elif isinstance(n, ast.BinOp) and type(n.op) in _ARITH:
+            visit(n.left)
+            visit(n.right)
+        elif isinstance(n, ast.Call) and isinstance(n.func, ast.Name) and n.func.id in _COND_FUNCS \
+                and len(n.args) == 1 and not n.keywords:
+            visit(n.args[0])
+        elif isinstance(n, ast.Subscript) and isinstance(n.value, ast.Name) \
+                and isinstance(n.slice, ast.Constant) and isinstance(n.slice.value, int):
+            pass
+        elif isinstance(n, ast.Name) or (isinstance(n, ast.Constant) and isinstance(n.value, (int, float))):
+            pass
+        else:
+            raise ValueError(f"condition {expr!r}: {ast.dump(n)[:40]} is not allowed ({EXPR_HELP})")
+
+    visit(tree)
+    return tree
+
+
+def condition_names(expr: str) -> set[str]:
+    return {n.id for n in ast.walk(parse_condition(expr)) if isinstance(n, ast.Name)} - set(_COND_FUNCS)
+
+
+def evaluate_condition(expr: str, values: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Elementwise truth of a ``require`` expression (numpy broadcasting)."""
+    def ev(n):
+        if isinstance(n, ast.BoolOp):
+            parts = [ev(v) for v in n.values]
+            out = parts[0]
+            for q in parts[1:]:
+                out = np.logical_and(out, q) if isinstance(n.op, ast.And) else np.logical_or(out, q)
+            return out
+        if isinstance(n, ast.UnaryOp):
+            return np.logical_not(ev(n.operand)) if isinstance(n.op, ast.Not) else -ev(n.operand)
+        if isinstance(n, ast.Compare):
+            return _CMP[type(n.ops[0])][1](ev(n.left), ev(n.comparators[0]))
+        if isinstance(n, ast.BinOp):
+            a, b = ev(n.left), ev(n.right)
+            return {ast.Add: a + b, ast.Sub: a - b, ast.Mult: a * b}.get(type(n.op)) \
+                if not isinstance(n.op, ast.Div) else a / b
+        if isinstance(n, ast.Call):
+            return _COND_FUNCS[n.func.id][1](ev(n.args[0]))
+        if isinstance(n, ast.Subscript):
+            return np.asarray(values[n.value.id], float).reshape(-1)[n.slice.value]
+        if isinstance(n, ast.Name):
+            return np.asarray(values[n.id], float).reshape(-1)
+        return np.asarray(float(n.value))
+
+    with np.errstate(all="ignore"):
+        return np.asarray(ev(parse_condition(expr)), bool).reshape(-1)
+
+
+def condition_to_c(expr: str, member: Callable[[str, bool], str], sizes: Mapping[str, int], size: int) -> str:
+    """The C twin of :func:`evaluate_condition` for entry ``i`` (parameters of size > 1 are indexed)."""
+    def c(n):
+        if isinstance(n, ast.BoolOp):
+            op = " && " if isinstance(n.op, ast.And) else " || "
+            return "(" + op.join(c(v) for v in n.values) + ")"
+        if isinstance(n, ast.UnaryOp):
+            return f"!({c(n.operand)})" if isinstance(n.op, ast.Not) else f"(-{c(n.operand)})"
+        if isinstance(n, ast.Compare):
+            return f"({c(n.left)} {_CMP[type(n.ops[0])][0]} {c(n.comparators[0])})"
+        if isinstance(n, ast.BinOp):
+            return f"({c(n.left)} {_ARITH[type(n.op)]} {c(n.right)})"
+        if isinstance(n, ast.Call):
+            return f"{_COND_FUNCS[n.func.id][0]}({c(n.args[0])})"
+        if isinstance(n, ast.Subscript):
+            name, k = n.value.id, n.slice.value
+            if name not in sizes or not 0 <= k < sizes[name]:
+                raise ValueError(f"condition {expr!r}: {name}[{k}] is not an entry of a parameter of this struct")
+            return f"{member(name, False)}[{k}]" if sizes[name] > 1 else member(name, False)
+        if isinstance(n, ast.Name):
+            if n.id not in sizes:
+                raise ValueError(f"condition {expr!r}: {n.id} is not a parameter of this struct")
+            if sizes[n.id] not in (1, size) and size > 1:
+                raise ValueError(f"condition {expr!r}: {n.id} has {sizes[n.id]} entries, not 1 or {size}")
+            return member(n.id, sizes[n.id] > 1)
+        return _c_num(n.value, False)
+
+    return c(parse_condition(expr))
 
 
 # ---------------------------------------------------------------- value parsing
@@ -184,7 +356,20 @@ class ParamSet:
         values = {}
         for p in self:
             values[p.name] = p.coerce(overrides[p.name]) if p.name in overrides else p.default_array()
+        self.check_requirements(values)
         return values
+
+    def check_requirements(self, values: Mapping[str, np.ndarray]) -> None:
+        """Raise ParameterError for the first declared ``require`` condition that does not hold."""
+        for p in self:
+            for expr, reason in p.require:
+                missing = condition_names(expr) - set(values)
+                if missing:
+                    raise ValueError(f"parameter {p.name}: condition {expr!r} names unknown {sorted(missing)}")
+                ok = evaluate_condition(expr, values)
+                if not np.all(ok):
+                    shown = {n: np.asarray(values[n]).tolist() for n in sorted(condition_names(expr))}
+                    raise ParameterError(f"{p.name}: {expr} does not hold ({reason}); values {shown}")
 
 
 def scalar(values: Mapping[str, np.ndarray], name: str) -> float:

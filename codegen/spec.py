@@ -416,6 +416,41 @@ class ControllerMethod(abc.ABC):
         return lines
 
 
+# ===================================================================== guards
+@dataclass(frozen=True)
+class InputRanges:
+    """The physically possible range of each measurement and reference entry (``guards.py``).
+
+    Physical possibility, not the safe set: e.g. joint angles within the joint limits plus a margin,
+    velocities within what the drives can reach, lidar ranges within the sensor's range.  A step
+    outside it returns ``implausible_input`` and changes nothing.  ``doc`` says where the numbers
+    come from (shown by ``safegen show``).
+    """
+
+    meas_min: tuple[float, ...]
+    meas_max: tuple[float, ...]
+    ref_min: tuple[float, ...]
+    ref_max: tuple[float, ...]
+    doc: str = ""
+
+    @classmethod
+    def symmetric(cls, meas, ref, doc: str = "") -> "InputRanges":
+        """Ranges ``-b <= v <= b`` from per-entry bounds ``b``."""
+        m = tuple(float(b) for b in np.asarray(meas, float).reshape(-1))
+        r = tuple(float(b) for b in np.asarray(ref, float).reshape(-1))
+        return cls(tuple(-b for b in m), m, tuple(-b for b in r), r, doc)
+
+
+@dataclass(frozen=True)
+class CommandLimits:
+    """Actuator limits ``cmd_min <= u <= cmd_max``: the step saturates and reports ``command_limited``."""
+
+    cmd_min: tuple[float, ...]
+    cmd_max: tuple[float, ...]
+    unit: str = "as u"
+    doc: str = ""
+
+
 # ====================================================================== model
 @dataclass(frozen=True)
 class Model:
@@ -430,6 +465,10 @@ class Model:
     notes: str = ""
     #: what the controller measures (default: the plant state)
     sensor: Sensor | None = None
+    #: physically possible measurements and references (``guards.py``); none: only finiteness is checked
+    input_ranges: InputRanges | None = None
+    #: actuator limits; none: the command is not saturated
+    command_limits: CommandLimits | None = None
 
     def __post_init__(self) -> None:
         if not self.name.isidentifier() or self.name.lower() != self.name:
@@ -469,14 +508,35 @@ class Model:
             for nm in (mon.lower, mon.upper):
                 if nm not in self.param_set:
                     raise DeclarationError(f"{self.name}: monitor {mon.name} bound {nm} is not a parameter")
+        if self.input_ranges is not None:
+            r = self.input_ranges
+            if (len(r.meas_min), len(r.meas_max), len(r.ref_min), len(r.ref_max)) != (c.nmeas, c.nmeas, c.nref, c.nref):
+                raise DeclarationError(f"{self.name}: input ranges need {c.nmeas} measurement and {c.nref} reference "
+                                       "bounds each")
+        if self.command_limits is not None:
+            lim = self.command_limits
+            if (len(lim.cmd_min), len(lim.cmd_max)) != (c.nu, c.nu):
+                raise DeclarationError(f"{self.name}: command limits need {c.nu} bounds each")
         x0 = sum(self.param_set[n].size for n in s.initial_state)
         if x0 != p.nx:
             raise DeclarationError(f"{self.name}: initial_state parameters give {x0} values for {p.nx} states")
 
     @cached_property
+    def controller_params(self) -> tuple[Param, ...]:
+        """The generated ``<model>_params_t``: the method's parameters, then the guards' (``guards.py``)."""
+        from . import guards
+
+        extra: tuple[Param, ...] = ()
+        if self.input_ranges is not None:
+            extra += guards.range_params(self.input_ranges, self.controller.nmeas, self.controller.nref)
+        if self.command_limits is not None:
+            extra += guards.limit_params(self.command_limits, self.controller.nu)
+        return tuple(self.controller.params) + extra
+
+    @cached_property
     def param_set(self) -> ParamSet:
         try:
-            return ParamSet([*self.plant.params, *self.scenario.params, *self.controller.params])
+            return ParamSet([*self.plant.params, *self.scenario.params, *self.controller_params])
         except ValueError as exc:
             raise DeclarationError(f"{self.name}: {exc}") from None
 

@@ -17,7 +17,7 @@ def c_assign(p, v) -> str:
 
 
 def controller_assignments(model, values) -> str:
-    return "\n".join(c_assign(p, values[p.name]) for p in model.controller.params)
+    return "\n".join(c_assign(p, values[p.name]) for p in model.controller_params)
 
 
 def compile_driver(model, source: str, workdir: Path) -> Path:

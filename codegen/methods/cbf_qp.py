@@ -43,12 +43,11 @@ from ..spec import ControllerMethod, LogSignal
 from ..symbolic import cbf
 
 
-def _alpha_ok(arr):
-    if not (arr[0] > 0 and arr[1] > 0):
-        return "alpha_1, alpha_2 must be > 0 (Definition 4.1: negative roots)"
-    if arr[0] * arr[0] < 4.0 * arr[1]:
-        return "alpha_1^2 >= 4 alpha_2 is needed for real negative roots (4.14c, Remark 4.7)"
-    return None
+def alpha_roots(name: str) -> tuple[tuple[str, str], ...]:
+    """Domain of HO-CBF coefficients [alpha_1, alpha_2]: both > 0 with real negative roots."""
+    return ((f"{name}[0] > 0 and {name}[1] > 0", "Definition 4.1: negative roots"),
+            (f"{name}[0] * {name}[0] >= 4 * {name}[1]", "alpha_1^2 >= 4 alpha_2 for real negative roots "
+             "(4.14c, Remark 4.7)"))
 
 
 @dataclass(frozen=True)
@@ -89,9 +88,9 @@ class CbfQpController(ControllerMethod):
             Param("alpha_mode", alpha_mode, "-", "0: fixed alpha; 1: alpha optimised each period by (4.14)",
                   "(4.14)", integer=True, low=0, high=1),
             Param("alpha", tuple(alpha), "-", "fixed HO-CBF coefficients [alpha_1, alpha_2] (alpha_mode = 0)",
-                  "(4.3)", size=2, check=_alpha_ok),
+                  "(4.3)", size=2, require=alpha_roots("alpha")),
             Param("alpha0", tuple(alpha0), "-", "alpha(t0): initial coefficients of the optimised mode",
-                  "Table 4.1", size=2, check=_alpha_ok),
+                  "Table 4.1", size=2, require=alpha_roots("alpha0")),
             Param("alpha_bar", alpha_bar, "-", "upper bound of alpha_1, alpha_2", "(4.14b)", positive=True),
             Param("alpha_min", alpha_min, "-", "lower bound of alpha_1, alpha_2 (the open bound 0 < alpha of "
                   "(4.14b) made closed)", "(4.14b)", positive=True),

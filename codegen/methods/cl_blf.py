@@ -43,7 +43,7 @@ from typing import Mapping
 import casadi as ca
 import numpy as np
 
-from .. import status
+from .. import guards, status
 from ..errors import DeclarationError
 from ..params import Param, scalar
 from ..spec import ControllerMethod, LogSignal
@@ -56,10 +56,6 @@ RANK_RTOL = 1e-10
 #: Replacing different slots often gives the *same* lambda_min (when its eigenvector is orthogonal to
 #: those slots); without a tie band the choice would be decided by rounding, differently in C and Python.
 TIE_RTOL = 1e-10
-
-
-def _positive(arr):
-    return None if np.all(arr > 0) else "all entries must be > 0"
 
 
 class ClBlfController(ControllerMethod):
@@ -89,7 +85,7 @@ class ClBlfController(ControllerMethod):
             raise DeclarationError(f"history-stack capacity {self.P_max} must be >= P = {int(P)}")
         self.params = (
             Param("Gamma", tuple(np.broadcast_to(Gamma, (m,)).tolist()), "-", "adaptation gain (diagonal of Gamma)",
-                  "(2.41)", size=m, check=_positive),
+                  "(2.41)", size=m, positive=True),
             Param("kt", kt, "-", "weight of the current data in the update law", "(2.41)", positive=True),
             Param("kh", kh, "-", "weight of the history stack in the update law", "(2.41)", low=0.0),
             Param("P", P, "-", f"history stack volume (capacity {self.P_max} without rebuilding)",
@@ -98,19 +94,19 @@ class ClBlfController(ControllerMethod):
             Param("stack_evals", stack_evals if stack_evals is not None else self.P_max, "-",
                   "candidate slots Algorithm 1 evaluates per control step (bounds the step time; a decision "
                   "takes ceil(P / stack_evals) steps, >= P: decided in the sample's own step as printed)",
-                  "Alg. 1", integer=True, low=1),
+                  "Alg. 1", integer=True, low=1, high=self.P_max),
             Param("Yf_min", Yf_min, "as Yf", "samples with ||Yf||_F <= Yf_min carry no excitation and are not "
                   "recorded (Alg. 1's novelty test is relative, so it would accept rounding noise at rest)",
                   "Alg. 1", low=0.0),
             Param("k", k, "s", "time constant of the torque filter 1/(k s + 1)", "(2.14)", positive=True),
             Param("k1", tuple(np.broadcast_to(k1, (n,)).tolist()), "1/s", "step-1 gain (diagonal of k1)",
-                  "(2.31)", size=n, check=_positive),
+                  "(2.31)", size=n, positive=True),
             Param("k2", tuple(np.broadcast_to(k2, (n,)).tolist()), "N m s/rad", "step-2 gain (diagonal of k2)",
-                  "(2.42)", size=n, check=_positive),
+                  "(2.42)", size=n, positive=True),
             Param("ka", tuple(np.broadcast_to(ka, (n,)).tolist()), "rad", "lower performance bound: e1 > -ka",
-                  "(2.8)", size=n, check=_positive),
+                  "(2.8)", size=n, positive=True),
             Param("kb", tuple(np.broadcast_to(kb, (n,)).tolist()), "rad", "upper performance bound: e1 < kb",
-                  "(2.8)", size=n, check=_positive),
+                  "(2.8)", size=n, positive=True),
             Param("pinv_delta", pinv_delta, "rad/s",
                   "regularisation of the Moore-Penrose term: e2 L/(e2'e2 + delta^2)", "(2.42)", low=0.0),
             Param("cross_term", cross_term, "-", "0: Moore-Penrose term (e2')^+ L as printed; 1: gradient "
@@ -454,6 +450,8 @@ class ClBlfRuntime:
             return status.NOT_INITIALISED, np.zeros(n)
         if not (np.all(np.isfinite(meas)) and np.all(np.isfinite(ref))):
             return status.NONFINITE_INPUT, s.u_last.copy()
+        if not guards.inputs_plausible(v, meas, ref):
+            return status.IMPLAUSIBLE_INPUT, s.u_last.copy()
         q, qd = meas[:n], meas[n:2 * n]
         e1 = q - ref[:n]
         if np.any(e1 <= -v["ka"]) or np.any(e1 >= v["kb"]):
@@ -489,6 +487,7 @@ class ClBlfRuntime:
         tau = X @ theta + tau_fb
         if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(theta))):
             return status.NONFINITE_OUTPUT, s.u_last.copy()
+        tau, limited = guards.limit_command(v, tau)   # the torque filter sees the applied torque
         # commit
         s.stack = stack
         s.Y1f, s.Y2f, s.tauf, s.Yf = Y1f, Y2f, tauf, Yf
@@ -498,7 +497,7 @@ class ClBlfRuntime:
         s.tau_prev = tau.copy()
         s.u_last = tau.copy()
         s.k += 1
-        return status.OK, tau
+        return (status.COMMAND_LIMITED if limited else status.OK), tau
 
 
 

@@ -43,7 +43,7 @@ import numpy as np
 from .. import qp as sqp
 from .. import status
 from ..errors import DeclarationError
-from ..params import Param, scalar
+from ..params import STEP_COUNT_MAX, Param, scalar
 from ..spec import ControllerMethod, LogSignal
 from ..symbolic import iadp as si
 from ..symbolic.critic import Basis
@@ -57,10 +57,6 @@ INTERVENE_RTOL = 1e-9
 
 def _vec(v, size):
     return tuple(float(x) for x in np.broadcast_to(np.asarray(v, float), (size,)))
-
-
-def _positive(arr):
-    return None if np.all(np.asarray(arr) > 0) else "all entries must be > 0"
 
 
 def _describe_kernels(fns) -> list[str]:
@@ -78,14 +74,14 @@ def learning_params(N: int, *, Gamma, kc, ke, P, record_every, W0, P_max: int, e
     per = f" (per critic, {ncrit} x {N})" if ncrit > 1 else ""
     return (
         Param("Gamma", _vec(Gamma, ncrit * N), "-", "learning gain (diagonal of Gamma)" + per, eq,
-              size=ncrit * N, check=_positive),
+              size=ncrit * N, positive=True),
         Param("kc", _vec(kc, ncrit) if ncrit > 1 else kc, "-", "weight of the current sample (k_c, k_t)", eq,
               size=ncrit, low=0.0),
         Param("ke", _vec(ke, ncrit) if ncrit > 1 else ke, "-", "weight of the experience buffer (k_e)", eq,
               size=ncrit, low=0.0),
         Param("P", P, "-", f"experience buffer volume (capacity {P_max})", eq, integer=True, low=1, high=P_max),
         Param("record_every", record_every, "steps", "record the current model terms into the next buffer "
-              "slot every k steps (sequential replacement)", eq, integer=True, low=1),
+              "slot every k steps (sequential replacement)", eq, integer=True, low=1, high=STEP_COUNT_MAX),
         Param("W0", _vec(W0, ncrit * N), "-", "initial critic weights, basis [" + ", ".join(names) + "]" + per,
               eq, size=ncrit * N),
         Param("policy", 0, "-", "0 = printed closed form (6.34)/(7.45); 1 = consistent stationary point of "
@@ -205,7 +201,7 @@ class IadpController(ControllerMethod):
             Param("Q", _vec(Q, n), "-", "state weight (diagonal of Q)", "(6.10)", size=n, low=0.0),
             Param("cbar", cbar, "-", "TDE-error weight: xi_o = cbar ||Delta_u||", "(6.10)", low=0.0),
             Param("beta", _vec(beta, m), "as u", "input bound |u_j| <= beta", "(6.11), (6.35)", size=m,
-                  check=_positive),
+                  positive=True),
             *learning_params(self.N, Gamma=Gamma, kc=kc, ke=ke, P=P, record_every=record_every, W0=W0,
                              P_max=self.P_max, eq="(6.33)", names=basis.names),
             Param("u_init", _vec(0.0, m), "as u", "command before the first step (u_0 of the first increment)",
@@ -217,7 +213,7 @@ class IadpController(ControllerMethod):
                 Param("safety_filter", safety_filter, "-", "1: filter the learned command by the CBF-QP (6.53); "
                       "0: apply it", "(6.53)", integer=True, low=0, high=1),
                 Param("alpha", tuple(alpha), "-", "HO-CBF coefficients [alpha_1, alpha_2]", "(6.53)", size=2,
-                      check=_positive),
+                      positive=True),
                 Param("cbf_gbar", _vec(cbf_gbar if cbf_gbar is not None else 1.0, npos * m), "mixed",
                       f"constant gain of the incremental position model p'' = p''_0 + b Delta_u ({npos} x {m}, "
                       "row-major)", "(6.53)", size=npos * m),
@@ -539,9 +535,9 @@ class IadpTrackController(ControllerMethod):
         Q = np.broadcast_to(Q, (n, 2)) if Q.size == 2 else Q.reshape(n, 2)
         self.params = (
             Param("gbar", _vec(gbar, n), "rad/(s^2 N m)", "constant g_bar_i of the incremental subsystems",
-                  "(7.4)-(7.7)", size=n, check=_positive),
-            Param("k1", _vec(k1, n), "1/s^2", "error-subsystem gain k_i1", "(7.10)", size=n, check=_positive),
-            Param("k2", _vec(k2, n), "1/s", "error-subsystem gain k_i2", "(7.10)", size=n, check=_positive),
+                  "(7.4)-(7.7)", size=n, positive=True),
+            Param("k1", _vec(k1, n), "1/s^2", "error-subsystem gain k_i1", "(7.10)", size=n, positive=True),
+            Param("k2", _vec(k2, n), "1/s", "error-subsystem gain k_i2", "(7.10)", size=n, positive=True),
             Param("Q", tuple(Q.reshape(-1).tolist()), "-", "per joint [Q_i11, Q_i22] (Q_i diagonal)", "(7.14)",
                   size=2 * n, low=0.0),
             Param("cbar", _vec(cbar, n), "-", "TDE-error weight: xi_oi = cbar_i |Delta_u_ib|", "(7.14)", size=n,

@@ -58,7 +58,7 @@ class IadpTrackQuadController(IadpTrackController):
             if p.name == "gbar":
                 keep[i] = Param("gbar", p.default, "1/kg, 1/(kg m^2)", "constant g_bar_i of the six incremental "
                                 "subsystems [x, y, z, phi, theta, psi]", "(A.6), (A.7)", size=NSUB,
-                                check=p.check)
+                                positive=p.positive)
         self.params = tuple(keep) + (
             Param("yaw_ref", yaw_ref, "rad", "reference yaw psi_d", "(A.8)-(A.10)"),
             Param("T_init", T_init, "N", "thrust before the first step (T_0 of the first realised pseudo-control)",

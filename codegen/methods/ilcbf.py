@@ -71,20 +71,17 @@ from ..errors import DeclarationError
 from ..params import Param, scalar
 from ..spec import ControllerMethod, LogSignal
 from ..symbolic import cbf
-from .cbf_qp import _alpha_ok, cbf_metrics, qp_sample
+from .cbf_qp import alpha_roots, cbf_metrics, qp_sample
 
 N_IRLS_MAX = 50
 #: static capacity of the visited-subgoal memory (extension of Algorithm 3, parameter ``sub_memory``)
 SUB_MEM_MAX = 64
 
 
-def _spd2(arr):
-    a, b, c, d = arr
-    if b != c:
-        return "must be symmetric ([a, b, b, d], row-major)"
-    if not (a > 0 and a * d - b * c > 0):
-        return "must be positive definite"
-    return None
+def _spd2(name: str) -> tuple[tuple[str, str], ...]:
+    """Domain of a row-major 2 x 2 weight [a, b, b, d]: symmetric positive definite."""
+    return ((f"{name}[1] == {name}[2]", "must be symmetric ([a, b, b, d], row-major)"),
+            (f"{name}[0] > 0 and {name}[0] * {name}[3] - {name}[1] * {name}[2] > 0", "must be positive definite"))
 
 
 def ilcbf_barrier(p: ca.SX, frame: ca.SX, zeta: ca.SX, d_safe: ca.SX) -> ca.SX:
@@ -189,7 +186,7 @@ class IlcbfController(ControllerMethod):
                   positive=True),
             Param("d_safe", d_safe, "m", "learned boundary shifted this far towards the robot", "(4.10)", low=0.0),
             Param("alpha0", tuple(alpha0), "-", "alpha(t0); used by a barrier whose LP (4.14) has no solution",
-                  "Table 4.2", size=2, check=_alpha_ok),
+                  "Table 4.2", size=2, require=alpha_roots("alpha0")),
             Param("alpha_bar", alpha_bar, "-", "upper bound of alpha_1, alpha_2", "(4.14b)", positive=True),
             Param("alpha_min", 0.01, "-", "lower bound of alpha_1, alpha_2 ((4.14b) made closed)", "(4.14b)",
                   positive=True),
@@ -199,9 +196,9 @@ class IlcbfController(ControllerMethod):
                   integer=True, low=0, high=1),
             Param("cbf_margin", 0.0, "1/s^2", "margin added to every HO-CBF row", "(4.12b)", low=0.0),
             Param("P", tuple(P), "1/m^2", "GD-CLF position weight (row-major 2 x 2)", "(4.11), Table 4.2", size=4,
-                  check=_spd2),
+                  require=_spd2("P")),
             Param("Q", tuple(Q), "s^2/m^2", "GD-CLF velocity weight (row-major 2 x 2)", "(4.11), Table 4.2", size=4,
-                  check=_spd2),
+                  require=_spd2("Q")),
             Param("c1", c1, "-", "weight of the relaxation nu^2 in the cost", "(4.12a), Table 4.2", positive=True),
             Param("c2", c2, "1/s", "GD-CLF decay rate", "(4.12c), Table 4.2", positive=True),
             Param("k_v", k_v, "1/s", "velocity-reference gain towards the subgoal (0: the printed v_d = 0)",

@@ -48,15 +48,6 @@ from ..symbolic import iss_blf
 from . import tde
 
 
-def _positive(arr):
-    return None if np.all(np.asarray(arr) > 0) else "all entries must be > 0"
-
-
-def _above_one(arr):
-    # Theorem 3.1 needs L2 - I > 0 (the condition after (3.33))
-    return None if np.all(np.asarray(arr) > 1.0) else "L2 - I must be positive definite: all entries > 1 (Thm. 3.1)"
-
-
 def gbar_matrix(values: Mapping[str, np.ndarray], m: int, nu: int) -> np.ndarray:
     """g_bar (m x nu) from its row-major parameter vector."""
     return np.asarray(values["gbar"], float).reshape(m, nu)
@@ -79,13 +70,13 @@ class IssBlfController(ControllerMethod):
                   f"constant input matrix g_bar ({m} x {nu}, row-major), used through its pseudo-inverse",
                   "(3.5)", size=m * nu),
             Param("L1", tuple(np.broadcast_to(L1, (m,)).tolist()), "1/s", "step-1 gain (diagonal of L1)",
-                  "(3.17)", size=m, check=_positive),
+                  "(3.17)", size=m, positive=True),
             Param("L2", tuple(np.broadcast_to(L2, (m,)).tolist()), "1/s", "step-2 gain (diagonal of L2), > 1",
-                  "(3.21)", size=m, check=_above_one),
+                  "(3.21)", size=m, above=1.0),
             Param("eps_lo", tuple(eps.tolist()), "m", "lower performance bound: e1 > -eps_lo", "(3.15)", size=m,
-                  check=_positive),
+                  positive=True),
             Param("eps_hi", tuple(eps.tolist()), "m", "upper performance bound: e1 < eps_hi", "(3.15)", size=m,
-                  check=_positive),
+                  positive=True),
             Param("tde_source", tde_source, "-", "x2'_0 for the time-delay estimate: 0 = measured (plant), "
                   "1 = backward differences of the measured position", "(3.6)", integer=True, low=0, high=1),
             Param("diff_filter", diff_filter, "s", "time constant of the first-order filter on the differenced "

@@ -43,7 +43,7 @@ from ..rigidbody import quadrotor
 from ..spec import ControllerMethod, LogSignal
 from ..symbolic import iss_blf
 from . import tde
-from .iss_blf import _above_one, _positive, initial_error
+from .iss_blf import initial_error
 
 
 class IssBlfQuadrotorController(ControllerMethod):
@@ -62,19 +62,19 @@ class IssBlfQuadrotorController(ControllerMethod):
                   "constant input matrix of the translational incremental system (3 x 3, row-major)", "(3.10b)",
                   size=9),
             Param("L1", tuple(np.broadcast_to(L1, (3,)).tolist()), "1/s", "step-1 gain (diagonal)", "(3.17)",
-                  size=3, check=_positive),
+                  size=3, positive=True),
             Param("L2", tuple(np.broadcast_to(L2, (3,)).tolist()), "1/s", "step-2 gain (diagonal), > 1", "(3.21)",
-                  size=3, check=_above_one),
+                  size=3, above=1.0),
             Param("eps_lo", tuple(eps.tolist()), "m", "lower performance bound: e1 > -eps_lo", "(3.15)", size=3,
-                  check=_positive),
+                  positive=True),
             Param("eps_hi", tuple(eps.tolist()), "m", "upper performance bound: e1 < eps_hi", "(3.15)", size=3,
-                  check=_positive),
+                  positive=True),
             Param("gbar_att", tuple(np.asarray(gbar_att, float).reshape(-1).tolist()), "1/(kg m^2)",
                   "constant input matrix of the attitude incremental system (3 x 3, row-major)", "(A.7)", size=9),
             Param("kp_att", tuple(np.broadcast_to(kp_att, (3,)).tolist()), "1/s^2", "attitude stiffness (INDI)",
-                  "Sec. 3.4.2", size=3, check=_positive),
+                  "Sec. 3.4.2", size=3, positive=True),
             Param("kd_att", tuple(np.broadcast_to(kd_att, (3,)).tolist()), "1/s", "attitude damping (INDI)",
-                  "Sec. 3.4.2", size=3, check=_positive),
+                  "Sec. 3.4.2", size=3, positive=True),
             Param("yaw_ref", yaw_ref, "rad", "reference yaw psi_d", "(A.8)"),
             Param("tde_source", tde_source, "-", "0 = measured second derivatives, 1 = backward differences",
                   "(3.6)", integer=True, low=0, high=1),

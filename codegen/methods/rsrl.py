@@ -54,7 +54,7 @@ import numpy as np
 
 from .. import status
 from ..errors import DeclarationError
-from ..params import Param, scalar
+from ..params import STEP_COUNT_MAX, Param, scalar
 from ..spec import ControllerMethod, LogSignal
 from ..symbolic.critic import Critic
 
@@ -68,10 +68,6 @@ PROBE_OMEGA = (1.3, 2.9, 6.1, 11.7)
 PD_BISECT = 30
 #: time_to_converge: first logged time after which max|W - W_ref| stays within this
 CONVERGED_TOL = 1e-2
-
-
-def _positive(arr):
-    return None if np.all(arr > 0) else "all entries must be > 0"
 
 
 def _vec(v, size):
@@ -104,7 +100,7 @@ class RsrlController(ControllerMethod):
         self.P_max = int(P_max or 2 * max(int(P), N, P_need))
         self.params = (
             Param("Gamma", _vec(Gamma, N), "-", "learning gain (diagonal of Gamma)", "(5.32)", size=N,
-                  check=_positive),
+                  positive=True),
             Param("kc", kc, "-", "weight of the current sample", "(5.32)", low=0.0),
             Param("ke", ke, "-", "weight of the experience buffer", "(5.32), (5.57)", low=0.0),
             Param("P", P, "-", f"experience buffer volume (capacity {self.P_max}; Alg. 5: the grid size)",
@@ -143,9 +139,9 @@ class RsrlController(ControllerMethod):
                 Param("grid_upper", _vec(hi, n), "as s", "Alg. 5: upper corner A^ of the grid", "Alg. 5", size=n),
                 Param("grid_count", tuple(int(c) for c in np.broadcast_to(cnt, (n,))), "-",
                       "Alg. 5: points per dimension c_i (inclusive of both corners); P = prod c_i", "Alg. 5",
-                      size=n, integer=True, low=1),
+                      size=n, integer=True, low=1, high=self.P_max),
                 Param("replace_every", replace_every, "steps", "Alg. 5: replace one grid entry by the current "
-                      "state's terms every k steps (0: never)", "Alg. 5", integer=True, low=0),
+                      "state's terms every k steps (0: never)", "Alg. 5", integer=True, low=0, high=STEP_COUNT_MAX),
             )
         self.log_signals = (
             LogSignal("W", N, "critic weights after the step"),

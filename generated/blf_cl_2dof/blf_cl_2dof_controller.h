@@ -89,6 +89,14 @@ typedef struct {
     blf_cl_2dof_work_t work;
 } blf_cl_2dof_state_t;
 
+/* Index (declaration order, as in blf_cl_2dof_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; blf_cl_2dof_init returns BLF_CL_2DOF_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show blf_cl_2dof` lists (the same declaration validates --set). */
+int blf_cl_2dof_param_check(const blf_cl_2dof_params_t *p);
+
+/* Name of parameter `index` as returned by blf_cl_2dof_param_check ("" for an index out of range). */
+const char *blf_cl_2dof_param_name(int index);
+
 /* Validate p and reset s. Returns BLF_CL_2DOF_STATUS_OK or BLF_CL_2DOF_STATUS_BAD_PARAMS. */
 int blf_cl_2dof_init(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s);
 
