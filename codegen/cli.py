@@ -82,11 +82,14 @@ def cmd_show(args) -> int:
             return text
         return text[:SHOW_WIDTH - 12].rsplit(",", 1)[0] + f", ...] ({pr.size})"
 
-    rows = [(pr.name, shown(pr), pr.unit, pr.eq, pr.role, pr.doc) for pr in m.param_set]
-    w = [max(len(r[i]) for r in rows + [("name", "default", "unit", "eq.", "role", "")]) for i in range(5)]
-    print(f"  {'name':<{w[0]}}  {'default':<{w[1]}}  {'unit':<{w[2]}}  {'eq.':<{w[3]}}  {'role':<{w[4]}}  meaning")
+    rows = [(pr.name, shown(pr), pr.unit, pr.eq, pr.role, pr.domain_text(), pr.doc) for pr in m.param_set]
+    head = ("name", "default", "unit", "eq.", "role", "domain")
+    w = [max(len(r[i]) for r in rows + [head + ("",)]) for i in range(len(head))]
+    print("  " + "  ".join(f"{h:<{w[i]}}" for i, h in enumerate(head)) + "  meaning")
     for r in rows:
-        print(f"  {r[0]:<{w[0]}}  {r[1]:<{w[1]}}  {r[2]:<{w[2]}}  {r[3]:<{w[3]}}  {r[4]:<{w[4]}}  {r[5]}")
+        print("  " + "  ".join(f"{r[i]:<{w[i]}}" for i in range(len(head))) + f"  {r[-1]}")
+    print("  (domain: what --set accepts and what the generated <model>_init checks; "
+          "outside it init returns bad_params and <model>_param_check names the parameter)")
     if any(r[1].endswith(")") and ", ...]" in r[1] for r in rows):
         print("  (long vectors shortened; `safegen show MODEL --full` prints every value)")
     return 0

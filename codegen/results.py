@@ -158,6 +158,9 @@ def build_summary(model, values, result: RunResult) -> dict:
         metrics["max_command_increment"] = inc.get("max")
         metrics["rms_command_increment"] = inc.get("rms")
         metrics["max_abs_command"] = inc.get("u_max_abs")
+    if model.command_limits is not None:
+        # steps whose command was saturated at the declared actuator limits (status command_limited)
+        metrics["command_limited_steps"] = int(result.extra.get("advisory_counts", {}).get("command_limited", 0))
     metrics.update(model.controller.metrics(model, values, result))
     pset = model.param_set
     return {

@@ -81,6 +81,7 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
     applied = [False] * len(sc.events)
     rows, times = [], np.zeros(N, dtype=np.int64)
     status_name, done, advisory_steps = st.name(code), 0, 0
+    advisory_counts = {st.name(c): 0 for c in sorted(st.NAMES) if st.advisory(c)}
     nu = model.plant.nu
     du_max, du_sq, u_prev, u_abs = np.zeros(nu), np.zeros(nu), np.zeros(nu), np.zeros(nu)
     if code == st.OK:
@@ -103,6 +104,7 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
             times[k] = time.perf_counter_ns() - t0
             if st.advisory(code):   # a valid new command (e.g. braking): the run goes on
                 advisory_steps += 1
+                advisory_counts[st.name(code)] += 1
                 code = st.OK
             if code != st.OK:
                 status_name = st.name(code)
@@ -134,6 +136,7 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
     res = RunResult(model.name, "python", columns(model), data, status_name, done, mons.summary(),
                     step_time_ns=times[:max(done, 0)])
     res.extra["advisory_steps"] = advisory_steps
+    res.extra["advisory_counts"] = advisory_counts
     res.extra["command_increments"] = {"max": du_max.tolist(),
                                        "rms": (np.sqrt(du_sq / (done - 1)) if done > 1 else np.zeros(nu)).tolist(),
                                        "u_max_abs": u_abs.tolist()}

@@ -192,6 +192,7 @@ int main(int argc, char **argv)
     sg_scen_work_t sw;
     int64_t *times;
     long N, k, done = 0, advisory_steps = 0;
+    long status_steps[SG_NSTATUS]; /* advisory steps per status code */
     int status = 0, i, j, rc, nsub, log_every;
     double h;
     const char *status_name = "ok";
@@ -236,6 +237,7 @@ int main(int argc, char **argv)
     }
     fputc('\n', csv);
 
+    memset(status_steps, 0, sizeof(status_steps));
     memset(mon_count, 0, sizeof(mon_count));
     memset(mon_fine, 0, sizeof(mon_fine));
     memset(mon_max, 0, sizeof(mon_max));
@@ -282,6 +284,9 @@ int main(int argc, char **argv)
         times[k] = t1 - t0;
         if (status >= SG_STATUS_ADVISORY_MIN) {
             ++advisory_steps;
+            if (status < SG_NSTATUS) {
+                ++status_steps[status];
+            }
             status = 0;
         }
         if (status != 0) {
@@ -352,8 +357,13 @@ int main(int argc, char **argv)
     }
     fprintf(js, "{\n  \"model\": \"%s\",\n  \"backend\": \"c\",\n  \"status\": \"%s\",\n  \"status_code\": %d,\n",
             SG_MODEL_NAME, status_name, status);
-    fprintf(js, "  \"steps\": %ld,\n  \"steps_planned\": %ld,\n  \"advisory_steps\": %ld,\n  \"monitors\": {",
+    fprintf(js, "  \"steps\": %ld,\n  \"steps_planned\": %ld,\n  \"advisory_steps\": %ld,\n",
             done, N, advisory_steps);
+    fprintf(js, "  \"advisory_counts\": {");
+    for (i = SG_STATUS_ADVISORY_MIN, j = 0; i < SG_NSTATUS; ++i, ++j) {
+        fprintf(js, "%s\"%s\": %ld", j ? ", " : "", sg_status_names[i], status_steps[i]);
+    }
+    fprintf(js, "},\n  \"monitors\": {");
 #if SG_NMON > 0
     for (i = 0; i < SG_NMON; ++i) {
         fprintf(js, "%s\n    \"%s\": {\"violations\": %ld, \"max_abs\": [", i ? "," : "", sg_monitor_names[i], mon_count[i]);
