@@ -57,6 +57,9 @@ class Param:
     check: Callable[[np.ndarray], str | None] | None = None
     above: float | None = None
     require: tuple[tuple[str, str], ...] = ()
+    #: names of an enumerated integer parameter: ``(("alg4", 4), ("alg5", 5))``; ``--set`` accepts the
+    #: names and the codes, ``show`` and summary.json show the names
+    choices: tuple[tuple[str, int], ...] = ()
 
     def __post_init__(self) -> None:
         if self.role not in ROLES:
@@ -65,11 +68,19 @@ class Param:
             raise ValueError(f"parameter name {self.name!r} is not an identifier")
         for expr, _ in self.require:
             parse_condition(expr)   # a malformed condition is a declaration bug
+        if self.choices:
+            codes = [c for _, c in self.choices]
+            if not self.integer or len(set(codes)) != len(codes) or not all(n.isidentifier() for n, _ in self.choices):
+                raise ValueError(f"parameter {self.name}: choices need an integer parameter, distinct codes and "
+                                 "identifier names")
         # Validate the default itself: a declaration with an invalid default is a bug.
         self.coerce(self.default)
 
     def coerce(self, value) -> np.ndarray:
-        """Turn ``value`` (number, list, array) into this parameter's canonical array, or raise."""
+        """Turn ``value`` (number, list, array, or a choice's name) into this parameter's canonical
+        array, or raise."""
+        if isinstance(value, str) or (isinstance(value, (list, tuple)) and any(isinstance(v, str) for v in value)):
+            value = self._codes_of(value)
         arr = np.asarray(value, dtype=float).reshape(-1)
         if arr.size == 1 and self.size > 1:
             arr = np.full(self.size, float(arr[0]))  # a scalar broadcasts over a vector parameter
@@ -82,6 +93,8 @@ class Param:
         if self.integer:
             if not np.all(arr == np.round(arr)):
                 raise ParameterError(f"{self.name}: expected an integer, got {arr.tolist()}")
+        if self.choices and not np.all(np.isin(arr, [c for _, c in self.choices])):
+            raise ParameterError(f"{self.name}: expected one of {self.choices_text()}, got {arr.tolist()}")
         if self.positive and np.any(arr <= 0):
             raise ParameterError(f"{self.name}: must be > 0, got {arr.tolist()}")
         if self.above is not None and np.any(arr <= self.above):
@@ -103,8 +116,39 @@ class Param:
     def default_array(self) -> np.ndarray:
         return self.coerce(self.default)
 
+    def _codes_of(self, value):
+        names = dict(self.choices)
+        items = [value] if isinstance(value, str) else list(value)
+        out = []
+        for v in items:
+            if isinstance(v, str):
+                if v not in names:
+                    if not self.choices:
+                        raise ParameterError(f"{self.name}: {v!r} is not a number (this parameter has no named "
+                                             "choices)")
+                    raise ParameterError(f"{self.name}: unknown choice {v!r}; expected one of {self.choices_text()}")
+                v = names[v]
+            out.append(v)
+        return out[0] if isinstance(value, str) else out
+
+    def choices_text(self) -> str:
+        return ", ".join(f"{n} ({c})" for n, c in self.choices)
+
+    def display(self, arr) -> object:
+        """summary.json's form of a value: choice names for enumerated parameters, else numbers."""
+        arr = np.asarray(arr).reshape(-1)
+        if self.choices:
+            names = {c: n for n, c in self.choices}
+            out = [names.get(int(v), int(v)) for v in arr]
+            return out[0] if self.size == 1 else out
+        if self.integer and self.size == 1:
+            return int(arr[0])
+        return arr.tolist() if self.size > 1 else float(arr[0])
+
     def domain_text(self) -> str:
         """The declared domain in words (``safegen show``, error messages)."""
+        if self.choices:
+            return "one of " + self.choices_text()
         parts = ["integer" if self.integer else "finite"]
         if self.positive:
             parts.append("> 0")
@@ -137,6 +181,8 @@ class Param:
             conds.append(f"{v} >= {_c_num(self.low, self.integer)}")
         if self.high is not None:
             conds.append(f"{v} <= {_c_num(self.high, self.integer)}")
+        if self.choices:
+            conds.append("(" + " || ".join(f"{v} == {c}" for _, c in self.choices) + ")")
         for expr, _ in self.require:
             conds.append(condition_to_c(expr, member, sizes, self.size))
         return conds
@@ -307,11 +353,20 @@ def parse_assignments(items: Iterable[str]) -> dict[str, object]:
         name = name.strip()
         if not name:
             raise ParameterError(f"--set expects NAME=VALUE, got {item!r}")
+        if _NAME_LIST.fullmatch(text.strip()):
+            # a choice's name (``replay=alg5``) or a list of names; the parameter resolves it
+            words = [w.strip() for w in text.strip().strip("[]").split(",")]
+            out[name] = words[0] if not text.strip().startswith("[") else words
+            continue
         try:
             out[name] = parse_value(text)
         except ParameterError as exc:
             raise ParameterError(f"--set {name}: {exc}") from None
     return out
+
+
+#: a bare identifier that is no constant of the value language, or a list of them
+_NAME_LIST = __import__("re").compile(r"(?!(?:pi|e|inf)$)[A-Za-z_]\w*|\[\s*[A-Za-z_]\w*(\s*,\s*[A-Za-z_]\w*)*\s*\]")
 
 
 class ParamSet:

@@ -171,9 +171,7 @@ def build_summary(model, values, result: RunResult) -> dict:
         "steps": int(result.steps),
         "steps_planned": int(model.scenario.steps(values)),
         "status": result.status,
-        "params": {p.name: (int(values[p.name][0]) if p.integer and p.size == 1 else
-                            values[p.name].tolist() if p.size > 1 else float(values[p.name][0]))
-                   for p in pset},
+        "params": {p.name: p.display(values[p.name]) for p in pset},
         "params_text": {p.name: format_value(values[p.name], p.integer) for p in pset},
         "controller_step_time": timing_summary(result.step_time_ns),
         "metrics": metrics,

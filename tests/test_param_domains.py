@@ -87,3 +87,20 @@ def test_integer_controller_parameters_need_both_bounds():
     p = Param("n", 3, "-", "count", integer=True, low=1)
     with pytest.raises(ValueError, match="needs low and high"):
         p.c_conditions(lambda n, ix: f"p->{n}", {"n": 1})
+
+
+def test_enumerated_parameters_take_names_and_codes():
+    from safegen.params import parse_assignments
+
+    p = Param("replay", 5, "-", "replay rule", integer=True, low=4, high=5, choices=(("alg4", 4), ("alg5", 5)))
+    ps = ParamSet([p])
+    assert ps.resolve(parse_assignments(["replay=alg4"]))["replay"][0] == 4
+    assert ps.resolve(parse_assignments(["replay=5"]))["replay"][0] == 5
+    assert p.display(p.coerce(4)) == "alg4" and p.domain_text() == "one of alg4 (4), alg5 (5)"
+    with pytest.raises(ParameterError, match=r"unknown choice 'alg6'; expected one of alg4 \(4\), alg5 \(5\)"):
+        ps.resolve(parse_assignments(["replay=alg6"]))
+    with pytest.raises(ParameterError, match="expected one of"):
+        p.coerce(3)   # inside [low, high] would not be enough: the codes are the domain
+    assert "(p->replay == 4 || p->replay == 5)" in p.c_conditions(lambda n, ix: f"p->{n}", {"replay": 1})
+    with pytest.raises(ParameterError, match="is not a number"):
+        Param("k", 1.0, "-", "gain").coerce("fast")

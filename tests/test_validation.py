@@ -29,7 +29,7 @@ def test_rank_condition_needs_P_at_least_m(model_2dof):
     ({"k1": [40, 30, 20]}, "expected 2 numbers"),
     ({"kt": -1}, "must be > 0"),
     ({"k": 0}, "must be > 0"),
-    ({"ka": [0.1, -0.1]}, "all entries must be > 0"),
+    ({"ka": [0.1, -0.1]}, "must be > 0"),
     ({"P": 3.5}, "integer"),
     ({"P": 1000}, "<= 14"),
     ({"kx": 1}, "unknown parameter"),
