@@ -1,0 +1,64 @@
+"""The Python binding of a generated controller (safegen.controller) drives the compiled C code."""
+import numpy as np
+import pytest
+
+from safegen import build, controller, status
+from safegen.errors import ParameterError
+from safegen.simulate import PlantSim, rk4_step
+
+
+@pytest.fixture(scope="module")
+def ctrl(model_2dof):
+    return controller.load(model_2dof, params={"duration": 0.5})
+
+
+def test_step_before_init_and_status_names(ctrl, model_2dof):
+    fresh = controller.load(model_2dof)
+    cmd, st = fresh.step(np.zeros(4), np.zeros(6))
+    assert st == status.NOT_INITIALISED and fresh.status_name(st) == "not_initialised"
+    assert np.all(cmd == 0.0)
+    assert fresh.init() == status.OK and fresh.param_error() is None
+
+
+def test_parameters_are_validated_before_loading(model_2dof):
+    with pytest.raises(ParameterError, match="k1"):
+        controller.load(model_2dof, params={"k1": [float("nan"), 1.0]})
+    with pytest.raises(ParameterError, match="stack_evals"):
+        controller.load(model_2dof, params={"stack_evals": 0})
+
+
+def test_closed_loop_in_python_equals_the_c_harness(ctrl, model_2dof, tmp_path):
+    """The binding in a Python loop (numpy RK4 plant) reproduces the C harness run command by command."""
+    m = model_2dof
+    values = m.resolve({"duration": 0.5, "log_every": 1})
+    ref_run = build.run_c(m, values, out_dir=tmp_path)
+    cols = ref_run.columns
+    u_cols = [cols.index(n) for n in m.plant.input_names]
+    plant = PlantSim(m, values)
+    p = plant.p()
+    h, nsub = float(values["control_period"][0]), int(values["substeps"][0])
+    x = m.initial_state(values)
+    assert ctrl.init() == status.OK
+    cmds = []
+    for k in range(m.scenario.steps(values)):
+        u, st = ctrl.step(x, m.reference_at(values, k * h))
+        assert st == status.OK
+        cmds.append(u)
+        for _ in range(nsub):
+            x = rk4_step(plant.deriv, x, u, p, h / nsub)
+    cmds = np.array(cmds)
+    c_cmds = ref_run.data[:, u_cols]
+    assert cmds.shape == c_cmds.shape
+    scale = np.max(np.abs(c_cmds))
+    # same controller code; the plants differ only in rounding (numpy vs C RK4)
+    assert np.max(np.abs(cmds - c_cmds)) <= 1e-9 * scale
+    learned = ctrl.learned()
+    assert set(learned) == {s.name for s in m.controller.log_signals}
+    assert learned["theta_hat"].shape == (m.controller.m,)
+    assert np.allclose(learned["theta_hat"], ref_run.data[-1, cols.index("theta_hat_1"):cols.index("theta_hat_1") + 5])
+
+
+def test_reset_restarts_from_the_initial_estimate(ctrl, model_2dof):
+    values = model_2dof.resolve()
+    assert ctrl.reset() == status.OK
+    assert np.array_equal(ctrl.learned()["theta_hat"], values["theta_hat0"])
