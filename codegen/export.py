@@ -27,6 +27,7 @@ import casadi as ca
 import jinja2
 
 from . import __version__, status
+from . import precision as precision_mod
 from .errors import BuildError
 from .results import atomic_write
 
@@ -80,13 +81,17 @@ _QRQP_UNUSED = (
 )
 
 
-def casadi_source(functions: list[ca.Function], basename: str, prefix: str) -> tuple[str, str]:
+def casadi_source(functions: list[ca.Function], basename: str, prefix: str,
+                  precision: str = "double") -> tuple[str, str]:
     """C source and header of ``functions`` from CasADi's CodeGenerator, warning-clean.
 
     CasADi's output is deterministic; the only change made to it is to mark the unused
-    parameters of its internal functions as used, so that it compiles with -Wextra -Werror.
+    parameters of its internal functions as used, so that it compiles with -Wextra -Werror, and in
+    single precision the rewrite of ``precision.to_single`` (float literals and libm calls: CasADi
+    writes double ones even with ``casadi_real`` = float).
     """
-    opts = {"with_header": True, "prefix": prefix, "casadi_real": "double", "casadi_int": "long long int",
+    real = precision_mod.real(precision)
+    opts = {"with_header": True, "prefix": prefix, "casadi_real": real.c_type, "casadi_int": "long long int",
             "with_export": False, "include_math": True, "verbose": False, "mex": False}
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator(f"{basename}.c", opts)
@@ -99,7 +104,8 @@ def casadi_source(functions: list[ca.Function], basename: str, prefix: str) -> t
     c_text = _REL.sub(r"\1\n  (void)mem;", c_text)
     for head, names in _QRQP_UNUSED:
         c_text = c_text.replace(head, head + "\n  " + " ".join(f"(void){n};" for n in names))
-    return c_text, h_text
+    return (precision_mod.convert(c_text, precision, f"{basename}.c"),
+            precision_mod.convert(h_text, precision, f"{basename}.h"))
 
 
 # --------------------------------------------------------------------- Jinja2
