@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -14,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .errors import SafegenError
+from .errors import ParameterError, SafegenError
 
 EPILOG = """\
 examples:
@@ -235,6 +236,123 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _campaign_progress(label: str):
+    """Progress on a terminal (stderr), one line per run; silent in pipes."""
+    if not sys.stderr.isatty():
+        return None
+    t0 = time.perf_counter()
+
+    def cb(done: int, total: int, rec: dict) -> None:
+        rate = done / max(time.perf_counter() - t0, 1e-9)
+        what = rec.get("status") or rec.get("outcome")
+        print(f"\r  {label}: {done}/{total} runs ({rate:.2f}/s), last {rec.get('id')}: {what}   ",
+              end="" if done < total else "\n", file=sys.stderr, flush=True)
+    return cb
+
+
+def _design(args, m):
+    from . import campaign
+
+    fixed = tuple(_parse_sets(args.set).items())
+    if args.file:
+        design, opts = campaign.design_from_file(Path(args.file), m.name)
+        if fixed:
+            design = campaign.Design(**{**design.__dict__, "fixed": design.fixed + fixed})
+        return design, opts
+    design = campaign.Design(
+        model=m.name, grid=tuple(campaign.parse_grid(g) for g in args.grid),
+        random=tuple((n.strip(), campaign.parse_distribution(t)) for n, t in (_split_eq(r, "--random") for r in args.random)),
+        samples=args.samples, seeds=campaign.parse_seeds(args.seeds) if args.seeds else (),
+        seed_param=args.seed_param, design_seed=args.design_seed, fixed=fixed)
+    return design, {}
+
+
+def _split_eq(item: str, flag: str) -> tuple[str, str]:
+    if "=" not in item:
+        raise ParameterError(f"{flag} expects NAME=..., got {item!r}")
+    return tuple(item.split("=", 1))
+
+
+def _parse_sets(sets):
+    from .params import parse_assignments
+
+    return parse_assignments(sets or [])
+
+
+def cmd_sweep(args) -> int:
+    from . import build, campaign
+
+    m = _load(args.model)
+    design, opts = _design(args, m)
+    backend = opts.get("backend", args.backend)
+    timeout = float(opts.get("timeout", args.timeout))
+    specs = design.runs()
+    for spec in specs:   # every run's parameters are valid before anything starts
+        m.resolve(dict(spec.overrides))
+    out = Path(args.out) if args.out else Path("campaigns") / m.name
+    campaign.prepare(out, {**design.to_json(), "backend": backend}, args.resume)
+    if backend == "c" and not args.scheduler:
+        build.ensure_built(m)   # once, before the parallel runs
+    camp = campaign.Campaign(out, m.name, backend, timeout)
+    _say(f"{m.name}: {len(specs)} runs ({len(camp.done())} already recorded), backend {backend}, "
+         f"{'scheduler ' + args.scheduler if args.scheduler else str(args.workers) + ' local worker(s)'}")
+    t0 = time.perf_counter()
+    campaign.execute(camp, specs, workers=args.workers, scheduler=args.scheduler,
+                     progress=_campaign_progress("sweep"))
+    pq, csv_ = campaign.write_table(camp)
+    summary = campaign.summarise(camp, campaign.default_criteria(m))
+    summary["wall_time_s"] = round(time.perf_counter() - t0, 3)
+    from .results import write_summary
+
+    write_summary(out / "summary.json", summary)
+    print(f"{m.name}: {summary['runs']} runs, outcomes {summary['outcomes']}, statuses {summary['statuses']}")
+    for name, rate in summary["pass_rate"].items():
+        print(f"  {name:<36} pass rate {rate:.3f} ({summary['passed'][name]}/{summary['runs']})")
+    for f in summary["not_finished"][:5]:
+        print(f"  {f['id']}: {f['outcome']}: {f['error']}")
+    print(f"  table: {pq} and {csv_}; summary: {out / 'summary.json'}")
+    return 0
+
+
+def cmd_falsify(args) -> int:
+    from . import build, campaign
+
+    m = _load(args.model)
+    variables = [campaign.parse_vary(v, m) for v in args.vary]
+    if not variables:
+        raise ParameterError("falsify needs at least one --vary NAME=[lo,hi]")
+    fixed = _parse_sets(args.set)
+    m.resolve(fixed)
+    out = Path(args.out) if args.out else Path("campaigns") / f"{m.name}-falsify-{args.method}"
+    design = {"falsify": m.name, "vary": args.vary, "objective": args.objective, "budget": args.budget,
+              "method": args.method, "seed": args.seed, "set": args.set or [], "backend": args.backend}
+    campaign.prepare(out, design, args.resume)
+    if args.backend == "c" and not args.scheduler:
+        build.ensure_built(m)
+    camp = campaign.Campaign(out, m.name, args.backend, args.timeout)
+    _say(f"{m.name}: falsification of {args.objective} by {args.method}, budget {args.budget} runs")
+    res = campaign.falsify(camp, m, variables, args.objective, args.budget, fixed=fixed, method=args.method,
+                           seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+                           progress=_campaign_progress(args.method))
+    from .results import write_summary
+
+    write_summary(out / "falsification.json", res)
+    w = res["worst"]
+    if w is None:
+        print(f"{m.name}: no run produced the metric {args.objective!r}; see {out}/records")
+        return 1
+    violated = w["value"] < args.threshold
+    print(f"{m.name}: smallest {args.objective} found: {w['value']:.6g} (run {w['id']}, {w['status']}) after "
+          f"{res['runs']} runs by {args.method}")
+    print(f"  reproduce: {campaign.run_line(m.name, w['params'])}")
+    print(f"  guarantee {'VIOLATED' if violated else 'held'}: {args.objective} "
+          f"{'<' if violated else '>='} {args.threshold:g}")
+    if res["unscored"]:
+        print(f"  {len(res['unscored'])} run(s) without the metric (crash, timeout, invalid input): see {out}/records")
+    print(f"  history: {out / 'falsification.json'} (best_so_far per run)")
+    return 1 if violated else 0
+
+
 # ---------------------------------------------------------------------- main
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
@@ -272,6 +390,53 @@ def parser() -> argparse.ArgumentParser:
     add_set(sp)
     sp.add_argument("--out", metavar="DIR", help="output folder (default runs/MODEL/BACKEND)")
     sp.set_defaults(fn=cmd_run)
+
+    sp = sub.add_parser(
+        "sweep", help="a campaign of runs over a grid, random samples and seeds (local pool or Dask)",
+        description="Run MODEL many times, each run exactly `safegen run MODEL --set ...` in its own process. "
+                    "Runs = grid x random samples x seeds. Records stream to OUT/records (atomic; --resume skips "
+                    "finished runs); the table goes to OUT/results.parquet and OUT/results.csv, pass rates and "
+                    "extremes to OUT/summary.json.")
+    sp.add_argument("model")
+    sp.add_argument("--file", metavar="SWEEP.toml", help="a sweep file (keys: model, grid, random, samples, seeds, set, "
+                    "backend, timeout)")
+    sp.add_argument("--grid", action="append", default=[], metavar="NAME=v1,v2,...", help="cartesian grid (repeatable)")
+    sp.add_argument("--random", action="append", default=[], metavar="NAME=uniform(a,b)|normal(m,s)|choice(...)",
+                    help="random design variable (repeatable; needs --samples)")
+    sp.add_argument("--samples", type=int, default=0, help="random samples (default 0)")
+    sp.add_argument("--seeds", metavar="A..B", help="noise seeds A to B (the parameter --seed-param, default seed)")
+    sp.add_argument("--seed-param", default="seed", help="parameter the seeds set (default seed)")
+    sp.add_argument("--design-seed", type=int, default=0, help="seed of the random design (default 0)")
+    add_set(sp)
+    sp.add_argument("--backend", choices=("c", "python"), default="c")
+    sp.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="local parallel runs (default: cores)")
+    sp.add_argument("--scheduler", metavar="ADDRESS", help="a Dask scheduler (tcp://host:8786) instead of the local pool")
+    sp.add_argument("--timeout", type=float, default=600.0, help="seconds a run may take (default 600)")
+    sp.add_argument("--out", metavar="DIR", help="campaign folder (default campaigns/MODEL)")
+    sp.add_argument("--resume", action="store_true", help="continue the campaign in --out, skipping finished runs")
+    sp.set_defaults(fn=cmd_sweep)
+
+    sp = sub.add_parser(
+        "falsify", help="search declared ranges for the run that minimises a margin metric (CMA-ES)",
+        description="Search-based testing: CMA-ES (or uniform random sampling, the baseline) over the box of "
+                    "the --vary ranges for the run that minimises --objective (a metric of summary.json). Prints "
+                    "the worst case as a ready `safegen run` line; exit 1 when it is below --threshold.")
+    sp.add_argument("model")
+    sp.add_argument("--vary", action="append", default=[], metavar="NAME=[lo,hi]",
+                    help="searched parameter or entry NAME[i] (repeatable)")
+    sp.add_argument("--objective", required=True, metavar="METRIC", help="metric to minimise, e.g. min_barrier")
+    sp.add_argument("--threshold", type=float, default=0.0, help="the guarantee: objective >= threshold (default 0)")
+    sp.add_argument("--budget", type=int, default=200, help="runs (default 200)")
+    sp.add_argument("--method", choices=("cmaes", "random"), default="cmaes")
+    sp.add_argument("--seed", type=int, default=0, help="seed of the search (default 0)")
+    add_set(sp)
+    sp.add_argument("--backend", choices=("c", "python"), default="c")
+    sp.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    sp.add_argument("--scheduler", metavar="ADDRESS")
+    sp.add_argument("--timeout", type=float, default=600.0)
+    sp.add_argument("--out", metavar="DIR", help="campaign folder (default campaigns/MODEL-falsify-METHOD)")
+    sp.add_argument("--resume", action="store_true")
+    sp.set_defaults(fn=cmd_falsify)
 
     sp = sub.add_parser("check", help="generated C vs CasADi per function, then C vs Python closed loop")
     sp.add_argument("model")
