@@ -37,7 +37,9 @@ class Param:
       (integer controller parameters must declare both, so no step can overflow or divide by them);
     * ``require``: conditions ``(expression, reason)`` over this and other parameters of the same
       struct, elementwise (a scalar broadcasts), e.g. ``("alpha_min <= alpha_bar", "...")``; the
-      expression language is :data:`EXPR_HELP`.
+      expression language is :data:`EXPR_HELP`.  Declare a condition on the *later* of the parameters it
+      names (e.g. on ``W0`` for ``abs(W0) <= W_max`` with ``W_max`` declared first): both enforcers then
+      name the same parameter, since every earlier parameter is already known to be finite.
 
     ``check`` is a Python-only validator (returning an error message or None) for conditions the
     generated C cannot state (e.g. on scenario geometry); controller parameters must not use it.
