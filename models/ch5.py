@@ -11,7 +11,19 @@ from typing import Sequence
 import casadi as ca
 
 from safegen.params import Param
-from safegen.spec import Monitor, Scenario, standard_scenario_params
+from safegen.spec import InputRanges, Monitor, Scenario, standard_scenario_params
+
+#: the 2-DoF arm of Sec. 2.5.1 (Sec. 5.3.2, 5.3.3): joint angles within one turn either way [rad]
+ARM_ANGLE_RANGE = 2 * 3.141592653589793
+#: its joint velocities [rad/s]: what |u_j| <= 3 N m (5.2) gives from rest within 1 s,
+#: sqrt(2) 3 / lambda_min(M) = 29.1 (lambda_min(M) = 0.1457 over q2), rounded up
+ARM_VELOCITY_RANGE = 30.0
+
+
+def regulation_ranges(meas_bounds: Sequence[float], doc: str) -> InputRanges:
+    """Input ranges of a regulation scenario: |meas_i| <= meas_bounds_i and the unused constant
+    reference entry (always 0) within [-1, 1]."""
+    return InputRanges.symmetric(meas_bounds, [1.0], doc + "; the reference entry is unused (always 0)")
 
 
 def regulation_scenario(name: str, x: ca.SX, *, x0: Sequence[float], duration: float, section: str,

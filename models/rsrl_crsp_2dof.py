@@ -39,12 +39,12 @@ import numpy as np
 
 from safegen.methods.rsrl import RsrlController
 from safegen.params import Param
-from safegen.spec import Model, Monitor, Plant
+from safegen.spec import CommandLimits, Model, Monitor, Plant
 from safegen.symbolic.critic import (Critic, disturbance_bound_term, pseudo_control_split, quadratic_basis,
                                      quadratic_weights, risk_sensitive_penalty, risk_sensitivity)
 
 from . import arm2dof
-from .ch5 import regulation_scenario
+from .ch5 import ARM_ANGLE_RANGE, ARM_VELOCITY_RANGE, regulation_ranges, regulation_scenario
 
 #: the arm of Sec. 2.5.1 without friction
 THETA_NOMINAL = arm2dof.THETA_STAR[:3] + (0.0, 0.0)
@@ -180,8 +180,16 @@ def rsrl_crsp_2dof() -> Model:
         extra=(Param("state_bound", 1.0, "rad^2", "state constraint x1^2 + x2^2 < state_bound (monitor)",
                      "Sec. 5.3.2", role="scenario", positive=True),),
         x0_doc="initial state [q1, q2, qd1, qd2](0) (q inside the unit circle)")
+    # physical range of the arm, not the safe set x1^2 + x2^2 < 1 (measured max |x| over the sweep with and
+    # without pd_guard: [0.80, 0.98, 0.84, 8.03], the 8.03 rad/s from a run that leaves the safe set)
+    ranges = regulation_ranges((ARM_ANGLE_RANGE,) * 2 + (ARM_VELOCITY_RANGE,) * 2,
+                               "joint angles within one turn; velocities: |u| <= 3 N m for 1 s from rest")
+    # the input constraint (5.2) as an actuator limit: the policy (5.37) keeps |u_j| < beta by itself,
+    # the saturation also holds it under the exploration signal (probe_amp) or a larger --set beta
+    limits = CommandLimits((-BETA, -BETA), (BETA, BETA), "N m", "the input constraint |u_j| <= 3 N m (5.2)")
     return Model(name="rsrl_crsp_2dof", title="risk-sensitive single-critic RL: constrained robust stabilisation "
                  "of the 2-DoF arm", section="Sec. 5.3.2", plant=plant, controller=ctrl, scenario=scen,
+                 input_ranges=ranges, command_limits=limits,
                  notes="sweep: python -m safegen.models.rsrl_crsp_2dof (8 positions x 3 deltas, C backend)")
 
 

@@ -25,9 +25,13 @@ from safegen.methods.rsrl import RsrlController
 from safegen.spec import Model, Plant
 from safegen.symbolic.critic import Critic, monomial_basis
 
-from .ch5 import regulation_scenario
+from .ch5 import regulation_ranges, regulation_scenario
 
 W_STAR = (0.5, 0.0, 1.0)
+#: plausible |x_i|: the benchmark is no physical plant, so the range is what its dynamics reach in the
+#: tested runs, with a margin: the literal-reading Algorithm-4 variants diverge (tests/test_acceptance_ch5.py)
+#: and reach max |x| = [6.6e5, 1.7e6] in 10 s; nominal runs stay within [1.25, 1.40]
+X_RANGE = 1e8
 
 
 def _dynamics(x, b):
@@ -71,7 +75,10 @@ def _model(name: str, replay: int) -> Model:
     scen = regulation_scenario(name, ca.SX.sym("x", 2), x0=(1.0, 1.0), duration=10.0, section="Sec. 5.3.1")
     title = ("single-critic RL with the Algorithm-5 grid buffer on the Vamvoudakis-Lewis benchmark" if replay == 5
              else "single-critic RL with Algorithm-4 online prioritised replay on the Vamvoudakis-Lewis benchmark")
-    return Model(name=name, title=title, section="Sec. 5.3.1", plant=plant, controller=ctrl, scenario=scen)
+    ranges = regulation_ranges((X_RANGE, X_RANGE), "no physical plant: 60x the largest |x| of the tested runs "
+                               "(a diverging Alg.-4 variant, 1.7e6)")
+    return Model(name=name, title=title, section="Sec. 5.3.1", plant=plant, controller=ctrl, scenario=scen,
+                 input_ranges=ranges)
 
 
 def rsrl_orp() -> Model:

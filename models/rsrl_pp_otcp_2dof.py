@@ -35,16 +35,32 @@ import numpy as np
 
 from safegen.methods.rsrl import RsrlController
 from safegen.params import Param
-from safegen.spec import Model, Monitor, Scenario, standard_scenario_params
+from safegen.spec import InputRanges, Model, Monitor, Scenario, standard_scenario_params
 from safegen.symbolic.critic import Basis, Critic
 
 from . import arm2dof
+from .ch5 import ARM_ANGLE_RANGE, ARM_VELOCITY_RANGE
 from .rsrl_crsp_2dof import THETA_NOMINAL, arm_terms
 
 K_PP, ALPHA_PP, H_PP, BETA_PP = (1.0, 0.3, 1.0, 1.0), (0.20, 0.25, 0.25, 0.25), (0.01,) * 4, (20.0,) * 4
 BETA_PP_PRINTED = 10.0
 RHO0, RHOINF, DECAY = 60 * np.pi / 180, 3 * np.pi / 180, 0.1
 E0 = (0.1, -0.1, 0.0, 0.0)
+#: plausible reference accelerations xdd_r [rad/s^2]: 50x the declared |xdd_r| <= 2
+REF_ACCEL_RANGE = 100.0
+#: plausible PPF values: 0 < rho <= one turn, |rho'| <= 10 rad/s (declared: rho(0) = 1.05, |rho'| <= 0.1)
+RHO_RANGE, RHO_RATE_RANGE = ARM_ANGLE_RANGE, 10.0
+
+
+def input_ranges() -> InputRanges:
+    """Physical ranges of meas = x and ref = [x_r, rho, xdot_r, rho'] (the arm's, models/ch5.py)."""
+    a, v = ARM_ANGLE_RANGE, ARM_VELOCITY_RANGE
+    hi = (a, a, v, v)
+    ref_hi = hi + (RHO_RANGE,) + (v, v, REF_ACCEL_RANGE, REF_ACCEL_RANGE) + (RHO_RATE_RANGE,)
+    ref_lo = tuple(-b for b in hi) + (0.0,) + tuple(-b for b in ref_hi[5:])
+    return InputRanges(tuple(-b for b in hi), hi, ref_lo, ref_hi,
+                       "the arm's joint angles within one turn, velocities |u| <= 3 N m for 1 s from rest; the "
+                       "reference likewise, its accelerations within 100 rad/s^2, 0 <= rho <= 2 pi, |rho'| <= 10")
 
 
 def basis_terms(eta: ca.SX, printed: bool = False):
@@ -158,7 +174,8 @@ def _model(name: str, quadratic: bool) -> Model:
                           P=2 * N, xi=1e-3, W0=W0, replay=4, kernel_sampler=sampler, origin_notes=notes)
     title = ("single-critic RL, optimal tracking with a plain quadratic cost (comparison of Fig. 5.7)" if quadratic
              else "risk-sensitive single-critic RL: optimal tracking with prescribed performance")
-    return Model(name=name, title=title, section="Sec. 5.3.3", plant=plant, controller=ctrl, scenario=scen)
+    return Model(name=name, title=title, section="Sec. 5.3.3", plant=plant, controller=ctrl, scenario=scen,
+                 input_ranges=input_ranges())
 
 
 def rsrl_pp_otcp_2dof() -> Model:

@@ -39,7 +39,26 @@ Runtime algorithm per control step (period h), in this order:
    tests/test_rsrl_discretisation.py) and with the continuous law's fixed points (A W + c = 0).
    Optional safeguard (``pd_guard = 1``, a departure): the step is scaled so that the critic's Hessian
    at 0 keeps lambda_min >= min(pd_floor, its current value) (:meth:`RsrlRuntime.pd_guard`).
-5. Rank of B = sum_l Y_l Y_l^T (Assumption 5.5), its extreme eigenvalues, the input-violation count.
+   Weight bound (a modification of the printed law): a non-finite W_k+1 is refused (NONFINITE_OUTPUT, nothing
+   committed); a finite one is projected onto the box |W_i| <= ``W_max`` (:func:`project_weights`), before
+   ``pd_guard``, whose step fraction then stays inside the box.  For the diagonal Gamma of (5.32) the
+   componentwise clip is the projection in the Gamma^-1 metric of the Lyapunov function (5.33),
+   V_er = 1/2 W~' Gamma^-1 W~; projection onto a convex set containing W* is non-expansive in that metric,
+   so V_er(W_k+1) after the projection is <= V_er before it whenever max_i |W*_i| <= W_max.  The
+   decrease (5.34)-(5.35) and the residual set (5.36) of Theorem 5.2, and the term (5.53) in the proof of
+   Theorem 5.3, therefore still hold, and the weights are bounded by W_max at every step whatever the
+   data (the bound on W^ that Theorem 5.3's proof takes from the UUB argument is now enforced).  If
+   W_max < max_i |W*_i| the learned weights cannot reach W* (biased, still bounded).  The default
+   ``W_max`` (:data:`W_MAX_DEFAULT`) does not bind in any nominal run; ``weight_projections`` counts the
+   steps it did.
+5. Actuator limits (a model's ``CommandLimits``): the command is saturated; the saturated command is what
+   is stored and counted in input_violations; the step returns COMMAND_LIMITED (advisory) if it clipped.
+6. Rank of B = sum_l Y_l Y_l^T (Assumption 5.5), its extreme eigenvalues, the input-violation count.
+
+Before 1., a measurement or reference entry outside the model's ``InputRanges`` returns IMPLAUSIBLE_INPUT
+(after the finiteness test): command held, state unchanged, so no weight, buffer or replay entry is ever
+computed from such a sample.  init checks every declared parameter domain (``<model>_param_check``) and
+then only the structural conditions the domains cannot state (prod(grid_count) = P, grid inside the set).
 
 The applied input may carry a documented exploration signal (:func:`probe_signal`, ``probe_amp`` > 0;
 Sec. 5.2.2 uses none); the critic's data are evaluated under the target policy, so it moves only the states.
@@ -52,9 +71,9 @@ from typing import Callable, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from .. import status
-from ..errors import DeclarationError
-from ..params import STEP_COUNT_MAX, Param, scalar
+from .. import guards, status
+from ..errors import DeclarationError, ParameterError
+from ..params import STEP_COUNT_MAX, Param, evaluate_condition, scalar
 from ..spec import ControllerMethod, LogSignal
 from ..symbolic.critic import Critic
 
@@ -68,6 +87,9 @@ PROBE_OMEGA = (1.3, 2.9, 6.1, 11.7)
 PD_BISECT = 30
 #: time_to_converge: first logged time after which max|W - W_ref| stays within this
 CONVERGED_TOL = 1e-2
+#: default weight bound W_max: far above every weight of the nominal runs and tested variants (measured
+#: max |W_i| = 11.94, rsrl_crsp_2dof's Riccati W0), so the projection acts only on an absurd update
+W_MAX_DEFAULT = 1e4
 
 
 def _vec(v, size):
@@ -81,7 +103,7 @@ class RsrlController(ControllerMethod):
 
     def __init__(self, critic: Critic, *, meas: ca.SX, ref: ca.SX, s_expr: ca.SX, aux_expr: ca.SX,
                  Gamma, kc, ke, P, xi, W0, replay=4, xi_rate=1, alg4_data=1, probe_amp=0.0, probe_decay=0.0, pd_guard=0, pd_floor=0.0,
-                 grid=None, replace_every=0,
+                 grid=None, replace_every=0, W_max=W_MAX_DEFAULT,
                  weights_reference=None, origin_notes: Sequence[str] = (),
                  kernel_sampler: Callable | None = None, P_max: int | None = None):
         self.critic = critic
@@ -128,15 +150,20 @@ class RsrlController(ControllerMethod):
             Param("replay", replay, "-", "experience buffer: 4 = Algorithm 4 (online), 5 = Algorithm 5 (grid)"
                   if self.has_grid else "experience buffer: 4 = Algorithm 4 (online prioritised replay)",
                   "Alg. 4/5", integer=True, low=4, high=5 if self.has_grid else 4),
+            Param("W_max", W_max, "-", "weight bound: every update (5.32)/(5.57) is projected onto |W_i| <= W_max "
+                  "(the Gamma^-1-metric projection of a diagonal Gamma; must exceed max |W*_i|, then the Lyapunov "
+                  "function (5.33) does not increase by it)", "(5.33) (projection)", positive=True),
             Param("W0", _vec(W0, N), "-", "initial critic weights W(0), basis [" + ", ".join(critic.basis.names)
-                  + "]", "(5.27)", size=N),
+                  + "]", "(5.27)", size=N, require=(("abs(W0) <= W_max", "the initial weights must lie inside the "
+                                                     "weight bound: raise W_max or change W0"),)),
             *critic.params,
         )
         if self.has_grid:
             lo, hi, cnt = grid
             self.params += (
                 Param("grid_lower", _vec(lo, n), "as s", "Alg. 5: lower corner A_ of the grid", "Alg. 5", size=n),
-                Param("grid_upper", _vec(hi, n), "as s", "Alg. 5: upper corner A^ of the grid", "Alg. 5", size=n),
+                Param("grid_upper", _vec(hi, n), "as s", "Alg. 5: upper corner A^ of the grid", "Alg. 5", size=n,
+                      require=(("grid_lower <= grid_upper", "the grid's upper corner lies below its lower corner"),)),
                 Param("grid_count", tuple(int(c) for c in np.broadcast_to(cnt, (n,))), "-",
                       "Alg. 5: points per dimension c_i (inclusive of both corners); P = prod c_i", "Alg. 5",
                       size=n, integer=True, low=1, high=self.P_max),
@@ -155,6 +182,7 @@ class RsrlController(ControllerMethod):
                       "Alg. 5: 3"),
             LogSignal("pd_scale", 1, "pd_guard: fraction of the step (5.32) taken (1 = the full step)"),
             LogSignal("input_violations", 1, "steps so far with |u_j| > beta_j (saturated policies)"),
+            LogSignal("weight_projections", 1, "steps so far whose weight update was projected onto |W_i| <= W_max"),
         )
 
     # ------------------------------------------------------------ symbolic
@@ -219,8 +247,6 @@ class RsrlController(ControllerMethod):
             if int(np.prod(cnt)) != P:
                 raise DeclarationError(f"{model.name}: Algorithm 5 replays the whole grid: P = {P} must equal "
                                        f"prod(grid_count) = {int(np.prod(cnt))}")
-            if np.any(values["grid_upper"] < values["grid_lower"]):
-                raise DeclarationError(f"{model.name}: grid_upper < grid_lower")
             for pt in self.grid_points(values):
                 terms = rt.model_terms(pt, np.zeros(self.na))
                 if not (terms[6] < 0 and all(np.all(np.isfinite(t)) for t in terms)):
@@ -275,6 +301,7 @@ class RsrlController(ControllerMethod):
         out["state_violations"] = int(result.monitors.get("state_violations", {}).get("violations", 0)) \
             + (1 if result.status == "outside_set" else 0)
         out["input_violations"] = int(result.final("input_violations", 1)[0])
+        out["weight_projections"] = int(result.final("weight_projections", 1)[0])
         out["ppf_violations"] = int(result.monitors.get("ppf_violations", {}).get("violations", 0))
         out["buffer_rank"] = int(result.final("buffer_rank", 1)[0])
         out["buffer_min_eigenvalue"] = float(result.final("buffer_lmin", 1)[0])
@@ -322,6 +349,38 @@ def probe_signal(t: float, m: int, amp: float, decay: float) -> np.ndarray:
     return out
 
 
+def first_bad_param(params, values) -> int:
+    """Index of the first parameter of ``params`` outside its declared domain (finite, positive, above,
+    low/high, require), -1 if none: the Python twin of ``<model>_param_check`` on these parameters."""
+    for i, p in enumerate(params):
+        try:
+            p.coerce(values[p.name])
+        except ParameterError:
+            return i
+        if not all(np.all(evaluate_condition(expr, values)) for expr, _ in p.require):
+            return i
+    return -1
+
+
+def grid_size(count, cap: int) -> int:
+    """prod(count), or cap + 1 as soon as a partial product exceeds cap (the C init cannot overflow)."""
+    P = 1
+    for c in np.asarray(count).astype(int):
+        P *= int(c)
+        if P > cap:
+            return cap + 1
+    return P
+
+
+def project_weights(W: np.ndarray, W_max: float) -> tuple[np.ndarray, bool]:
+    """Projection of an update onto the box |W_i| <= W_max; ``(W, whether an entry moved)``.
+
+    For a diagonal Gamma this is the projection in the Gamma^-1 metric of (5.33): with W* in the box,
+    ||W+ - W*||_{Gamma^-1} <= ||W - W*||_{Gamma^-1}, so V_er does not increase by the projection."""
+    out = np.where(W > W_max, W_max, np.where(W < -W_max, -W_max, W))
+    return out, bool(np.any(out != W))
+
+
 def _eig_summary(B: np.ndarray) -> tuple[float, float, int]:
     ev = np.linalg.eigvalsh(B)
     lmax = float(ev[-1])
@@ -354,6 +413,7 @@ class RsrlState:
     theta_err: float = 0.0
     margin: float = 0.0
     pd_scale: float = 1.0
+    weight_projections: int = 0
 
     @property
     def buffer_count(self) -> int:
@@ -420,11 +480,11 @@ class RsrlRuntime:
     def init(self) -> int:
         M, v = self.method, self.v
         N, n, m, r, Pm = M.N, M.n, M.m_in, M.r, M.P_max
-        h, P, replay = scalar(v, "control_period"), int(scalar(v, "P")), int(scalar(v, "replay"))
-        if not (h > 0 and 1 <= P <= Pm and np.all(v["Gamma"] > 0) and np.all(np.isfinite(v["W0"]))):
+        # every declared domain (Python twin of <model>_param_check over the method's parameters; the
+        # guards' meas_min ... cmd_max are checked by Model.resolve), incl. 1 <= P <= P_MAX, replay in {4, 5}
+        if not scalar(v, "control_period") > 0 or first_bad_param(M.params, v) >= 0:
             return status.BAD_PARAMS
-        if replay != 4 and not (replay == 5 and M.has_grid):
-            return status.BAD_PARAMS
+        P, replay = int(scalar(v, "P")), int(scalar(v, "replay"))
         s = RsrlState()
         s.W, s.W_prev = v["W0"].copy(), v["W0"].copy()
         s.u_last = np.zeros(m)
@@ -432,11 +492,12 @@ class RsrlRuntime:
         s.bF, s.bG, s.bH = np.zeros((Pm, N)), np.zeros((Pm, N, m)), np.zeros((Pm, N, r))
         s.bK, s.bR = np.zeros(Pm), np.zeros(Pm)
         if replay == 5:
-            cnt = v["grid_count"].astype(int)
-            if int(np.prod(cnt)) != P:
+            # structural (not a per-parameter domain): Alg. 5 replays the whole grid, prod(grid_count) = P
+            if grid_size(v["grid_count"], Pm) != P:
                 return status.BAD_PARAMS
             for l, pt in enumerate(M.grid_points(v)):
                 F, G, H, K, rd, _, hmax = self.model_terms(pt, np.zeros(M.na))
+                # structural: every grid state inside the constraint set, finite model terms (Alg. 5 line 2)
                 if not (hmax < 0 and np.isfinite(K) and np.isfinite(rd) and np.all(np.isfinite(F))
                         and np.all(np.isfinite(G)) and np.all(np.isfinite(H))):
                     return status.BAD_PARAMS
@@ -453,6 +514,8 @@ class RsrlRuntime:
             return status.NOT_INITIALISED, np.zeros(M.m_in)
         if not (np.all(np.isfinite(meas)) and np.all(np.isfinite(ref))):
             return status.NONFINITE_INPUT, s0.u_last.copy()
+        if not guards.inputs_plausible(v, meas, ref):
+            return status.IMPLAUSIBLE_INPUT, s0.u_last.copy()
         sc, aux = (np.asarray(o, float).reshape(-1) for o in self.f_coords(meas, ref))
         # 1. model terms at the measured state; outside the constraint set the barriers are undefined
         F, G, H, K, rd, uff, hmax = self.model_terms(sc, aux)
@@ -514,11 +577,18 @@ class RsrlRuntime:
         except np.linalg.LinAlgError:
             return status.NUMERIC, s0.u_last.copy()
         Wn = np.linalg.solve(Lc.T, np.linalg.solve(Lc, rhs))
+        if not np.all(np.isfinite(Wn)):    # refused, never projected: a non-finite update is a failure
+            return status.NONFINITE_OUTPUT, s0.u_last.copy()
+        # projection onto the weight bound |W_i| <= W_max (before pd_guard: its step fraction keeps the box)
+        Wn, projected = project_weights(Wn, scalar(v, "W_max"))
+        s.weight_projections += int(projected)
         s.pd_scale = 1.0
-        if int(scalar(v, "pd_guard")) == 1 and np.all(np.isfinite(Wn)):
+        if int(scalar(v, "pd_guard")) == 1:
             Wn, s.pd_scale = self.pd_guard(W, Wn, scalar(v, "pd_floor"))
         if not (np.all(np.isfinite(Wn)) and np.all(np.isfinite(cmd)) and np.isfinite(Th)):
             return status.NONFINITE_OUTPUT, s0.u_last.copy()
+        # actuator limits: what is stored and monitored is the applied (saturated) command
+        cmd, limited = guards.limit_command(v, cmd)
         # 5. monitoring
         s.buffer_lmin, s.buffer_lmax, s.buffer_rank = _eig_summary(B)
         if M.critic.saturated:
@@ -531,4 +601,4 @@ class RsrlRuntime:
         s.u_last = cmd.copy()
         s.k += 1
         self.state = s
-        return status.OK, cmd
+        return (status.COMMAND_LIMITED if limited else status.OK), cmd

@@ -43,11 +43,18 @@ typedef struct {
     int pd_guard; /* safeguard (departure): scale each weight step so that the critic's Hessian at 0 keeps lambda_min >= pd_floor (V* > 0, proof of Theorem 5.1); 0 = off (as printed) [-] Thm. 5.1 (departure) */
     double pd_floor; /* lambda_min floor of the critic's Hessian at 0 (pd_guard = 1) [-] Thm. 5.1 (departure) */
     int replay; /* experience buffer: 4 = Algorithm 4 (online prioritised replay) [-] Alg. 4/5 */
+    double W_max; /* weight bound: every update (5.32)/(5.57) is projected onto |W_i| <= W_max (the Gamma^-1-metric projection of a diagonal Gamma; must exceed max |W*_i|, then the Lyapunov function (5.33) does not increase by it) [-] (5.33) (projection) */
     double W0[10]; /* initial critic weights W(0), basis [x1^2, x2^2, x3^2, x4^2, x1*x2, x1*x3, x1*x4, x2*x3, x2*x4, x3*x4] [-] (5.27) */
     double Q[4]; /* state weight (diagonal of Q) in L (5.8); chosen [-] (5.8) */
     double R[2]; /* input weight (diagonal of R) in W(u); chosen [-] (5.7) */
     double beta[2]; /* input bound |u_j| <= beta [N m] (5.2) */
     double rho; /* pseudo-control weight and disturbance-bound weight; chosen [-] (5.6) */
+    double meas_min[4]; /* lowest physically possible measurement (joint angles within one turn; velocities: |u| <= 3 N m for 1 s from rest; the reference entry is unused (always 0)) [as meas] plausibility */
+    double meas_max[4]; /* highest physically possible measurement [as meas] plausibility */
+    double ref_min; /* lowest plausible reference entry [as ref] plausibility */
+    double ref_max; /* highest plausible reference entry [as ref] plausibility */
+    double cmd_min[2]; /* lower actuator limit (the input constraint |u_j| <= 3 N m (5.2)) [N m] actuator limits */
+    double cmd_max[2]; /* upper actuator limit [N m] actuator limits */
     double control_period; /* sampling period h [s] */
 } rsrl_crsp_2dof_params_t;
 
@@ -83,16 +90,29 @@ typedef struct {
     double bK[30], bR[30]; /* Alg. 5: L(x_l), r_d(x_l) */
     int buffer_count, next, buffer_rank, replay_mode;
     long input_violations;
+    long weight_projections;                 /* steps whose update was projected onto |W_i| <= W_max */
     double buffer_lmin, buffer_lmax;         /* extreme eigenvalues of B = sum Y_l Y_l^T */
     double theta_err, margin, pd_scale;      /* pd_scale: step fraction taken by pd_guard */
     rsrl_crsp_2dof_work_t work;
 } rsrl_crsp_2dof_state_t;
 
+/* Index (declaration order, as in rsrl_crsp_2dof_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; rsrl_crsp_2dof_init returns RSRL_CRSP_2DOF_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show rsrl_crsp_2dof` lists (the same declaration validates --set). */
+int rsrl_crsp_2dof_param_check(const rsrl_crsp_2dof_params_t *p);
+
+/* Name of parameter `index` as returned by rsrl_crsp_2dof_param_check ("" for an index out of range). */
+const char *rsrl_crsp_2dof_param_name(int index);
+
 /* Validate p, reset s (Alg. 5: build the grid buffer). Returns OK or BAD_PARAMS. */
 int rsrl_crsp_2dof_init(const rsrl_crsp_2dof_params_t *p, rsrl_crsp_2dof_state_t *s);
 
-/* One control step: measurement -> command (policy (5.37)), weight update (5.32)/(5.57).
- * Returns a status; on a non-zero status cmd holds the last valid command and s is unchanged. */
+/* One control step: measurement -> command (policy (5.37)), weight update (5.32)/(5.57) projected onto
+ * |W_i| <= W_max.  Returns a status, checked in this order: NOT_INITIALISED, NONFINITE_INPUT,
+ * IMPLAUSIBLE_INPUT (an entry outside meas_min..meas_max / ref_min..ref_max), OUTSIDE_SET, NUMERIC_FAILURE,
+ * NONFINITE_OUTPUT; on any of them cmd holds the last valid command and s is unchanged (no weight,
+ * buffer or counter is updated from the sample).  Otherwise the step commits and returns
+ * COMMAND_LIMITED (advisory) when the command was clipped at cmd_min/cmd_max, else OK. */
 int rsrl_crsp_2dof_step(const rsrl_crsp_2dof_params_t *p, rsrl_crsp_2dof_state_t *s,
                      const double meas[RSRL_CRSP_2DOF_NMEAS], const double ref[RSRL_CRSP_2DOF_NREF],
                      double cmd[RSRL_CRSP_2DOF_NU]);

@@ -43,6 +43,7 @@ typedef struct {
     int pd_guard; /* safeguard (departure): scale each weight step so that the critic's Hessian at 0 keeps lambda_min >= pd_floor (V* > 0, proof of Theorem 5.1); 0 = off (as printed) [-] Thm. 5.1 (departure) */
     double pd_floor; /* lambda_min floor of the critic's Hessian at 0 (pd_guard = 1) [-] Thm. 5.1 (departure) */
     int replay; /* experience buffer: 4 = Algorithm 4 (online), 5 = Algorithm 5 (grid) [-] Alg. 4/5 */
+    double W_max; /* weight bound: every update (5.32)/(5.57) is projected onto |W_i| <= W_max (the Gamma^-1-metric projection of a diagonal Gamma; must exceed max |W*_i|, then the Lyapunov function (5.33) does not increase by it) [-] (5.33) (projection) */
     double W0[3]; /* initial critic weights W(0), basis [x1^2, x1*x2, x2^2] [-] (5.27) */
     double Q[2]; /* state weight (diagonal of Q) [-] Sec. 5.3.1 */
     double R; /* input weight R [-] Sec. 5.3.1 */
@@ -50,6 +51,10 @@ typedef struct {
     double grid_upper[2]; /* Alg. 5: upper corner A^ of the grid [as s] Alg. 5 */
     int grid_count[2]; /* Alg. 5: points per dimension c_i (inclusive of both corners); P = prod c_i [-] Alg. 5 */
     int replace_every; /* Alg. 5: replace one grid entry by the current state's terms every k steps (0: never) [steps] Alg. 5 */
+    double meas_min[2]; /* lowest physically possible measurement (no physical plant: 60x the largest |x| of the tested runs (a diverging Alg.-4 variant, 1.7e6); the reference entry is unused (always 0)) [as meas] plausibility */
+    double meas_max[2]; /* highest physically possible measurement [as meas] plausibility */
+    double ref_min; /* lowest plausible reference entry [as ref] plausibility */
+    double ref_max; /* highest plausible reference entry [as ref] plausibility */
     double control_period; /* sampling period h [s] */
 } rsrl_orp_params_t;
 
@@ -85,16 +90,29 @@ typedef struct {
     double bK[200], bR[200]; /* Alg. 5: L(x_l), r_d(x_l) */
     int buffer_count, next, buffer_rank, replay_mode;
     long input_violations;
+    long weight_projections;                 /* steps whose update was projected onto |W_i| <= W_max */
     double buffer_lmin, buffer_lmax;         /* extreme eigenvalues of B = sum Y_l Y_l^T */
     double theta_err, margin, pd_scale;      /* pd_scale: step fraction taken by pd_guard */
     rsrl_orp_work_t work;
 } rsrl_orp_state_t;
 
+/* Index (declaration order, as in rsrl_orp_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; rsrl_orp_init returns RSRL_ORP_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show rsrl_orp` lists (the same declaration validates --set). */
+int rsrl_orp_param_check(const rsrl_orp_params_t *p);
+
+/* Name of parameter `index` as returned by rsrl_orp_param_check ("" for an index out of range). */
+const char *rsrl_orp_param_name(int index);
+
 /* Validate p, reset s (Alg. 5: build the grid buffer). Returns OK or BAD_PARAMS. */
 int rsrl_orp_init(const rsrl_orp_params_t *p, rsrl_orp_state_t *s);
 
-/* One control step: measurement -> command (policy (5.37)), weight update (5.32)/(5.57).
- * Returns a status; on a non-zero status cmd holds the last valid command and s is unchanged. */
+/* One control step: measurement -> command (policy (5.37)), weight update (5.32)/(5.57) projected onto
+ * |W_i| <= W_max.  Returns a status, checked in this order: NOT_INITIALISED, NONFINITE_INPUT,
+ * IMPLAUSIBLE_INPUT (an entry outside meas_min..meas_max / ref_min..ref_max), OUTSIDE_SET, NUMERIC_FAILURE,
+ * NONFINITE_OUTPUT; on any of them cmd holds the last valid command and s is unchanged (no weight,
+ * buffer or counter is updated from the sample).  Otherwise the step commits and returns
+ * COMMAND_LIMITED (advisory) when the command was clipped at cmd_min/cmd_max, else OK. */
 int rsrl_orp_step(const rsrl_orp_params_t *p, rsrl_orp_state_t *s,
                      const double meas[RSRL_ORP_NMEAS], const double ref[RSRL_ORP_NREF],
                      double cmd[RSRL_ORP_NU]);

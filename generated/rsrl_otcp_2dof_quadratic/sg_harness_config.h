@@ -20,7 +20,7 @@
 #define SG_NSIG_USED 8 /* declared signal entries */
 #define SG_NMON 1
 #define SG_NEVENTS 0
-#define SG_NCOLS 57
+#define SG_NCOLS 58
 #define SG_HAS_SENSOR 0 /* 0: the controller measures the plant state */
 #define SG_NMEAS 4
 #define SG_NW 0 /* standard normal draws per control sample (sensor noise) */
@@ -72,6 +72,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"Q", offsetof(sg_params_t, ctrl.Q), 4, 0},
     {"R", offsetof(sg_params_t, ctrl.R), 2, 0},
     {"W0", offsetof(sg_params_t, ctrl.W0), 23, 0},
+    {"W_max", offsetof(sg_params_t, ctrl.W_max), 1, 0},
     {"alg4_data", offsetof(sg_params_t, ctrl.alg4_data), 1, 1},
     {"control_period", offsetof(sg_params_t, ctrl.control_period), 1, 0},
     {"control_period", offsetof(sg_params_t, scen.control_period), 1, 0},
@@ -79,6 +80,8 @@ static const sg_param_entry_t sg_param_table[] = {
     {"kc", offsetof(sg_params_t, ctrl.kc), 1, 0},
     {"ke", offsetof(sg_params_t, ctrl.ke), 1, 0},
     {"log_every", offsetof(sg_params_t, scen.log_every), 1, 1},
+    {"meas_max", offsetof(sg_params_t, ctrl.meas_max), 4, 0},
+    {"meas_min", offsetof(sg_params_t, ctrl.meas_min), 4, 0},
     {"pd_floor", offsetof(sg_params_t, ctrl.pd_floor), 1, 0},
     {"pd_guard", offsetof(sg_params_t, ctrl.pd_guard), 1, 1},
     {"ppf_decay", offsetof(sg_params_t, scen.ppf_decay), 1, 0},
@@ -87,6 +90,8 @@ static const sg_param_entry_t sg_param_table[] = {
     {"ppf_rhoinf", offsetof(sg_params_t, scen.ppf_rhoinf), 1, 0},
     {"probe_amp", offsetof(sg_params_t, ctrl.probe_amp), 1, 0},
     {"probe_decay", offsetof(sg_params_t, ctrl.probe_decay), 1, 0},
+    {"ref_max", offsetof(sg_params_t, ctrl.ref_max), 10, 0},
+    {"ref_min", offsetof(sg_params_t, ctrl.ref_min), 10, 0},
     {"replay", offsetof(sg_params_t, ctrl.replay), 1, 1},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
     {"theta_true", offsetof(sg_params_t, plant.theta_true), 5, 0},
@@ -94,7 +99,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"xi", offsetof(sg_params_t, ctrl.xi), 1, 0},
     {"xi_rate", offsetof(sg_params_t, ctrl.xi_rate), 1, 1},
 };
-#define SG_NPARAM_ENTRIES 26
+#define SG_NPARAM_ENTRIES 31
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
@@ -154,6 +159,7 @@ static const char *const sg_columns[SG_NCOLS] = {
     "replay_mode",
     "pd_scale",
     "input_violations",
+    "weight_projections",
 };
 
 static const char *const sg_status_names[] = {
@@ -282,6 +288,8 @@ static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
     out[n] = (double)s->pd_scale;
     n += 1;
     out[n] = (double)s->input_violations;
+    n += 1;
+    out[n] = (double)s->weight_projections;
     n += 1;
     return n;
 }

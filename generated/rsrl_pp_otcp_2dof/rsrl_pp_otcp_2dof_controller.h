@@ -43,12 +43,17 @@ typedef struct {
     int pd_guard; /* safeguard (departure): scale each weight step so that the critic's Hessian at 0 keeps lambda_min >= pd_floor (V* > 0, proof of Theorem 5.1); 0 = off (as printed) [-] Thm. 5.1 (departure) */
     double pd_floor; /* lambda_min floor of the critic's Hessian at 0 (pd_guard = 1) [-] Thm. 5.1 (departure) */
     int replay; /* experience buffer: 4 = Algorithm 4 (online prioritised replay) [-] Alg. 4/5 */
+    double W_max; /* weight bound: every update (5.32)/(5.57) is projected onto |W_i| <= W_max (the Gamma^-1-metric projection of a diagonal Gamma; must exceed max |W*_i|, then the Lyapunov function (5.33) does not increase by it) [-] (5.33) (projection) */
     double W0[23]; /* initial critic weights W(0), basis [eta1^2, eta2^2, 2 eta1 eta3, 2 eta1 eta4, 2 eta2 eta3, 2 eta2 eta4, eta1^2 eta2^2, eta1^2 eta5^2, eta1^2 eta6^2, eta1^2 eta7^2, eta1^2 eta8^2, eta2^2 eta5^2, eta2^2 eta6^2, eta2^2 eta7^2, eta2^2 eta8^2, eta3^2 eta5^2, eta3^2 eta6^2, eta3^2 eta7^2, eta3^2 eta8^2, eta4^2 eta5^2, eta4^2 eta6^2, eta4^2 eta7^2, eta4^2 eta8^2] [-] (5.27) */
     double R[2]; /* input weight (diagonal of R) of the learned part; chosen [-] (5.7) */
     double k_pp[4]; /* risk awareness k_i of the error barrier [-] Sec. 5.3.3 */
     double alpha_pp[4]; /* error barrier |e_i| < alpha_i rho_i(t) [-] Sec. 5.3.3 */
     double h_pp[4]; /* risk awareness h_i of the reference barrier [-] Sec. 5.3.3 */
     double beta_pp[4]; /* reference barrier |x_ri| < beta_i rho_i(t) (printed 10: undefined for t > 30.4 s) [-] Sec. 5.3.3 */
+    double meas_min[4]; /* lowest physically possible measurement (the arm's joint angles within one turn, velocities |u| <= 3 N m for 1 s from rest; the reference likewise, its accelerations within 100 rad/s^2, 0 <= rho <= 2 pi, |rho'| <= 10) [as meas] plausibility */
+    double meas_max[4]; /* highest physically possible measurement [as meas] plausibility */
+    double ref_min[10]; /* lowest plausible reference entry [as ref] plausibility */
+    double ref_max[10]; /* highest plausible reference entry [as ref] plausibility */
     double control_period; /* sampling period h [s] */
 } rsrl_pp_otcp_2dof_params_t;
 
@@ -84,16 +89,29 @@ typedef struct {
     double bK[92], bR[92]; /* Alg. 5: L(x_l), r_d(x_l) */
     int buffer_count, next, buffer_rank, replay_mode;
     long input_violations;
+    long weight_projections;                 /* steps whose update was projected onto |W_i| <= W_max */
     double buffer_lmin, buffer_lmax;         /* extreme eigenvalues of B = sum Y_l Y_l^T */
     double theta_err, margin, pd_scale;      /* pd_scale: step fraction taken by pd_guard */
     rsrl_pp_otcp_2dof_work_t work;
 } rsrl_pp_otcp_2dof_state_t;
 
+/* Index (declaration order, as in rsrl_pp_otcp_2dof_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; rsrl_pp_otcp_2dof_init returns RSRL_PP_OTCP_2DOF_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show rsrl_pp_otcp_2dof` lists (the same declaration validates --set). */
+int rsrl_pp_otcp_2dof_param_check(const rsrl_pp_otcp_2dof_params_t *p);
+
+/* Name of parameter `index` as returned by rsrl_pp_otcp_2dof_param_check ("" for an index out of range). */
+const char *rsrl_pp_otcp_2dof_param_name(int index);
+
 /* Validate p, reset s (Alg. 5: build the grid buffer). Returns OK or BAD_PARAMS. */
 int rsrl_pp_otcp_2dof_init(const rsrl_pp_otcp_2dof_params_t *p, rsrl_pp_otcp_2dof_state_t *s);
 
-/* One control step: measurement -> command (policy (5.37)), weight update (5.32)/(5.57).
- * Returns a status; on a non-zero status cmd holds the last valid command and s is unchanged. */
+/* One control step: measurement -> command (policy (5.37)), weight update (5.32)/(5.57) projected onto
+ * |W_i| <= W_max.  Returns a status, checked in this order: NOT_INITIALISED, NONFINITE_INPUT,
+ * IMPLAUSIBLE_INPUT (an entry outside meas_min..meas_max / ref_min..ref_max), OUTSIDE_SET, NUMERIC_FAILURE,
+ * NONFINITE_OUTPUT; on any of them cmd holds the last valid command and s is unchanged (no weight,
+ * buffer or counter is updated from the sample).  Otherwise the step commits and returns
+ * COMMAND_LIMITED (advisory) when the command was clipped at cmd_min/cmd_max, else OK. */
 int rsrl_pp_otcp_2dof_step(const rsrl_pp_otcp_2dof_params_t *p, rsrl_pp_otcp_2dof_state_t *s,
                      const double meas[RSRL_PP_OTCP_2DOF_NMEAS], const double ref[RSRL_PP_OTCP_2DOF_NREF],
                      double cmd[RSRL_PP_OTCP_2DOF_NU]);

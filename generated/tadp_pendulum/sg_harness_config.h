@@ -20,7 +20,7 @@
 #define SG_NSIG_USED 2 /* declared signal entries */
 #define SG_NMON 2
 #define SG_NEVENTS 0
-#define SG_NCOLS 23
+#define SG_NCOLS 24
 #define SG_HAS_SENSOR 1 /* 0: the controller measures the plant state */
 #define SG_NMEAS 4
 #define SG_NW 4 /* standard normal draws per control sample (sensor noise) */
@@ -75,6 +75,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"Q", offsetof(sg_params_t, ctrl.Q), 2, 0},
     {"R", offsetof(sg_params_t, ctrl.R), 1, 0},
     {"W0", offsetof(sg_params_t, ctrl.W0), 6, 0},
+    {"W_max", offsetof(sg_params_t, ctrl.W_max), 1, 0},
     {"alg4_data", offsetof(sg_params_t, ctrl.alg4_data), 1, 1},
     {"beta", offsetof(sg_params_t, ctrl.beta), 1, 0},
     {"change_time", offsetof(sg_params_t, plant.change_time), 1, 0},
@@ -114,7 +115,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"xi", offsetof(sg_params_t, ctrl.xi), 1, 0},
     {"xi_rate", offsetof(sg_params_t, ctrl.xi_rate), 1, 1},
 };
-#define SG_NPARAM_ENTRIES 43
+#define SG_NPARAM_ENTRIES 44
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
@@ -140,6 +141,7 @@ static const char *const sg_columns[SG_NCOLS] = {
     "replay_mode",
     "pd_scale",
     "input_violations",
+    "weight_projections",
 };
 
 static const char *const sg_status_names[] = {
@@ -278,6 +280,8 @@ static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
     out[n] = (double)s->pd_scale;
     n += 1;
     out[n] = (double)s->input_violations;
+    n += 1;
+    out[n] = (double)s->weight_projections;
     n += 1;
     return n;
 }

@@ -43,6 +43,7 @@ typedef struct {
     int pd_guard; /* safeguard (departure): scale each weight step so that the critic's Hessian at 0 keeps lambda_min >= pd_floor (V* > 0, proof of Theorem 5.1); 0 = off (as printed) [-] Thm. 5.1 (departure) */
     double pd_floor; /* lambda_min floor of the critic's Hessian at 0 (pd_guard = 1) [-] Thm. 5.1 (departure) */
     int replay; /* experience buffer: 4 = Algorithm 4 (online prioritised replay) [-] Alg. 4/5 */
+    double W_max; /* weight bound: every update (5.32)/(5.57) is projected onto |W_i| <= W_max (the Gamma^-1-metric projection of a diagonal Gamma; must exceed max |W*_i|, then the Lyapunov function (5.33) does not increase by it) [-] (5.33) (projection) */
     double W0[6]; /* initial critic weights W(0), basis [x1^2, x1*x2, x2^2, x1^4, x1*x2^2, x1^2*x2] [-] (5.27) */
     double Q[2]; /* state weight (diagonal of Q) [-] Sec. 6.4.1 */
     double beta; /* input bound [N m] Sec. 6.4.1 */
@@ -85,16 +86,29 @@ typedef struct {
     double bK[16], bR[16]; /* Alg. 5: L(x_l), r_d(x_l) */
     int buffer_count, next, buffer_rank, replay_mode;
     long input_violations;
+    long weight_projections;                 /* steps whose update was projected onto |W_i| <= W_max */
     double buffer_lmin, buffer_lmax;         /* extreme eigenvalues of B = sum Y_l Y_l^T */
     double theta_err, margin, pd_scale;      /* pd_scale: step fraction taken by pd_guard */
     tadp_pendulum_work_t work;
 } tadp_pendulum_state_t;
 
+/* Index (declaration order, as in tadp_pendulum_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; tadp_pendulum_init returns TADP_PENDULUM_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show tadp_pendulum` lists (the same declaration validates --set). */
+int tadp_pendulum_param_check(const tadp_pendulum_params_t *p);
+
+/* Name of parameter `index` as returned by tadp_pendulum_param_check ("" for an index out of range). */
+const char *tadp_pendulum_param_name(int index);
+
 /* Validate p, reset s (Alg. 5: build the grid buffer). Returns OK or BAD_PARAMS. */
 int tadp_pendulum_init(const tadp_pendulum_params_t *p, tadp_pendulum_state_t *s);
 
-/* One control step: measurement -> command (policy (5.37)), weight update (5.32)/(5.57).
- * Returns a status; on a non-zero status cmd holds the last valid command and s is unchanged. */
+/* One control step: measurement -> command (policy (5.37)), weight update (5.32)/(5.57) projected onto
+ * |W_i| <= W_max.  Returns a status, checked in this order: NOT_INITIALISED, NONFINITE_INPUT,
+ * IMPLAUSIBLE_INPUT (an entry outside meas_min..meas_max / ref_min..ref_max), OUTSIDE_SET, NUMERIC_FAILURE,
+ * NONFINITE_OUTPUT; on any of them cmd holds the last valid command and s is unchanged (no weight,
+ * buffer or counter is updated from the sample).  Otherwise the step commits and returns
+ * COMMAND_LIMITED (advisory) when the command was clipped at cmd_min/cmd_max, else OK. */
 int tadp_pendulum_step(const tadp_pendulum_params_t *p, tadp_pendulum_state_t *s,
                      const double meas[TADP_PENDULUM_NMEAS], const double ref[TADP_PENDULUM_NREF],
                      double cmd[TADP_PENDULUM_NU]);
