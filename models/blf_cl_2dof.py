@@ -7,6 +7,7 @@ x1(0) = [0, 2], x2(0) = [0.5, 0], 1 kHz.  All numbers as printed in Sec. 2.5.1 /
 from __future__ import annotations
 
 import casadi as ca
+import numpy as np
 
 from safegen.params import Param
 from safegen.spec import Event, Model
@@ -14,6 +15,11 @@ from safegen.spec import Event, Model
 from . import arm2dof, ch2
 
 THETA_AFTER = (4.0, 0.2, 0.3, 5.6, 0.8)
+KC, KD = (-1.17, -2.17), (1.2, 2.2)
+#: the arm of [66] has no declared joint or speed limits: angles within half a turn of the safety set
+#: (2.7), speeds up to 10 rad/s (10x the fastest reference speed, 1 rad/s; the runs reach 1.001 rad/s)
+RANGES = ch2.joint_ranges(np.array(KC) - np.pi, np.array(KD) + np.pi, 10.0,
+                          "angles: safety set (2.7) +- pi; speeds: 10 rad/s, 10x the reference's")
 
 
 def _model(name: str, title: str, section: str, duration: float, switch: bool) -> Model:
@@ -28,13 +34,13 @@ def _model(name: str, title: str, section: str, duration: float, switch: bool) -
         ]
         events = [Event("switch_time", "theta_true", "theta_true_after")]
     scen = ch2.scenario(name, 2, lambda t, _: ca.vertcat(ca.sin(0.5 * t), 2 * ca.cos(0.5 * t)),
-                        duration=duration, x1_0=(0.0, 2.0), x2_0=(0.5, 0.0), kc=(-1.17, -2.17), kd=(1.2, 2.2),
+                        duration=duration, x1_0=(0.0, 2.0), x2_0=(0.5, 0.0), kc=KC, kd=KD,
                         extra=extra, events=events, section="Sec. 2.5.1")
     ctrl = ch2.controller(manip, Gamma=1.0, kt=200.0, kh=0.001, P=7, eps=0.1, k=0.001,
                           k1=(40.0, 30.0), k2=(30.0, 40.0), ka=(0.17, 0.17), kb=(0.2, 0.2),
                           theta_hat0=(0.0, 9.0, 6.0, 0.0, 0.0))
     return ch2.Ch2Model(name=name, title=title, section=section, plant=arm2dof.plant(manip),
-                        controller=ctrl, scenario=scen)
+                        controller=ctrl, scenario=scen, input_ranges=RANGES)
 
 
 def blf_cl_2dof() -> Model:

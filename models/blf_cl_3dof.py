@@ -12,7 +12,7 @@ import casadi as ca
 import numpy as np
 
 from safegen.params import Param
-from safegen.spec import Model
+from safegen.spec import CommandLimits, Model
 
 from . import ch2, lsr3dof
 
@@ -37,5 +37,10 @@ def blf_cl_3dof() -> Model:
                           theta_hat0=0.0, true_theta=lambda values, t: lsr3dof.theta_true(values["payload"][0]))
     return ch2.Ch2Model(name="blf_cl_3dof", title="TF-CL + asymmetric BLF on the 3-DoF LSR arm (experiment of Sec. 2.6)",
                         section="Sec. 2.6", plant=lsr3dof.plant(manip), controller=ctrl, scenario=scen,
+                        input_ranges=ch2.joint_ranges(
+                            np.full(3, -2.8 - 0.2), np.full(3, 2.8 + 0.2), 2 * 3.0,
+                            "URDF joint limits +-2.8 rad plus 0.2 rad; speeds: twice the URDF velocity limit 3 rad/s"),
+                        command_limits=CommandLimits((-30.0,) * 3, (30.0,) * 3, "N m",
+                                                     "URDF effort limit 30 N m per joint"),
                         notes="link masses/inertias of the LSR arm are assumed (models/urdf/lsr_3dof.urdf); "
                               "payload is a point mass at the end effector")

@@ -102,8 +102,11 @@ def chapter2_model(name: str, robot: str, q_mid, amp, omega, duration: float, pi
     ctrl = ch2.controller(manip, Gamma=1.0, kt=1.0, kh=1.0, P=manip.m, eps=0.1, k=0.001, k1=20.0, stack_evals=4, cross_term=1,
                           k2=tuple(_k2_for(manip, theta_b, q_mid, amp, h)), ka=kab, kb=kab,
                           theta_hat0=tuple((0.8 * theta_b).tolist()), capacity=capacity)
+    ranges = ch2.joint_ranges(lo - 0.1, hi + 0.1, 2 * model.velocityLimit,
+                              "URDF joint limits plus 0.1 rad; speeds: twice the URDF velocity limits")
     return ch2.Ch2Model(name=name, title=f"TF-CL + asymmetric BLF on {robot} (base parameters, gravity)",
                         section="Sec. 2.4 (issue #3)", plant=_plant(manip, theta_b), controller=ctrl, scenario=scen,
+                        input_ranges=ranges,
                         notes=f"{manip.m} base parameters; see models/blf_cl_robots.py for every choice")
 
 

@@ -15,7 +15,11 @@ import numpy as np
 from safegen.errors import DeclarationError
 from safegen.methods.cl_blf import ClBlfController, model_reference
 from safegen.params import Param
-from safegen.spec import Event, Model, Monitor, Scenario, standard_scenario_params
+from safegen.spec import Event, InputRanges, Model, Monitor, Scenario, standard_scenario_params
+
+#: bound on |y_d''| of every chapter-2 reference [rad/s^2]: far above the references' own (<= 0.6) and
+#: above the rated joint accelerations of the robots declared here (Panda: <= 20 rad/s^2)
+REF_ACC_MAX = 100.0
 
 
 def scenario(name: str, n: int, reference: Callable[[ca.SX, dict], ca.SX], *, duration: float,
@@ -68,6 +72,16 @@ class Ch2Model(Model):
         q0 = self.initial_state(values)[:n]
         if np.any(q0 <= values["kc"]) or np.any(q0 >= values["kd"]):
             raise DeclarationError(f"{self.name}: initial angles x1_0 = {q0.tolist()} outside the safety set (2.7)")
+
+
+def joint_ranges(q_lo, q_hi, qd_max, doc: str) -> InputRanges:
+    """Physical ranges of a chapter-2 controller's inputs: measurement [q, qd], reference [y_d, y_d', y_d'']
+    with angles in [q_lo, q_hi], velocities |qd|, |y_d'| <= qd_max and |y_d''| <= REF_ACC_MAX (per joint)."""
+    q_lo, q_hi, qd = (np.asarray(a, float).reshape(-1) for a in (q_lo, q_hi, qd_max))
+    qd = np.broadcast_to(qd, q_lo.shape)
+    acc = np.full(q_lo.shape, REF_ACC_MAX)
+    return InputRanges(meas_min=(*q_lo, *-qd), meas_max=(*q_hi, *qd), ref_min=(*q_lo, *-qd, *-acc),
+                       ref_max=(*q_hi, *qd, *acc), doc=doc)
 
 
 def controller(manip, **gains) -> ClBlfController:

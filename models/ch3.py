@@ -19,7 +19,7 @@ import numpy as np
 
 from safegen.methods.iss_blf import IssBlfController
 from safegen.params import Param
-from safegen.spec import Model, Sensor
+from safegen.spec import InputRanges, Model, Sensor
 
 
 def task_sensor(plant, p_expr: ca.SX, names: Sequence[str], noise_param: str = "noise_std") -> Sensor:
@@ -42,6 +42,14 @@ def sensor_params(section: str) -> list[Param]:
               role="scenario", low=0.0),
         Param("seed", 0, "-", "seed of the measurement noise", section, role="scenario", integer=True, low=0),
     ]
+
+
+def task_ranges(m: int, p_lo, p_hi, v_max, a_max, doc: str) -> InputRanges:
+    """Physical ranges of [p, p', p''] (measurement and reference alike) of m coordinates: positions in
+    [p_lo, p_hi], |p'| <= v_max, |p''| <= a_max (per coordinate; scalars broadcast)."""
+    lo, hi, v, a = (np.broadcast_to(np.asarray(x, float), (m,)) for x in (p_lo, p_hi, v_max, a_max))
+    low, high = (*lo, *-v, *-a), (*hi, *v, *a)
+    return InputRanges(low, high, low, high, doc)
 
 
 def controller(m: int, nu: int, **kw) -> IssBlfController:

@@ -45,6 +45,10 @@ from . import ch3, lsr3dof
 SECTION = "Sec. 3.5"
 CENTRE, RADIUS = (0.6, 0.1), 0.12
 PRINTED_GBAR = (120.0, 0.0, 0.0, 0.0, 120.0, 80.0)
+#: reach 0.30 + 0.24 + 0.34 = 0.88 m (1 m declared); speeds: three joints at the URDF's 3 rad/s move the
+#: tip by <= (0.88 + 0.58 + 0.34) 3 = 5.4 m/s (10 declared); accelerations: 1e5 m/s^2, above what the
+#: unfiltered differenced-noise variant (torque chatter of ~200 N m per step, README) produces
+RANGES = ch3.task_ranges(2, -1.0, 1.0, 10.0, 1e5, "reach 0.88 m; 10 m/s; 1e5 m/s^2 (URDF limits, see source)")
 
 
 @lru_cache(maxsize=None)
@@ -144,4 +148,5 @@ def issblf_3dof():
     sensor = ch3.task_sensor(pl, ee, ("px", "py"))
     ctrl = ch3.controller(2, 3, gbar=default_gbar(), L1=0.1, L2=20.0, eps=0.01, tde_source=0)
     return ch3.Ch3Model(name="issblf_3dof", title="ISS-PS-BLF task-space circle on the 3-DoF LSR arm",
-                        section=SECTION, plant=pl, controller=ctrl, scenario=sc, sensor=sensor, notes=__doc__)
+                        section=SECTION, plant=pl, controller=ctrl, scenario=sc, sensor=sensor,
+                        input_ranges=RANGES, notes=__doc__)

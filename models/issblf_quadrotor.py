@@ -36,7 +36,7 @@ from safegen.methods.iss_blf_quadrotor import IssBlfQuadrotorController
 from safegen.params import Param
 from safegen.rigidbody import quadrotor
 from safegen.rigidbody.robots import rigid_body
-from safegen.spec import Event, Monitor, Plant, Scenario, Sensor, standard_scenario_params
+from safegen.spec import Event, InputRanges, Monitor, Plant, Scenario, Sensor, standard_scenario_params
 
 from . import ch3
 
@@ -80,6 +80,22 @@ def sensor(pl: Plant) -> Sensor:
     names = names[:9] + names[9:]
     return Sensor(expr=expr, t=t, names=names, noise=w, param_names=("noise_std", "noise_std_att"),
                   param_syms=(sp, sa), description="position, attitude (noisy), rates and accelerations")
+
+
+def input_ranges() -> InputRanges:
+    """Physical ranges of [zeta, zeta', zeta'', eta, eta', eta''] and of the reference [zeta_d, ', '']:
+    positions: the planner's area [0, 20] x [-6, 6] m widened by 20 m, height -2..30 m; speeds 30 m/s
+    (the runs: <= 1.2); accelerations +-16 g, an accelerometer's full scale (the runs: <= 20 m/s^2);
+    Euler angles within one turn.  Rates 1e4 rad/s and angular accelerations 1e7 rad/s^2: the simulated
+    vehicle has no rotor limits, and the failing variant with the printed delayed pair (tde_sync = 0 on
+    filtered noisy differences) spins up to 700 rad/s and 4e5 rad/s^2 before its numeric_failure, a
+    figure these bounds must not change."""
+    g16 = 16 * 9.81
+    lo = (-20.0, -26.0, -2.0, -30.0, -30.0, -30.0, -g16, -g16, -g16)
+    hi = (40.0, 26.0, 30.0, 30.0, 30.0, 30.0, g16, g16, g16)
+    att = (2 * np.pi,) * 3 + (1e4,) * 3 + (1e7,) * 3
+    return InputRanges((*lo, *(-a for a in att)), (*hi, *att), lo, hi,
+                       "planner area + 20 m, 30 m/s, 16 g; angles one turn, 1e4 rad/s, 1e7 rad/s^2 (see source)")
 
 
 def tube_radius(eps: float) -> float:
@@ -192,5 +208,5 @@ def issblf_quadrotor():
                                      gbar_att=np.diag(2.0 / np.diag(inertia)), kp_att=40000.0, kd_att=400.0)
     model = ch3.Ch3Model(name="issblf_quadrotor", title="ISS-PS-BLF position + INDI attitude: quadrotor through a "
                          "seeded column field", section=SECTION, plant=pl, controller=ctrl, scenario=sc,
-                         sensor=sensor(pl), notes=__doc__)
+                         sensor=sensor(pl), input_ranges=input_ranges(), notes=__doc__)
     return ch3.with_derived(model, derived_environment)

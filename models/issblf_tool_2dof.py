@@ -31,7 +31,7 @@ import numpy as np
 from safegen.params import Param
 from safegen.rigidbody.robots import PROJECT_URDF_DIR, load_urdf
 from safegen.rigidbody.symbolic import SymbolicTree, manipulator_from_pinocchio, true_parameters
-from safegen.spec import Monitor, Plant, Scenario, standard_scenario_params
+from safegen.spec import CommandLimits, Monitor, Plant, Scenario, standard_scenario_params
 
 from . import ch3
 
@@ -42,6 +42,10 @@ TASKS = {
     4: {"centre": (2.0, 0.9), "tool_length0": 0.8, "tool_angle0": np.pi / 2},
 }
 SECTION = "Sec. 3.4.1"
+#: reach l1 + l2 + longest tool = 1.2 + 1.0 + 0.8 = 3 m (+0.5 m); speeds: both joints at the URDF's 5 rad/s
+#: move the tip by <= 2 x 3 m x 5 rad/s = 30 m/s (50 declared); accelerations: the URDF's 100 N m on the
+#: lighter link (I ~ 0.2 kg m^2) gives ~500 rad/s^2, ~1.5e3 m/s^2 at 3 m (1e4 declared)
+RANGES = ch3.task_ranges(2, -3.5, 3.5, 50.0, 1e4, "reach 3 m + 0.5 m; 50 m/s; 1e4 m/s^2 (URDF limits, see source)")
 
 
 @lru_cache(maxsize=None)
@@ -127,5 +131,7 @@ def issblf_tool_2dof():
     ctrl = ch3.controller(2, 2, gbar=(10.0, 0.0, 0.0, 10.0), L1=1.0, L2=2.0, eps=0.3, tde_source=0)
     model = ch3.Ch3Model(name="issblf_tool_2dof", title="ISS-PS-BLF on a 2-DoF arm with an unknown drifting tool",
                          section=SECTION, plant=pl, controller=ctrl, scenario=sc, sensor=sensor,
-                         notes=__doc__)
+                         input_ranges=RANGES, notes=__doc__,
+                         command_limits=CommandLimits((-100.0, -100.0), (100.0, 100.0), "N m",
+                                                      "URDF effort limit 100 N m per joint"))
     return ch3.with_tasks(model, TASKS)

@@ -33,7 +33,19 @@ Runtime algorithm per control step (period h), in this order:
    (Gamma^{-1} + h A) theta_hat+ = Gamma^{-1} theta_hat + h c, which is unconditionally stable
    (explicit Euler with kt = 200 at h = 1 ms diverges) and has the same fixed points as the
    continuous law, so it neither blows up nor biases the estimate.
-4. Control (2.42): tau = X theta_hat+ + tau_fb, using the estimate updated with this sample.
+4. Projection onto the declared parameter box theta_min <= theta_hat <= theta_max (parameters
+   ``theta_min``/``theta_max``): theta_hat+ is clipped componentwise.  For the diagonal Gamma of (2.41)
+   componentwise clipping is the Gamma^{-1}-weighted projection onto the box, so whenever theta* lies in
+   the box it does not increase the estimation-error term theta_tilde^T Gamma^{-1} theta_tilde / 2 of the
+   Lyapunov function of Theorem 2.2 ((2.44), (2.48)): every step of that proof that bounds V-dot stays a
+   bound, and the estimate stays bounded whatever a sample does.  The defaults (per model) are wide
+   enough never to bind in the nominal runs; the count of projected steps is logged (``proj_count``).
+5. Control (2.42): tau = X theta_hat+ + tau_fb, using the estimate updated with this sample.
+6. Guards (``guards.py``): a measurement or reference outside its declared physical range returns
+   ``implausible_input`` before anything is computed (no filter, stack or estimate sees the sample); the
+   command is saturated at the declared actuator limits and the torque filter (2.14) sees the applied,
+   saturated torque; such a step returns the advisory ``command_limited`` (failures take precedence:
+   they are returned before saturation and leave the state unchanged).
 """
 from __future__ import annotations
 
@@ -56,6 +68,49 @@ RANK_RTOL = 1e-10
 #: Replacing different slots often gives the *same* lambda_min (when its eigenvector is orthogonal to
 #: those slots); without a tie band the choice would be decided by rounding, differently in C and Python.
 TIE_RTOL = 1e-10
+#: default parameter box |theta_i| <= THETA_BOX: no mass, inertia (SI) or friction coefficient of an arm
+#: this method targets comes near it, and it keeps the estimate (and the command X theta_hat) bounded
+THETA_BOX = 1e4
+
+
+def theta_box_bounds(box, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """(theta_min, theta_max) from a bound B (the box |theta_i| <= B) or a pair (lo, hi) of bounds."""
+    if np.ndim(box) == 0:
+        return np.full(m, -float(box)), np.full(m, float(box))
+    lo, hi = box
+    return np.broadcast_to(np.asarray(lo, float), (m,)).copy(), np.broadcast_to(np.asarray(hi, float), (m,)).copy()
+
+
+def domain_violation(params, values: Mapping[str, np.ndarray]) -> int:
+    """Python twin of ``<model>_param_check`` over ``params`` (declaration order): the index of the first
+    parameter outside its declared domain (finite, positive/above/low/high, require), or -1."""
+    from ..errors import ParameterError
+    from ..params import evaluate_condition
+
+    for i, p in enumerate(params):
+        try:
+            p.coerce(values[p.name])
+        except ParameterError:
+            return i
+        if not all(np.all(evaluate_condition(expr, values)) for expr, _ in p.require):
+            return i
+    return -1
+
+
+def runtime_params(method) -> list:
+    """The parameters a runtime's init checks, in the order of ``<model>_param_check``: the method's, then
+    the control period (the guards' own parameters are checked where they are resolved, ``ParamSet``)."""
+    from ..spec import standard_scenario_params
+
+    period = next(p for p in standard_scenario_params(1.0, 1e-3) if p.name == "control_period")
+    return [*method.params, period]
+
+
+def project_box(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Componentwise clipping into [lo, hi] (a NaN stays NaN, so the finiteness check still sees it);
+    the C twin is ``sg_project_box`` of the templates.  Returns (x projected, whether an entry moved)."""
+    out = np.where(x > hi, hi, np.where(x < lo, lo, x))
+    return out, bool(np.any(out != x))
 
 
 class ClBlfController(ControllerMethod):
@@ -65,12 +120,14 @@ class ClBlfController(ControllerMethod):
 
     def __init__(self, manip: ManipulatorModel, *, Gamma, kt, kh, P, eps, k, k1, k2, ka, kb,
                  theta_hat0, pinv_delta=1e-3, cross_term=0, Yf_min=1e-6, stack_evals=None,
-                 theta_true_param="theta_true",
+                 theta_box=THETA_BOX, theta_true_param="theta_true",
                  true_theta=None, capacity: int | None = None):
         """``true_theta(values, t)`` gives theta* in the controller's coordinates for the metrics; by
         default it is the plant parameter ``theta_true_param`` after the scenario's events.
         ``capacity`` is the compile-time history-stack size P_MAX (default 2 max(P, m)); it dominates the
-        state's RAM for large robots (``safegen bench`` reports it), so a small board declares P_MAX = P."""
+        state's RAM for large robots (``safegen bench`` reports it), so a small board declares P_MAX = P.
+        ``theta_box`` is the default parameter box: a bound B (|theta_i| <= B) or a pair (theta_min,
+        theta_max) of per-entry bounds; it must contain theta* for the guarantee of step 4 above."""
         self.manip = manip
         self.name = "cl_blf"
         n, m = manip.n, manip.m
@@ -83,6 +140,7 @@ class ClBlfController(ControllerMethod):
         self.P_max = 2 * max(int(P), m) if capacity is None else int(capacity)
         if self.P_max < int(P) or self.P_max < 1:
             raise DeclarationError(f"history-stack capacity {self.P_max} must be >= P = {int(P)}")
+        box_lo, box_hi = theta_box_bounds(theta_box, m)
         self.params = (
             Param("Gamma", tuple(np.broadcast_to(Gamma, (m,)).tolist()), "-", "adaptation gain (diagonal of Gamma)",
                   "(2.41)", size=m, positive=True),
@@ -113,6 +171,12 @@ class ClBlfController(ControllerMethod):
                   "b = dV1/de1 (smooth, same dV/dt)", "(2.42)", integer=True, low=0, high=1),
             Param("theta_hat0", tuple(np.broadcast_to(theta_hat0, (m,)).tolist()), "mixed",
                   "initial parameter estimate [" + ", ".join(manip.theta_names) + "]", "(2.41)", size=m),
+            Param("theta_min", tuple(box_lo.tolist()), "mixed", "lower corner of the parameter box the estimate "
+                  "is projected onto (must contain theta*)", "(2.41)", size=m),
+            Param("theta_max", tuple(box_hi.tolist()), "mixed", "upper corner of the parameter box",
+                  "(2.41)", size=m, require=(("theta_min < theta_max", "an empty parameter box"),
+                                              ("theta_min <= theta_hat0 and theta_hat0 <= theta_max",
+                                               "the initial estimate theta_hat0 must lie in the parameter box"))),
         )
         self.log_signals = (
             LogSignal("theta_hat", m, "parameter estimate"),
@@ -124,6 +188,7 @@ class ClBlfController(ControllerMethod):
             LogSignal("stack_rank", 1, "rank of sum Yf_j^T Yf_j (Assumption 2.2)"),
             LogSignal("stack_lmin", 1, "lambda_min of sum Yf_j^T Yf_j", scale_of="stack_lmax"),
             LogSignal("stack_lmax", 1, "lambda_max of sum Yf_j^T Yf_j"),
+            LogSignal("proj_count", 1, "steps whose estimate was projected onto the parameter box"),
         )
 
     # ------------------------------------------------------------ symbolic
@@ -395,6 +460,7 @@ class ClBlfState:
     fa: float = 0.0
     fb0: float = 0.0
     fb1: float = 0.0
+    proj_count: int = 0
     extra: dict = field(default_factory=dict)
 
     # log signals (same names as in C)
@@ -427,9 +493,9 @@ class ClBlfRuntime:
 
     def init(self) -> int:
         m, n, v = self.method.m, self.method.n, self.v
-        h, kf, P = scalar(v, "control_period"), scalar(v, "k"), int(scalar(v, "P"))
-        if not (h > 0 and kf > 0 and 1 <= P <= self.method.P_max and np.all(v["Gamma"] > 0)):
+        if domain_violation(runtime_params(self.method), v) >= 0:
             return status.BAD_PARAMS
+        h, kf = scalar(v, "control_period"), scalar(v, "k")
         s = ClBlfState()
         s.theta_hat = v["theta_hat0"].copy()
         for name in ("Y1f", "Y2f", "Y1_prev", "Y2_prev", "Yf"):
@@ -484,6 +550,7 @@ class ClBlfRuntime:
         except np.linalg.LinAlgError:
             return status.NUMERIC, s.u_last.copy()
         theta = np.linalg.solve(Lc.T, np.linalg.solve(Lc, rhs))
+        theta, projected = project_box(theta, v["theta_min"], v["theta_max"])   # step 4 (module doc)
         tau = X @ theta + tau_fb
         if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(theta))):
             return status.NONFINITE_OUTPUT, s.u_last.copy()
@@ -493,6 +560,7 @@ class ClBlfRuntime:
         s.Y1f, s.Y2f, s.tauf, s.Yf = Y1f, Y2f, tauf, Yf
         s.Y1_prev, s.Y2_prev = Y1, Y2
         s.theta_hat = theta
+        s.proj_count += int(projected)
         s.e1, s.e2, s.V1 = e1k, e2, float(V1.reshape(-1)[0])
         s.tau_prev = tau.copy()
         s.u_last = tau.copy()

@@ -31,6 +31,17 @@ norm.  The measurement layout is [p (m), p' (m), p'' (m)] (a model's ``Sensor``)
 
 A step is transactional: a non-finite measurement, an error outside the performance set (the BLF
 is singular there) or a non-finite command returns a status and leaves the state unchanged.
+
+**Guards** (``guards.py``).  A measurement or reference outside its declared physical range returns
+``implausible_input`` before anything is computed, so the time-delay estimate (the delayed pair
+(x2'_0, u_0), the differentiator's memory) never learns from it; a non-finite velocity, acceleration
+estimate or command is refused (``nonfinite_output``).  With declared actuator limits the command is
+u = sat(u_0 + Delta_u), a change of (3.22), and the saturated, applied u is the u_0 of the next
+increment, so h_hat (3.6) pairs x2'_0 with the input that really produced it.  The saturation error
+g_bar (sat(u) - u) then enters the estimation error xi of (3.27)-(3.28) like a disturbance: Theorem 3.1
+still gives input-to-state stability of (e1, e2) with respect to xi, with the larger xi while the
+command is clipped (no guarantee that the performance set is kept then).  Such a step returns the
+advisory ``command_limited``; every failure status takes precedence (returned before saturation).
 """
 from __future__ import annotations
 
@@ -40,12 +51,13 @@ from typing import Mapping
 import casadi as ca
 import numpy as np
 
-from .. import status
+from .. import guards, status
 from ..errors import DeclarationError
 from ..params import Param, scalar
 from ..spec import ControllerMethod, LogSignal
 from ..symbolic import iss_blf
 from . import tde
+from .cl_blf import domain_violation, runtime_params
 
 
 def gbar_matrix(values: Mapping[str, np.ndarray], m: int, nu: int) -> np.ndarray:
@@ -270,10 +282,9 @@ class IssBlfRuntime:
 
     def init(self) -> int:
         v, m, nu = self.v, self.method.m, self.method.nu
-        h, tf = scalar(v, "control_period"), scalar(v, "diff_filter")
-        if not (h > 0 and tf >= 0 and np.all(v["L1"] > 0) and np.all(v["L2"] > 1)
-                and np.all(v["eps_lo"] > 0) and np.all(v["eps_hi"] > 0) and np.all(np.isfinite(v["u_init"]))):
+        if domain_violation(runtime_params(self.method), v) >= 0:
             return status.BAD_PARAMS
+        h, tf = scalar(v, "control_period"), scalar(v, "diff_filter")
         gp = np.asarray(self.f_pinv(v["gbar"]), float)
         if not np.all(np.isfinite(gp)):
             return status.BAD_PARAMS
@@ -290,6 +301,8 @@ class IssBlfRuntime:
             return status.NOT_INITIALISED, np.zeros(self.method.nu)
         if not (np.all(np.isfinite(meas)) and np.all(np.isfinite(ref))):
             return status.NONFINITE_INPUT, s.u_last.copy()
+        if not guards.inputs_plausible(v, meas, ref):
+            return status.IMPLAUSIBLE_INPUT, s.u_last.copy()
         h = scalar(v, "control_period")
         p = meas[:m]
         e1 = p - ref[:m]
@@ -306,8 +319,9 @@ class IssBlfRuntime:
             p, vel, acc, ref, v["eps_lo"], v["eps_hi"], v["L1"], v["L2"], s.gpinv))
         u = u0 + du                                         # (3.22)
         xi = s.gpinv @ (acc - s.v_des) if s.k > 0 else np.zeros(self.method.nu)
-        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(vdes))):
-            return status.NONFINITE_OUTPUT, s.u_last.copy()
+        if not all(np.all(np.isfinite(a)) for a in (u, vdes, vel, acc)):
+            return status.NONFINITE_OUTPUT, s.u_last.copy()   # refused: no estimate is updated from it
+        u, limited = guards.limit_command(v, u)               # u_0 of the next increment is the applied u
         # commit
         s.p_prev, s.vel, s.acc, s.v_des = p.copy(), vel, acc, vdes
         s.e1, s.e2, s.V1, s.du, s.a0, s.xi = e1, e2, float(V1[0]), du, acc, xi
@@ -315,4 +329,4 @@ class IssBlfRuntime:
         s.sy1, s.sy2, s.u_prev2 = sy1.copy(), sy2.copy(), s.u_last.copy()
         s.u_last = u.copy()
         s.k += 1
-        return status.OK, u
+        return (status.COMMAND_LIMITED if limited else status.OK), u

@@ -27,6 +27,11 @@ With differentiated accelerations (``tde_source = 1``) and ``tde_sync = 1`` (def
 inputs are synchronised with the differentiator (``tde.synchronise``, README chapter 3): the position
 loop's U_0 = F(z) (U_r,k + U_r,k-1) / 2 of the realised forces U_r,k = T_(k-1) R(eta_k) e3 (kernel
 ``realised``), the attitude loop's tau_0 = F(z) (tau_(k-1) + tau_(k-2)) / 2.
+
+Guards as in ``iss_blf.py``: an implausible measurement or reference changes nothing; with declared
+actuator limits u = [T, tau] is saturated and the applied values are the delayed inputs of the next
+step (T_(k-1) of the realised U_0, tau_0), the saturation error entering xi of (3.27)-(3.28) (Theorem
+3.1: ISS with respect to it); ``command_limited`` unless a failure status applies.
 """
 from __future__ import annotations
 
@@ -36,13 +41,14 @@ from typing import Mapping
 import casadi as ca
 import numpy as np
 
-from .. import status
+from .. import guards, status
 from ..errors import DeclarationError
 from ..params import Param, scalar
 from ..rigidbody import quadrotor
 from ..spec import ControllerMethod, LogSignal
 from ..symbolic import iss_blf
 from . import tde
+from .cl_blf import domain_violation, runtime_params
 from .iss_blf import initial_error
 
 
@@ -207,10 +213,9 @@ class IssBlfQuadRuntime:
 
     def init(self) -> int:
         v = self.v
-        h, tf = scalar(v, "control_period"), scalar(v, "diff_filter")
-        if not (h > 0 and tf >= 0 and np.all(v["L1"] > 0) and np.all(v["L2"] > 1) and np.all(v["eps_lo"] > 0)
-                and np.all(v["eps_hi"] > 0) and np.all(v["kp_att"] > 0) and np.all(v["kd_att"] > 0)):
+        if domain_violation(runtime_params(self.method), v) >= 0:
             return status.BAD_PARAMS
+        h, tf = scalar(v, "control_period"), scalar(v, "diff_filter")
         gp, ga = (np.asarray(self.f_pinv(v[n]), float) for n in ("gbar", "gbar_att"))
         if not (np.all(np.isfinite(gp)) and np.all(np.isfinite(ga))):
             return status.BAD_PARAMS
@@ -223,6 +228,8 @@ class IssBlfQuadRuntime:
             return status.NOT_INITIALISED, np.zeros(4)
         if not (np.all(np.isfinite(meas)) and np.all(np.isfinite(ref))):
             return status.NONFINITE_INPUT, s.u_last.copy()
+        if not guards.inputs_plausible(v, meas, ref):
+            return status.IMPLAUSIBLE_INPUT, s.u_last.copy()
         zeta, eta = meas[0:3], meas[9:12]
         e1 = zeta - ref[:3]
         if np.any(e1 <= -v["eps_lo"]) or np.any(e1 >= v["eps_hi"]):
@@ -250,8 +257,9 @@ class IssBlfQuadRuntime:
         u, U, e1k, e2, V1, eta_des, vdes = (np.asarray(o, float).reshape(-1) for o in outs)
         if not U[2] > 0.0:
             return status.NUMERIC, s.u_last.copy()          # (A.10) needs an upward force
-        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(vdes))):
-            return status.NONFINITE_OUTPUT, s.u_last.copy()
+        if not all(np.all(np.isfinite(a)) for a in (u, vdes, vel, acc)):
+            return status.NONFINITE_OUTPUT, s.u_last.copy()   # refused: no estimate is updated from it
+        u, limited = guards.limit_command(v, u)               # T_(k-1) and tau_0 are the applied values
         xi = s.gpinv @ (acc[:3] - s.v_des) if s.k > 0 else np.zeros(3)
         s.q_prev, s.vel, s.acc, s.v_des = q, vel, acc, vdes
         s.e1, s.e2, s.V1, s.U, s.eta_des, s.xi = e1k, e2, float(V1[0]), U, eta_des, xi
@@ -260,4 +268,4 @@ class IssBlfQuadRuntime:
         s.tau_prev2 = s.tau_last.copy()
         s.tau_last, s.u_last = u[1:4].copy(), u.copy()
         s.k += 1
-        return status.OK, u
+        return (status.COMMAND_LIMITED if limited else status.OK), u

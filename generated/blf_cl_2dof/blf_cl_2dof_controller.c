@@ -19,7 +19,7 @@ static int sg_isfinite(double x)
 }
 
 /* ---- parameter domains (generated from the declarations; see `safegen show blf_cl_2dof`) ---- */
-static const char *const sg_param_names[16] = {
+static const char *const sg_param_names[22] = {
     "Gamma",
     "kt",
     "kh",
@@ -35,12 +35,18 @@ static const char *const sg_param_names[16] = {
     "pinv_delta",
     "cross_term",
     "theta_hat0",
+    "theta_min",
+    "theta_max",
+    "meas_min",
+    "meas_max",
+    "ref_min",
+    "ref_max",
     "control_period",
 };
 
 const char *blf_cl_2dof_param_name(int index)
 {
-    return (index >= 0 && index < 16) ? sg_param_names[index] : "";
+    return (index >= 0 && index < 22) ? sg_param_names[index] : "";
 }
 
 int blf_cl_2dof_param_check(const blf_cl_2dof_params_t *p)
@@ -118,9 +124,45 @@ int blf_cl_2dof_param_check(const blf_cl_2dof_params_t *p)
             return 14;
         }
     }
+    /* theta_min: finite */
+    for (i = 0; i < 5; ++i) {
+        if (!(sg_isfinite(p->theta_min[i]))) {
+            return 15;
+        }
+    }
+    /* theta_max: finite, theta_min < theta_max, theta_min <= theta_hat0 and theta_hat0 <= theta_max */
+    for (i = 0; i < 5; ++i) {
+        if (!(sg_isfinite(p->theta_max[i]) && (p->theta_min[i] < p->theta_max[i]) && ((p->theta_min[i] <= p->theta_hat0[i]) && (p->theta_hat0[i] <= p->theta_max[i])))) {
+            return 16;
+        }
+    }
+    /* meas_min: finite */
+    for (i = 0; i < 4; ++i) {
+        if (!(sg_isfinite(p->meas_min[i]))) {
+            return 17;
+        }
+    }
+    /* meas_max: finite, meas_min < meas_max */
+    for (i = 0; i < 4; ++i) {
+        if (!(sg_isfinite(p->meas_max[i]) && (p->meas_min[i] < p->meas_max[i]))) {
+            return 18;
+        }
+    }
+    /* ref_min: finite */
+    for (i = 0; i < 6; ++i) {
+        if (!(sg_isfinite(p->ref_min[i]))) {
+            return 19;
+        }
+    }
+    /* ref_max: finite, ref_min < ref_max */
+    for (i = 0; i < 6; ++i) {
+        if (!(sg_isfinite(p->ref_max[i]) && (p->ref_min[i] < p->ref_max[i]))) {
+            return 20;
+        }
+    }
     /* control_period: finite, > 0, <= 1 */
     if (!(sg_isfinite(p->control_period) && p->control_period > 0.0 && p->control_period <= 1.0)) {
-        return 15;
+        return 21;
     }
     return -1;
 }
@@ -129,7 +171,17 @@ int blf_cl_2dof_param_check(const blf_cl_2dof_params_t *p)
 /* 1 when every measurement and reference entry lies in its declared physical range. */
 static int sg_inputs_plausible(const blf_cl_2dof_params_t *p, const double *meas, const double *ref)
 {
-    (void)p; (void)meas; (void)ref; /* this model declares no input ranges */
+    int i;
+    for (i = 0; i < BLF_CL_2DOF_NMEAS; ++i) {
+        if (meas[i] < p->meas_min[i] || meas[i] > p->meas_max[i]) {
+            return 0;
+        }
+    }
+    for (i = 0; i < BLF_CL_2DOF_NREF; ++i) {
+        if (ref[i] < p->ref_min[i] || ref[i] > p->ref_max[i]) {
+            return 0;
+        }
+    }
     return 1;
 }
 
@@ -347,6 +399,24 @@ static void sg_add_target(double *t, const double *Y, const double *tau, double 
     }
 }
 
+/* Projection onto the parameter box lo <= x <= hi, componentwise (step 4 of cl_blf.py: the
+ * Gamma^-1-weighted projection for diagonal Gamma); a NaN stays NaN for the finiteness check.
+ * Returns 1 when an entry moved. */
+static int sg_project_box(double *x, const double *lo, const double *hi, int n)
+{
+    int i, moved = 0;
+    for (i = 0; i < n; ++i) {
+        if (x[i] > hi[i]) {
+            x[i] = hi[i];
+            moved = 1;
+        } else if (x[i] < lo[i]) {
+            x[i] = lo[i];
+            moved = 1;
+        }
+    }
+    return moved;
+}
+
 static double sg_fro(const double *a, const double *b, int len)
 {
     double v = 0.0;
@@ -363,7 +433,9 @@ int blf_cl_2dof_init(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s)
     double a, r;
     int i;
     memset(s, 0, sizeof(*s));
-    if (blf_cl_2dof_param_check(p) >= 0) { /* every declared domain, incl. 1 <= stack_evals <= P_MAX */
+    /* every declared domain (safegen show blf_cl_2dof), incl. 1 <= P, stack_evals <= P_MAX and
+     * theta_min <= theta_hat0 <= theta_max; nothing structural is left to check by hand */
+    if (blf_cl_2dof_param_check(p) >= 0) {
         return BLF_CL_2DOF_STATUS_BAD_PARAMS;
     }
     for (i = 0; i < M; ++i) {
@@ -450,7 +522,7 @@ int blf_cl_2dof_step(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s,
     const double h = p->control_period;
     const double cross_term = (double)p->cross_term;
     const double *dY = 0, *dT = 0;
-    int i, j, slot, limited;
+    int i, j, slot, limited, projected;
 
     memcpy(cmd, s->u_last, sizeof(double) * N);
     if (!s->initialised) {
@@ -555,7 +627,9 @@ int blf_cl_2dof_step(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s,
         return BLF_CL_2DOF_STATUS_NUMERIC_FAILURE;
     }
 
-    /* 5. control law (2.42) with the updated estimate */
+    /* 5. projection onto the parameter box (cl_blf.py, step 4), then the control law (2.42) with the
+     *    updated estimate */
+    projected = sg_project_box(w->rhs, p->theta_min, p->theta_max, M);
     for (i = 0; i < N; ++i) {
         double v = w->tau_fb[i];
         for (j = 0; j < M; ++j) {
@@ -566,7 +640,8 @@ int blf_cl_2dof_step(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s,
     if (!sg_all_finite(w->tau, N) || !sg_all_finite(w->rhs, M)) {
         return BLF_CL_2DOF_STATUS_NONFINITE_OUTPUT;
     }
-    /* actuator limits: the torque filter (2.14) sees the applied (saturated) torque */
+    /* actuator limits: the torque filter (2.14) sees the applied (saturated) torque; a failure above
+     * takes precedence over command_limited (it returned before, state unchanged) */
     limited = sg_limit_command(p, w->tau);
 
     /* 6. commit */
@@ -606,6 +681,7 @@ int blf_cl_2dof_step(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s,
     memcpy(s->Y1_prev, w->Y1, sizeof(w->Y1));
     memcpy(s->Y2_prev, w->Y2, sizeof(w->Y2));
     memcpy(s->theta_hat, w->rhs, sizeof(w->rhs));
+    s->proj_count += projected;
     memcpy(s->e1, w->e1, sizeof(w->e1));
     memcpy(s->e2, w->e2, sizeof(w->e2));
     s->V1 = w->V1;

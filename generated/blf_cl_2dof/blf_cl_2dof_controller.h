@@ -43,6 +43,12 @@ typedef struct {
     double pinv_delta; /* regularisation of the Moore-Penrose term: e2 L/(e2'e2 + delta^2) [rad/s] (2.42) */
     int cross_term; /* 0: Moore-Penrose term (e2')^+ L as printed; 1: gradient b = dV1/de1 (smooth, same dV/dt) [-] (2.42) */
     double theta_hat0[5]; /* initial parameter estimate [p1, p2, p3, f1, f2] [mixed] (2.41) */
+    double theta_min[5]; /* lower corner of the parameter box the estimate is projected onto (must contain theta*) [mixed] (2.41) */
+    double theta_max[5]; /* upper corner of the parameter box [mixed] (2.41) */
+    double meas_min[4]; /* lowest physically possible measurement (angles: safety set (2.7) +- pi; speeds: 10 rad/s, 10x the reference's) [as meas] plausibility */
+    double meas_max[4]; /* highest physically possible measurement [as meas] plausibility */
+    double ref_min[6]; /* lowest plausible reference entry [as ref] plausibility */
+    double ref_max[6]; /* highest plausible reference entry [as ref] plausibility */
     double control_period; /* sampling period h [s] */
 } blf_cl_2dof_params_t;
 
@@ -86,6 +92,7 @@ typedef struct {
     int cand_rank[14];
     int stack_count, stack_last, stack_rank;
     double stack_lmin, stack_lmax;           /* extreme eigenvalues of gram */
+    long proj_count;                         /* steps whose estimate was projected onto the box */
     blf_cl_2dof_work_t work;
 } blf_cl_2dof_state_t;
 

@@ -20,7 +20,7 @@
 #define SG_NSIG_USED 4 /* declared signal entries */
 #define SG_NMON 2
 #define SG_NEVENTS 1
-#define SG_NCOLS 41
+#define SG_NCOLS 42
 #define SG_HAS_SENSOR 0 /* 0: the controller measures the plant state */
 #define SG_NMEAS 4
 #define SG_NW 0 /* standard normal draws per control sample (sensor noise) */
@@ -86,17 +86,23 @@ static const sg_param_entry_t sg_param_table[] = {
     {"kh", offsetof(sg_params_t, ctrl.kh), 1, 0},
     {"kt", offsetof(sg_params_t, ctrl.kt), 1, 0},
     {"log_every", offsetof(sg_params_t, scen.log_every), 1, 1},
+    {"meas_max", offsetof(sg_params_t, ctrl.meas_max), 4, 0},
+    {"meas_min", offsetof(sg_params_t, ctrl.meas_min), 4, 0},
     {"pinv_delta", offsetof(sg_params_t, ctrl.pinv_delta), 1, 0},
+    {"ref_max", offsetof(sg_params_t, ctrl.ref_max), 6, 0},
+    {"ref_min", offsetof(sg_params_t, ctrl.ref_min), 6, 0},
     {"stack_evals", offsetof(sg_params_t, ctrl.stack_evals), 1, 1},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
     {"switch_time", offsetof(sg_params_t, scen.switch_time), 1, 0},
     {"theta_hat0", offsetof(sg_params_t, ctrl.theta_hat0), 5, 0},
+    {"theta_max", offsetof(sg_params_t, ctrl.theta_max), 5, 0},
+    {"theta_min", offsetof(sg_params_t, ctrl.theta_min), 5, 0},
     {"theta_true", offsetof(sg_params_t, plant.theta_true), 5, 0},
     {"theta_true_after", offsetof(sg_params_t, scen.theta_true_after), 5, 0},
     {"x1_0", offsetof(sg_params_t, scen.x1_0), 2, 0},
     {"x2_0", offsetof(sg_params_t, scen.x2_0), 2, 0},
 };
-#define SG_NPARAM_ENTRIES 27
+#define SG_NPARAM_ENTRIES 33
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
@@ -140,6 +146,7 @@ static const char *const sg_columns[SG_NCOLS] = {
     "stack_rank",
     "stack_lmin",
     "stack_lmax",
+    "proj_count",
 };
 
 static const char *const sg_status_names[] = {
@@ -273,6 +280,8 @@ static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
     out[n] = (double)s->stack_lmin;
     n += 1;
     out[n] = (double)s->stack_lmax;
+    n += 1;
+    out[n] = (double)s->proj_count;
     n += 1;
     return n;
 }

@@ -43,6 +43,14 @@ typedef struct {
     double pinv_delta; /* regularisation of the Moore-Penrose term: e2 L/(e2'e2 + delta^2) [rad/s] (2.42) */
     int cross_term; /* 0: Moore-Penrose term (e2')^+ L as printed; 1: gradient b = dV1/de1 (smooth, same dV/dt) [-] (2.42) */
     double theta_hat0[11]; /* initial parameter estimate [p1, p2, p3, p4, p5, p6, p7, p8, p9, p10, f] [mixed] (2.41) */
+    double theta_min[11]; /* lower corner of the parameter box the estimate is projected onto (must contain theta*) [mixed] (2.41) */
+    double theta_max[11]; /* upper corner of the parameter box [mixed] (2.41) */
+    double meas_min[6]; /* lowest physically possible measurement (URDF joint limits +-2.8 rad plus 0.2 rad; speeds: twice the URDF velocity limit 3 rad/s) [as meas] plausibility */
+    double meas_max[6]; /* highest physically possible measurement [as meas] plausibility */
+    double ref_min[9]; /* lowest plausible reference entry [as ref] plausibility */
+    double ref_max[9]; /* highest plausible reference entry [as ref] plausibility */
+    double cmd_min[3]; /* lower actuator limit (URDF effort limit 30 N m per joint) [N m] actuator limits */
+    double cmd_max[3]; /* upper actuator limit [N m] actuator limits */
     double control_period; /* sampling period h [s] */
 } blf_cl_3dof_params_t;
 
@@ -86,8 +94,17 @@ typedef struct {
     int cand_rank[30];
     int stack_count, stack_last, stack_rank;
     double stack_lmin, stack_lmax;           /* extreme eigenvalues of gram */
+    long proj_count;                         /* steps whose estimate was projected onto the box */
     blf_cl_3dof_work_t work;
 } blf_cl_3dof_state_t;
+
+/* Index (declaration order, as in blf_cl_3dof_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; blf_cl_3dof_init returns BLF_CL_3DOF_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show blf_cl_3dof` lists (the same declaration validates --set). */
+int blf_cl_3dof_param_check(const blf_cl_3dof_params_t *p);
+
+/* Name of parameter `index` as returned by blf_cl_3dof_param_check ("" for an index out of range). */
+const char *blf_cl_3dof_param_name(int index);
 
 /* Validate p and reset s. Returns BLF_CL_3DOF_STATUS_OK or BLF_CL_3DOF_STATUS_BAD_PARAMS. */
 int blf_cl_3dof_init(const blf_cl_3dof_params_t *p, blf_cl_3dof_state_t *s);

@@ -20,7 +20,7 @@
 #define SG_NSIG_USED 6 /* declared signal entries */
 #define SG_NMON 2
 #define SG_NEVENTS 0
-#define SG_NCOLS 80
+#define SG_NCOLS 81
 #define SG_HAS_SENSOR 0 /* 0: the controller measures the plant state */
 #define SG_NMEAS 6
 #define SG_NW 0 /* standard normal draws per control sample (sensor noise) */
@@ -71,6 +71,8 @@ static const sg_param_entry_t sg_param_table[] = {
     {"Gamma", offsetof(sg_params_t, ctrl.Gamma), 11, 0},
     {"P", offsetof(sg_params_t, ctrl.P), 1, 1},
     {"Yf_min", offsetof(sg_params_t, ctrl.Yf_min), 1, 0},
+    {"cmd_max", offsetof(sg_params_t, ctrl.cmd_max), 3, 0},
+    {"cmd_min", offsetof(sg_params_t, ctrl.cmd_min), 3, 0},
     {"control_period", offsetof(sg_params_t, ctrl.control_period), 1, 0},
     {"control_period", offsetof(sg_params_t, scen.control_period), 1, 0},
     {"cross_term", offsetof(sg_params_t, ctrl.cross_term), 1, 1},
@@ -87,16 +89,22 @@ static const sg_param_entry_t sg_param_table[] = {
     {"kh", offsetof(sg_params_t, ctrl.kh), 1, 0},
     {"kt", offsetof(sg_params_t, ctrl.kt), 1, 0},
     {"log_every", offsetof(sg_params_t, scen.log_every), 1, 1},
+    {"meas_max", offsetof(sg_params_t, ctrl.meas_max), 6, 0},
+    {"meas_min", offsetof(sg_params_t, ctrl.meas_min), 6, 0},
     {"payload", offsetof(sg_params_t, plant.payload), 1, 0},
     {"pinv_delta", offsetof(sg_params_t, ctrl.pinv_delta), 1, 0},
+    {"ref_max", offsetof(sg_params_t, ctrl.ref_max), 9, 0},
+    {"ref_min", offsetof(sg_params_t, ctrl.ref_min), 9, 0},
     {"stack_evals", offsetof(sg_params_t, ctrl.stack_evals), 1, 1},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
     {"t_start", offsetof(sg_params_t, scen.t_start), 1, 0},
     {"theta_hat0", offsetof(sg_params_t, ctrl.theta_hat0), 11, 0},
+    {"theta_max", offsetof(sg_params_t, ctrl.theta_max), 11, 0},
+    {"theta_min", offsetof(sg_params_t, ctrl.theta_min), 11, 0},
     {"x1_0", offsetof(sg_params_t, scen.x1_0), 3, 0},
     {"x2_0", offsetof(sg_params_t, scen.x2_0), 3, 0},
 };
-#define SG_NPARAM_ENTRIES 27
+#define SG_NPARAM_ENTRIES 35
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
@@ -179,6 +187,7 @@ static const char *const sg_columns[SG_NCOLS] = {
     "stack_rank",
     "stack_lmin",
     "stack_lmax",
+    "proj_count",
 };
 
 static const char *const sg_status_names[] = {
@@ -310,6 +319,8 @@ static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
     out[n] = (double)s->stack_lmin;
     n += 1;
     out[n] = (double)s->stack_lmax;
+    n += 1;
+    out[n] = (double)s->proj_count;
     n += 1;
     return n;
 }

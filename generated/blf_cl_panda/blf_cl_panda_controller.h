@@ -43,6 +43,12 @@ typedef struct {
     double pinv_delta; /* regularisation of the Moore-Penrose term: e2 L/(e2'e2 + delta^2) [rad/s] (2.42) */
     int cross_term; /* 0: Moore-Penrose term (e2')^+ L as printed; 1: gradient b = dV1/de1 (smooth, same dV/dt) [-] (2.42) */
     double theta_hat0[50]; /* initial parameter estimate [panda_link1.Izz_R, panda_link2.mc_x, panda_link2.Ixy, panda_link2.Ixz, panda_link2.Iyz, panda_link2.Izz_R, panda_link3.mc_x_R, panda_link3.mc_z_R, panda_link3.Ixy_R, panda_link3.Iyy_R, panda_link3.Ixz, panda_link3.Iyz, panda_link3.Izz_R, panda_link4.mc_x_R, panda_link4.mc_z_R, panda_link4.Ixx_R, panda_link4.Ixy_R, panda_link4.Iyy_R, panda_link4.Ixz, panda_link4.Iyz, panda_link4.Izz_R, panda_link5.mc_x, panda_link5.mc_y_R, panda_link5.mc_z_R, panda_link5.Ixx_R, panda_link5.Ixy, panda_link5.Ixz, panda_link5.Iyz, panda_link5.Izz_R, panda_link6.mc_x_R, panda_link6.Ixy_R, panda_link6.Ixz, panda_link6.Iyz, panda_link6.Izz_R, panda_link7.mc_x, panda_link7.mc_y, panda_link7.mc_z_R, panda_link7.Ixx_R, panda_link7.Ixy, panda_link7.Iyy_R, panda_link7.Ixz, panda_link7.Iyz, panda_link7.Izz, fv1, fv2, fv3, fv4, fv5, fv6, fv7] [mixed] (2.41) */
+    double theta_min[50]; /* lower corner of the parameter box the estimate is projected onto (must contain theta*) [mixed] (2.41) */
+    double theta_max[50]; /* upper corner of the parameter box [mixed] (2.41) */
+    double meas_min[14]; /* lowest physically possible measurement (URDF joint limits plus 0.1 rad; speeds: twice the URDF velocity limits) [as meas] plausibility */
+    double meas_max[14]; /* highest physically possible measurement [as meas] plausibility */
+    double ref_min[21]; /* lowest plausible reference entry [as ref] plausibility */
+    double ref_max[21]; /* highest plausible reference entry [as ref] plausibility */
     double control_period; /* sampling period h [s] */
 } blf_cl_panda_params_t;
 
@@ -86,8 +92,17 @@ typedef struct {
     int cand_rank[100];
     int stack_count, stack_last, stack_rank;
     double stack_lmin, stack_lmax;           /* extreme eigenvalues of gram */
+    long proj_count;                         /* steps whose estimate was projected onto the box */
     blf_cl_panda_work_t work;
 } blf_cl_panda_state_t;
+
+/* Index (declaration order, as in blf_cl_panda_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; blf_cl_panda_init returns BLF_CL_PANDA_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show blf_cl_panda` lists (the same declaration validates --set). */
+int blf_cl_panda_param_check(const blf_cl_panda_params_t *p);
+
+/* Name of parameter `index` as returned by blf_cl_panda_param_check ("" for an index out of range). */
+const char *blf_cl_panda_param_name(int index);
 
 /* Validate p and reset s. Returns BLF_CL_PANDA_STATUS_OK or BLF_CL_PANDA_STATUS_BAD_PARAMS. */
 int blf_cl_panda_init(const blf_cl_panda_params_t *p, blf_cl_panda_state_t *s);

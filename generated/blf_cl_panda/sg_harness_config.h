@@ -20,7 +20,7 @@
 #define SG_NSIG_USED 14 /* declared signal entries */
 #define SG_NMON 2
 #define SG_NEVENTS 0
-#define SG_NCOLS 476
+#define SG_NCOLS 477
 #define SG_HAS_SENSOR 0 /* 0: the controller measures the plant state */
 #define SG_NMEAS 14
 #define SG_NW 0 /* standard normal draws per control sample (sensor noise) */
@@ -87,18 +87,24 @@ static const sg_param_entry_t sg_param_table[] = {
     {"kh", offsetof(sg_params_t, ctrl.kh), 1, 0},
     {"kt", offsetof(sg_params_t, ctrl.kt), 1, 0},
     {"log_every", offsetof(sg_params_t, scen.log_every), 1, 1},
+    {"meas_max", offsetof(sg_params_t, ctrl.meas_max), 14, 0},
+    {"meas_min", offsetof(sg_params_t, ctrl.meas_min), 14, 0},
     {"pinv_delta", offsetof(sg_params_t, ctrl.pinv_delta), 1, 0},
     {"q_amp", offsetof(sg_params_t, scen.q_amp), 7, 0},
     {"q_mid", offsetof(sg_params_t, scen.q_mid), 7, 0},
     {"q_omega", offsetof(sg_params_t, scen.q_omega), 7, 0},
+    {"ref_max", offsetof(sg_params_t, ctrl.ref_max), 21, 0},
+    {"ref_min", offsetof(sg_params_t, ctrl.ref_min), 21, 0},
     {"stack_evals", offsetof(sg_params_t, ctrl.stack_evals), 1, 1},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
     {"theta_hat0", offsetof(sg_params_t, ctrl.theta_hat0), 50, 0},
+    {"theta_max", offsetof(sg_params_t, ctrl.theta_max), 50, 0},
+    {"theta_min", offsetof(sg_params_t, ctrl.theta_min), 50, 0},
     {"theta_true", offsetof(sg_params_t, plant.theta_true), 50, 0},
     {"x1_0", offsetof(sg_params_t, scen.x1_0), 7, 0},
     {"x2_0", offsetof(sg_params_t, scen.x2_0), 7, 0},
 };
-#define SG_NPARAM_ENTRIES 28
+#define SG_NPARAM_ENTRIES 34
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
@@ -577,6 +583,7 @@ static const char *const sg_columns[SG_NCOLS] = {
     "stack_rank",
     "stack_lmin",
     "stack_lmax",
+    "proj_count",
 };
 
 static const char *const sg_status_names[] = {
@@ -709,6 +716,8 @@ static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
     out[n] = (double)s->stack_lmin;
     n += 1;
     out[n] = (double)s->stack_lmax;
+    n += 1;
+    out[n] = (double)s->proj_count;
     n += 1;
     return n;
 }

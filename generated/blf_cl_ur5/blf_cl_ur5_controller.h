@@ -43,6 +43,12 @@ typedef struct {
     double pinv_delta; /* regularisation of the Moore-Penrose term: e2 L/(e2'e2 + delta^2) [rad/s] (2.42) */
     int cross_term; /* 0: Moore-Penrose term (e2')^+ L as printed; 1: gradient b = dV1/de1 (smooth, same dV/dt) [-] (2.42) */
     double theta_hat0[42]; /* initial parameter estimate [upper_arm_link.mc_x, upper_arm_link.mc_z_R, upper_arm_link.Ixx_R, upper_arm_link.Ixy, upper_arm_link.Iyy_R, upper_arm_link.Ixz, upper_arm_link.Iyz_R, forearm_link.mc_x, forearm_link.mc_z_R, forearm_link.Ixy, forearm_link.Iyy_R, forearm_link.Ixz, forearm_link.Iyz_R, forearm_link.Izz_R, wrist_1_link.mc_x, wrist_1_link.Ixx_R, wrist_1_link.Ixy, wrist_1_link.Ixz, wrist_1_link.Iyz_R, wrist_1_link.Izz_R, wrist_2_link.mc_x, wrist_2_link.mc_z_R, wrist_2_link.Ixy, wrist_2_link.Iyy_R, wrist_2_link.Ixz, wrist_2_link.Iyz_R, wrist_2_link.Izz_R, wrist_3_link.mc_x, wrist_3_link.mc_y_R, wrist_3_link.mc_z, wrist_3_link.Ixx_R, wrist_3_link.Ixy, wrist_3_link.Iyy, wrist_3_link.Ixz, wrist_3_link.Iyz, wrist_3_link.Izz_R, fv1, fv2, fv3, fv4, fv5, fv6] [mixed] (2.41) */
+    double theta_min[42]; /* lower corner of the parameter box the estimate is projected onto (must contain theta*) [mixed] (2.41) */
+    double theta_max[42]; /* upper corner of the parameter box [mixed] (2.41) */
+    double meas_min[12]; /* lowest physically possible measurement (URDF joint limits plus 0.1 rad; speeds: twice the URDF velocity limits) [as meas] plausibility */
+    double meas_max[12]; /* highest physically possible measurement [as meas] plausibility */
+    double ref_min[18]; /* lowest plausible reference entry [as ref] plausibility */
+    double ref_max[18]; /* highest plausible reference entry [as ref] plausibility */
     double control_period; /* sampling period h [s] */
 } blf_cl_ur5_params_t;
 
@@ -86,8 +92,17 @@ typedef struct {
     int cand_rank[84];
     int stack_count, stack_last, stack_rank;
     double stack_lmin, stack_lmax;           /* extreme eigenvalues of gram */
+    long proj_count;                         /* steps whose estimate was projected onto the box */
     blf_cl_ur5_work_t work;
 } blf_cl_ur5_state_t;
+
+/* Index (declaration order, as in blf_cl_ur5_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; blf_cl_ur5_init returns BLF_CL_UR5_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show blf_cl_ur5` lists (the same declaration validates --set). */
+int blf_cl_ur5_param_check(const blf_cl_ur5_params_t *p);
+
+/* Name of parameter `index` as returned by blf_cl_ur5_param_check ("" for an index out of range). */
+const char *blf_cl_ur5_param_name(int index);
 
 /* Validate p and reset s. Returns BLF_CL_UR5_STATUS_OK or BLF_CL_UR5_STATUS_BAD_PARAMS. */
 int blf_cl_ur5_init(const blf_cl_ur5_params_t *p, blf_cl_ur5_state_t *s);

@@ -35,6 +35,10 @@ typedef struct {
     double diff_filter; /* time constant of the first-order filter on the differenced velocity and acceleration (0: none; tde_source = 1 only) [s] (3.6) */
     int tde_sync; /* 1: u_0 synchronised with the differentiated accelerations (F(z) (u_(k-1) + u_(k-2)) / 2, tde.synchronise); 0: the printed pairing u_0 = u_(k-1) (tde_source = 1 only; use 1 with diff_filter > 0) [-] (3.6), (3.22) */
     double u_init[3]; /* command before the first step (u_0 of the first increment) [as u] (3.22) */
+    double meas_min[6]; /* lowest physically possible measurement (reach 0.88 m; 10 m/s; 1e5 m/s^2 (URDF limits, see source)) [as meas] plausibility */
+    double meas_max[6]; /* highest physically possible measurement [as meas] plausibility */
+    double ref_min[6]; /* lowest plausible reference entry [as ref] plausibility */
+    double ref_max[6]; /* highest plausible reference entry [as ref] plausibility */
     double control_period; /* sampling period h [s] */
 } issblf_3dof_params_t;
 
@@ -64,6 +68,14 @@ typedef struct {
     double sy1[3], sy2[3];  /* synchroniser stages; u_0 = sy2 (tde_sync) */
     issblf_3dof_work_t work;
 } issblf_3dof_state_t;
+
+/* Index (declaration order, as in issblf_3dof_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; issblf_3dof_init returns ISSBLF_3DOF_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show issblf_3dof` lists (the same declaration validates --set). */
+int issblf_3dof_param_check(const issblf_3dof_params_t *p);
+
+/* Name of parameter `index` as returned by issblf_3dof_param_check ("" for an index out of range). */
+const char *issblf_3dof_param_name(int index);
 
 /* Validate p and reset s. Returns ISSBLF_3DOF_STATUS_OK or ISSBLF_3DOF_STATUS_BAD_PARAMS. */
 int issblf_3dof_init(const issblf_3dof_params_t *p, issblf_3dof_state_t *s);

@@ -90,6 +90,8 @@ static const sg_param_entry_t sg_param_table[] = {
     {"eps_lo", offsetof(sg_params_t, ctrl.eps_lo), 2, 0},
     {"gbar", offsetof(sg_params_t, ctrl.gbar), 6, 0},
     {"log_every", offsetof(sg_params_t, scen.log_every), 1, 1},
+    {"meas_max", offsetof(sg_params_t, ctrl.meas_max), 6, 0},
+    {"meas_min", offsetof(sg_params_t, ctrl.meas_min), 6, 0},
     {"no_torque", offsetof(sg_params_t, scen.no_torque), 3, 0},
     {"noise_std", offsetof(sg_params_t, scen.noise_std), 1, 0},
     {"omega", offsetof(sg_params_t, scen.omega), 1, 0},
@@ -98,6 +100,8 @@ static const sg_param_entry_t sg_param_table[] = {
     {"qd0", offsetof(sg_params_t, scen.qd0), 3, 0},
     {"radius", offsetof(sg_params_t, scen.radius), 1, 0},
     {"ramp_time", offsetof(sg_params_t, scen.ramp_time), 1, 0},
+    {"ref_max", offsetof(sg_params_t, ctrl.ref_max), 6, 0},
+    {"ref_min", offsetof(sg_params_t, ctrl.ref_min), 6, 0},
     {"seed", offsetof(sg_params_t, scen.seed), 1, 1},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
     {"tau_ext", offsetof(sg_params_t, plant.tau_ext), 3, 0},
@@ -105,7 +109,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"tde_sync", offsetof(sg_params_t, ctrl.tde_sync), 1, 1},
     {"u_init", offsetof(sg_params_t, ctrl.u_init), 3, 0},
 };
-#define SG_NPARAM_ENTRIES 29
+#define SG_NPARAM_ENTRIES 33
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",

@@ -38,6 +38,10 @@ typedef struct {
     double diff_filter; /* filter time constant on differenced signals (0: none) [s] (3.6) */
     int tde_sync; /* 1: U_0 (realised T_(k-1) R(eta_k) e3) and tau_0 synchronised with the differentiated accelerations (F(z) (u_(k-1) + u_(k-2)) / 2, tde.synchronise); 0: the printed pairing u_0 = u_(k-1) (tde_source = 1 only; use 1 with diff_filter > 0) [-] (3.6), (3.22) */
     double acc_init[6]; /* tde_source = 1: [zeta'', eta''] assumed at the first sample, before any difference exists (default: free fall under the zero initial thrust -- gravity, not a vehicle model) [m/s^2, rad/s^2] (3.6) */
+    double meas_min[18]; /* lowest physically possible measurement (planner area + 20 m, 30 m/s, 16 g; angles one turn, 1e4 rad/s, 1e7 rad/s^2 (see source)) [as meas] plausibility */
+    double meas_max[18]; /* highest physically possible measurement [as meas] plausibility */
+    double ref_min[9]; /* lowest plausible reference entry [as ref] plausibility */
+    double ref_max[9]; /* highest plausible reference entry [as ref] plausibility */
     double control_period; /* sampling period h [s] */
 } issblf_quadrotor_params_t;
 
@@ -66,6 +70,14 @@ typedef struct {
     double tau_prev2[3], ty1[3], ty2[3];       /* tau_0 synchroniser: tau_(k-2), stages */
     issblf_quadrotor_work_t work;
 } issblf_quadrotor_state_t;
+
+/* Index (declaration order, as in issblf_quadrotor_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; issblf_quadrotor_init returns ISSBLF_QUADROTOR_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show issblf_quadrotor` lists (the same declaration validates --set). */
+int issblf_quadrotor_param_check(const issblf_quadrotor_params_t *p);
+
+/* Name of parameter `index` as returned by issblf_quadrotor_param_check ("" for an index out of range). */
+const char *issblf_quadrotor_param_name(int index);
 
 /* Validate p and reset s. Returns ISSBLF_QUADROTOR_STATUS_OK or ISSBLF_QUADROTOR_STATUS_BAD_PARAMS. */
 int issblf_quadrotor_init(const issblf_quadrotor_params_t *p, issblf_quadrotor_state_t *s);

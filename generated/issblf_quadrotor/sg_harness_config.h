@@ -109,12 +109,16 @@ static const sg_param_entry_t sg_param_table[] = {
     {"kd_att", offsetof(sg_params_t, ctrl.kd_att), 3, 0},
     {"kp_att", offsetof(sg_params_t, ctrl.kp_att), 3, 0},
     {"log_every", offsetof(sg_params_t, scen.log_every), 1, 1},
+    {"meas_max", offsetof(sg_params_t, ctrl.meas_max), 18, 0},
+    {"meas_min", offsetof(sg_params_t, ctrl.meas_min), 18, 0},
     {"n_obstacles", offsetof(sg_params_t, scen.n_obstacles), 1, 1},
     {"noise_std", offsetof(sg_params_t, scen.noise_std), 1, 0},
     {"noise_std_att", offsetof(sg_params_t, scen.noise_std_att), 1, 0},
     {"obstacle_centres", offsetof(sg_params_t, scen.obstacle_centres), 28, 0},
     {"obstacle_radii", offsetof(sg_params_t, scen.obstacle_radii), 14, 0},
     {"p0", offsetof(sg_params_t, scen.p0), 3, 0},
+    {"ref_max", offsetof(sg_params_t, ctrl.ref_max), 9, 0},
+    {"ref_min", offsetof(sg_params_t, ctrl.ref_min), 9, 0},
     {"seed", offsetof(sg_params_t, scen.seed), 1, 1},
     {"segment_time", offsetof(sg_params_t, scen.segment_time), 11, 0},
     {"speed", offsetof(sg_params_t, scen.speed), 1, 0},
@@ -127,7 +131,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"wind", offsetof(sg_params_t, plant.wind), 3, 0},
     {"yaw_ref", offsetof(sg_params_t, ctrl.yaw_ref), 1, 0},
 };
-#define SG_NPARAM_ENTRIES 41
+#define SG_NPARAM_ENTRIES 45
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",

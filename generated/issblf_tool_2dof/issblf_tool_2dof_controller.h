@@ -35,6 +35,12 @@ typedef struct {
     double diff_filter; /* time constant of the first-order filter on the differenced velocity and acceleration (0: none; tde_source = 1 only) [s] (3.6) */
     int tde_sync; /* 1: u_0 synchronised with the differentiated accelerations (F(z) (u_(k-1) + u_(k-2)) / 2, tde.synchronise); 0: the printed pairing u_0 = u_(k-1) (tde_source = 1 only; use 1 with diff_filter > 0) [-] (3.6), (3.22) */
     double u_init[2]; /* command before the first step (u_0 of the first increment) [as u] (3.22) */
+    double meas_min[6]; /* lowest physically possible measurement (reach 3 m + 0.5 m; 50 m/s; 1e4 m/s^2 (URDF limits, see source)) [as meas] plausibility */
+    double meas_max[6]; /* highest physically possible measurement [as meas] plausibility */
+    double ref_min[6]; /* lowest plausible reference entry [as ref] plausibility */
+    double ref_max[6]; /* highest plausible reference entry [as ref] plausibility */
+    double cmd_min[2]; /* lower actuator limit (URDF effort limit 100 N m per joint) [N m] actuator limits */
+    double cmd_max[2]; /* upper actuator limit [N m] actuator limits */
     double control_period; /* sampling period h [s] */
 } issblf_tool_2dof_params_t;
 
@@ -64,6 +70,14 @@ typedef struct {
     double sy1[2], sy2[2];  /* synchroniser stages; u_0 = sy2 (tde_sync) */
     issblf_tool_2dof_work_t work;
 } issblf_tool_2dof_state_t;
+
+/* Index (declaration order, as in issblf_tool_2dof_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; issblf_tool_2dof_init returns ISSBLF_TOOL_2DOF_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show issblf_tool_2dof` lists (the same declaration validates --set). */
+int issblf_tool_2dof_param_check(const issblf_tool_2dof_params_t *p);
+
+/* Name of parameter `index` as returned by issblf_tool_2dof_param_check ("" for an index out of range). */
+const char *issblf_tool_2dof_param_name(int index);
 
 /* Validate p and reset s. Returns ISSBLF_TOOL_2DOF_STATUS_OK or ISSBLF_TOOL_2DOF_STATUS_BAD_PARAMS. */
 int issblf_tool_2dof_init(const issblf_tool_2dof_params_t *p, issblf_tool_2dof_state_t *s);

@@ -78,6 +78,8 @@ static const sg_param_entry_t sg_param_table[] = {
     {"L2", offsetof(sg_params_t, ctrl.L2), 2, 0},
     {"buffer", offsetof(sg_params_t, scen.buffer), 1, 0},
     {"centre", offsetof(sg_params_t, scen.centre), 2, 0},
+    {"cmd_max", offsetof(sg_params_t, ctrl.cmd_max), 2, 0},
+    {"cmd_min", offsetof(sg_params_t, ctrl.cmd_min), 2, 0},
     {"control_period", offsetof(sg_params_t, ctrl.control_period), 1, 0},
     {"control_period", offsetof(sg_params_t, scen.control_period), 1, 0},
     {"diff_filter", offsetof(sg_params_t, ctrl.diff_filter), 1, 0},
@@ -86,12 +88,16 @@ static const sg_param_entry_t sg_param_table[] = {
     {"eps_lo", offsetof(sg_params_t, ctrl.eps_lo), 2, 0},
     {"gbar", offsetof(sg_params_t, ctrl.gbar), 4, 0},
     {"log_every", offsetof(sg_params_t, scen.log_every), 1, 1},
+    {"meas_max", offsetof(sg_params_t, ctrl.meas_max), 6, 0},
+    {"meas_min", offsetof(sg_params_t, ctrl.meas_min), 6, 0},
     {"noise_std", offsetof(sg_params_t, scen.noise_std), 1, 0},
     {"omega", offsetof(sg_params_t, scen.omega), 1, 0},
     {"phase", offsetof(sg_params_t, scen.phase), 1, 0},
     {"q0", offsetof(sg_params_t, scen.q0), 2, 0},
     {"qd0", offsetof(sg_params_t, scen.qd0), 2, 0},
     {"radius", offsetof(sg_params_t, scen.radius), 1, 0},
+    {"ref_max", offsetof(sg_params_t, ctrl.ref_max), 6, 0},
+    {"ref_min", offsetof(sg_params_t, ctrl.ref_min), 6, 0},
     {"seed", offsetof(sg_params_t, scen.seed), 1, 1},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
     {"task", offsetof(sg_params_t, scen.task), 1, 1},
@@ -103,7 +109,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"tool_length_rate", offsetof(sg_params_t, plant.tool_length_rate), 1, 0},
     {"u_init", offsetof(sg_params_t, ctrl.u_init), 2, 0},
 };
-#define SG_NPARAM_ENTRIES 28
+#define SG_NPARAM_ENTRIES 34
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
