@@ -60,6 +60,10 @@ from . import tde
 from .cl_blf import domain_violation, runtime_params
 
 
+#: Theorem 3.1 needs L2 - I > 0 (the condition after (3.33))
+L2_ABOVE_ONE = (("L2 > 1", "L2 - I must be positive definite: all entries > 1 (Thm. 3.1)"),)
+
+
 def gbar_matrix(values: Mapping[str, np.ndarray], m: int, nu: int) -> np.ndarray:
     """g_bar (m x nu) from its row-major parameter vector."""
     return np.asarray(values["gbar"], float).reshape(m, nu)
@@ -84,7 +88,7 @@ class IssBlfController(ControllerMethod):
             Param("L1", tuple(np.broadcast_to(L1, (m,)).tolist()), "1/s", "step-1 gain (diagonal of L1)",
                   "(3.17)", size=m, positive=True),
             Param("L2", tuple(np.broadcast_to(L2, (m,)).tolist()), "1/s", "step-2 gain (diagonal of L2), > 1",
-                  "(3.21)", size=m, above=1.0),
+                  "(3.21)", size=m, require=L2_ABOVE_ONE),
             Param("eps_lo", tuple(eps.tolist()), "m", "lower performance bound: e1 > -eps_lo", "(3.15)", size=m,
                   positive=True),
             Param("eps_hi", tuple(eps.tolist()), "m", "upper performance bound: e1 < eps_hi", "(3.15)", size=m,

@@ -49,7 +49,7 @@ from ..spec import ControllerMethod, LogSignal
 from ..symbolic import iss_blf
 from . import tde
 from .cl_blf import domain_violation, runtime_params
-from .iss_blf import initial_error
+from .iss_blf import L2_ABOVE_ONE, initial_error
 
 
 class IssBlfQuadrotorController(ControllerMethod):
@@ -70,7 +70,7 @@ class IssBlfQuadrotorController(ControllerMethod):
             Param("L1", tuple(np.broadcast_to(L1, (3,)).tolist()), "1/s", "step-1 gain (diagonal)", "(3.17)",
                   size=3, positive=True),
             Param("L2", tuple(np.broadcast_to(L2, (3,)).tolist()), "1/s", "step-2 gain (diagonal), > 1", "(3.21)",
-                  size=3, above=1.0),
+                  size=3, require=L2_ABOVE_ONE),
             Param("eps_lo", tuple(eps.tolist()), "m", "lower performance bound: e1 > -eps_lo", "(3.15)", size=3,
                   positive=True),
             Param("eps_hi", tuple(eps.tolist()), "m", "upper performance bound: e1 < eps_hi", "(3.15)", size=3,

@@ -56,9 +56,9 @@ int issblf_3dof_param_check(const issblf_3dof_params_t *p)
             return 1;
         }
     }
-    /* L2: finite, > 1 */
+    /* L2: finite, L2 > 1 */
     for (i = 0; i < 2; ++i) {
-        if (!(sg_isfinite(p->L2[i]) && p->L2[i] > 1.0)) {
+        if (!(sg_isfinite(p->L2[i]) && (p->L2[i] > 1.0))) {
             return 2;
         }
     }

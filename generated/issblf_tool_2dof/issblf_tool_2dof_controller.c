@@ -58,9 +58,9 @@ int issblf_tool_2dof_param_check(const issblf_tool_2dof_params_t *p)
             return 1;
         }
     }
-    /* L2: finite, > 1 */
+    /* L2: finite, L2 > 1 */
     for (i = 0; i < 2; ++i) {
-        if (!(sg_isfinite(p->L2[i]) && p->L2[i] > 1.0)) {
+        if (!(sg_isfinite(p->L2[i]) && (p->L2[i] > 1.0))) {
             return 2;
         }
     }
