@@ -31,6 +31,17 @@ norm.  The measurement layout is [p (m), p' (m), p'' (m)] (a model's ``Sensor``)
 
 A step is transactional: a non-finite measurement, an error outside the performance set (the BLF
 is singular there) or a non-finite command returns a status and leaves the state unchanged.
+
+**Guards** (``guards.py``).  A measurement or reference outside its declared physical range returns
+``implausible_input`` before anything is computed, so the time-delay estimate (the delayed pair
+(x2'_0, u_0), the differentiator's memory) never learns from it; a non-finite velocity, acceleration
+estimate or command is refused (``nonfinite_output``).  With declared actuator limits the command is
+u = sat(u_0 + Delta_u), a change of (3.22), and the saturated, applied u is the u_0 of the next
+increment, so h_hat (3.6) pairs x2'_0 with the input that really produced it.  The saturation error
+g_bar (sat(u) - u) then enters the estimation error xi of (3.27)-(3.28) like a disturbance: Theorem 3.1
+still gives input-to-state stability of (e1, e2) with respect to xi, with the larger xi while the
+command is clipped (no guarantee that the performance set is kept then).  Such a step returns the
+advisory ``command_limited``; every failure status takes precedence (returned before saturation).
 """
 from __future__ import annotations
 
@@ -40,12 +51,17 @@ from typing import Mapping
 import casadi as ca
 import numpy as np
 
-from .. import status
+from .. import guards, status
 from ..errors import DeclarationError
 from ..params import Param, scalar
 from ..spec import ControllerMethod, LogSignal
 from ..symbolic import iss_blf
 from . import tde
+from .cl_blf import domain_violation, runtime_params
+
+
+#: Theorem 3.1 needs L2 - I > 0 (the condition after (3.33))
+L2_ABOVE_ONE = (("L2 > 1", "L2 - I must be positive definite: all entries > 1 (Thm. 3.1)"),)
 
 
 def gbar_matrix(values: Mapping[str, np.ndarray], m: int, nu: int) -> np.ndarray:
@@ -72,7 +88,7 @@ class IssBlfController(ControllerMethod):
             Param("L1", tuple(np.broadcast_to(L1, (m,)).tolist()), "1/s", "step-1 gain (diagonal of L1)",
                   "(3.17)", size=m, positive=True),
             Param("L2", tuple(np.broadcast_to(L2, (m,)).tolist()), "1/s", "step-2 gain (diagonal of L2), > 1",
-                  "(3.21)", size=m, above=1.0),
+                  "(3.21)", size=m, require=L2_ABOVE_ONE),
             Param("eps_lo", tuple(eps.tolist()), "m", "lower performance bound: e1 > -eps_lo", "(3.15)", size=m,
                   positive=True),
             Param("eps_hi", tuple(eps.tolist()), "m", "upper performance bound: e1 < eps_hi", "(3.15)", size=m,
@@ -270,10 +286,9 @@ class IssBlfRuntime:
 
     def init(self) -> int:
         v, m, nu = self.v, self.method.m, self.method.nu
-        h, tf = scalar(v, "control_period"), scalar(v, "diff_filter")
-        if not (h > 0 and tf >= 0 and np.all(v["L1"] > 0) and np.all(v["L2"] > 1)
-                and np.all(v["eps_lo"] > 0) and np.all(v["eps_hi"] > 0) and np.all(np.isfinite(v["u_init"]))):
+        if domain_violation(runtime_params(self.method), v) >= 0:
             return status.BAD_PARAMS
+        h, tf = scalar(v, "control_period"), scalar(v, "diff_filter")
         gp = np.asarray(self.f_pinv(v["gbar"]), float)
         if not np.all(np.isfinite(gp)):
             return status.BAD_PARAMS
@@ -290,6 +305,8 @@ class IssBlfRuntime:
             return status.NOT_INITIALISED, np.zeros(self.method.nu)
         if not (np.all(np.isfinite(meas)) and np.all(np.isfinite(ref))):
             return status.NONFINITE_INPUT, s.u_last.copy()
+        if not guards.inputs_plausible(v, meas, ref):
+            return status.IMPLAUSIBLE_INPUT, s.u_last.copy()
         h = scalar(v, "control_period")
         p = meas[:m]
         e1 = p - ref[:m]
@@ -306,8 +323,9 @@ class IssBlfRuntime:
             p, vel, acc, ref, v["eps_lo"], v["eps_hi"], v["L1"], v["L2"], s.gpinv))
         u = u0 + du                                         # (3.22)
         xi = s.gpinv @ (acc - s.v_des) if s.k > 0 else np.zeros(self.method.nu)
-        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(vdes))):
-            return status.NONFINITE_OUTPUT, s.u_last.copy()
+        if not all(np.all(np.isfinite(a)) for a in (u, vdes, vel, acc)):
+            return status.NONFINITE_OUTPUT, s.u_last.copy()   # refused: no estimate is updated from it
+        u, limited = guards.limit_command(v, u)               # u_0 of the next increment is the applied u
         # commit
         s.p_prev, s.vel, s.acc, s.v_des = p.copy(), vel, acc, vdes
         s.e1, s.e2, s.V1, s.du, s.a0, s.xi = e1, e2, float(V1[0]), du, acc, xi
@@ -315,4 +333,4 @@ class IssBlfRuntime:
         s.sy1, s.sy2, s.u_prev2 = sy1.copy(), sy2.copy(), s.u_last.copy()
         s.u_last = u.copy()
         s.k += 1
-        return status.OK, u
+        return (status.COMMAND_LIMITED if limited else status.OK), u
