@@ -311,5 +311,6 @@ def iadp_circles_3dof():
     sensor = ch3.task_sensor(pl, pl.x[:3], ("q1", "q2", "q3"))
     model = ch3.Ch3Model(name="iadp_circles_3dof", title="decoupled incremental tracking of three CLIK circles on "
                          "the 3-DoF arm", section=SECTION, plant=pl, controller=controller(),
-                         scenario=scenario("iadp_circles_3dof", x, fk_of), sensor=sensor, notes=__doc__)
+                         scenario=scenario("iadp_circles_3dof", x, fk_of), sensor=sensor, notes=__doc__,
+                         input_ranges=iadp_track_3dof.LSR_RANGES, command_limits=iadp_track_3dof.LSR_LIMITS)
     return ch3.with_derived(model, derived_reference)

@@ -49,7 +49,7 @@ import numpy as np
 from safegen.methods.iadp import IadpController, PositionBarrier, regulation_metrics
 from safegen.methods.rsrl import RsrlController
 from safegen.params import Param
-from safegen.spec import Model, Monitor, Plant, Scenario, Sensor, standard_scenario_params
+from safegen.spec import InputRanges, Model, Monitor, Plant, Scenario, Sensor, standard_scenario_params
 from safegen.symbolic.critic import Critic, monomial_basis, pseudo_control_split
 
 SECTION = "Sec. 6.4.1"
@@ -57,6 +57,17 @@ BASIS_TERMS = [(1, (2, 0)), (1, (1, 1)), (1, (0, 2)), (1, (4, 0)), (1, (1, 2)), 
 BETA = 1.0
 P_MIN, P_MAX = -1.8, 2.5
 W_RANGES = ((-np.sqrt(2) / 2, np.sqrt(2) / 2), (-2.0, 2.0))
+
+
+#: Physically possible measurements [x1, x2, x1', x2'] (not the safe set [p_min, p_max]).  Speed: with
+#: |u| <= beta the friction-limited speed of (6.54) is (beta + M g l) / f_d = 29.5 rad/s -> 50 rad/s (also
+#: for x1' = x2 + d, |d| <= 0.5).  Angle: the pendulum has no stops; 100 rad (16 turns) also covers the
+#: literal noise reading sigma = 3.162 (30 sigma).  x2': |u| + M g l + f_d 50 = 15.9 rad/s^2 by (6.54), and
+#: (6.55) adds 0.2 |d1| <= 0.14 |x1|: 100 rad/s^2.  The reference is the constant 0.  Measured (nominal,
+#: policy 1, unfiltered, open loop, 50 Hz, noise_std = 3.162): max |.| = 2.0, 3.98, 3.98, 6.15 (+ the noise).
+PENDULUM_RANGES = InputRanges.symmetric(
+    (100.0, 50.0, 50.0, 100.0), (1.0,),
+    doc="angle 100 rad, speed 50 rad/s (friction-limited 29.5), acceleration 100 rad/s^2 by (6.54)/(6.55)")
 
 
 def draw_w(seed: int) -> tuple[float, float]:
@@ -183,7 +194,8 @@ def _iadp_controller(safety_filter: int = 1) -> IadpController:
     barrier = PositionBarrier(expr=(pmax - p[0]) * (p[0] - pmin), p=p, params=(
         (Param("p_min", P_MIN, "rad", "filter barrier: lower bound of x1 (h = (p_max - x1)(x1 - p_min))",
                "(6.53)"), pmin),
-        (Param("p_max", P_MAX, "rad", "filter barrier: upper bound of x1", "(6.53)"), pmax)))
+        (Param("p_max", P_MAX, "rad", "filter barrier: upper bound of x1", "(6.53)",
+               require=(("p_min < p_max", "the safe set p_min < x1 < p_max is empty"),)), pmax)))
     s = ca.SX.sym("x", 2)
     return IadpController(_basis(s), n=2, m=1, gbar=(0.0, 0.1), Q=1.0, cbar=2.0, beta=BETA, Gamma=1e-3, kc=0.5,
                           ke=0.3, P=8, record_every=100, W0=0.0, barrier=barrier, safety_filter=safety_filter,
@@ -197,7 +209,8 @@ def iadp_pendulum(name: str = "iadp_pendulum", duration: float = 80.0, control_p
     x = ca.SX.sym("x", 3)
     return PendulumModel(name=name, title="IADP regulation of the pendulum in a complex environment, CBF filter",
                          section=SECTION, plant=pl, controller=_iadp_controller(), sensor=sensor(pl),
-                         scenario=scenario(name, x, duration, control_period, False), notes=__doc__)
+                         scenario=scenario(name, x, duration, control_period, False), notes=__doc__,
+                         input_ranges=PENDULUM_RANGES)
 
 
 def _baseline(kind: str) -> Model:
@@ -235,7 +248,7 @@ def _baseline(kind: str) -> Model:
                           origin_notes=(f"{kind.upper()} baseline: f, g, k of (6.55) throughout",))
     name = f"{kind}_pendulum"
     return PendulumModel(name=name, title=title, section=sec, plant=pl, controller=ctrl, sensor=sensor(pl),
-                         scenario=scenario(name, x, 80.0, 1e-3, True), notes=__doc__)
+                         scenario=scenario(name, x, 80.0, 1e-3, True), notes=__doc__, input_ranges=PENDULUM_RANGES)
 
 
 def zsadp_pendulum() -> Model:

@@ -25,11 +25,24 @@ import numpy as np
 
 from safegen.methods.iadp import IadpTrackController
 from safegen.params import Param
-from safegen.spec import Model, Monitor, Scenario, standard_scenario_params
+from safegen.spec import CommandLimits, InputRanges, Model, Monitor, Scenario, standard_scenario_params
 
 from . import ch3, lsr3dof
 
 SECTION = "Sec. 7.5"
+
+#: Physically possible [q, q', q''] and reference [q_d, q_d', q_d''] of the LSR arm (models/urdf/lsr_3dof.urdf:
+#: joint limits +-2.8 rad, 3 rad/s, 30 N m).  Angles: the limits + 0.7 rad; velocities: 3.3x the drive
+#: limit; accelerations: the 30 N m drives give at most 2.2e3 rad/s^2 at rest over the joint range and
+#: 0-5 kg payloads (sampled), 5e3 with gravity and Coriolis terms.  Measured over the Sec. 7.5 runs
+#: (payloads, policies, zero critic, tde_source = 0, noise_std = 1e-4, 10 ms filter + tde_sync): max |q| 1.97,
+#: |q'| 0.93, |q''| 944 rad/s^2 (noise 1e-4 without filter; 16 nominal); the references stay below
+#: 2 k_p = 2 rad, 0.5 rad/s, 0.25 rad/s^2.
+LSR_RANGES = InputRanges.symmetric((3.5,) * 3 + (10.0,) * 3 + (5000.0,) * 3, (3.5,) * 3 + (10.0,) * 3 + (5000.0,) * 3,
+                                   doc="URDF joint limits 2.8 rad + 0.7, 3.3x the 3 rad/s drive limit, "
+                                       "5e3 rad/s^2 (30 N m through M(q)^-1)")
+#: The URDF effort limit.  Measured max |tau|: 3.4 N m nominal, 15.1 N m with noise_std = 1e-4.
+LSR_LIMITS = CommandLimits((-30.0,) * 3, (30.0,) * 3, "N m", "URDF effort limit 30 N m")
 
 
 @lru_cache(maxsize=None)
@@ -77,4 +90,4 @@ def iadp_track_3dof() -> Model:
     sensor = ch3.task_sensor(pl, pl.x[:3], ("q1", "q2", "q3"))
     return Model(name="iadp_track_3dof", title="decoupled incremental tracking with parallel critics on the 3-DoF arm",
                  section=SECTION, plant=pl, controller=controller(), scenario=scenario("iadp_track_3dof", x),
-                 sensor=sensor, notes=__doc__)
+                 sensor=sensor, notes=__doc__, input_ranges=LSR_RANGES, command_limits=LSR_LIMITS)

@@ -28,12 +28,25 @@ import numpy as np
 
 from safegen.methods.iadp_quadrotor import IadpTrackQuadController
 from safegen.params import Param
-from safegen.spec import Model, Monitor, Scenario, standard_scenario_params
+from safegen.spec import InputRanges, Model, Monitor, Scenario, standard_scenario_params
 
 from . import issblf_quadrotor as iq
 
 SECTION = "Sec. 7.6"
 PRINTED_GBAR = (300.0, 300.0, 300.0, 60000.0, 60000.0, 60000.0)
+
+#: Physically possible [zeta, zeta', zeta'', eta, eta', eta''] and reference [zeta_d, zeta_d', zeta_d'']:
+#: a flight volume of +-50 m around the start, 30 m/s, 100 m/s^2 (10 g); roll and yaw +-2 pi (a flip, an
+#: unwrapped yaw), pitch +-pi/2 (the Z-Y-X singularity); rates +-35 rad/s (the 2000 deg/s full scale of a
+#: MEMS gyro); angular accelerations +-1e4 rad/s^2.  No actuator limits are declared: measured, the
+#: nominal attitude gains command 28 N m of roll torque at the start (2.4e3 rad/s^2 over J_xx), beyond
+#: any real motor set of this vehicle, so real limits would change the Sec. 7.6 figures.  Measured
+#: (nominal, policy 1, zero critic, tde_source = 1): max |zeta| 1.59 m, |zeta'| 1.04 m/s, |zeta''| 4.5 m/s^2,
+#: |eta| 0.13 rad, |eta'| 7.5 rad/s, |eta''| 2441 rad/s^2; the spiral stays below 1.6 m, 1 m/s, 1 m/s^2.
+_ANG = (2 * np.pi, np.pi / 2, 2 * np.pi)
+QUAD_RANGES = InputRanges.symmetric((50.0,) * 3 + (30.0,) * 3 + (100.0,) * 3 + _ANG + (35.0,) * 3 + (1e4,) * 3,
+                                    (50.0,) * 3 + (30.0,) * 3 + (100.0,) * 3,
+                                    doc="+-50 m flight volume, 30 m/s, 10 g, MEMS gyro 35 rad/s, 1e4 rad/s^2")
 
 
 def scenario(x: ca.SX) -> Scenario:
@@ -84,4 +97,4 @@ def iadp_track_quadrotor() -> Model:
     x = ca.SX.sym("x", pl.nx)
     return Model(name="iadp_track_quadrotor", title="decoupled incremental tracking with six parallel critics on "
                  "the quadrotor", section=SECTION, plant=pl, controller=controller(), scenario=scenario(x),
-                 sensor=iq.sensor(pl), notes=__doc__)
+                 sensor=iq.sensor(pl), notes=__doc__, input_ranges=QUAD_RANGES)

@@ -207,7 +207,10 @@ def test_track_3dof_synchronised_tde_takes_a_filter():
     noisy = {"noise_std": 1e-4}
     _, raw = _run("iadp_track_3dof", noisy)
     _, syn = _run("iadp_track_3dof", noisy | {"diff_filter": 0.01, "tde_sync": 1})
-    _, pri = _run("iadp_track_3dof", noisy | {"diff_filter": 0.01, "tde_sync": 0})
+    # the printed pairing drives the simulated arm through its joint stops (measured 8.9 rad, 1.3e3 rad/s,
+    # 7.7e5 rad/s^2, 6.4e3 N m): physically impossible, so this variant lifts the input ranges and the effort limit
+    unphysical = {"meas_min": -1e7, "meas_max": 1e7, "cmd_min": -1e5, "cmd_max": 1e5}
+    _, pri = _run("iadp_track_3dof", noisy | unphysical | {"diff_filter": 0.01, "tde_sync": 0})
     assert syn["tracking_error"] == 0 and syn["input_violations"] == 0
     assert max(syn["rms_command_increment"]) < max(raw["rms_command_increment"]) / 20
     assert max(syn["rms_tracking_error"]) < max(raw["rms_tracking_error"]) * 1.6

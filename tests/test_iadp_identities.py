@@ -13,7 +13,7 @@ import control
 import numpy as np
 import pytest
 
-from safegen.methods.iadp import CriticLearner, new_memory
+from safegen.methods.iadp import W_MAX, CriticLearner, new_memory
 from safegen.symbolic import iadp as si
 from safegen.symbolic.critic import monomial_basis
 
@@ -151,7 +151,7 @@ def test_riccati_cross_check(rng):
     mem.count = 10
     for _ in range(4000):
         Y, Th, *_ = learner.eval(mem.bF[0], mem.bG[0], mem.bK[0], np.zeros(1), mem.W, beta, 0.0, 1)
-        mem, lmin, _, rank = learner.learn(mem, Y, Th, None, False, 10, 0.1, 1.0, Gamma, h, beta, 0.0, 1)
+        mem, lmin, _, rank = learner.learn(mem, Y, Th, None, False, 10, 0.1, 1.0, Gamma, h, W_MAX, beta, 0.0, 1)
     assert rank == 4 and lmin > 0
     np.testing.assert_allclose(mem.W, W_star, rtol=2e-4, atol=2e-4 * np.abs(W_star).max())
     # the learned policy is the LQR gain: Delta_u_b = -B' grad(V)/2 = -K e
@@ -181,7 +181,7 @@ def test_riccati_cross_check_fails_with_cbar(rng):
     mem.count = 10
     for _ in range(4000):
         mem = learner.learn(mem, np.zeros(4), 0.0, None, False, 10, 0.0, 1.0, np.full(4, 5.0), 1e-3,
-                            np.array([1e3]), 2.0, 1)[0]
+                            W_MAX, np.array([1e3]), 2.0, 1)[0]
     assert np.abs(mem.W - W_star).max() > 0.005 * np.abs(W_star).max()   # measured 0.0096 (A_i is stable: P depends weakly on R)
     np.testing.assert_allclose(mem.W, W5, rtol=2e-4, atol=2e-4 * np.abs(W5).max())
 
@@ -217,7 +217,7 @@ def test_backward_euler_is_needed_for_the_printed_gains(rng):
     Al = sum(0.01 * np.outer(y, y) for y in Yl)
     cl = sum(0.01 * y * t for y, t in zip(Yl, Tl))
     mem.W = W0.copy()
-    Wn = learner.learn(mem, np.zeros(4), 0.0, None, False, 10, 0.0, 0.01, Gamma, h, np.array([0.1]), 200.0, 1)[0].W
+    Wn = learner.learn(mem, np.zeros(4), 0.0, None, False, 10, 0.0, 0.01, Gamma, h, W_MAX, np.array([0.1]), 200.0, 1)[0].W
     np.testing.assert_allclose(Wn, np.linalg.solve(np.diag(1 / Gamma) + h * Al, W0 / Gamma - h * cl), rtol=1e-10)
     # and the step contracts towards the held fixed point W_f = -A^-1 c, whatever the gain
     Wf = np.linalg.solve(Al, -cl)

@@ -40,16 +40,19 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from .. import guards, status
 from .. import qp as sqp
-from .. import status
-from ..errors import DeclarationError
-from ..params import STEP_COUNT_MAX, Param, scalar
-from ..spec import ControllerMethod, LogSignal
+from ..errors import DeclarationError, ParameterError
+from ..params import STEP_COUNT_MAX, Param, ParamSet, scalar
+from ..spec import ControllerMethod, LogSignal, standard_scenario_params
 from ..symbolic import iadp as si
 from ..symbolic.critic import Basis
 from . import tde
 
 RANK_RTOL = 1e-10
+#: default bound of the critic weights (parameter ``W_max``): the projection of the update law must never
+#: bind in a scenario (tests/test_hardening_ch67.py measures the weights against it)
+W_MAX = 1e6
 #: the filter intervened when |u_s - u_hat| > INTERVENE_RTOL beta in some input (otherwise u_s = u_hat:
 #: the QP's solution of an inactive row equals u_hat only to rounding)
 INTERVENE_RTOL = 1e-9
@@ -70,7 +73,8 @@ def _describe_kernels(fns) -> list[str]:
 
 
 def learning_params(N: int, *, Gamma, kc, ke, P, record_every, W0, P_max: int, eq: str, ncrit: int = 1,
-                    names: Sequence[str] = ()) -> tuple[Param, ...]:
+                    names: Sequence[str] = (), W_max: float = W_MAX, assumption: str = "Assumption 5.5"
+                    ) -> tuple[Param, ...]:
     per = f" (per critic, {ncrit} x {N})" if ncrit > 1 else ""
     return (
         Param("Gamma", _vec(Gamma, ncrit * N), "-", "learning gain (diagonal of Gamma)" + per, eq,
@@ -79,15 +83,40 @@ def learning_params(N: int, *, Gamma, kc, ke, P, record_every, W0, P_max: int, e
               size=ncrit, low=0.0),
         Param("ke", _vec(ke, ncrit) if ncrit > 1 else ke, "-", "weight of the experience buffer (k_e)", eq,
               size=ncrit, low=0.0),
-        Param("P", P, "-", f"experience buffer volume (capacity {P_max})", eq, integer=True, low=1, high=P_max),
+        Param("P", P, "-", f"experience buffer volume (capacity {P_max}; at least N = {N}, or rank(B) = N "
+              f"({assumption}) cannot hold)", eq, integer=True, low=N, high=P_max),
         Param("record_every", record_every, "steps", "record the current model terms into the next buffer "
               "slot every k steps (sequential replacement)", eq, integer=True, low=1, high=STEP_COUNT_MAX),
         Param("W0", _vec(W0, ncrit * N), "-", "initial critic weights, basis [" + ", ".join(names) + "]" + per,
-              eq, size=ncrit * N),
+              eq, size=ncrit * N, require=(("abs(W0) <= W_max", "the initial weights must lie in the weight box"),)),
         Param("policy", 0, "-", "0 = printed closed form (6.34)/(7.45); 1 = consistent stationary point of "
               "the Hamiltonian with xi_o = cbar ||Delta|| (fixed-count Newton)", "(6.16), (7.19)", integer=True,
               low=0, high=1),
+        Param("W_max", W_max, "-", "bound of every critic weight: each update is projected onto |W_i| <= W_max "
+              "(keeps the UUB result if |W*_i| <= W_max; far above the weights of the scenarios)",
+              eq + ", projection", positive=True),
     )
+
+
+def domains_ok(method: ControllerMethod, values: Mapping[str, np.ndarray]) -> bool:
+    """Python twin of the generated ``<model>_param_check`` as the runtimes' ``init`` uses it: every parameter
+    of the method and the control period inside its declared domain (finite, bounds, ``require``).  The
+    input-range and actuator-limit parameters are the model's (validated by ``Model.resolve``)."""
+    period = next(p for p in standard_scenario_params(1.0, 1e-3) if p.name == "control_period")
+    try:
+        for p in (*method.params, period):
+            p.coerce(values[p.name])
+        ParamSet(method.params).check_requirements(values)
+    except ParameterError:
+        return False
+    return True
+
+
+def record_phase_next(phase: int, record_every: int) -> int:
+    """The recording phase after a step (C: ``s->rec_phase``): 0..record_every-1, a sample is recorded at
+    phase 0, i.e. every ``record_every`` steps from the first (k mod record_every == 0 without a modulus
+    or a step counter that could overflow)."""
+    return 0 if phase + 1 >= record_every else phase + 1
 
 
 # ======================================================= the learner (Python twin of iadp.j2)
@@ -113,6 +142,17 @@ def new_memory(N: int, m: int, P_max: int, W0: np.ndarray) -> CriticMemory:
                         np.zeros(P_max), np.zeros((P_max, m)))
 
 
+def project_weights(W: np.ndarray, W_max: float) -> np.ndarray:
+    """Projection of an updated weight vector onto the box |W_i| <= W_max (C twin in ``sg_learn``).
+
+    For a diagonal Gamma the projection in the Gamma^-1 metric of the Lyapunov term
+    L_W = 1/2 W~' Gamma^-1 W~ ((6.51), (7.61)) onto a box is entrywise clipping, and a projection onto a
+    convex set containing W* does not increase ||W - W*||_Gamma^-1: the decrease of L_W that the UUB proofs
+    of Theorems 6.2 and 7.3 use holds unchanged whenever |W*_i| <= W_max (the one added assumption).
+    A NaN stays NaN (the step then refuses the update as non-finite)."""
+    return np.where(W > W_max, W_max, np.where(W < -W_max, -W_max, W))
+
+
 class CriticLearner:
     """One learning step of one critic (the C function ``sg_critic_learn`` of ``iadp.j2``)."""
 
@@ -134,14 +174,16 @@ class CriticLearner:
                                  np.asarray(beta).reshape(-1, 1), cbar, pol)
         return np.asarray(Y, float).reshape(self.N, c).T, np.asarray(Th, float).reshape(-1)
 
-    def learn(self, mem: CriticMemory, Y, Th, terms, record: bool, P: int, kc, ke, Gamma, h, beta, cbar, pol):
-        """-> (new memory, buffer lambda_min, lambda_max, rank) or None (failed solve)."""
+    def learn(self, mem: CriticMemory, Y, Th, terms, record: bool, P: int, kc, ke, Gamma, h, W_max, beta, cbar,
+              pol):
+        """-> (new memory, buffer lambda_min, lambda_max, rank) or None (failed solve).  The backward-Euler
+        step of (6.33)/(7.44) is projected onto the box |W_i| <= W_max (:func:`project_weights`)."""
         N = self.N
         out = mem.copy()
         if record:
             j = out.next
             out.bF[j], out.bG[j], out.bK[j], out.bO[j] = terms
-            out.next = (j + 1) % P
+            out.next = 0 if (j + 1 >= P or j + 1 >= len(out.bK)) else j + 1   # sequential replacement
             out.count = max(out.count, j + 1)
         W = mem.W
         A = np.zeros((N, N))
@@ -161,7 +203,7 @@ class CriticLearner:
             L = np.linalg.cholesky(lhs)
         except np.linalg.LinAlgError:
             return None
-        out.W = np.linalg.solve(L.T, np.linalg.solve(L, rhs))
+        out.W = project_weights(np.linalg.solve(L.T, np.linalg.solve(L, rhs)), W_max)
         ev = np.linalg.eigvalsh(B)
         lmax = float(ev[-1])
         return out, float(ev[0]), lmax, int(np.sum(ev > RANK_RTOL * max(lmax, 1e-300)))
@@ -185,7 +227,7 @@ class IadpController(ControllerMethod):
     def __init__(self, basis: Basis, *, n: int, m: int, gbar, Q, cbar, beta, Gamma, kc, ke, P, record_every,
                  W0=0.0, policy: int = 0, barrier: PositionBarrier | None = None, safety_filter: int = 1,
                  alpha=(4.0, 4.0), cbf_gbar=None, feas_tol=1e-7, P_max: int | None = None,
-                 origin_notes: Sequence[str] = (), nref: int = 1):
+                 origin_notes: Sequence[str] = (), nref: int = 1, W_max: float = W_MAX):
         self.name = "iadp"
         if basis.s.numel() != n:
             raise DeclarationError(f"iadp: the basis is over {basis.s.numel()} states, the plant has {n}")
@@ -195,17 +237,21 @@ class IadpController(ControllerMethod):
         self.barrier = barrier
         self.np_ = barrier.p.numel() if barrier is not None else 0
         self.origin_notes = tuple(origin_notes)
+        # Assumption 6.1 (full column rank of g_bar): for one input "not all zero", a declared condition;
+        # the rank of a matrix (m > 1) is beyond the condition language and stays in validate()
+        rank1 = ((" + ".join(f"abs(gbar[{k}])" for k in range(n * m)) + " > 0",
+                  "g_bar must not be zero (Assumption 6.1)"),) if m == 1 else ()
         pr = (
             Param("gbar", _vec(gbar, n * m), "mixed", f"constant input matrix g_bar ({n} x {m}, row-major) of the "
-                  "incremental model x' = x'_0 + g_bar Delta_u", "(6.4), (6.9)", size=n * m),
+                  "incremental model x' = x'_0 + g_bar Delta_u", "(6.4), (6.9)", size=n * m, require=rank1),
             Param("Q", _vec(Q, n), "-", "state weight (diagonal of Q)", "(6.10)", size=n, low=0.0),
             Param("cbar", cbar, "-", "TDE-error weight: xi_o = cbar ||Delta_u||", "(6.10)", low=0.0),
             Param("beta", _vec(beta, m), "as u", "input bound |u_j| <= beta", "(6.11), (6.35)", size=m,
                   positive=True),
             *learning_params(self.N, Gamma=Gamma, kc=kc, ke=ke, P=P, record_every=record_every, W0=W0,
-                             P_max=self.P_max, eq="(6.33)", names=basis.names),
+                             P_max=self.P_max, eq="(6.33)", names=basis.names, W_max=W_max),
             Param("u_init", _vec(0.0, m), "as u", "command before the first step (u_0 of the first increment)",
-                  "(6.3)", size=m),
+                  "(6.3)", size=m, require=(("abs(u_init) < beta", "W(u) (6.11) is infinite on the bound"),)),
         )
         if barrier is not None:
             npos = self.np_
@@ -213,7 +259,8 @@ class IadpController(ControllerMethod):
                 Param("safety_filter", safety_filter, "-", "1: filter the learned command by the CBF-QP (6.53); "
                       "0: apply it", "(6.53)", integer=True, low=0, high=1),
                 Param("alpha", tuple(alpha), "-", "HO-CBF coefficients [alpha_1, alpha_2]", "(6.53)", size=2,
-                      positive=True),
+                      positive=True, require=(("alpha[0] * alpha[0] >= 4 * alpha[1]",
+                                               "real negative roots need alpha_1^2 >= 4 alpha_2 (Remark 4.7)"),)),
                 Param("cbf_gbar", _vec(cbf_gbar if cbf_gbar is not None else 1.0, npos * m), "mixed",
                       f"constant gain of the incremental position model p'' = p''_0 + b Delta_u ({npos} x {m}, "
                       "row-major)", "(6.53)", size=npos * m),
@@ -309,11 +356,7 @@ class IadpController(ControllerMethod):
                     row_norm_min=repr(sqp.ROW_NORM_MIN))
 
     def validate(self, model, values) -> None:
-        if int(values["P"][0]) < self.N:
-            raise DeclarationError(f"{model.name}: P = {int(values['P'][0])} < N = {self.N}: rank(B) = N "
-                                   f"(Assumption 5.5) cannot hold; set P >= {self.N}")
-        if np.any(np.abs(values["u_init"]) >= values["beta"]):
-            raise DeclarationError(f"{model.name}: |u_init| must be < beta (W(u) (6.11) is infinite on the bound)")
+        # the domains (P >= N, |u_init| < beta, alpha_1^2 >= 4 alpha_2, ...) are the Param declarations
         G = np.asarray(values["gbar"], float).reshape(self.n, self.m_in)
         if np.linalg.matrix_rank(G) < self.m_in:
             raise DeclarationError(f"{model.name}: gbar must have full column rank {self.m_in} (Assumption 6.1)")
@@ -324,9 +367,6 @@ class IadpController(ControllerMethod):
             if int(values["safety_filter"][0]) == 1 and not h0 > 0:
                 raise DeclarationError(f"{model.name}: the initial state is outside the safe set (h(p0) = "
                                        f"{h0:.4g} <= 0); move x0 or the barrier")
-            if values["alpha"][0] ** 2 < 4 * values["alpha"][1]:
-                raise DeclarationError(f"{model.name}: alpha_1^2 >= 4 alpha_2 is needed for real negative "
-                                       "roots (Remark 4.7)")
 
     def metrics(self, model, values, result) -> dict:
         return regulation_metrics(model, values, result, self)
@@ -392,6 +432,7 @@ class IadpState:
     buffer_lmax: float = 0.0
     buffer_rank: int = 0
     input_violations: int = 0
+    rec_phase: int = 0
     h: float = 0.0
     cbf_interventions: int = 0
     cbf_infeasible: int = 0
@@ -426,10 +467,7 @@ class IadpRuntime:
 
     def init(self) -> int:
         M, v = self.M, self.v
-        h, P = scalar(v, "control_period"), int(scalar(v, "P"))
-        if not (h > 0 and 1 <= P <= M.P_max and np.all(v["Gamma"] > 0) and np.all(v["beta"] > 0)
-                and np.all(np.isfinite(v["W0"])) and np.all(np.abs(v["u_init"]) < v["beta"])
-                and int(scalar(v, "record_every")) >= 1):
+        if not domains_ok(M, v):
             return status.BAD_PARAMS
         s = IadpState()
         s.mem = new_memory(M.N, M.m_in, M.P_max, v["W0"])
@@ -447,6 +485,8 @@ class IadpRuntime:
             return status.NOT_INITIALISED, np.zeros(m)
         if not (np.all(np.isfinite(meas)) and np.all(np.isfinite(ref))):
             return status.NONFINITE_INPUT, s0.u_last.copy()
+        if not guards.inputs_plausible(v, meas, ref):
+            return status.IMPLAUSIBLE_INPUT, s0.u_last.copy()
         h = scalar(v, "control_period")
         beta, cbar, pol = v["beta"], scalar(v, "cbar"), scalar(v, "policy")
         x, xd0 = meas[:n], meas[n:2 * n]
@@ -489,14 +529,18 @@ class IadpRuntime:
                     code = status.BRAKING
                 if flag != 0 or np.any(u != u_hat):
                     s.cbf_interventions += 1
-        # 4. the sample of the applied command (the filtered command is the data)
+        # actuator limits: the saturated command is the applied one (u_0 of the next increment, the data)
+        u, limited = guards.limit_command(v, u)
+        if limited and code == status.OK:
+            code = status.COMMAND_LIMITED
+        # 4. the sample of the applied command (the filtered and saturated command is the data)
         if np.any(u != u_hat):
             Y, Th = (np.asarray(o, float) for o in self.f_applied(F, G, K, u0, u, beta, cbar))
             Y, Th = Y.reshape(-1), float(Th.reshape(-1)[0])
         # 5. buffer and update law (6.33) by backward Euler
-        rec = s0.k % int(scalar(v, "record_every")) == 0
+        rec = s0.rec_phase == 0
         res = self.learner.learn(s0.mem, Y, Th, (F, G, K, u0.copy()), rec, int(scalar(v, "P")), scalar(v, "kc"),
-                                 scalar(v, "ke"), v["Gamma"], h, beta, cbar, pol)
+                                 scalar(v, "ke"), v["Gamma"], h, scalar(v, "W_max"), beta, cbar, pol)
         if res is None:
             return status.NUMERIC, s0.u_last.copy()
         mem, s.buffer_lmin, s.buffer_lmax, s.buffer_rank = res
@@ -510,6 +554,7 @@ class IadpRuntime:
         if M.barrier is not None:
             s.pd_prev = xd0[:M.np_].copy()
         s.u_last = u.copy()
+        s.rec_phase = record_phase_next(s0.rec_phase, int(scalar(v, "record_every")))
         s.k += 1
         self.state = s
         return code, u
@@ -523,7 +568,8 @@ class IadpTrackController(ControllerMethod):
 
     def __init__(self, n: int, *, gbar, k1, k2, Q, cbar, beta, Gamma, kt, ke, P, record_every, W0=0.0,
                  policy: int = 0, tde_source: int = 1, diff_filter: float = 0.0, tde_sync: int = 0,
-                 P_max: int | None = None, joint_names: Sequence[str] | None = None, origin_notes: Sequence[str] = ()):
+                 P_max: int | None = None, joint_names: Sequence[str] | None = None, origin_notes: Sequence[str] = (),
+                 W_max: float = W_MAX):
         self.name = "iadp_track"
         self.basis = si.tracking_basis()
         self.n, self.N, self.m_in = n, self.basis.N, 1
@@ -544,7 +590,8 @@ class IadpTrackController(ControllerMethod):
                   low=0.0),
             Param("beta", beta, "N m", "bound |Delta_u_ib| <= beta", "(7.15), (7.45)", positive=True),
             *learning_params(self.N, Gamma=Gamma, kc=kt, ke=ke, P=P, record_every=record_every, W0=W0,
-                             P_max=self.P_max, eq="(7.44)", ncrit=n, names=self.basis.names),
+                             P_max=self.P_max, eq="(7.44)", ncrit=n, names=self.basis.names, W_max=W_max,
+                             assumption="Assumption 7.2"),
             Param("critic", 1, "-", "1: apply the learned Delta_u_ib (7.45); 0: zero critic (Delta_u_ib = 0, "
                   "learning still runs)", "(7.46)", integer=True, low=0, high=1),
             Param("tde_source", tde_source, "-", "x'_i2,0: 0 = measured (plant), 1 = backward differences of the "
@@ -589,11 +636,6 @@ class IadpTrackController(ControllerMethod):
 
     def template_context(self, prefix: str) -> dict:
         return dict(N=self.N, n=self.n, P_max=self.P_max, rank_rtol=repr(RANK_RTOL))
-
-    def validate(self, model, values) -> None:
-        if int(values["P"][0]) < self.N:
-            raise DeclarationError(f"{model.name}: P = {int(values['P'][0])} < N = {self.N}: rank(B_i) = N "
-                                   f"(Assumption 7.2) cannot hold; set P >= {self.N}")
 
     def metrics(self, model, values, result) -> dict:
         return tracking_metrics(model, values, result, self)
@@ -652,6 +694,7 @@ class TrackState:
     u_prev2: np.ndarray = None      # u_(k-2) and the synchroniser stages (tde_sync)
     sy1: np.ndarray = None
     sy2: np.ndarray = None
+    rec_phase: int = 0              # steps since the last recording (record_phase_next)
 
     @property
     def W(self):
@@ -677,10 +720,8 @@ class IadpTrackRuntime:
     def init(self) -> int:
         M, v = self.M, self.v
         n, N = M.n, M.N
-        h, P = scalar(v, "control_period"), int(scalar(v, "P"))
-        if not (h > 0 and 1 <= P <= M.P_max and np.all(v["Gamma"] > 0) and np.all(v["gbar"] > 0)
-                and scalar(v, "beta") > 0 and np.all(np.isfinite(v["W0"])) and scalar(v, "diff_filter") >= 0
-                and int(scalar(v, "record_every")) >= 1):
+        h = scalar(v, "control_period")
+        if not domains_ok(M, v):
             return status.BAD_PARAMS
         z = np.zeros(n)
         self.state = TrackState(True, 0, [new_memory(N, 1, M.P_max, v["W0"][i * N:(i + 1) * N]) for i in range(n)],
@@ -697,6 +738,8 @@ class IadpTrackRuntime:
             return status.NOT_INITIALISED, np.zeros(n)
         if not (np.all(np.isfinite(meas)) and np.all(np.isfinite(ref))):
             return status.NONFINITE_INPUT, s0.u_last.copy()
+        if not guards.inputs_plausible(v, meas, ref):
+            return status.IMPLAUSIBLE_INPUT, s0.u_last.copy()
         h = scalar(v, "control_period")
         q = meas[:n]
         if int(scalar(v, "tde_source")) == 0:
@@ -706,7 +749,7 @@ class IadpTrackRuntime:
         qd, qdd, qddd = ref[:n], ref[n:2 * n], ref[2 * n:3 * n]
         e1, e2 = q - qd, vel - qdd
         beta, pol = np.array([scalar(v, "beta")]), scalar(v, "policy")
-        rec = s0.k % int(scalar(v, "record_every")) == 0
+        rec = s0.rec_phase == 0
         P = int(scalar(v, "P"))
         s = s0.copy()
         du_f, du_b, resid, lmin = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
@@ -720,7 +763,7 @@ class IadpTrackRuntime:
             mem = s0.mems[i]
             Y, Th, d, z, r = self.learner.eval(F, G, K, np.zeros(1), mem.W, beta, cbar, pol)
             res = self.learner.learn(mem, Y, Th, (F, G, K, np.zeros(1)), rec, P, v["kc"][i], v["ke"][i],
-                                     v["Gamma"][i * N:(i + 1) * N], h, beta, cbar, pol)
+                                     v["Gamma"][i * N:(i + 1) * N], h, scalar(v, "W_max"), beta, cbar, pol)
             if res is None:
                 return status.NUMERIC, s0.u_last.copy()
             s.mems[i], lmin[i] = res[0], res[1]
@@ -734,12 +777,14 @@ class IadpTrackRuntime:
         u = u0 + du_f + on * du_b                                                   # (7.46)
         if not (np.all(np.isfinite(u)) and all(np.all(np.isfinite(mm.W)) for mm in s.mems)):
             return status.NONFINITE_OUTPUT, s0.u_last.copy()
+        u, limited = guards.limit_command(v, u)    # u_i,0 of the next step is the applied torque
         if np.any(np.abs(du_b) > beta[0]):
             s.input_violations += 1
         s.q_prev, s.vel, s.acc = q.copy(), vel, acc
         s.e1, s.e2, s.du_f, s.du_b, s.resid, s.buffer_lmin = e1, e2, du_f, du_b, resid, lmin
         s.u_prev2 = s0.u_last.copy()
         s.u_last = u.copy()
+        s.rec_phase = record_phase_next(s0.rec_phase, int(scalar(v, "record_every")))
         s.k += 1
         self.state = s
-        return status.OK, u
+        return (status.COMMAND_LIMITED if limited else status.OK), u

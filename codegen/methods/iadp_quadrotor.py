@@ -31,13 +31,13 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .. import status
-from ..errors import DeclarationError
+from .. import guards, status
 from ..params import Param, scalar
 from ..rigidbody import quadrotor
 from ..spec import LogSignal
 from . import tde
-from .iadp import CriticLearner, IadpTrackController, TrackState, new_memory, tracking_metrics
+from .iadp import (CriticLearner, IadpTrackController, TrackState, domains_ok, new_memory, record_phase_next,
+                   tracking_metrics)
 
 NSUB = 6
 
@@ -99,11 +99,6 @@ class IadpTrackQuadController(IadpTrackController):
                         "(A.8)-(A.10) -> rotational subsystems (A.7) on eta_d (eta_d' = eta_d'' = 0)")
         return lines
 
-    def validate(self, model, values) -> None:
-        super().validate(model, values)
-        if not float(values["T_init"][0]) >= 0.0:
-            raise DeclarationError(f"{model.name}: T_init must be >= 0")
-
     def metrics(self, model, values, result) -> dict:
         out = tracking_metrics(model, values, result, self)
         if result.data.shape[0]:
@@ -150,11 +145,8 @@ class IadpTrackQuadRuntime:
     def init(self) -> int:
         M, v = self.M, self.v
         N = M.N
-        h, P = scalar(v, "control_period"), int(scalar(v, "P"))
-        if not (h > 0 and 1 <= P <= M.P_max and np.all(v["Gamma"] > 0) and np.all(v["gbar"] > 0)
-                and scalar(v, "beta") > 0 and np.all(np.isfinite(v["W0"])) and scalar(v, "diff_filter") >= 0
-                and int(scalar(v, "record_every")) >= 1 and scalar(v, "T_init") >= 0
-                and np.all(np.isfinite(v["acc_init"]))):
+        h = scalar(v, "control_period")
+        if not domains_ok(M, v):
             return status.BAD_PARAMS
         z = np.zeros(NSUB)
         s = QuadState(True, 0, [new_memory(N, 1, M.P_max, v["W0"][i * N:(i + 1) * N]) for i in range(NSUB)],
@@ -178,7 +170,8 @@ class IadpTrackQuadRuntime:
         mem = s.mems[i]
         Y, Th, d, z, r = self.learner.eval(F, G, K, np.zeros(1), mem.W, beta, cbar, pol)
         res = self.learner.learn(mem, Y, Th, (F, G, K, np.zeros(1)), rec, int(scalar(v, "P")), v["kc"][i], v["ke"][i],
-                                 v["Gamma"][i * N:(i + 1) * N], scalar(v, "control_period"), beta, cbar, pol)
+                                 v["Gamma"][i * N:(i + 1) * N], scalar(v, "control_period"), scalar(v, "W_max"),
+                                 beta, cbar, pol)
         if res is None:
             return None
         return du_f, d[0], r[0], res[0], res[1], res[2]
@@ -189,6 +182,8 @@ class IadpTrackQuadRuntime:
             return status.NOT_INITIALISED, np.zeros(4)
         if not (np.all(np.isfinite(meas)) and np.all(np.isfinite(ref))):
             return status.NONFINITE_INPUT, s0.u_last.copy()
+        if not guards.inputs_plausible(v, meas, ref):
+            return status.IMPLAUSIBLE_INPUT, s0.u_last.copy()
         h = scalar(v, "control_period")
         zeta, eta = meas[0:3], meas[9:12]
         q = np.concatenate([zeta, eta])
@@ -199,7 +194,7 @@ class IadpTrackQuadRuntime:
             vel, acc = tde.differentiate(q, s0.q_prev, s0.vel, s0.acc, h, s0.fc, s0.k == 0)
             if s0.k == 0:
                 acc = v["acc_init"].copy()
-        rec = s0.k % int(scalar(v, "record_every")) == 0
+        rec = s0.rec_phase == 0
         on = 1.0 if int(scalar(v, "critic")) == 1 else 0.0
         s = s0.copy()
         e1, e2, du_f, du_b, resid, lmin, lmax = (np.zeros(NSUB) for _ in range(7))
@@ -235,14 +230,16 @@ class IadpTrackQuadRuntime:
         u = np.concatenate([T, tau])
         if not (np.all(np.isfinite(u)) and all(np.all(np.isfinite(mm.W)) for mm in s.mems)):
             return status.NONFINITE_OUTPUT, s0.u_last.copy()
+        u, limited = guards.limit_command(v, u)    # T_0 of U_0 (A.5) and tau_0 are the applied commands
         if np.any(np.abs(du_b) > scalar(v, "beta")):
             s.input_violations += 1
         s.q_prev, s.vel, s.acc = q.copy(), vel, acc
         s.e1, s.e2, s.du_f, s.du_b, s.resid, s.buffer_lmin = e1, e2, du_f, du_b, resid, lmin
         s.U, s.eta_des, s.buffer_lmax = U, eta_des, lmax
         s.u_prev2 = raw
-        s.T_last, s.tau_last = float(T[0]), tau.copy()
+        s.T_last, s.tau_last = float(u[0]), u[1:].copy()
         s.u_last = u.copy()
+        s.rec_phase = record_phase_next(s0.rec_phase, int(scalar(v, "record_every")))
         s.k += 1
         self.state = s
-        return status.OK, u
+        return (status.COMMAND_LIMITED if limited else status.OK), u

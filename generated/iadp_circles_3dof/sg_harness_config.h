@@ -83,11 +83,14 @@ static const sg_param_entry_t sg_param_table[] = {
     {"P", offsetof(sg_params_t, ctrl.P), 1, 1},
     {"Q", offsetof(sg_params_t, ctrl.Q), 6, 0},
     {"W0", offsetof(sg_params_t, ctrl.W0), 12, 0},
+    {"W_max", offsetof(sg_params_t, ctrl.W_max), 1, 0},
     {"beta", offsetof(sg_params_t, ctrl.beta), 1, 0},
     {"cbar", offsetof(sg_params_t, ctrl.cbar), 3, 0},
     {"circle_centres", offsetof(sg_params_t, scen.circle_centres), 6, 0},
     {"circle_period", offsetof(sg_params_t, scen.circle_period), 1, 0},
     {"circle_radii", offsetof(sg_params_t, scen.circle_radii), 3, 0},
+    {"cmd_max", offsetof(sg_params_t, ctrl.cmd_max), 3, 0},
+    {"cmd_min", offsetof(sg_params_t, ctrl.cmd_min), 3, 0},
     {"control_period", offsetof(sg_params_t, ctrl.control_period), 1, 0},
     {"control_period", offsetof(sg_params_t, scen.control_period), 1, 0},
     {"critic", offsetof(sg_params_t, ctrl.critic), 1, 1},
@@ -103,6 +106,8 @@ static const sg_param_entry_t sg_param_table[] = {
     {"ke", offsetof(sg_params_t, ctrl.ke), 3, 0},
     {"lead_time", offsetof(sg_params_t, scen.lead_time), 1, 0},
     {"log_every", offsetof(sg_params_t, scen.log_every), 1, 1},
+    {"meas_max", offsetof(sg_params_t, ctrl.meas_max), 9, 0},
+    {"meas_min", offsetof(sg_params_t, ctrl.meas_min), 9, 0},
     {"mm_bound", offsetof(sg_params_t, scen.mm_bound), 1, 0},
     {"noise_std", offsetof(sg_params_t, scen.noise_std), 1, 0},
     {"payload", offsetof(sg_params_t, plant.payload), 1, 0},
@@ -112,6 +117,8 @@ static const sg_param_entry_t sg_param_table[] = {
     {"reach_margin", offsetof(sg_params_t, scen.reach_margin), 1, 0},
     {"record_every", offsetof(sg_params_t, ctrl.record_every), 1, 1},
     {"ref_cheb", offsetof(sg_params_t, scen.ref_cheb), 414, 0},
+    {"ref_max", offsetof(sg_params_t, ctrl.ref_max), 9, 0},
+    {"ref_min", offsetof(sg_params_t, ctrl.ref_min), 9, 0},
     {"ref_quintic", offsetof(sg_params_t, scen.ref_quintic), 54, 0},
     {"seed", offsetof(sg_params_t, scen.seed), 1, 1},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
@@ -120,7 +127,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"transition_time", offsetof(sg_params_t, scen.transition_time), 1, 0},
     {"u_init", offsetof(sg_params_t, ctrl.u_init), 3, 0},
 };
-#define SG_NPARAM_ENTRIES 40
+#define SG_NPARAM_ENTRIES 47
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",

@@ -36,10 +36,11 @@ typedef struct {
     double Gamma[6]; /* learning gain (diagonal of Gamma) [-] (6.33) */
     double kc; /* weight of the current sample (k_c, k_t) [-] (6.33) */
     double ke; /* weight of the experience buffer (k_e) [-] (6.33) */
-    int P; /* experience buffer volume (capacity 16) [-] (6.33) */
+    int P; /* experience buffer volume (capacity 16; at least N = 6, or rank(B) = N (Assumption 5.5) cannot hold) [-] (6.33) */
     int record_every; /* record the current model terms into the next buffer slot every k steps (sequential replacement) [steps] (6.33) */
     double W0[6]; /* initial critic weights, basis [x1^2, x1*x2, x2^2, x1^4, x1*x2^2, x1^2*x2] [-] (6.33) */
     int policy; /* 0 = printed closed form (6.34)/(7.45); 1 = consistent stationary point of the Hamiltonian with xi_o = cbar ||Delta|| (fixed-count Newton) [-] (6.16), (7.19) */
+    double W_max; /* bound of every critic weight: each update is projected onto |W_i| <= W_max (keeps the UUB result if |W*_i| <= W_max; far above the weights of the scenarios) [-] (6.33), projection */
     double u_init; /* command before the first step (u_0 of the first increment) [as u] (6.3) */
     int safety_filter; /* 1: filter the learned command by the CBF-QP (6.53); 0: apply it [-] (6.53) */
     double alpha[2]; /* HO-CBF coefficients [alpha_1, alpha_2] [-] (6.53) */
@@ -47,6 +48,10 @@ typedef struct {
     double feas_tol; /* largest row/bound violation of an accepted QP solution [-] (6.53) */
     double p_min; /* filter barrier: lower bound of x1 (h = (p_max - x1)(x1 - p_min)) [rad] (6.53) */
     double p_max; /* filter barrier: upper bound of x1 [rad] (6.53) */
+    double meas_min[4]; /* lowest physically possible measurement (angle 100 rad, speed 50 rad/s (friction-limited 29.5), acceleration 100 rad/s^2 by (6.54)/(6.55)) [as meas] plausibility */
+    double meas_max[4]; /* highest physically possible measurement [as meas] plausibility */
+    double ref_min; /* lowest plausible reference entry [as ref] plausibility */
+    double ref_max; /* highest plausible reference entry [as ref] plausibility */
     double control_period; /* sampling period h [s] */
 } iadp_pendulum_params_t;
 
@@ -82,6 +87,7 @@ double A[36], B[36], cc[6], L[36], rhs[6], tmp[36];
 typedef struct {
     int initialised;
     long k;                                  /* completed steps */
+    int rec_phase;                            /* steps since the last buffer recording, 0..record_every-1 */
     iadp_pendulum_critic_t crit;               /* weights and experience buffer */
     double W[6];                       /* copy of crit.W (logged) */
     double u_last[1];                  /* u_0: the command applied over the last period (6.3) */
@@ -94,6 +100,14 @@ typedef struct {
     long cbf_interventions, cbf_infeasible;
     iadp_pendulum_work_t work;
 } iadp_pendulum_state_t;
+
+/* Index (declaration order, as in iadp_pendulum_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; iadp_pendulum_init returns IADP_PENDULUM_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show iadp_pendulum` lists (the same declaration validates --set). */
+int iadp_pendulum_param_check(const iadp_pendulum_params_t *p);
+
+/* Name of parameter `index` as returned by iadp_pendulum_param_check ("" for an index out of range). */
+const char *iadp_pendulum_param_name(int index);
 
 /* Validate p and reset s. Returns OK or BAD_PARAMS. */
 int iadp_pendulum_init(const iadp_pendulum_params_t *p, iadp_pendulum_state_t *s);

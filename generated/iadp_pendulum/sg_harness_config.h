@@ -72,6 +72,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"P", offsetof(sg_params_t, ctrl.P), 1, 1},
     {"Q", offsetof(sg_params_t, ctrl.Q), 2, 0},
     {"W0", offsetof(sg_params_t, ctrl.W0), 6, 0},
+    {"W_max", offsetof(sg_params_t, ctrl.W_max), 1, 0},
     {"alpha", offsetof(sg_params_t, ctrl.alpha), 2, 0},
     {"beta", offsetof(sg_params_t, ctrl.beta), 1, 0},
     {"cbar", offsetof(sg_params_t, ctrl.cbar), 1, 0},
@@ -94,12 +95,16 @@ static const sg_param_entry_t sg_param_table[] = {
     {"length", offsetof(sg_params_t, plant.length), 1, 0},
     {"log_every", offsetof(sg_params_t, scen.log_every), 1, 1},
     {"mass", offsetof(sg_params_t, plant.mass), 1, 0},
+    {"meas_max", offsetof(sg_params_t, ctrl.meas_max), 4, 0},
+    {"meas_min", offsetof(sg_params_t, ctrl.meas_min), 4, 0},
     {"noise_std", offsetof(sg_params_t, scen.noise_std), 1, 0},
     {"noise_std_rate", offsetof(sg_params_t, scen.noise_std_rate), 1, 0},
     {"p_max", offsetof(sg_params_t, ctrl.p_max), 1, 0},
     {"p_min", offsetof(sg_params_t, ctrl.p_min), 1, 0},
     {"policy", offsetof(sg_params_t, ctrl.policy), 1, 1},
     {"record_every", offsetof(sg_params_t, ctrl.record_every), 1, 1},
+    {"ref_max", offsetof(sg_params_t, ctrl.ref_max), 1, 0},
+    {"ref_min", offsetof(sg_params_t, ctrl.ref_min), 1, 0},
     {"safety_filter", offsetof(sg_params_t, ctrl.safety_filter), 1, 1},
     {"seed", offsetof(sg_params_t, scen.seed), 1, 1},
     {"state_bound", offsetof(sg_params_t, scen.state_bound), 1, 0},
@@ -109,7 +114,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"w2", offsetof(sg_params_t, plant.w2), 1, 0},
     {"x0", offsetof(sg_params_t, scen.x0), 2, 0},
 };
-#define SG_NPARAM_ENTRIES 40
+#define SG_NPARAM_ENTRIES 45
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",

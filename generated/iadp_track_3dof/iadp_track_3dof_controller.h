@@ -37,15 +37,22 @@ typedef struct {
     double Gamma[12]; /* learning gain (diagonal of Gamma) (per critic, 3 x 4) [-] (7.44) */
     double kc[3]; /* weight of the current sample (k_c, k_t) [-] (7.44) */
     double ke[3]; /* weight of the experience buffer (k_e) [-] (7.44) */
-    int P; /* experience buffer volume (capacity 20) [-] (7.44) */
+    int P; /* experience buffer volume (capacity 20; at least N = 4, or rank(B) = N (Assumption 7.2) cannot hold) [-] (7.44) */
     int record_every; /* record the current model terms into the next buffer slot every k steps (sequential replacement) [steps] (7.44) */
     double W0[12]; /* initial critic weights, basis [e1^2, e2^2, e1*e2, e2^3] (per critic, 3 x 4) [-] (7.44) */
     int policy; /* 0 = printed closed form (6.34)/(7.45); 1 = consistent stationary point of the Hamiltonian with xi_o = cbar ||Delta|| (fixed-count Newton) [-] (6.16), (7.19) */
+    double W_max; /* bound of every critic weight: each update is projected onto |W_i| <= W_max (keeps the UUB result if |W*_i| <= W_max; far above the weights of the scenarios) [-] (7.44), projection */
     int critic; /* 1: apply the learned Delta_u_ib (7.45); 0: zero critic (Delta_u_ib = 0, learning still runs) [-] (7.46) */
     int tde_source; /* x'_i2,0: 0 = measured (plant), 1 = backward differences of the measured angles (the experiment) [-] (7.5) */
     double diff_filter; /* time constant of the differentiation filter (0: none) [s] (7.5) */
     int tde_sync; /* 1: u_i,0 synchronised with the differentiated accelerations (F(z) (u_(k-1) + u_(k-2)) / 2, tde.synchronise); 0: the printed pairing u_0 = u_(k-1) (tde_source = 1 only; use 1 with diff_filter > 0) [-] (7.5), (7.46) */
     double u_init[3]; /* command before the first step (u_i,0) [N m] (7.46) */
+    double meas_min[9]; /* lowest physically possible measurement (URDF joint limits 2.8 rad + 0.7, 3.3x the 3 rad/s drive limit, 5e3 rad/s^2 (30 N m through M(q)^-1)) [as meas] plausibility */
+    double meas_max[9]; /* highest physically possible measurement [as meas] plausibility */
+    double ref_min[9]; /* lowest plausible reference entry [as ref] plausibility */
+    double ref_max[9]; /* highest plausible reference entry [as ref] plausibility */
+    double cmd_min[3]; /* lower actuator limit (URDF effort limit 30 N m) [N m] actuator limits */
+    double cmd_max[3]; /* upper actuator limit [N m] actuator limits */
     double control_period; /* sampling period h [s] */
 } iadp_track_3dof_params_t;
 
@@ -79,6 +86,7 @@ double A[16], B[16], cc[4], L[16], rhs[4], tmp[16];
 typedef struct {
     int initialised;
     long k;                                   /* completed steps */
+    int rec_phase;                            /* steps since the last buffer recording, 0..record_every-1 */
     iadp_track_3dof_critic_t crit[3];       /* one critic per joint */
     double W[12];                    /* copy of the weights, joint after joint (logged) */
     double u_last[3];                   /* u_i,0 (7.46) */
@@ -88,6 +96,14 @@ typedef struct {
     double u_prev2[3], sy1[3], sy2[3];   /* synchronised u_i,0 (tde_sync): u_(k-2), stages */
     iadp_track_3dof_work_t work;
 } iadp_track_3dof_state_t;
+
+/* Index (declaration order, as in iadp_track_3dof_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; iadp_track_3dof_init returns IADP_TRACK_3DOF_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show iadp_track_3dof` lists (the same declaration validates --set). */
+int iadp_track_3dof_param_check(const iadp_track_3dof_params_t *p);
+
+/* Name of parameter `index` as returned by iadp_track_3dof_param_check ("" for an index out of range). */
+const char *iadp_track_3dof_param_name(int index);
 
 /* Validate p and reset s. Returns OK or BAD_PARAMS. */
 int iadp_track_3dof_init(const iadp_track_3dof_params_t *p, iadp_track_3dof_state_t *s);

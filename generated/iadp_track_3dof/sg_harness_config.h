@@ -74,8 +74,11 @@ static const sg_param_entry_t sg_param_table[] = {
     {"P", offsetof(sg_params_t, ctrl.P), 1, 1},
     {"Q", offsetof(sg_params_t, ctrl.Q), 6, 0},
     {"W0", offsetof(sg_params_t, ctrl.W0), 12, 0},
+    {"W_max", offsetof(sg_params_t, ctrl.W_max), 1, 0},
     {"beta", offsetof(sg_params_t, ctrl.beta), 1, 0},
     {"cbar", offsetof(sg_params_t, ctrl.cbar), 3, 0},
+    {"cmd_max", offsetof(sg_params_t, ctrl.cmd_max), 3, 0},
+    {"cmd_min", offsetof(sg_params_t, ctrl.cmd_min), 3, 0},
     {"control_period", offsetof(sg_params_t, ctrl.control_period), 1, 0},
     {"control_period", offsetof(sg_params_t, scen.control_period), 1, 0},
     {"critic", offsetof(sg_params_t, ctrl.critic), 1, 1},
@@ -91,19 +94,23 @@ static const sg_param_entry_t sg_param_table[] = {
     {"kp2", offsetof(sg_params_t, scen.kp2), 3, 0},
     {"kp_switch", offsetof(sg_params_t, scen.kp_switch), 1, 0},
     {"log_every", offsetof(sg_params_t, scen.log_every), 1, 1},
+    {"meas_max", offsetof(sg_params_t, ctrl.meas_max), 9, 0},
+    {"meas_min", offsetof(sg_params_t, ctrl.meas_min), 9, 0},
     {"noise_std", offsetof(sg_params_t, scen.noise_std), 1, 0},
     {"payload", offsetof(sg_params_t, plant.payload), 1, 0},
     {"policy", offsetof(sg_params_t, ctrl.policy), 1, 1},
     {"q0", offsetof(sg_params_t, scen.q0), 3, 0},
     {"qd0", offsetof(sg_params_t, scen.qd0), 3, 0},
     {"record_every", offsetof(sg_params_t, ctrl.record_every), 1, 1},
+    {"ref_max", offsetof(sg_params_t, ctrl.ref_max), 9, 0},
+    {"ref_min", offsetof(sg_params_t, ctrl.ref_min), 9, 0},
     {"seed", offsetof(sg_params_t, scen.seed), 1, 1},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
     {"tde_source", offsetof(sg_params_t, ctrl.tde_source), 1, 1},
     {"tde_sync", offsetof(sg_params_t, ctrl.tde_sync), 1, 1},
     {"u_init", offsetof(sg_params_t, ctrl.u_init), 3, 0},
 };
-#define SG_NPARAM_ENTRIES 32
+#define SG_NPARAM_ENTRIES 39
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",

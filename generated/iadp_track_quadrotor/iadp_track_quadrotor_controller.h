@@ -37,10 +37,11 @@ typedef struct {
     double Gamma[24]; /* learning gain (diagonal of Gamma) (per critic, 6 x 4) [-] (7.44) */
     double kc[6]; /* weight of the current sample (k_c, k_t) [-] (7.44) */
     double ke[6]; /* weight of the experience buffer (k_e) [-] (7.44) */
-    int P; /* experience buffer volume (capacity 12) [-] (7.44) */
+    int P; /* experience buffer volume (capacity 12; at least N = 4, or rank(B) = N (Assumption 7.2) cannot hold) [-] (7.44) */
     int record_every; /* record the current model terms into the next buffer slot every k steps (sequential replacement) [steps] (7.44) */
     double W0[24]; /* initial critic weights, basis [e1^2, e2^2, e1*e2, e2^3] (per critic, 6 x 4) [-] (7.44) */
     int policy; /* 0 = printed closed form (6.34)/(7.45); 1 = consistent stationary point of the Hamiltonian with xi_o = cbar ||Delta|| (fixed-count Newton) [-] (6.16), (7.19) */
+    double W_max; /* bound of every critic weight: each update is projected onto |W_i| <= W_max (keeps the UUB result if |W*_i| <= W_max; far above the weights of the scenarios) [-] (7.44), projection */
     int critic; /* 1: apply the learned Delta_u_ib (7.45); 0: zero critic (Delta_u_ib = 0, learning still runs) [-] (7.46) */
     int tde_source; /* x'_i2,0: 0 = measured (plant), 1 = backward differences of the measured angles (the experiment) [-] (7.5) */
     double diff_filter; /* time constant of the differentiation filter (0: none) [s] (7.5) */
@@ -48,6 +49,10 @@ typedef struct {
     double yaw_ref; /* reference yaw psi_d [rad] (A.8)-(A.10) */
     double T_init; /* thrust before the first step (T_0 of the first realised pseudo-control) [N] (A.5) */
     double acc_init[6]; /* tde_source = 1: [zeta'', eta''] assumed at the first sample, before any difference exists (default: free fall under the zero initial thrust) [m/s^2, rad/s^2] (7.5) */
+    double meas_min[18]; /* lowest physically possible measurement (+-50 m flight volume, 30 m/s, 10 g, MEMS gyro 35 rad/s, 1e4 rad/s^2) [as meas] plausibility */
+    double meas_max[18]; /* highest physically possible measurement [as meas] plausibility */
+    double ref_min[9]; /* lowest plausible reference entry [as ref] plausibility */
+    double ref_max[9]; /* highest plausible reference entry [as ref] plausibility */
     double control_period; /* sampling period h [s] */
 } iadp_track_quadrotor_params_t;
 
@@ -81,6 +86,7 @@ double A[16], B[16], cc[4], L[16], rhs[4], tmp[16];
 typedef struct {
     int initialised;
     long k;                                   /* completed steps */
+    int rec_phase;                            /* steps since the last buffer recording, 0..record_every-1 */
     iadp_track_quadrotor_critic_t crit[6];       /* one critic per subsystem */
     double W[24];                    /* copy of the weights, subsystem after subsystem (logged) */
     double u_last[4], T_last, tau_last[3];    /* T_(k-1) (realised U_0 (A.5)) and tau_0 (7.46) */
@@ -91,6 +97,14 @@ typedef struct {
     double u_prev2[6], sy1[6], sy2[6];   /* [U_0, tau_0] of the last step, synchroniser stages */
     iadp_track_quadrotor_work_t work;
 } iadp_track_quadrotor_state_t;
+
+/* Index (declaration order, as in iadp_track_quadrotor_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; iadp_track_quadrotor_init returns IADP_TRACK_QUADROTOR_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show iadp_track_quadrotor` lists (the same declaration validates --set). */
+int iadp_track_quadrotor_param_check(const iadp_track_quadrotor_params_t *p);
+
+/* Name of parameter `index` as returned by iadp_track_quadrotor_param_check ("" for an index out of range). */
+const char *iadp_track_quadrotor_param_name(int index);
 
 /* Validate p and reset s. Returns OK or BAD_PARAMS. */
 int iadp_track_quadrotor_init(const iadp_track_quadrotor_params_t *p, iadp_track_quadrotor_state_t *s);

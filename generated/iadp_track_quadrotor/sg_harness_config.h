@@ -78,6 +78,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"Q", offsetof(sg_params_t, ctrl.Q), 12, 0},
     {"T_init", offsetof(sg_params_t, ctrl.T_init), 1, 0},
     {"W0", offsetof(sg_params_t, ctrl.W0), 24, 0},
+    {"W_max", offsetof(sg_params_t, ctrl.W_max), 1, 0},
     {"acc_init", offsetof(sg_params_t, ctrl.acc_init), 6, 0},
     {"beta", offsetof(sg_params_t, ctrl.beta), 1, 0},
     {"cbar", offsetof(sg_params_t, ctrl.cbar), 6, 0},
@@ -95,11 +96,15 @@ static const sg_param_entry_t sg_param_table[] = {
     {"kc", offsetof(sg_params_t, ctrl.kc), 6, 0},
     {"ke", offsetof(sg_params_t, ctrl.ke), 6, 0},
     {"log_every", offsetof(sg_params_t, scen.log_every), 1, 1},
+    {"meas_max", offsetof(sg_params_t, ctrl.meas_max), 18, 0},
+    {"meas_min", offsetof(sg_params_t, ctrl.meas_min), 18, 0},
     {"noise_std", offsetof(sg_params_t, scen.noise_std), 1, 0},
     {"noise_std_att", offsetof(sg_params_t, scen.noise_std_att), 1, 0},
     {"p0", offsetof(sg_params_t, scen.p0), 3, 0},
     {"policy", offsetof(sg_params_t, ctrl.policy), 1, 1},
     {"record_every", offsetof(sg_params_t, ctrl.record_every), 1, 1},
+    {"ref_max", offsetof(sg_params_t, ctrl.ref_max), 9, 0},
+    {"ref_min", offsetof(sg_params_t, ctrl.ref_min), 9, 0},
     {"seed", offsetof(sg_params_t, scen.seed), 1, 1},
     {"spiral_amplitude", offsetof(sg_params_t, scen.spiral_amplitude), 2, 0},
     {"spiral_rate", offsetof(sg_params_t, scen.spiral_rate), 1, 0},
@@ -111,7 +116,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"wind", offsetof(sg_params_t, plant.wind), 3, 0},
     {"yaw_ref", offsetof(sg_params_t, ctrl.yaw_ref), 1, 0},
 };
-#define SG_NPARAM_ENTRIES 37
+#define SG_NPARAM_ENTRIES 42
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
