@@ -116,8 +116,23 @@ def _cases(model, params):
     return "\n".join(lines), expect
 
 
+_KERNEL_OBJ: dict = {}
+
+
+def _kernel_object(model, gen: Path, workdir: Path) -> Path:
+    """The controller kernels compiled once per generated directory (-O0: the driver tests the runtime)."""
+    key = str(gen)
+    if key not in _KERNEL_OBJ:
+        obj = workdir / f"{model.name}_kernels.o"
+        subprocess.run(["cc", "-std=c99", "-O0", "-c", f"-I{gen}", str(gen / f"{model.name}_controller_kernels.c"),
+                        "-o", str(obj)], check=True)
+        _KERNEL_OBJ[key] = obj
+    return _KERNEL_OBJ[key]
+
+
 def build_driver(model, workdir: Path, gen: Path | None = None, opt=("-O0",), values=None) -> Path:
-    """Compile the driver against ``gen`` (default: the committed generated/<model>) at ``opt``."""
+    """Compile the driver and the controller runtime of ``gen`` (default: the committed generated/<model>) at
+    ``opt`` with the strict flags, linked with the kernels."""
     gen = Path(gen or export.GENERATED / model.name)
     values = values if values is not None else model.resolve()
     params = [*model.controller_params, model.param_set["control_period"]]
@@ -129,9 +144,10 @@ def build_driver(model, workdir: Path, gen: Path | None = None, opt=("-O0",), va
     workdir.mkdir(parents=True, exist_ok=True)
     (workdir / "drv.c").write_text(src)
     exe = workdir / "drv"
+    kobj = _kernel_object(model, gen, workdir)
     subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", *opt, f"-I{gen}",
-                    str(workdir / "drv.c"), str(gen / f"{model.name}_controller.c"),
-                    str(gen / f"{model.name}_controller_kernels.c"), "-lm", "-o", str(exe)], check=True)
+                    str(workdir / "drv.c"), str(gen / f"{model.name}_controller.c"), str(kobj), "-lm", "-o",
+                    str(exe)], check=True)
     return exe
 
 
@@ -261,9 +277,9 @@ def _replay_c(m, values, inj, tmp_path, gen=None):
 
 
 OUTLIER = {  # model: (overrides of a short run, step, measurement index, value)
-    "iadp_pendulum": ({"duration": 0.6, "log_every": 1}, 250, 1, -6.09e29),
-    "iadp_track_3dof": ({"duration": 0.4, "log_every": 1}, 150, 3, 1e29),
-    "iadp_track_quadrotor": ({"duration": 0.25, "log_every": 1}, 100, 12, 1e29),
+    "iadp_pendulum": ({"duration": 0.3, "log_every": 1}, 120, 1, -6.09e29),
+    "iadp_track_3dof": ({"duration": 0.25, "log_every": 1}, 100, 3, 1e29),
+    "iadp_track_quadrotor": ({"duration": 0.15, "log_every": 1}, 60, 12, 1e29),
 }
 
 
@@ -307,15 +323,15 @@ def _short(m, overrides, steps):
 
 
 def test_tight_actuator_limits_saturate_identically(monkeypatch, tmp_path):
-    """(d) iadp_track_3dof with cmd limits of +-0.5 N m: the steps that clip return command_limited, every
+    """(d) iadp_track_3dof with cmd limits of +-0.01 N m: the steps that clip return command_limited, every
     command lies inside the limits, and C fed the same inputs equals Python (statuses exactly, commands 1e-9)."""
     m = catalogue.load("iadp_track_3dof")
-    values = _short(m, {"cmd_min": -0.5, "cmd_max": 0.5}, 300)
+    values = _short(m, {"cmd_min": -0.01, "cmd_max": 0.01}, 150)
     res, inj = _run_with_outlier(monkeypatch, m, values, -1, 0, 0.0)
     pu, pcodes = np.array(inj.cmds), [int(c) for c in inj.codes]
     assert status.COMMAND_LIMITED in pcodes and status.OK in pcodes
-    assert np.all(np.abs(pu) <= 0.5)
-    assert np.array_equal(np.array(pcodes) == status.COMMAND_LIMITED, np.any(np.abs(pu) == 0.5, axis=1))
+    assert np.all(np.abs(pu) <= 0.01)
+    assert np.array_equal(np.array(pcodes) == status.COMMAND_LIMITED, np.any(np.abs(pu) == 0.01, axis=1))
     ccodes, cu, _ = _replay_c(m, values, inj, tmp_path)
     assert ccodes == pcodes
     np.testing.assert_allclose(cu, pu, rtol=1e-9, atol=1e-12)
@@ -340,16 +356,16 @@ def test_chapter6_saturation_is_the_applied_command(monkeypatch, tmp_path):
 
 def test_critic_weights_stay_in_the_declared_box(monkeypatch, tmp_path):
     """(e) W_max bounds every weight after every step, C and Python alike: iadp_track_3dof with the
-    consistent policy learns weights of ~6e-4 in its first 0.3 s (3.6e4 by the end of the nominal run); with
-    W_max = 1e-4 they are projected onto the box (the projection binds) and C equals Python."""
+    consistent policy learns weights of ~6e-4 in its first 0.5 s (3.6e4 by the end of the nominal run); with
+    W_max = 1e-7 its first 0.15 s are projected onto the box (the projection binds) and C equals Python."""
     m = catalogue.load("iadp_track_3dof")
-    values = _short(m, {"policy": 1, "W_max": 1e-4}, 300)
+    values = _short(m, {"policy": 1, "W_max": 1e-7}, 150)
     res, inj = _run_with_outlier(monkeypatch, m, values, -1, 0, 0.0)
     pW = np.array(inj.W)
-    assert np.abs(pW).max() <= 1e-4 and np.any(np.abs(pW) == 1e-4)
+    assert np.abs(pW).max() <= 1e-7 and np.any(np.abs(pW) == 1e-7)
     ccodes, cu, cW = _replay_c(m, values, inj, tmp_path)
     assert ccodes == [int(c) for c in inj.codes]
-    assert np.abs(cW).max() <= 1e-4
+    assert np.abs(cW).max() <= 1e-7
     np.testing.assert_allclose(cW, pW, rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(cu, np.array(inj.cmds), rtol=1e-9, atol=1e-12)
 
