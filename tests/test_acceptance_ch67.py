@@ -192,7 +192,8 @@ def test_track_quadrotor_critic_share(quad_runs):
 
 def test_track_quadrotor_printed_parameters_fail():
     """Measured limits of Table 7.2 on this vehicle: all printed values (g_bar = 300 / 60000, k = 3 for all six)
-    fail (U_3 <= 0) after 1.1 s; the printed g_bar = 300 alone (fast attitude) after 18 s."""
+    fail after 1.1 s; the printed g_bar = 300 alone (fast attitude) after 18 s.  Both diverge in attitude: the
+    measured roll rate leaves the 35 rad/s gyro range (implausible_input) 12 / 40 steps before U_3 <= 0 would."""
     res, _ = _run("iadp_track_quadrotor", {"gbar": [300, 300, 300, 60000, 60000, 60000], "k1": 3, "k2": 3})
     assert res.status != "ok" and res.steps < 5000
     res, _ = _run("iadp_track_quadrotor", {"gbar": [300, 300, 300, 173.611111, 173.611111, 91.743119]})
