@@ -28,9 +28,19 @@ integrated by backward Euler (Gamma^-1 + h A) W+ = Gamma^-1 W - h c (as ``rsrl.p
 fixed point is kept and the step is stable for every gain; tests/test_iadp_identities.py measures explicit
 Euler unstable for Sec. 7.5's gains).
 
-A step is transactional: bad input, a failed solve or a non-finite result returns a status and
-leaves the state unchanged; an infeasible safety QP applies the row-maximising box vertex and returns
-the advisory BRAKING code.
+**Weight bound** (a departure from the print): every backward-Euler update is projected onto the box
+|W_i| <= ``W_max`` (:func:`project_weights`).  For a diagonal Gamma this is the projection in the Gamma^-1
+metric of L_W = 1/2 W~' Gamma^-1 W~, which cannot increase ||W - W*||_Gamma^-1 when W* lies in the box: the
+decrease (6.51) / (7.61) that Theorems 6.2 and 7.3 use holds unchanged, and the UUB conclusion (6.52) /
+(7.63) needs the one added assumption |W*_i| <= W_max.  The default 1e6 is 26x the largest weight of the
+scenarios (3.8e4, iadp_track_3dof with the consistent policy); the projection does not bind in them.
+
+A step is transactional: bad or physically implausible input (``guards.py``), a failed solve or a
+non-finite result returns a status and leaves the state (weights, buffer) unchanged, so no learned
+quantity is ever updated from such a sample.  Otherwise the status is, in this precedence: BRAKING (an
+infeasible safety QP: the row-maximising box vertex is applied), COMMAND_LIMITED (the command was
+saturated at the declared actuator limits; the saturated command is the applied one and is what the next
+increment starts from, u_0 of (6.3)/(7.46)), OK.
 """
 from __future__ import annotations
 
