@@ -192,7 +192,8 @@ def test_track_quadrotor_critic_share(quad_runs):
 
 def test_track_quadrotor_printed_parameters_fail():
     """Measured limits of Table 7.2 on this vehicle: all printed values (g_bar = 300 / 60000, k = 3 for all six)
-    fail (U_3 <= 0) after 1.1 s; the printed g_bar = 300 alone (fast attitude) after 18 s."""
+    fail after 1.1 s; the printed g_bar = 300 alone (fast attitude) after 18 s.  Both diverge in attitude: the
+    measured roll rate leaves the 35 rad/s gyro range (implausible_input) 12 / 40 steps before U_3 <= 0 would."""
     res, _ = _run("iadp_track_quadrotor", {"gbar": [300, 300, 300, 60000, 60000, 60000], "k1": 3, "k2": 3})
     assert res.status != "ok" and res.steps < 5000
     res, _ = _run("iadp_track_quadrotor", {"gbar": [300, 300, 300, 173.611111, 173.611111, 91.743119]})
@@ -207,7 +208,10 @@ def test_track_3dof_synchronised_tde_takes_a_filter():
     noisy = {"noise_std": 1e-4}
     _, raw = _run("iadp_track_3dof", noisy)
     _, syn = _run("iadp_track_3dof", noisy | {"diff_filter": 0.01, "tde_sync": 1})
-    _, pri = _run("iadp_track_3dof", noisy | {"diff_filter": 0.01, "tde_sync": 0})
+    # the printed pairing drives the simulated arm through its joint stops (measured 8.9 rad, 1.3e3 rad/s,
+    # 7.7e5 rad/s^2, 6.4e3 N m): physically impossible, so this variant lifts the input ranges and the effort limit
+    unphysical = {"meas_min": -1e7, "meas_max": 1e7, "cmd_min": -1e5, "cmd_max": 1e5}
+    _, pri = _run("iadp_track_3dof", noisy | unphysical | {"diff_filter": 0.01, "tde_sync": 0})
     assert syn["tracking_error"] == 0 and syn["input_violations"] == 0
     assert max(syn["rms_command_increment"]) < max(raw["rms_command_increment"]) / 20
     assert max(syn["rms_tracking_error"]) < max(raw["rms_tracking_error"]) * 1.6
