@@ -70,3 +70,14 @@ def limit_command(values: Mapping[str, np.ndarray], u: np.ndarray) -> tuple[np.n
     lo, hi = np.asarray(values["cmd_min"], float), np.asarray(values["cmd_max"], float)
     out = np.where(u > hi, hi, np.where(u < lo, lo, u))
     return out, bool(np.any(out != u))
+
+
+def project_box(x: np.ndarray, lo, hi) -> tuple[np.ndarray, bool]:
+    """Componentwise clipping of a learned quantity into [lo, hi]: ``(x projected, whether an entry moved)``.
+
+    For a diagonal adaptation gain Gamma this is the projection in the Gamma^-1 metric, so with the true
+    value inside the box it never increases the estimation-error term of a Lyapunov function
+    ``1/2 x~' Gamma^-1 x~``.  A NaN stays NaN, so the step's finiteness check still refuses the update."""
+    x = np.asarray(x, float)
+    out = np.where(x > hi, hi, np.where(x < lo, lo, x))
+    return out, bool(np.any(out != x))

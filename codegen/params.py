@@ -429,6 +429,20 @@ class ParamSet:
                     raise ParameterError(f"{p.name}: {expr} does not hold ({reason}); values {shown}")
 
 
+def first_violation(params: Iterable[Param], values: Mapping[str, np.ndarray]) -> int:
+    """Python twin of the generated ``<model>_param_check``: the index (declaration order) of the first
+    parameter of ``params`` outside its declared domain (finite, positive/above/low/high, choices,
+    ``require``), or -1 when all are inside."""
+    for i, p in enumerate(params):
+        try:
+            p.coerce(values[p.name])
+        except ParameterError:
+            return i
+        if not all(np.all(evaluate_condition(expr, values)) for expr, _ in p.require):
+            return i
+    return -1
+
+
 def scalar(values: Mapping[str, np.ndarray], name: str) -> float:
     """The scalar value of parameter ``name``."""
     return float(np.asarray(values[name]).reshape(-1)[0])

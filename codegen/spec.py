@@ -257,13 +257,19 @@ class Scenario:
         return int(round(dur / dt))
 
 
+def control_period_param(default: float = 1e-3) -> Param:
+    """The sampling period h: a scenario parameter that the controller also receives (its discretisation
+    depends on it; the generated params struct has a ``control_period`` member)."""
+    return Param("control_period", default, "s", "controller sampling period (zero-order hold)",
+                 role="scenario", positive=True, high=1.0)
+
+
 def standard_scenario_params(duration: float, control_period: float, substeps: int = 2,
                              log_every: int = 10) -> list[Param]:
     """The four parameters every scenario has (time is owned by the simulator, not the controller)."""
     return [
         Param("duration", duration, "s", "length of the run", role="scenario", positive=True),
-        Param("control_period", control_period, "s", "controller sampling period (zero-order hold)",
-              role="scenario", positive=True, high=1.0),
+        control_period_param(control_period),
         Param("substeps", substeps, "-", "RK4 plant sub-steps per control period", role="scenario",
               integer=True, low=1, high=1000),
         Param("log_every", log_every, "-", "write every N-th control sample to trajectory.csv "
@@ -389,6 +395,11 @@ class ControllerMethod(abc.ABC):
 
     def validate(self, model: "Model", values: Mapping[str, np.ndarray]) -> None:
         return None
+
+    def checked_params(self) -> list[Param]:
+        """What a runtime's ``init`` checks, in the order of ``<model>_param_check``: the method's parameters,
+        then the control period (the guards' parameters are the model's, validated by ``Model.resolve``)."""
+        return [*self.params, control_period_param()]
 
     def metrics(self, model: "Model", values: Mapping[str, np.ndarray], result) -> dict:
         return {}

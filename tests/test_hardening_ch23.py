@@ -165,7 +165,7 @@ def checked_params(model):
 
 
 def expected_index(model, values) -> int:
-    from safegen.methods.cl_blf import domain_violation
+    from safegen.params import first_violation as domain_violation
 
     return domain_violation(checked_params(model), values)
 

@@ -13,7 +13,7 @@ from cdriver import controller_assignments
 
 import safegen.models as catalogue
 from safegen import export, status
-from safegen.methods.rsrl import first_bad_param
+from safegen.params import first_violation as first_bad_param
 
 MODELS = ("rsrl_orp", "rsrl_orp_alg4", "rsrl_crsp_2dof", "rsrl_pp_otcp_2dof", "rsrl_otcp_2dof_quadratic",
           "zsadp_pendulum", "tadp_pendulum")

@@ -14,8 +14,7 @@ import pytest
 from cdriver import controller_assignments
 
 import safegen.models as catalogue
-from safegen import build, export, status
-from safegen.methods import iadp as mi
+from safegen import build, export, guards, status
 from safegen.params import evaluate_condition
 from safegen.simulate import run_python
 from safegen.spec import CommandLimits
@@ -372,5 +371,5 @@ def test_critic_weights_stay_in_the_declared_box(monkeypatch, tmp_path):
 
 def test_weight_projection_is_entrywise_clipping():
     """The Python twin of the C projection (NaN stays NaN, so the step refuses it)."""
-    w = mi.project_weights(np.array([3.0, -7.0, 0.5, np.nan]), 2.0)
+    w, _ = guards.project_box(np.array([3.0, -7.0, 0.5, np.nan]), -2.0, 2.0)
     assert w[:3].tolist() == [2.0, -2.0, 0.5] and np.isnan(w[3])

@@ -57,7 +57,7 @@ import numpy as np
 
 from .. import guards, status
 from ..errors import DeclarationError
-from ..params import Param, scalar
+from ..params import Param, first_violation, scalar
 from ..spec import ControllerMethod, LogSignal
 from ..symbolic import blf
 from ..symbolic.manipulator import ManipulatorModel
@@ -79,38 +79,6 @@ def theta_box_bounds(box, m: int) -> tuple[np.ndarray, np.ndarray]:
         return np.full(m, -float(box)), np.full(m, float(box))
     lo, hi = box
     return np.broadcast_to(np.asarray(lo, float), (m,)).copy(), np.broadcast_to(np.asarray(hi, float), (m,)).copy()
-
-
-def domain_violation(params, values: Mapping[str, np.ndarray]) -> int:
-    """Python twin of ``<model>_param_check`` over ``params`` (declaration order): the index of the first
-    parameter outside its declared domain (finite, positive/above/low/high, require), or -1."""
-    from ..errors import ParameterError
-    from ..params import evaluate_condition
-
-    for i, p in enumerate(params):
-        try:
-            p.coerce(values[p.name])
-        except ParameterError:
-            return i
-        if not all(np.all(evaluate_condition(expr, values)) for expr, _ in p.require):
-            return i
-    return -1
-
-
-def runtime_params(method) -> list:
-    """The parameters a runtime's init checks, in the order of ``<model>_param_check``: the method's, then
-    the control period (the guards' own parameters are checked where they are resolved, ``ParamSet``)."""
-    from ..spec import standard_scenario_params
-
-    period = next(p for p in standard_scenario_params(1.0, 1e-3) if p.name == "control_period")
-    return [*method.params, period]
-
-
-def project_box(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, bool]:
-    """Componentwise clipping into [lo, hi] (a NaN stays NaN, so the finiteness check still sees it);
-    the C twin is ``sg_project_box`` of the templates.  Returns (x projected, whether an entry moved)."""
-    out = np.where(x > hi, hi, np.where(x < lo, lo, x))
-    return out, bool(np.any(out != x))
 
 
 class ClBlfController(ControllerMethod):
@@ -493,7 +461,7 @@ class ClBlfRuntime:
 
     def init(self) -> int:
         m, n, v = self.method.m, self.method.n, self.v
-        if domain_violation(runtime_params(self.method), v) >= 0:
+        if first_violation(self.method.checked_params(), v) >= 0:
             return status.BAD_PARAMS
         h, kf = scalar(v, "control_period"), scalar(v, "k")
         s = ClBlfState()
@@ -550,7 +518,7 @@ class ClBlfRuntime:
         except np.linalg.LinAlgError:
             return status.NUMERIC, s.u_last.copy()
         theta = np.linalg.solve(Lc.T, np.linalg.solve(Lc, rhs))
-        theta, projected = project_box(theta, v["theta_min"], v["theta_max"])   # step 4 (module doc)
+        theta, projected = guards.project_box(theta, v["theta_min"], v["theta_max"])   # step 4 (module doc)
         tau = X @ theta + tau_fb
         if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(theta))):
             return status.NONFINITE_OUTPUT, s.u_last.copy()

@@ -29,7 +29,7 @@ fixed point is kept and the step is stable for every gain; tests/test_iadp_ident
 Euler unstable for Sec. 7.5's gains).
 
 **Weight bound** (a departure from the print): every backward-Euler update is projected onto the box
-|W_i| <= ``W_max`` (:func:`project_weights`).  For a diagonal Gamma this is the projection in the Gamma^-1
+|W_i| <= ``W_max`` (``guards.project_box``).  For a diagonal Gamma this is the projection in the Gamma^-1
 metric of L_W = 1/2 W~' Gamma^-1 W~, which cannot increase ||W - W*||_Gamma^-1 when W* lies in the box: the
 decrease (6.51) / (7.61) that Theorems 6.2 and 7.3 use holds unchanged, and the UUB conclusion (6.52) /
 (7.63) needs the one added assumption |W*_i| <= W_max.  The default 1e6 is 26x the largest weight of the
@@ -52,9 +52,9 @@ import numpy as np
 
 from .. import guards, status
 from .. import qp as sqp
-from ..errors import DeclarationError, ParameterError
-from ..params import STEP_COUNT_MAX, Param, ParamSet, scalar
-from ..spec import ControllerMethod, LogSignal, standard_scenario_params
+from ..errors import DeclarationError
+from ..params import STEP_COUNT_MAX, Param, first_violation, scalar
+from ..spec import ControllerMethod, LogSignal
 from ..symbolic import iadp as si
 from ..symbolic.critic import Basis
 from . import tde
@@ -108,20 +108,6 @@ def learning_params(N: int, *, Gamma, kc, ke, P, record_every, W0, P_max: int, e
     )
 
 
-def domains_ok(method: ControllerMethod, values: Mapping[str, np.ndarray]) -> bool:
-    """Python twin of the generated ``<model>_param_check`` as the runtimes' ``init`` uses it: every parameter
-    of the method and the control period inside its declared domain (finite, bounds, ``require``).  The
-    input-range and actuator-limit parameters are the model's (validated by ``Model.resolve``)."""
-    period = next(p for p in standard_scenario_params(1.0, 1e-3) if p.name == "control_period")
-    try:
-        for p in (*method.params, period):
-            p.coerce(values[p.name])
-        ParamSet(method.params).check_requirements(values)
-    except ParameterError:
-        return False
-    return True
-
-
 def record_phase_next(phase: int, record_every: int) -> int:
     """The recording phase after a step (C: ``s->rec_phase``): 0..record_every-1, a sample is recorded at
     phase 0, i.e. every ``record_every`` steps from the first (k mod record_every == 0 without a modulus
@@ -152,17 +138,6 @@ def new_memory(N: int, m: int, P_max: int, W0: np.ndarray) -> CriticMemory:
                         np.zeros(P_max), np.zeros((P_max, m)))
 
 
-def project_weights(W: np.ndarray, W_max: float) -> np.ndarray:
-    """Projection of an updated weight vector onto the box |W_i| <= W_max (C twin in ``sg_learn``).
-
-    For a diagonal Gamma the projection in the Gamma^-1 metric of the Lyapunov term
-    L_W = 1/2 W~' Gamma^-1 W~ ((6.51), (7.61)) onto a box is entrywise clipping, and a projection onto a
-    convex set containing W* does not increase ||W - W*||_Gamma^-1: the decrease of L_W that the UUB proofs
-    of Theorems 6.2 and 7.3 use holds unchanged whenever |W*_i| <= W_max (the one added assumption).
-    A NaN stays NaN (the step then refuses the update as non-finite)."""
-    return np.where(W > W_max, W_max, np.where(W < -W_max, -W_max, W))
-
-
 class CriticLearner:
     """One learning step of one critic (the C function ``sg_critic_learn`` of ``iadp.j2``)."""
 
@@ -187,7 +162,7 @@ class CriticLearner:
     def learn(self, mem: CriticMemory, Y, Th, terms, record: bool, P: int, kc, ke, Gamma, h, W_max, beta, cbar,
               pol):
         """-> (new memory, buffer lambda_min, lambda_max, rank) or None (failed solve).  The backward-Euler
-        step of (6.33)/(7.44) is projected onto the box |W_i| <= W_max (:func:`project_weights`)."""
+        step of (6.33)/(7.44) is projected onto the box |W_i| <= W_max (``guards.project_box``)."""
         N = self.N
         out = mem.copy()
         if record:
@@ -213,7 +188,7 @@ class CriticLearner:
             L = np.linalg.cholesky(lhs)
         except np.linalg.LinAlgError:
             return None
-        out.W = project_weights(np.linalg.solve(L.T, np.linalg.solve(L, rhs)), W_max)
+        out.W = guards.project_box(np.linalg.solve(L.T, np.linalg.solve(L, rhs)), -W_max, W_max)[0]
         ev = np.linalg.eigvalsh(B)
         lmax = float(ev[-1])
         return out, float(ev[0]), lmax, int(np.sum(ev > RANK_RTOL * max(lmax, 1e-300)))
@@ -477,7 +452,7 @@ class IadpRuntime:
 
     def init(self) -> int:
         M, v = self.M, self.v
-        if not domains_ok(M, v):
+        if first_violation(M.checked_params(), v) >= 0:
             return status.BAD_PARAMS
         s = IadpState()
         s.mem = new_memory(M.N, M.m_in, M.P_max, v["W0"])
@@ -731,7 +706,7 @@ class IadpTrackRuntime:
         M, v = self.M, self.v
         n, N = M.n, M.N
         h = scalar(v, "control_period")
-        if not domains_ok(M, v):
+        if first_violation(M.checked_params(), v) >= 0:
             return status.BAD_PARAMS
         z = np.zeros(n)
         self.state = TrackState(True, 0, [new_memory(N, 1, M.P_max, v["W0"][i * N:(i + 1) * N]) for i in range(n)],

@@ -32,11 +32,11 @@ import casadi as ca
 import numpy as np
 
 from .. import guards, status
-from ..params import Param, scalar
+from ..params import Param, first_violation, scalar
 from ..rigidbody import quadrotor
 from ..spec import LogSignal
 from . import tde
-from .iadp import (CriticLearner, IadpTrackController, TrackState, domains_ok, new_memory, record_phase_next,
+from .iadp import (CriticLearner, IadpTrackController, TrackState, new_memory, record_phase_next,
                    tracking_metrics)
 
 NSUB = 6
@@ -146,7 +146,7 @@ class IadpTrackQuadRuntime:
         M, v = self.M, self.v
         N = M.N
         h = scalar(v, "control_period")
-        if not domains_ok(M, v):
+        if first_violation(M.checked_params(), v) >= 0:
             return status.BAD_PARAMS
         z = np.zeros(NSUB)
         s = QuadState(True, 0, [new_memory(N, 1, M.P_max, v["W0"][i * N:(i + 1) * N]) for i in range(NSUB)],

@@ -53,11 +53,10 @@ import numpy as np
 
 from .. import guards, status
 from ..errors import DeclarationError
-from ..params import Param, scalar
+from ..params import Param, first_violation, scalar
 from ..spec import ControllerMethod, LogSignal
 from ..symbolic import iss_blf
 from . import tde
-from .cl_blf import domain_violation, runtime_params
 
 
 #: Theorem 3.1 needs L2 - I > 0 (the condition after (3.33))
@@ -286,7 +285,7 @@ class IssBlfRuntime:
 
     def init(self) -> int:
         v, m, nu = self.v, self.method.m, self.method.nu
-        if domain_violation(runtime_params(self.method), v) >= 0:
+        if first_violation(self.method.checked_params(), v) >= 0:
             return status.BAD_PARAMS
         h, tf = scalar(v, "control_period"), scalar(v, "diff_filter")
         gp = np.asarray(self.f_pinv(v["gbar"]), float)

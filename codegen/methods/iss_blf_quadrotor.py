@@ -43,12 +43,11 @@ import numpy as np
 
 from .. import guards, status
 from ..errors import DeclarationError
-from ..params import Param, scalar
+from ..params import Param, first_violation, scalar
 from ..rigidbody import quadrotor
 from ..spec import ControllerMethod, LogSignal
 from ..symbolic import iss_blf
 from . import tde
-from .cl_blf import domain_violation, runtime_params
 from .iss_blf import L2_ABOVE_ONE, initial_error
 
 
@@ -213,7 +212,7 @@ class IssBlfQuadRuntime:
 
     def init(self) -> int:
         v = self.v
-        if domain_violation(runtime_params(self.method), v) >= 0:
+        if first_violation(self.method.checked_params(), v) >= 0:
             return status.BAD_PARAMS
         h, tf = scalar(v, "control_period"), scalar(v, "diff_filter")
         gp, ga = (np.asarray(self.f_pinv(v[n]), float) for n in ("gbar", "gbar_att"))

@@ -40,7 +40,7 @@ Runtime algorithm per control step (period h), in this order:
    Optional safeguard (``pd_guard = 1``, a departure): the step is scaled so that the critic's Hessian
    at 0 keeps lambda_min >= min(pd_floor, its current value) (:meth:`RsrlRuntime.pd_guard`).
    Weight bound (a modification of the printed law): a non-finite W_k+1 is refused (NONFINITE_OUTPUT, nothing
-   committed); a finite one is projected onto the box |W_i| <= ``W_max`` (:func:`project_weights`), before
+   committed); a finite one is projected onto the box |W_i| <= ``W_max`` (``guards.project_box``), before
    ``pd_guard``, whose step fraction then stays inside the box.  For the diagonal Gamma of (5.32) the
    componentwise clip is the projection in the Gamma^-1 metric of the Lyapunov function (5.33),
    V_er = 1/2 W~' Gamma^-1 W~; projection onto a convex set containing W* is non-expansive in that metric,
@@ -72,8 +72,8 @@ import casadi as ca
 import numpy as np
 
 from .. import guards, status
-from ..errors import DeclarationError, ParameterError
-from ..params import STEP_COUNT_MAX, Param, evaluate_condition, scalar
+from ..errors import DeclarationError
+from ..params import STEP_COUNT_MAX, Param, first_violation, scalar
 from ..spec import ControllerMethod, LogSignal
 from ..symbolic.critic import Critic
 
@@ -349,19 +349,6 @@ def probe_signal(t: float, m: int, amp: float, decay: float) -> np.ndarray:
     return out
 
 
-def first_bad_param(params, values) -> int:
-    """Index of the first parameter of ``params`` outside its declared domain (finite, positive, above,
-    low/high, require), -1 if none: the Python twin of ``<model>_param_check`` on these parameters."""
-    for i, p in enumerate(params):
-        try:
-            p.coerce(values[p.name])
-        except ParameterError:
-            return i
-        if not all(np.all(evaluate_condition(expr, values)) for expr, _ in p.require):
-            return i
-    return -1
-
-
 def grid_size(count, cap: int) -> int:
     """prod(count), or cap + 1 as soon as a partial product exceeds cap (the C init cannot overflow)."""
     P = 1
@@ -370,15 +357,6 @@ def grid_size(count, cap: int) -> int:
         if P > cap:
             return cap + 1
     return P
-
-
-def project_weights(W: np.ndarray, W_max: float) -> tuple[np.ndarray, bool]:
-    """Projection of an update onto the box |W_i| <= W_max; ``(W, whether an entry moved)``.
-
-    For a diagonal Gamma this is the projection in the Gamma^-1 metric of (5.33): with W* in the box,
-    ||W+ - W*||_{Gamma^-1} <= ||W - W*||_{Gamma^-1}, so V_er does not increase by the projection."""
-    out = np.where(W > W_max, W_max, np.where(W < -W_max, -W_max, W))
-    return out, bool(np.any(out != W))
 
 
 def _eig_summary(B: np.ndarray) -> tuple[float, float, int]:
@@ -482,7 +460,7 @@ class RsrlRuntime:
         N, n, m, r, Pm = M.N, M.n, M.m_in, M.r, M.P_max
         # every declared domain (Python twin of <model>_param_check over the method's parameters; the
         # guards' meas_min ... cmd_max are checked by Model.resolve), incl. 1 <= P <= P_MAX, replay in {4, 5}
-        if not scalar(v, "control_period") > 0 or first_bad_param(M.params, v) >= 0:
+        if not scalar(v, "control_period") > 0 or first_violation(M.params, v) >= 0:
             return status.BAD_PARAMS
         P, replay = int(scalar(v, "P")), int(scalar(v, "replay"))
         s = RsrlState()
@@ -580,7 +558,7 @@ class RsrlRuntime:
         if not np.all(np.isfinite(Wn)):    # refused, never projected: a non-finite update is a failure
             return status.NONFINITE_OUTPUT, s0.u_last.copy()
         # projection onto the weight bound |W_i| <= W_max (before pd_guard: its step fraction keeps the box)
-        Wn, projected = project_weights(Wn, scalar(v, "W_max"))
+        Wn, projected = guards.project_box(Wn, -scalar(v, "W_max"), scalar(v, "W_max"))
         s.weight_projections += int(projected)
         s.pd_scale = 1.0
         if int(scalar(v, "pd_guard")) == 1:

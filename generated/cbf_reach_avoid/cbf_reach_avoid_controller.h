@@ -73,6 +73,14 @@ typedef struct {
     cbf_reach_avoid_work_t work;
 } cbf_reach_avoid_state_t;
 
+/* Index (declaration order, as in cbf_reach_avoid_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; cbf_reach_avoid_init returns CBF_REACH_AVOID_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show cbf_reach_avoid` lists (the same declaration validates --set). */
+int cbf_reach_avoid_param_check(const cbf_reach_avoid_params_t *p);
+
+/* Name of parameter `index` as returned by cbf_reach_avoid_param_check ("" for an index out of range). */
+const char *cbf_reach_avoid_param_name(int index);
+
 /* Validate p and reset s. Returns CBF_REACH_AVOID_STATUS_OK or CBF_REACH_AVOID_STATUS_BAD_PARAMS. */
 int cbf_reach_avoid_init(const cbf_reach_avoid_params_t *p, cbf_reach_avoid_state_t *s);
 

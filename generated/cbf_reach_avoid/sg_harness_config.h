@@ -5,6 +5,7 @@
 #ifndef SG_HARNESS_CONFIG_H
 #define SG_HARNESS_CONFIG_H
 
+#include <math.h>
 #include <stddef.h>
 #include <string.h>
 
@@ -168,6 +169,12 @@ static void sg_monitor_bounds(const sg_params_t *p, int i, int j, double *lo, do
         break;
     }
 }
+
+/* the controller library's entry points (for programs that own only the controller's structs) */
+#define SG_CTRL_INIT cbf_reach_avoid_init
+#define SG_CTRL_STEP cbf_reach_avoid_step
+#define SG_CTRL_PARAM_CHECK cbf_reach_avoid_param_check
+#define SG_CTRL_PARAM_NAME cbf_reach_avoid_param_name
 
 static int sg_ctrl_init(const sg_params_t *p, sg_ctrl_state_t *s)
 {

@@ -19,7 +19,8 @@ static int sg_isfinite(double x)
 }
 
 /* ---- parameter domains (generated from the declarations; see `safegen show iadp_track_quadrotor`) ---- */
-static const char *const sg_param_names[26] = {
+/* names as a character table (no pointer table: nothing to relocate, it stays in read-only memory) */
+static const char sg_param_names[26][15] = {
     "gbar",
     "k1",
     "k2",

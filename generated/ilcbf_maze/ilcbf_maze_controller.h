@@ -137,6 +137,14 @@ typedef struct {
     ilcbf_maze_work_t work;
 } ilcbf_maze_state_t;
 
+/* Index (declaration order, as in ilcbf_maze_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; ilcbf_maze_init returns ILCBF_MAZE_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show ilcbf_maze` lists (the same declaration validates --set). */
+int ilcbf_maze_param_check(const ilcbf_maze_params_t *p);
+
+/* Name of parameter `index` as returned by ilcbf_maze_param_check ("" for an index out of range). */
+const char *ilcbf_maze_param_name(int index);
+
 /* Validate p and reset s. Returns ILCBF_MAZE_STATUS_OK or ILCBF_MAZE_STATUS_BAD_PARAMS. */
 int ilcbf_maze_init(const ilcbf_maze_params_t *p, ilcbf_maze_state_t *s);
 

@@ -137,6 +137,14 @@ typedef struct {
     ilcbf_outdoor_work_t work;
 } ilcbf_outdoor_state_t;
 
+/* Index (declaration order, as in ilcbf_outdoor_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; ilcbf_outdoor_init returns ILCBF_OUTDOOR_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show ilcbf_outdoor` lists (the same declaration validates --set). */
+int ilcbf_outdoor_param_check(const ilcbf_outdoor_params_t *p);
+
+/* Name of parameter `index` as returned by ilcbf_outdoor_param_check ("" for an index out of range). */
+const char *ilcbf_outdoor_param_name(int index);
+
 /* Validate p and reset s. Returns ILCBF_OUTDOOR_STATUS_OK or ILCBF_OUTDOOR_STATUS_BAD_PARAMS. */
 int ilcbf_outdoor_init(const ilcbf_outdoor_params_t *p, ilcbf_outdoor_state_t *s);
 

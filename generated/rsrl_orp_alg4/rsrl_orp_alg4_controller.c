@@ -7,7 +7,9 @@
 #include <string.h>
 
 #include "rsrl_orp_alg4_controller.h"
-#include "rsrl_orp_alg4_controller_kernels.h"/* Finite test on the IEEE-754 bit pattern (exponent not all ones). Unlike isfinite() it is not
+#include "rsrl_orp_alg4_controller_kernels.h"
+
+/* Finite test on the IEEE-754 bit pattern (exponent not all ones). Unlike isfinite() it is not
  * removed by -ffast-math / -ffinite-math-only, which let the compiler assume every value is finite. */
 static int sg_isfinite(double x)
 {
@@ -17,7 +19,8 @@ static int sg_isfinite(double x)
 }
 
 /* ---- parameter domains (generated from the declarations; see `safegen show rsrl_orp_alg4`) ---- */
-static const char *const sg_param_names[25] = {
+/* names as a character table (no pointer table: nothing to relocate, it stays in read-only memory) */
+static const char sg_param_names[25][15] = {
     "Gamma",
     "kc",
     "ke",

@@ -5,6 +5,7 @@
 #ifndef SG_HARNESS_CONFIG_H
 #define SG_HARNESS_CONFIG_H
 
+#include <math.h>
 #include <stddef.h>
 #include <string.h>
 
@@ -136,6 +137,12 @@ static const char *const sg_status_names[] = {
 #define SG_STATUS_ADVISORY_MIN 8
 
 
+
+/* the controller library's entry points (for programs that own only the controller's structs) */
+#define SG_CTRL_INIT rsrl_orp_alg4_init
+#define SG_CTRL_STEP rsrl_orp_alg4_step
+#define SG_CTRL_PARAM_CHECK rsrl_orp_alg4_param_check
+#define SG_CTRL_PARAM_NAME rsrl_orp_alg4_param_name
 
 static int sg_ctrl_init(const sg_params_t *p, sg_ctrl_state_t *s)
 {

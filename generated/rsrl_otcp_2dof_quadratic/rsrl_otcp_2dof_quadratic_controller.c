@@ -7,7 +7,9 @@
 #include <string.h>
 
 #include "rsrl_otcp_2dof_quadratic_controller.h"
-#include "rsrl_otcp_2dof_quadratic_controller_kernels.h"/* Finite test on the IEEE-754 bit pattern (exponent not all ones). Unlike isfinite() it is not
+#include "rsrl_otcp_2dof_quadratic_controller_kernels.h"
+
+/* Finite test on the IEEE-754 bit pattern (exponent not all ones). Unlike isfinite() it is not
  * removed by -ffast-math / -ffinite-math-only, which let the compiler assume every value is finite. */
 static int sg_isfinite(double x)
 {
@@ -17,7 +19,8 @@ static int sg_isfinite(double x)
 }
 
 /* ---- parameter domains (generated from the declarations; see `safegen show rsrl_otcp_2dof_quadratic`) ---- */
-static const char *const sg_param_names[21] = {
+/* names as a character table (no pointer table: nothing to relocate, it stays in read-only memory) */
+static const char sg_param_names[21][15] = {
     "Gamma",
     "kc",
     "ke",

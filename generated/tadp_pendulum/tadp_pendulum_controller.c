@@ -7,7 +7,9 @@
 #include <string.h>
 
 #include "tadp_pendulum_controller.h"
-#include "tadp_pendulum_controller_kernels.h"/* Finite test on the IEEE-754 bit pattern (exponent not all ones). Unlike isfinite() it is not
+#include "tadp_pendulum_controller_kernels.h"
+
+/* Finite test on the IEEE-754 bit pattern (exponent not all ones). Unlike isfinite() it is not
  * removed by -ffast-math / -ffinite-math-only, which let the compiler assume every value is finite. */
 static int sg_isfinite(double x)
 {
@@ -17,7 +19,8 @@ static int sg_isfinite(double x)
 }
 
 /* ---- parameter domains (generated from the declarations; see `safegen show tadp_pendulum`) ---- */
-static const char *const sg_param_names[21] = {
+/* names as a character table (no pointer table: nothing to relocate, it stays in read-only memory) */
+static const char sg_param_names[25][15] = {
     "Gamma",
     "kc",
     "ke",
@@ -38,12 +41,16 @@ static const char *const sg_param_names[21] = {
     "rho",
     "l_M",
     "d_M",
+    "meas_min",
+    "meas_max",
+    "ref_min",
+    "ref_max",
     "control_period",
 };
 
 const char *tadp_pendulum_param_name(int index)
 {
-    return (index >= 0 && index < 21) ? sg_param_names[index] : "";
+    return (index >= 0 && index < 25) ? sg_param_names[index] : "";
 }
 
 int tadp_pendulum_param_check(const tadp_pendulum_params_t *p)
@@ -135,9 +142,29 @@ int tadp_pendulum_param_check(const tadp_pendulum_params_t *p)
     if (!(sg_isfinite(p->d_M) && p->d_M >= 0.0)) {
         return 19;
     }
+    /* meas_min: finite */
+    for (i = 0; i < 4; ++i) {
+        if (!(sg_isfinite(p->meas_min[i]))) {
+            return 20;
+        }
+    }
+    /* meas_max: finite, meas_min < meas_max */
+    for (i = 0; i < 4; ++i) {
+        if (!(sg_isfinite(p->meas_max[i]) && (p->meas_min[i] < p->meas_max[i]))) {
+            return 21;
+        }
+    }
+    /* ref_min: finite */
+    if (!(sg_isfinite(p->ref_min))) {
+        return 22;
+    }
+    /* ref_max: finite, ref_min < ref_max */
+    if (!(sg_isfinite(p->ref_max) && (p->ref_min < p->ref_max))) {
+        return 23;
+    }
     /* control_period: finite, > 0, <= 1 */
     if (!(sg_isfinite(p->control_period) && p->control_period > 0.0 && p->control_period <= 1.0)) {
-        return 20;
+        return 24;
     }
     return -1;
 }
@@ -146,7 +173,17 @@ int tadp_pendulum_param_check(const tadp_pendulum_params_t *p)
 /* 1 when every measurement and reference entry lies in its declared physical range. */
 static int sg_inputs_plausible(const tadp_pendulum_params_t *p, const double *meas, const double *ref)
 {
-    (void)p; (void)meas; (void)ref; /* this model declares no input ranges */
+    int i;
+    for (i = 0; i < TADP_PENDULUM_NMEAS; ++i) {
+        if (meas[i] < p->meas_min[i] || meas[i] > p->meas_max[i]) {
+            return 0;
+        }
+    }
+    for (i = 0; i < TADP_PENDULUM_NREF; ++i) {
+        if (ref[i] < p->ref_min || ref[i] > p->ref_max) {
+            return 0;
+        }
+    }
     return 1;
 }
 

@@ -51,6 +51,10 @@ typedef struct {
     double rho; /* pseudo-control weight [-] (6.58) */
     double l_M; /* bound of g^+ k d (|g^+ k| d_M, not printed) [-] (6.58) */
     double d_M; /* bound of d (the square wave's amplitude, not printed) [-] (6.58) */
+    double meas_min[4]; /* lowest physically possible measurement (angle 100 rad, speed 50 rad/s (friction-limited 29.5), acceleration 100 rad/s^2 by (6.54)/(6.55)) [as meas] plausibility */
+    double meas_max[4]; /* highest physically possible measurement [as meas] plausibility */
+    double ref_min; /* lowest plausible reference entry [as ref] plausibility */
+    double ref_max; /* highest plausible reference entry [as ref] plausibility */
     double control_period; /* sampling period h [s] */
 } tadp_pendulum_params_t;
 

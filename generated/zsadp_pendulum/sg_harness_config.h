@@ -95,6 +95,8 @@ static const sg_param_entry_t sg_param_table[] = {
     {"length", offsetof(sg_params_t, plant.length), 1, 0},
     {"log_every", offsetof(sg_params_t, scen.log_every), 1, 1},
     {"mass", offsetof(sg_params_t, plant.mass), 1, 0},
+    {"meas_max", offsetof(sg_params_t, ctrl.meas_max), 4, 0},
+    {"meas_min", offsetof(sg_params_t, ctrl.meas_min), 4, 0},
     {"noise_std", offsetof(sg_params_t, scen.noise_std), 1, 0},
     {"noise_std_rate", offsetof(sg_params_t, scen.noise_std_rate), 1, 0},
     {"p_max", offsetof(sg_params_t, scen.p_max), 1, 0},
@@ -103,6 +105,8 @@ static const sg_param_entry_t sg_param_table[] = {
     {"pd_guard", offsetof(sg_params_t, ctrl.pd_guard), 1, 1},
     {"probe_amp", offsetof(sg_params_t, ctrl.probe_amp), 1, 0},
     {"probe_decay", offsetof(sg_params_t, ctrl.probe_decay), 1, 0},
+    {"ref_max", offsetof(sg_params_t, ctrl.ref_max), 1, 0},
+    {"ref_min", offsetof(sg_params_t, ctrl.ref_min), 1, 0},
     {"replay", offsetof(sg_params_t, ctrl.replay), 1, 1},
     {"rho", offsetof(sg_params_t, ctrl.rho), 1, 0},
     {"seed", offsetof(sg_params_t, scen.seed), 1, 1},
@@ -114,7 +118,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"xi", offsetof(sg_params_t, ctrl.xi), 1, 0},
     {"xi_rate", offsetof(sg_params_t, ctrl.xi_rate), 1, 1},
 };
-#define SG_NPARAM_ENTRIES 42
+#define SG_NPARAM_ENTRIES 46
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",

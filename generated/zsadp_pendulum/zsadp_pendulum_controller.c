@@ -20,7 +20,7 @@ static int sg_isfinite(double x)
 
 /* ---- parameter domains (generated from the declarations; see `safegen show zsadp_pendulum`) ---- */
 /* names as a character table (no pointer table: nothing to relocate, it stays in read-only memory) */
-static const char sg_param_names[19][15] = {
+static const char sg_param_names[23][15] = {
     "Gamma",
     "kc",
     "ke",
@@ -39,12 +39,16 @@ static const char sg_param_names[19][15] = {
     "beta",
     "R",
     "rho",
+    "meas_min",
+    "meas_max",
+    "ref_min",
+    "ref_max",
     "control_period",
 };
 
 const char *zsadp_pendulum_param_name(int index)
 {
-    return (index >= 0 && index < 19) ? sg_param_names[index] : "";
+    return (index >= 0 && index < 23) ? sg_param_names[index] : "";
 }
 
 int zsadp_pendulum_param_check(const zsadp_pendulum_params_t *p)
@@ -128,9 +132,29 @@ int zsadp_pendulum_param_check(const zsadp_pendulum_params_t *p)
     if (!(sg_isfinite(p->rho))) {
         return 17;
     }
+    /* meas_min: finite */
+    for (i = 0; i < 4; ++i) {
+        if (!(sg_isfinite(p->meas_min[i]))) {
+            return 18;
+        }
+    }
+    /* meas_max: finite, meas_min < meas_max */
+    for (i = 0; i < 4; ++i) {
+        if (!(sg_isfinite(p->meas_max[i]) && (p->meas_min[i] < p->meas_max[i]))) {
+            return 19;
+        }
+    }
+    /* ref_min: finite */
+    if (!(sg_isfinite(p->ref_min))) {
+        return 20;
+    }
+    /* ref_max: finite, ref_min < ref_max */
+    if (!(sg_isfinite(p->ref_max) && (p->ref_min < p->ref_max))) {
+        return 21;
+    }
     /* control_period: finite, > 0, <= 1 */
     if (!(sg_isfinite(p->control_period) && p->control_period > 0.0 && p->control_period <= 1.0)) {
-        return 18;
+        return 22;
     }
     return -1;
 }
@@ -139,7 +163,17 @@ int zsadp_pendulum_param_check(const zsadp_pendulum_params_t *p)
 /* 1 when every measurement and reference entry lies in its declared physical range. */
 static int sg_inputs_plausible(const zsadp_pendulum_params_t *p, const double *meas, const double *ref)
 {
-    (void)p; (void)meas; (void)ref; /* this model declares no input ranges */
+    int i;
+    for (i = 0; i < ZSADP_PENDULUM_NMEAS; ++i) {
+        if (meas[i] < p->meas_min[i] || meas[i] > p->meas_max[i]) {
+            return 0;
+        }
+    }
+    for (i = 0; i < ZSADP_PENDULUM_NREF; ++i) {
+        if (ref[i] < p->ref_min || ref[i] > p->ref_max) {
+            return 0;
+        }
+    }
     return 1;
 }
 

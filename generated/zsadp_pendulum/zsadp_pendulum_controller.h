@@ -49,6 +49,10 @@ typedef struct {
     double beta; /* input bound [N m] Sec. 6.4.1 */
     double R; /* input weight in W(u) [-] Sec. 6.4.1 */
     double rho; /* -gamma^2 (zero-sum game: the disturbance d = 1/(2 gamma^2) k' grad(Phi)' W maximises), gamma = 1 [-] (6.57) */
+    double meas_min[4]; /* lowest physically possible measurement (angle 100 rad, speed 50 rad/s (friction-limited 29.5), acceleration 100 rad/s^2 by (6.54)/(6.55)) [as meas] plausibility */
+    double meas_max[4]; /* highest physically possible measurement [as meas] plausibility */
+    double ref_min; /* lowest plausible reference entry [as ref] plausibility */
+    double ref_max; /* highest plausible reference entry [as ref] plausibility */
     double control_period; /* sampling period h [s] */
 } zsadp_pendulum_params_t;
 
