@@ -190,6 +190,8 @@ class ClusterFit:
     npts: int
     gamma: float
     xi_range: tuple[float, float]
+    #: largest eta of the cluster's points: the half-plane F = eta_max has all of them on its far side
+    eta_max: float = 0.0
 
     def h(self, p: np.ndarray, d_safe: float) -> float:
         """(4.10): h = eta - F(xi, zeta) - d_safe at world position p."""
@@ -244,7 +246,7 @@ def fit_cluster(pts: np.ndarray, robot: np.ndarray, degree: int, n_irls: int, ga
         zeta = z
         res = [eta[i] - (zeta[0] + zeta[1] * xi[i] + zeta[2] * xi[i] * xi[i]) for i in range(n)]
     return ClusterFit(o=np.array(robot, float), e_xi=ex, e_eta=ey, zeta=zeta, deg=deg, npts=n, gamma=gamma,
-                      xi_range=(min(xi), max(xi)))
+                      xi_range=(min(xi), max(xi)), eta_max=max(eta))
 
 
 def learn(pts: np.ndarray, robot: np.ndarray, *, eps: float, min_pts: int, k_max: int, degree: int = 2,

@@ -15,7 +15,32 @@ import numpy as np
 
 from safegen.methods.cbf_qp import Barrier, CbfQpController
 from safegen.params import Param
-from safegen.spec import Model, Monitor, Plant, Scenario, standard_scenario_params
+from safegen.spec import InputRanges, Model, Monitor, Plant, Scenario, standard_scenario_params
+
+#: safety factor of the declared input ranges over the reachable set they are derived from
+RANGE_MARGIN = 1.25
+
+
+def robot_ranges(p_lo, p_hi, v_bound: float, extra_min=(), extra_max=(), doc: str = "") -> InputRanges:
+    """Input ranges of the planar robot (4.1): measurement ``[p, v, extra]``, reference ``[p_d, v_d]``;
+    positions within the box ``p_lo..p_hi``, velocities within ``+-v_bound`` (for p_d, v_d as well)."""
+    pos_v_lo = (float(p_lo[0]), float(p_lo[1]), -v_bound, -v_bound)
+    pos_v_hi = (float(p_hi[0]), float(p_hi[1]), v_bound, v_bound)
+    return InputRanges(pos_v_lo + tuple(extra_min), pos_v_hi + tuple(extra_max), pos_v_lo, pos_v_hi, doc)
+
+
+def reachable_ranges(p0, v0, p_d, a_max: float, duration: float) -> InputRanges:
+    """Ranges from the reachable set of the double integrator (4.1) over the run: every command the
+    controller can apply lies in the box |u_i| <= a_max ((4.15b); the braking command of Remark 4.1 too),
+    so |v_i(t)| <= |v0_i| + a_max t and p_i(t) lies within |v0_i| t + a_max t^2 / 2 of p0; both times
+    RANGE_MARGIN (the reference p_d is a position, v_d = 0 a velocity of the same ranges)."""
+    v_bound = RANGE_MARGIN * (max(abs(float(a)) for a in v0) + a_max * duration)
+    reach = RANGE_MARGIN * (max(abs(float(a)) for a in v0) * duration + 0.5 * a_max * duration ** 2)
+    lo = [min(float(a), float(b)) - reach for a, b in zip(p0, p_d)]
+    hi = [max(float(a), float(b)) + reach for a, b in zip(p0, p_d)]
+    return robot_ranges(lo, hi, v_bound, doc=f"reachable set of (4.1) in {duration:g} s with |u_i| <= {a_max:g} "
+                        f"from p0, p_d, times {RANGE_MARGIN:g}: |v_i| <= {v_bound:g} m/s, positions within "
+                        f"{reach:g} m of p0 and p_d")
 
 
 def mobile_robot() -> Plant:
@@ -73,8 +98,9 @@ def cbf_reach_avoid() -> Model:
     ]
     sig = [lambda x, r: ("barrier", ca.sumsqr(x[:2] - oc) - orr ** 2),
            lambda x, r: ("obstacle_distance", ca.norm_2(x[:2] - oc) - orr)]
+    duration, p0, v0, p_d, u_max = 40.0, (-0.2, 0.1), (0.0, 0.0), (2.0, 1.5), 0.3
     scen = goal_scenario(
-        "cbf_reach_avoid", duration=40.0, p0=(-0.2, 0.1), v0=(0.0, 0.0), p_d=(2.0, 1.5), goal_tol=0.05,
+        "cbf_reach_avoid", duration=duration, p0=p0, v0=v0, p_d=p_d, goal_tol=0.05,
         extra=extra, signals=sig, signal_params=(("obstacle_c", oc), ("obstacle_r", orr)), section="Table 4.1",
         monitors=(Monitor("barrier", "barrier", "barrier_lo", "barrier_hi", fine=True,
                           doc="true CBF h <= 0 (collision), checked at samples and every RK4 sub-step"),))
@@ -90,9 +116,12 @@ def cbf_reach_avoid() -> Model:
         x=x, u=u, xdot=plant.xdot, ref=ref, nominal=nominal,
         nominal_params=((Param("Kp", 0.2, "1/s^2", "nominal PD position gain", "Table 4.1"), kp),
                         (Param("Kd", 0.9, "1/s", "nominal PD velocity gain", "Table 4.1"), kd)),
-        barriers=(barrier,), u_max=(0.3, 0.3), alpha=(4.0, 1.0), alpha0=(5.0, 6.0), alpha_bar=7.0, alpha_mode=1)
+        barriers=(barrier,), u_max=(u_max, u_max), alpha=(4.0, 1.0), alpha0=(5.0, 6.0), alpha_bar=7.0, alpha_mode=1)
+    # No CommandLimits: the QP box |u_i| <= u_max (4.15b) and the braking command (Remark 4.1) already keep
+    # every command inside the actuator range (measured: max |u_i| = u_max, never above).
     return Model(name="cbf_reach_avoid", title="known HO-CBF safety QP (4.15) with the alpha LP (4.14), reach-avoid",
                  section="Sec. 4.6.1", plant=plant, controller=ctrl, scenario=scen,
+                 input_ranges=reachable_ranges(p0, v0, p_d, u_max, duration),
                  notes="alpha_mode=0 with alpha=[4,1] / [4,2] gives the fixed-alpha comparisons of Fig. 4.5")
 
 

@@ -22,10 +22,14 @@ from safegen.methods.ilcbf import IlcbfController
 from safegen.params import Param
 from safegen.spec import Model, Monitor, Sensor
 
-from .ch4 import barrier_monitor_params, goal_scenario, mobile_robot
+from .ch4 import RANGE_MARGIN, barrier_monitor_params, goal_scenario, mobile_robot, robot_ranges
 
 N_BEAMS = 72
 K_MAX = 4
+LIDAR_RANGE = 4.0
+#: plausible speed per axis: the QP (4.12) keeps |v_i| <= v_max = 1.5 m/s at every sample; the sensor horizon
+#: rule (4.6) with the default u_max = 20 m/s^2 admits a v_max of 10 m/s per axis only for il_range >= 7.1 m
+V_PLAUSIBLE = 10.0
 OUTDOOR_FIELD = lidar.FieldSpec(origin=(0.0, 0.0), nx=8, ny=8, pitch=1.5, jitter=0.1, r_min=0.2, r_max=0.45,
                                 density=0.55, clearance=0.6)
 _T = 0.3  # wall thickness
@@ -43,7 +47,7 @@ def _lidar_params(section: str) -> list[Param]:
     return [
         Param("seed", 1, "-", "seed of the sensor noise (and of the outdoor obstacle field)", section,
               role="scenario", integer=True, low=0, high=2 ** 31 - 2),
-        Param("lidar_range", 4.0, "m", "lidar range (no return within it reads lidar_range); S_r of the GD-CLF data",
+        Param("lidar_range", LIDAR_RANGE, "m", "lidar range (no return within it reads lidar_range); S_r of the GD-CLF data",
               "Table 4.2", role="scenario", positive=True),
         Param("range_sigma", 0.005, "m", "standard deviation of the Gaussian range noise", "(4.7)", role="scenario",
               low=0.0),
@@ -76,7 +80,18 @@ def _controller(plant) -> IlcbfController:
     return IlcbfController(x=plant.x, u=plant.u, xdot=plant.xdot, n_beams=N_BEAMS, k_max=K_MAX)
 
 
-def _model(name, title, section, scene_of, scene_syms, *, duration, p0, v0, p_d, notes) -> Model:
+def _ranges(world_lo, world_hi, margin: float, why: str):
+    """Input ranges of the lidar robot: positions in the world box plus ``margin``, |v_i| <= V_PLAUSIBLE,
+    ranges in [0, LIDAR_RANGE] (no return reads LIDAR_RANGE, a return inside an obstacle 0, noisy returns
+    are clipped to [0, LIDAR_RANGE] and outliers lie in (0, outlier_range]: lidar.py)."""
+    lo = [a - margin for a in world_lo]
+    hi = [b + margin for b in world_hi]
+    return robot_ranges(lo, hi, V_PLAUSIBLE, (0.0,) * N_BEAMS, (LIDAR_RANGE,) * N_BEAMS,
+                        doc=f"positions: {why}; |v_i| <= {V_PLAUSIBLE:g} m/s (the QP keeps |v_i| <= v_max); "
+                            f"lidar ranges in [0, {LIDAR_RANGE:g} m], the sensor's range")
+
+
+def _model(name, title, section, scene_of, scene_syms, *, duration, p0, v0, p_d, notes, ranges) -> Model:
     plant = mobile_robot()
     sig_syms = {n: ca.SX.sym(n, s.numel()) for n, s in scene_syms.items()}
     sig_seed = ca.SX.sym("seed")
@@ -95,7 +110,7 @@ def _model(name, title, section, scene_of, scene_syms, *, duration, p0, v0, p_d,
                               "RK4 sub-step"),))
     sensor = _sensor(plant, scene_of, scene_syms)
     return Model(name=name, title=title, section=section, plant=plant, controller=_controller(plant), scenario=scen,
-                 sensor=sensor, notes=notes)
+                 sensor=sensor, notes=notes, input_ranges=ranges)
 
 
 def _outdoor_scene(seed, syms):
@@ -110,10 +125,21 @@ def ilcbf_outdoor() -> Model:
     return _model("ilcbf_outdoor", "IL-CBFs from lidar + GD-CLF subgoals, QP (4.12), seeded outdoor field",
                   "Sec. 4.6.2", _outdoor_scene, {"p0": ca.SX(2, 1), "p_d": ca.SX(2, 1)}, duration=40.0,
                   p0=(2.0, 4.0), v0=(1.0, 1.0), p_d=(10.0, 10.0),
-                  notes=f"obstacle field from `seed` (lidar.outdoor_field, min gap {OUTDOOR_FIELD.min_gap:.2f} m)")
+                  notes=f"obstacle field from `seed` (lidar.outdoor_field, min gap {OUTDOOR_FIELD.min_gap:.2f} m)",
+                  ranges=_outdoor_ranges(40.0))
+
+
+def _outdoor_ranges(duration: float):
+    """The field [0, nx pitch] x [0, ny pitch] plus RANGE_MARGIN times the distance the robot can cover in the
+    run at the velocity box v_max = 1.5 m/s (an open field: nothing stops it at the edge)."""
+    f = OUTDOOR_FIELD
+    reach = RANGE_MARGIN * 1.5 * duration
+    return _ranges(f.origin, (f.origin[0] + f.nx * f.pitch, f.origin[1] + f.ny * f.pitch), reach,
+                   f"the field plus {reach:g} m ({RANGE_MARGIN:g} x v_max x {duration:g} s)")
 
 
 def ilcbf_maze() -> Model:
     return _model("ilcbf_maze", "IL-CBFs from lidar + GD-CLF subgoals, QP (4.12), maze", "Sec. 4.6.3",
                   _maze_scene, {}, duration=200.0, p0=(2.0, 2.0), v0=(0.0, 0.0), p_d=(22.0, 18.0),
-                  notes="maze walls in models/ch4_ilcbf.py MAZE_WALLS; seed drives the sensor noise only")
+                  notes="maze walls in models/ch4_ilcbf.py MAZE_WALLS; seed drives the sensor noise only",
+                  ranges=_ranges((0.0, 0.0), (24.0, 20.0), 2.0, "inside the outer walls [0, 24] x [0, 20] plus 2 m"))

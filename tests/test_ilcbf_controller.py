@@ -12,7 +12,7 @@ from cdriver import compile_driver, controller_assignments
 import safegen.models as catalogue
 from safegen import export, ilcbf, lidar, status
 from safegen import qp as sqp
-from safegen.errors import DeclarationError
+from safegen.errors import DeclarationError, ParameterError
 from safegen.models import ch4_ilcbf as M
 
 
@@ -242,7 +242,8 @@ def test_enumeration_c_twin_matches_python(tmp_path, rng):
 
 # ------------------------------------------------------------------- declaration (4.6)
 def test_sensor_horizon_rule_is_checked(outdoor):
-    with pytest.raises(DeclarationError, match=r"\(4.6\)"):
+    # (4.6) is a declared domain of il_range (so the generated init checks it too): a ParameterError
+    with pytest.raises(ParameterError, match=r"\(4.6\)"):
         outdoor.resolve({"v_max": [3.0, 3.0]})      # D_brake = 18 / 28.3 = 0.64 m > S_r = 0.5 m
     outdoor.resolve({"v_max": [2.5, 2.5]})          # 12.5 / 28.3 = 0.44 m <= 0.5 m
     with pytest.raises(DeclarationError, match="velocity box"):

@@ -25,7 +25,14 @@ Runtime algorithm per control step (period T):
    norm;
 4. QP (4.15) by qrqp; the solution is accepted if the solver converged and every row and bound holds
    within ``feas_tol``; otherwise the braking command of Remark 4.1 is applied and the step returns
-   ``status.BRAKING`` (advisory: the command is new and valid, the run continues).
+   ``status.BRAKING`` (advisory: the command is new and valid, the run continues);
+5. actuator limits (optional ``CommandLimits``): the command is saturated and the step returns
+   ``status.COMMAND_LIMITED`` unless BRAKING applies (the more important advisory).
+
+Before step 1 a non-finite input returns ``nonfinite_input`` and an input outside the declared physical
+ranges ``implausible_input`` (command held, state unchanged).  The alpha of (4.14) always lies in
+[alpha_min, alpha_bar]^2 with real negative roots (``qp.alpha_lp``), so Definition 4.1 holds for every
+row; ``alpha0``/``alpha`` are checked against (4.14c) by the parameter domains.
 """
 from __future__ import annotations
 
@@ -35,10 +42,10 @@ from typing import Callable, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from .. import guards, status
 from .. import qp as sqp
-from .. import status
-from ..errors import DeclarationError
-from ..params import Param, scalar
+from ..errors import DeclarationError, ParameterError
+from ..params import Param, evaluate_condition, scalar
 from ..spec import ControllerMethod, LogSignal
 from ..symbolic import cbf
 
@@ -48,6 +55,25 @@ def alpha_roots(name: str) -> tuple[tuple[str, str], ...]:
     return ((f"{name}[0] > 0 and {name}[1] > 0", "Definition 4.1: negative roots"),
             (f"{name}[0] * {name}[0] >= 4 * {name}[1]", "alpha_1^2 >= 4 alpha_2 for real negative roots "
              "(4.14c, Remark 4.7)"))
+
+
+#: (4.14b) has a solution only for a non-empty box
+ALPHA_BOX = (("alpha_min <= alpha_bar", "(4.14b) has no solution: lower alpha_min or raise alpha_bar"),)
+
+
+def params_in_domain(params, values: Mapping[str, np.ndarray]) -> bool:
+    """Python twin of ``<model>_param_check(p) < 0`` for a method's own parameters and the control
+    period: every declared domain (``Param.coerce``) and ``require`` condition holds.  (The guards'
+    parameters -- input ranges, actuator limits -- are checked by ``Model.resolve`` before a runtime
+    is built.)"""
+    try:
+        for p in params:
+            p.coerce(values[p.name])
+    except ParameterError:
+        return False
+    T = values["control_period"]
+    return bool(all(np.all(evaluate_condition(expr, values)) for p in params for expr, _ in p.require)
+                and np.all(np.isfinite(T)) and np.all(T > 0))
 
 
 @dataclass(frozen=True)
@@ -93,7 +119,7 @@ class CbfQpController(ControllerMethod):
                   "Table 4.1", size=2, require=alpha_roots("alpha0")),
             Param("alpha_bar", alpha_bar, "-", "upper bound of alpha_1, alpha_2", "(4.14b)", positive=True),
             Param("alpha_min", alpha_min, "-", "lower bound of alpha_1, alpha_2 (the open bound 0 < alpha of "
-                  "(4.14b) made closed)", "(4.14b)", positive=True),
+                  "(4.14b) made closed)", "(4.14b)", positive=True, require=ALPHA_BOX),
             Param("alpha_guard", alpha_guard, "-", "1: the LP keeps psi = L_f h + l_max h >= 0 (recursive safety "
                   "under time-varying alpha); 0: (4.14) as printed", "(4.14)", integer=True, low=0, high=1),
             Param("sampled_row", sampled_row, "-", "1: also enforce (4.3) at the end of the hold interval "
@@ -161,8 +187,6 @@ class CbfQpController(ControllerMethod):
 
     # ---------------------------------------------------------- validation
     def validate(self, model, values) -> None:
-        if scalar(values, "alpha_min") > scalar(values, "alpha_bar"):
-            raise DeclarationError(f"{model.name}: alpha_min > alpha_bar: (4.14b) has no solution")
         x0 = model.initial_state(values)
         for b, fn in zip(self.barriers, self.kernels("v_")[1:1 + self.nb]):
             bp = [values[p.name] for p, _ in b.params]
@@ -313,9 +337,7 @@ class CbfQpRuntime:
 
     def init(self) -> int:
         v, m = self.v, self.m
-        T = scalar(v, "control_period")
-        if not (T > 0 and np.all(v["u_max"] > 0) and scalar(v, "alpha_min") > 0
-                and scalar(v, "alpha_min") <= scalar(v, "alpha_bar")):
+        if not params_in_domain(m.params, v):   # the C init: <model>_param_check(p) >= 0
             return status.BAD_PARAMS
         s = CbfQpState()
         s.alpha = v["alpha0"].copy() if int(scalar(v, "alpha_mode")) == 1 else v["alpha"].copy()
@@ -371,6 +393,8 @@ class CbfQpRuntime:
             return status.NOT_INITIALISED, np.zeros(m.nu)
         if not (np.all(np.isfinite(meas)) and np.all(np.isfinite(ref))):
             return status.NONFINITE_INPUT, s.u_last.copy()
+        if not guards.inputs_plausible(v, meas, ref):
+            return status.IMPLAUSIBLE_INPUT, s.u_last.copy()
         T = scalar(v, "control_period")
         u_nom = np.asarray(self.f_nom(meas, ref, *[v[p.name] for p, _ in m.nominal_params]), float).reshape(-1)
         terms = []
@@ -394,6 +418,9 @@ class CbfQpRuntime:
             code = status.BRAKING
         if not np.all(np.isfinite(u)):
             return status.NONFINITE_OUTPUT, s.u_last.copy()
+        u, limited = guards.limit_command(v, u)   # actuator limits: the applied command is remembered
+        if limited and code == status.OK:         # BRAKING is the more important advisory
+            code = status.COMMAND_LIMITED
         # commit
         s.alpha = alpha
         s.h, s.Lfh, s.u_nom = float(hs[j]), float(Lfhs[j]), u_nom

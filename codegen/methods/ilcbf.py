@@ -7,7 +7,9 @@ the world angle ``-pi + 2 pi i / N``).  Static bounds: N beams (from the sensor)
 polynomial degree <= 2, ``n_irls <= N_IRLS_MAX`` IRLS iterations, QP of 3 variables and
 ``2 K_MAX + 1`` rows.
 
-Per control step (period T):
+Per control step (period T), after the input checks (non-finite: ``nonfinite_input``; outside the
+declared physical ranges -- e.g. a lidar range beyond the sensor's -- ``implausible_input``; both return
+before anything is computed, so no barrier is ever learned from such a scan):
 
 1. **Scan points** (kernel ``scan_points``): world points ``p + r_i d_i`` and the beam directions.
 2. **Obstacle data D** (Table 4.2 "IL-CBF": S_r = ``il_range``, S_theta = +-``il_fov`` around the
@@ -18,6 +20,11 @@ Per control step (period T):
    used (a robot at rest looks around).  Beam order is kept (DBSCAN visits points in that order).
 3. **Algorithm 2** (``ilcbf.learn`` / ``templates/ilcbf.j2``): DBSCAN, M-estimate fits (4.9), IL-CBFs
    (4.10) ``h_k = eta - F(xi, zeta_k) - d_safe`` in each cluster's frame; K <= ``k_max`` barriers.
+   *Refused fits (not in the dissertation)*: a fit with a non-finite zeta or ``|zeta_j| > zeta_max_j``
+   is replaced by the cluster's half-plane ``F = max_i eta_i`` (:func:`refuse_absurd_fits`; logged as
+   ``fit_refused_count``).  Every point of the cluster lies on its obstacle side, so the barrier stays
+   of the form (4.10), an HO-CBF of Definition 4.1, and (4.12b) keeps its safe set forward invariant;
+   it is only more conservative than the fit.  The defaults never bind in the nominal and noisy runs.
 4. **HO-CBF rows** (kernel ``ilcbf_terms``, Lie derivatives of (4.10) along (4.1) by CasADi,
    ``symbolic/cbf.py``): (4.12b) at the sample and at the end of the hold interval (the sampled-data
    row of ``cbf_qp``), one alpha per barrier from the exact LP (4.14) with the recursive-safety guard
@@ -49,11 +56,15 @@ Per control step (period T):
    v0 = 0; see README).  Row (4.12c): ``L_f V + L_g V u + c_2 V <= nu``.
 7. **QP (4.12)** in z = [u, nu]: ``min u'u + c_1 nu^2`` s.t. the HO-CBF rows, the CLF row, ``nu >= 0``
    and the input box |u_i| <= u_max_i tightened by the velocity box |v_i + T u_i| <= v_max_i (the
-   v_max of the sensor-horizon rule (4.6), checked at declaration: ``il_range >= ||v_max||^2 / ||u_max||``).
+   v_max of the sensor-horizon rule (4.6), a declared domain of v_max, checked by --set and by the generated init: ``il_range >= ||v_max||^2 / ||u_max||``).
    Solved by qrqp (``qp.SafetyQP``); accepted if converged and every row/bound holds within
    ``feas_tol``.  Otherwise, with ``qp_fallback = 1``, the exact active-set enumeration
    (``qp.solve_enum``) decides: a solution, or infeasibility.  Infeasible / unsolved: the braking
    command of Remark 4.1 and the advisory status BRAKING (never the nominal or a stale command).
+8. **Actuator limits** (optional ``CommandLimits`` of the model): the command is saturated and the step
+   returns COMMAND_LIMITED unless BRAKING applies (the more important advisory); the applied command is
+   the one remembered.  The chapter-4 models declare none: the QP box and the braking command already
+   keep |u_i| <= u_max_i.
 """
 from __future__ import annotations
 
@@ -64,18 +75,21 @@ from typing import Mapping
 import casadi as ca
 import numpy as np
 
+from .. import guards, status
 from .. import ilcbf as il
 from .. import qp as sqp
-from .. import status
 from ..errors import DeclarationError
 from ..params import Param, scalar
 from ..spec import ControllerMethod, LogSignal
 from ..symbolic import cbf
-from .cbf_qp import alpha_roots, cbf_metrics, qp_sample
+from .cbf_qp import ALPHA_BOX, alpha_roots, cbf_metrics, params_in_domain, qp_sample
 
 N_IRLS_MAX = 50
 #: static capacity of the visited-subgoal memory (extension of Algorithm 3, parameter ``sub_memory``)
 SUB_MEM_MAX = 64
+#: default bounds on |zeta_j| of a fitted boundary (``zeta_max``); measured largest |zeta_j| of the nominal
+#: and noisy runs (ilcbf_outdoor, ilcbf_maze, seeds 1-10): see the README and tests/test_hardening_ch4.py
+ZETA_MAX = (10.0, 1e3, 1e5)
 
 
 def _spd2(name: str) -> tuple[tuple[str, str], ...]:
@@ -131,7 +145,7 @@ class IlcbfController(ControllerMethod):
                  alpha_bar=6.0, P=(25.0, 12.5, 12.5, 25.0), Q=(50.0, 25.0, 25.0, 50.0), c1=1.0, c2=1.5,
                  k_v=1.0, v_ref=1.0, d_safe=0.05, dbscan_eps=0.1, sub_clearance=0.3, subgoal_tol=0.25,
                  goal_snap=0.3, sub_memory=SUB_MEM_MAX, sub_memory_radius=3.0,
-                 subgoal_timeout=10.0):
+                 subgoal_timeout=10.0, zeta_max=ZETA_MAX):
         self.name = "ilcbf"
         self.x, self.u, self.xdot = x, u, xdot
         self.n_beams = int(n_beams)
@@ -185,11 +199,17 @@ class IlcbfController(ControllerMethod):
             Param("gamma_min", 1e-3, "m", "floor of the M-estimate scale gamma (MAD = 0 for exact fits)", "(4.9)",
                   positive=True),
             Param("d_safe", d_safe, "m", "learned boundary shifted this far towards the robot", "(4.10)", low=0.0),
+            Param("zeta_max", tuple(zeta_max), "[m, -, 1/m]", "bounds on |zeta_0|, |zeta_1|, |zeta_2| of a fitted "
+                  "boundary F = zeta_0 + zeta_1 xi + zeta_2 xi^2 (4.9): a fit outside them (or not finite) is refused "
+                  "and the cluster's half-plane eta = max_i eta_i is used (zeta_0 bound >= il_range keeps that "
+                  "one admissible)", "(4.9), (4.10)", size=3, positive=True,
+                  require=(("zeta_max[0] >= il_range", "the refused-fit half-plane (|eta| < il_range) must be "
+                            "admissible: raise zeta_max[0]"),)),
             Param("alpha0", tuple(alpha0), "-", "alpha(t0); used by a barrier whose LP (4.14) has no solution",
                   "Table 4.2", size=2, require=alpha_roots("alpha0")),
             Param("alpha_bar", alpha_bar, "-", "upper bound of alpha_1, alpha_2", "(4.14b)", positive=True),
             Param("alpha_min", 0.01, "-", "lower bound of alpha_1, alpha_2 ((4.14b) made closed)", "(4.14b)",
-                  positive=True),
+                  positive=True, require=ALPHA_BOX),
             Param("alpha_guard", 1, "-", "1: LP keeps L_f h + l_max h >= 0 (see cbf_qp); 0: (4.14) as printed",
                   "(4.14)", integer=True, low=0, high=1),
             Param("sampled_row", 1, "-", "1: also enforce (4.12b) at the end of the hold interval", "(4.12b)",
@@ -226,7 +246,11 @@ class IlcbfController(ControllerMethod):
             Param("u_max", tuple(u_max), "m/s^2", "input box |u_i| <= u_max_i", "(4.2c), Table 4.2", size=2,
                   positive=True, high=big),
             Param("v_max", tuple(v_max), "m/s", "velocity box |v_i| <= v_max_i (enforced one period ahead); "
-                  "the v_max of (4.6)", "(4.6)", size=2, positive=True),
+                  "the v_max of (4.6)", "(4.6)", size=2, positive=True,
+                  require=(("il_range * sqrt(u_max[0] * u_max[0] + u_max[1] * u_max[1]) >= "
+                            "v_max[0] * v_max[0] + v_max[1] * v_max[1]",
+                            "sensor horizon rule (4.6): S_r = il_range >= D_brake = ||v_max||^2 / ||a_max|| with "
+                            "a_max = u_max; raise il_range or lower v_max"),)),
             Param("feas_tol", 1e-7, "-", "largest row/bound violation of an accepted QP solution", "(4.12)",
                   positive=True),
             Param("qp_fallback", 1, "-", "1: exact active-set enumeration when qrqp fails; 0: brake then",
@@ -249,6 +273,8 @@ class IlcbfController(ControllerMethod):
             LogSignal("braking_count", 1, "steps with the braking command so far"),
             LogSignal("fallback_count", 1, "steps solved by the enumeration after qrqp failed"),
             LogSignal("lp_fail_count", 1, "barrier-steps where (4.14) had no solution (alpha0 used)"),
+            LogSignal("fit_refused_count", 1, "fitted boundaries refused so far (|zeta_j| > zeta_max_j or not "
+                      "finite; the cluster's half-plane was used)"),
         )
 
     # ------------------------------------------------------------ symbolic
@@ -301,28 +327,26 @@ class IlcbfController(ControllerMethod):
 
     # ---------------------------------------------------------- validation
     def validate(self, model, values) -> None:
-        if scalar(values, "alpha_min") > scalar(values, "alpha_bar"):
-            raise DeclarationError(f"{model.name}: alpha_min > alpha_bar: (4.14b) has no solution")
-        vmax = np.asarray(values["v_max"], float)
-        umax = np.asarray(values["u_max"], float)
-        d_brake = float(vmax @ vmax) / float(np.linalg.norm(umax))
         s_r = scalar(values, "il_range")
-        if s_r < d_brake:
-            raise DeclarationError(
-                f"{model.name}: sensor horizon rule (4.6) violated: S_r = il_range = {s_r:g} m < D_brake = "
-                f"||v_max||^2 / ||a_max|| = {d_brake:.4g} m (v_max = {vmax.tolist()}, a_max = u_max = "
-                f"{umax.tolist()}); raise il_range or lower v_max")
         if "lidar_range" in values and scalar(values, "sub_range") > scalar(values, "lidar_range"):
             raise DeclarationError(f"{model.name}: sub_range = {scalar(values, 'sub_range'):g} m exceeds the lidar's "
                                    f"range {scalar(values, 'lidar_range'):g} m")
         if "lidar_range" in values and s_r > scalar(values, "lidar_range"):
             raise DeclarationError(f"{model.name}: il_range exceeds the lidar's range")
+        vmax = np.asarray(values["v_max"], float)
         v0 = model.initial_state(values)[2:]
         if np.any(np.abs(v0) > vmax):
             raise DeclarationError(f"{model.name}: initial velocity {v0.tolist()} outside the velocity box "
                                    f"v_max = {vmax.tolist()} ((4.6) assumes |v| <= v_max)")
-        if int(scalar(values, "k_max")) > self.k_max:
-            raise DeclarationError(f"{model.name}: k_max above the generated capacity K_MAX = {self.k_max}")
+        if "meas_max" in values:   # a legitimate reading must never be implausible
+            lo, hi = np.asarray(values["meas_min"], float), np.asarray(values["meas_max"], float)
+            if np.any(hi[2:4] < vmax) or np.any(lo[2:4] > -vmax):
+                raise DeclarationError(f"{model.name}: the velocity box v_max = {vmax.tolist()} exceeds the plausible "
+                                       f"velocities meas_min/meas_max[2:4]; widen them with --set")
+            if "lidar_range" in values and (np.any(hi[4:] < scalar(values, "lidar_range")) or np.any(lo[4:] > 0.0)):
+                raise DeclarationError(f"{model.name}: lidar ranges [0, lidar_range = "
+                                       f"{scalar(values, 'lidar_range'):g} m] exceed the plausible ranges "
+                                       "meas_min/meas_max[4:]; widen them with --set")
 
     def metrics(self, model, values, result) -> dict:
         out = cbf_metrics(model, values, result, self)
@@ -331,6 +355,7 @@ class IlcbfController(ControllerMethod):
             out["subgoals"] = int(result.final("subgoal_count", 1)[0])
             out["max_clusters"] = int(result.col("n_clusters").max())
             out["lp_fail_barrier_steps"] = out.pop("lp_fail_steps", 0)
+            out["fit_refused"] = int(result.final("fit_refused_count", 1)[0])
         return out
 
     def python_runtime(self, values: Mapping[str, np.ndarray]):
@@ -361,6 +386,7 @@ class IlcbfState:
     braking_count: int = 0
     fallback_count: int = 0
     lp_fail_count: int = 0
+    fit_refused_count: int = 0
     u_last: np.ndarray = field(default_factory=lambda: np.zeros(2))
     mem: np.ndarray = field(default_factory=lambda: np.zeros((SUB_MEM_MAX, 2)))
     mem_n: int = 0                # remembered subgoals (<= sub_memory)
@@ -412,6 +438,26 @@ def select_subgoal(p, pd, r, dirs, sub_range, clearance, mem=None, mem_radius=0.
     return best, bc, bd2, fd2
 
 
+def refuse_absurd_fits(fits, zeta_max) -> int:
+    """Replace every fit with a non-finite zeta or |zeta_j| > zeta_max_j by its cluster's half-plane
+    ``F = max_i eta_i`` (degree 0); returns how many were replaced (C twin in the generated step).
+
+    The half-plane has every point of the cluster on its obstacle side (eta_i <= zeta_0), so the
+    barrier (4.10) built from it keeps the robot at least d_safe (along eta) from all of them: it is
+    more conservative than any fit through the points, and of the form (4.10) with relative degree 2
+    (L_g L_f h = e_eta' != 0): an HO-CBF in the sense of Definition 4.1, so (4.12b) keeps {h >= 0}
+    forward invariant for it as for a printed fit."""
+    n = 0
+    for f in fits:
+        z = f.zeta
+        if not (np.all(np.isfinite(z)) and abs(z[0]) <= zeta_max[0] and abs(z[1]) <= zeta_max[1]
+                and abs(z[2]) <= zeta_max[2]):
+            f.zeta = np.array([f.eta_max, 0.0, 0.0])
+            f.deg = 0
+            n += 1
+    return n
+
+
 class IlcbfRuntime:
     """Python reference of the generated ``init``/``step`` (same order of operations)."""
 
@@ -424,12 +470,7 @@ class IlcbfRuntime:
 
     def init(self) -> int:
         v = self.v
-        T = scalar(v, "control_period")
-        if not (T > 0 and np.all(v["u_max"] > 0) and np.all(v["v_max"] > 0) and scalar(v, "alpha_min") > 0
-                and scalar(v, "alpha_min") <= scalar(v, "alpha_bar") and 1 <= int(scalar(v, "k_max")) <= self.m.k_max
-                and 0 <= int(scalar(v, "degree")) <= 2 and 0 <= int(scalar(v, "n_irls")) <= N_IRLS_MAX
-                and int(scalar(v, "min_pts")) >= 1 and 0 <= int(scalar(v, "sub_memory")) <= SUB_MEM_MAX
-                and scalar(v, "sub_memory_radius") > 0):
+        if not params_in_domain(self.m.params, v):   # the C init: <model>_param_check(p) >= 0
             return status.BAD_PARAMS
         s = IlcbfState()
         s.alpha = v["alpha0"].copy()
@@ -443,6 +484,8 @@ class IlcbfRuntime:
             return status.NOT_INITIALISED, np.zeros(2)
         if not (np.all(np.isfinite(meas)) and np.all(np.isfinite(ref))):
             return status.NONFINITE_INPUT, s.u_last.copy()
+        if not guards.inputs_plausible(v, meas, ref):   # nothing below (nor any learned barrier) sees it
+            return status.IMPLAUSIBLE_INPUT, s.u_last.copy()
         T = scalar(v, "control_period")
         N = m.n_beams
         p = np.array([meas[0], meas[1]])
@@ -476,6 +519,7 @@ class IlcbfRuntime:
                            k_max=int(scalar(v, "k_max")), degree=int(scalar(v, "degree")),
                            n_irls=int(scalar(v, "n_irls")), gamma_min=scalar(v, "gamma_min"))
         K = len(fits)
+        refused = refuse_absurd_fits(fits, v["zeta_max"])
         self.last_fits = fits
         # 4. HO-CBF rows (4.12b) with per-barrier alpha (4.14)
         A = np.zeros((m.nrow, m.nz))
@@ -582,6 +626,9 @@ class IlcbfRuntime:
             code = status.BRAKING
         if not np.all(np.isfinite(u)):
             return status.NONFINITE_OUTPUT, s.u_last.copy()
+        u, limited = guards.limit_command(v, u)   # actuator limits: the applied command is remembered
+        if limited and code == status.OK:         # BRAKING is the more important advisory
+            code = status.COMMAND_LIMITED
         # commit
         s.alpha = alpha_crit
         s.h, s.Lfh = h_crit, Lfh_crit
@@ -594,6 +641,7 @@ class IlcbfRuntime:
         s.braking_count += s.braking
         s.fallback_count += fallback
         s.lp_fail_count += lp_fail
+        s.fit_refused_count += refused
         s.u_last = u.copy()
         M = int(scalar(v, "sub_memory"))
         if pushed and M > 0:          # remember the new subgoal (ring buffer of the last M)

@@ -41,6 +41,10 @@ typedef struct {
     double Kd; /* nominal PD velocity gain [1/s] Table 4.1 */
     double cbf_c[2]; /* centre of the known CBF's circle [m] Table 4.1 */
     double cbf_r; /* radius of the known CBF's circle [m] Table 4.1 */
+    double meas_min[4]; /* lowest physically possible measurement (reachable set of (4.1) in 40 s with |u_i| <= 0.3 from p0, p_d, times 1.25: |v_i| <= 15 m/s, positions within 300 m of p0 and p_d) [as meas] plausibility */
+    double meas_max[4]; /* highest physically possible measurement [as meas] plausibility */
+    double ref_min[4]; /* lowest plausible reference entry [as ref] plausibility */
+    double ref_max[4]; /* highest plausible reference entry [as ref] plausibility */
     double control_period; /* sampling period T [s] */
 } cbf_reach_avoid_params_t;
 
@@ -73,12 +77,22 @@ typedef struct {
     cbf_reach_avoid_work_t work;
 } cbf_reach_avoid_state_t;
 
+/* Index (declaration order, as in cbf_reach_avoid_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; cbf_reach_avoid_init returns CBF_REACH_AVOID_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show cbf_reach_avoid` lists (the same declaration validates --set). */
+int cbf_reach_avoid_param_check(const cbf_reach_avoid_params_t *p);
+
+/* Name of parameter `index` as returned by cbf_reach_avoid_param_check ("" for an index out of range). */
+const char *cbf_reach_avoid_param_name(int index);
+
 /* Validate p and reset s. Returns CBF_REACH_AVOID_STATUS_OK or CBF_REACH_AVOID_STATUS_BAD_PARAMS. */
 int cbf_reach_avoid_init(const cbf_reach_avoid_params_t *p, cbf_reach_avoid_state_t *s);
 
 /* One control step: state measurement -> command. Returns OK, BRAKING (advisory: QP infeasible, the
- * braking command of Remark 4.1 is in cmd and the state advanced) or an error status (cmd holds the
- * last valid command, s unchanged). */
+ * braking command of Remark 4.1 is in cmd and the state advanced), COMMAND_LIMITED (advisory: the
+ * command was saturated at cmd_min/cmd_max; BRAKING takes precedence) or an error status
+ * (IMPLAUSIBLE_INPUT: an entry outside meas_min/meas_max, ref_min/ref_max; cmd holds the last valid
+ * command, s unchanged). */
 int cbf_reach_avoid_step(const cbf_reach_avoid_params_t *p, cbf_reach_avoid_state_t *s,
                      const double meas[CBF_REACH_AVOID_NMEAS], const double ref[CBF_REACH_AVOID_NREF],
                      double cmd[CBF_REACH_AVOID_NU]);

@@ -90,16 +90,20 @@ static const sg_param_entry_t sg_param_table[] = {
     {"feas_tol", offsetof(sg_params_t, ctrl.feas_tol), 1, 0},
     {"goal_tol", offsetof(sg_params_t, scen.goal_tol), 1, 0},
     {"log_every", offsetof(sg_params_t, scen.log_every), 1, 1},
+    {"meas_max", offsetof(sg_params_t, ctrl.meas_max), 4, 0},
+    {"meas_min", offsetof(sg_params_t, ctrl.meas_min), 4, 0},
     {"obstacle_c", offsetof(sg_params_t, scen.obstacle_c), 2, 0},
     {"obstacle_r", offsetof(sg_params_t, scen.obstacle_r), 1, 0},
     {"p0", offsetof(sg_params_t, scen.p0), 2, 0},
     {"p_d", offsetof(sg_params_t, scen.p_d), 2, 0},
+    {"ref_max", offsetof(sg_params_t, ctrl.ref_max), 4, 0},
+    {"ref_min", offsetof(sg_params_t, ctrl.ref_min), 4, 0},
     {"sampled_row", offsetof(sg_params_t, ctrl.sampled_row), 1, 1},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
     {"u_max", offsetof(sg_params_t, ctrl.u_max), 2, 0},
     {"v0", offsetof(sg_params_t, scen.v0), 2, 0},
 };
-#define SG_NPARAM_ENTRIES 27
+#define SG_NPARAM_ENTRIES 31
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",

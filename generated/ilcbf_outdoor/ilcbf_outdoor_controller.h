@@ -41,6 +41,7 @@ typedef struct {
     int n_irls; /* fixed IRLS iterations of the M-estimate [-] (4.9) */
     double gamma_min; /* floor of the M-estimate scale gamma (MAD = 0 for exact fits) [m] (4.9) */
     double d_safe; /* learned boundary shifted this far towards the robot [m] (4.10) */
+    double zeta_max[3]; /* bounds on |zeta_0|, |zeta_1|, |zeta_2| of a fitted boundary F = zeta_0 + zeta_1 xi + zeta_2 xi^2 (4.9): a fit outside them (or not finite) is refused and the cluster's half-plane eta = max_i eta_i is used (zeta_0 bound >= il_range keeps that one admissible) [[m, -, 1/m]] (4.9), (4.10) */
     double alpha0[2]; /* alpha(t0); used by a barrier whose LP (4.14) has no solution [-] Table 4.2 */
     double alpha_bar; /* upper bound of alpha_1, alpha_2 [-] (4.14b) */
     double alpha_min; /* lower bound of alpha_1, alpha_2 ((4.14b) made closed) [-] (4.14b) */
@@ -65,6 +66,10 @@ typedef struct {
     double v_max[2]; /* velocity box |v_i| <= v_max_i (enforced one period ahead); the v_max of (4.6) [m/s] (4.6) */
     double feas_tol; /* largest row/bound violation of an accepted QP solution [-] (4.12) */
     int qp_fallback; /* 1: exact active-set enumeration when qrqp fails; 0: brake then [-] (4.12) */
+    double meas_min[76]; /* lowest physically possible measurement (positions: the field plus 75 m (1.25 x v_max x 40 s); |v_i| <= 10 m/s (the QP keeps |v_i| <= v_max); lidar ranges in [0, 4 m], the sensor's range) [as meas] plausibility */
+    double meas_max[76]; /* highest physically possible measurement [as meas] plausibility */
+    double ref_min[4]; /* lowest plausible reference entry [as ref] plausibility */
+    double ref_max[4]; /* highest plausible reference entry [as ref] plausibility */
     double control_period; /* sampling period T [s] */
 } ilcbf_outdoor_params_t;
 
@@ -74,7 +79,7 @@ typedef struct {
 #define SG_IL_RIDGE 1e-9
 
 typedef struct {
-    double o[2], e_xi[2], e_eta[2], zeta[3], gamma;
+    double o[2], e_xi[2], e_eta[2], zeta[3], gamma, eta_max; /* eta_max: largest eta of the points */
     int deg, npts;
 } sg_il_fit_t;
 
@@ -131,18 +136,29 @@ typedef struct {
     int qp_solver;                /* 0 qrqp; 1 exact enumeration; -1 none (braking) */
     int braking;                  /* 1: the last step applied the braking command (Remark 4.1) */
     long braking_count, fallback_count, lp_fail_count;
+    long fit_refused_count;       /* fitted boundaries refused (|zeta_j| > zeta_max_j or not finite) */
     double u_last[2];
     double mem[64][2];       /* last chosen subgoals (ring buffer; extension of Algorithm 3) */
     int mem_n, mem_head;          /* entries held (<= sub_memory), next slot to write */
     ilcbf_outdoor_work_t work;
 } ilcbf_outdoor_state_t;
 
+/* Index (declaration order, as in ilcbf_outdoor_params_t) of the first parameter outside its declared
+ * domain, or -1 when all are inside; ilcbf_outdoor_init returns ILCBF_OUTDOOR_STATUS_BAD_PARAMS exactly then.
+ * The domains are those `safegen show ilcbf_outdoor` lists (the same declaration validates --set). */
+int ilcbf_outdoor_param_check(const ilcbf_outdoor_params_t *p);
+
+/* Name of parameter `index` as returned by ilcbf_outdoor_param_check ("" for an index out of range). */
+const char *ilcbf_outdoor_param_name(int index);
+
 /* Validate p and reset s. Returns ILCBF_OUTDOOR_STATUS_OK or ILCBF_OUTDOOR_STATUS_BAD_PARAMS. */
 int ilcbf_outdoor_init(const ilcbf_outdoor_params_t *p, ilcbf_outdoor_state_t *s);
 
 /* One control step: [state, scan] -> command. Returns OK, BRAKING (advisory: QP infeasible or unsolved,
- * the braking command of Remark 4.1 is in cmd and the state advanced) or an error status (cmd holds
- * the last valid command, s unchanged). */
+ * the braking command of Remark 4.1 is in cmd and the state advanced), COMMAND_LIMITED (advisory: the
+ * command was saturated at cmd_min/cmd_max; BRAKING takes precedence) or an error status
+ * (IMPLAUSIBLE_INPUT: an entry outside meas_min/meas_max, ref_min/ref_max -- e.g. a range beyond the
+ * lidar's; cmd holds the last valid command, s unchanged: nothing is learned from that scan). */
 int ilcbf_outdoor_step(const ilcbf_outdoor_params_t *p, ilcbf_outdoor_state_t *s,
                      const double meas[ILCBF_OUTDOOR_NMEAS], const double ref[ILCBF_OUTDOOR_NREF],
                      double cmd[ILCBF_OUTDOOR_NU]);

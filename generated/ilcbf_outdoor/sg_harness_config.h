@@ -20,7 +20,7 @@
 #define SG_NSIG_USED 2 /* declared signal entries */
 #define SG_NMON 1
 #define SG_NEVENTS 0
-#define SG_NCOLS 30
+#define SG_NCOLS 31
 #define SG_HAS_SENSOR 1 /* 0: the controller measures the plant state */
 #define SG_NMEAS 76
 #define SG_NW 216 /* standard normal draws per control sample (sensor noise) */
@@ -101,6 +101,8 @@ static const sg_param_entry_t sg_param_table[] = {
     {"k_v", offsetof(sg_params_t, ctrl.k_v), 1, 0},
     {"lidar_range", offsetof(sg_params_t, scen.lidar_range), 1, 0},
     {"log_every", offsetof(sg_params_t, scen.log_every), 1, 1},
+    {"meas_max", offsetof(sg_params_t, ctrl.meas_max), 76, 0},
+    {"meas_min", offsetof(sg_params_t, ctrl.meas_min), 76, 0},
     {"min_pts", offsetof(sg_params_t, ctrl.min_pts), 1, 1},
     {"n_irls", offsetof(sg_params_t, ctrl.n_irls), 1, 1},
     {"outlier_range", offsetof(sg_params_t, scen.outlier_range), 1, 0},
@@ -109,6 +111,8 @@ static const sg_param_entry_t sg_param_table[] = {
     {"p_d", offsetof(sg_params_t, scen.p_d), 2, 0},
     {"qp_fallback", offsetof(sg_params_t, ctrl.qp_fallback), 1, 1},
     {"range_sigma", offsetof(sg_params_t, scen.range_sigma), 1, 0},
+    {"ref_max", offsetof(sg_params_t, ctrl.ref_max), 4, 0},
+    {"ref_min", offsetof(sg_params_t, ctrl.ref_min), 4, 0},
     {"sampled_fov", offsetof(sg_params_t, ctrl.sampled_fov), 1, 1},
     {"sampled_row", offsetof(sg_params_t, ctrl.sampled_row), 1, 1},
     {"seed", offsetof(sg_params_t, scen.seed), 1, 1},
@@ -125,8 +129,9 @@ static const sg_param_entry_t sg_param_table[] = {
     {"v_eps", offsetof(sg_params_t, ctrl.v_eps), 1, 0},
     {"v_max", offsetof(sg_params_t, ctrl.v_max), 2, 0},
     {"v_ref", offsetof(sg_params_t, ctrl.v_ref), 1, 0},
+    {"zeta_max", offsetof(sg_params_t, ctrl.zeta_max), 3, 0},
 };
-#define SG_NPARAM_ENTRIES 51
+#define SG_NPARAM_ENTRIES 56
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
@@ -159,6 +164,7 @@ static const char *const sg_columns[SG_NCOLS] = {
     "braking_count",
     "fallback_count",
     "lp_fail_count",
+    "fit_refused_count",
 };
 
 static const char *const sg_status_names[] = {
@@ -317,6 +323,8 @@ static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
     out[n] = (double)s->fallback_count;
     n += 1;
     out[n] = (double)s->lp_fail_count;
+    n += 1;
+    out[n] = (double)s->fit_refused_count;
     n += 1;
     return n;
 }
