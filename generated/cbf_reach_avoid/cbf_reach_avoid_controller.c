@@ -20,7 +20,7 @@ static int sg_isfinite(double x)
 
 /* ---- parameter domains (generated from the declarations; see `safegen show cbf_reach_avoid`) ---- */
 /* names as a character table (no pointer table: nothing to relocate, it stays in read-only memory) */
-static const char sg_param_names[15][15] = {
+static const char sg_param_names[19][15] = {
     "alpha_mode",
     "alpha",
     "alpha0",
@@ -35,12 +35,16 @@ static const char sg_param_names[15][15] = {
     "Kd",
     "cbf_c",
     "cbf_r",
+    "meas_min",
+    "meas_max",
+    "ref_min",
+    "ref_max",
     "control_period",
 };
 
 const char *cbf_reach_avoid_param_name(int index)
 {
-    return (index >= 0 && index < 15) ? sg_param_names[index] : "";
+    return (index >= 0 && index < 19) ? sg_param_names[index] : "";
 }
 
 int cbf_reach_avoid_param_check(const cbf_reach_avoid_params_t *p)
@@ -66,8 +70,8 @@ int cbf_reach_avoid_param_check(const cbf_reach_avoid_params_t *p)
     if (!(sg_isfinite(p->alpha_bar) && p->alpha_bar > 0.0)) {
         return 3;
     }
-    /* alpha_min: finite, > 0 */
-    if (!(sg_isfinite(p->alpha_min) && p->alpha_min > 0.0)) {
+    /* alpha_min: finite, > 0, alpha_min <= alpha_bar */
+    if (!(sg_isfinite(p->alpha_min) && p->alpha_min > 0.0 && (p->alpha_min <= p->alpha_bar))) {
         return 4;
     }
     /* alpha_guard: integer, >= 0, <= 1 */
@@ -110,9 +114,33 @@ int cbf_reach_avoid_param_check(const cbf_reach_avoid_params_t *p)
     if (!(sg_isfinite(p->cbf_r) && p->cbf_r > 0.0)) {
         return 13;
     }
+    /* meas_min: finite */
+    for (i = 0; i < 4; ++i) {
+        if (!(sg_isfinite(p->meas_min[i]))) {
+            return 14;
+        }
+    }
+    /* meas_max: finite, meas_min < meas_max */
+    for (i = 0; i < 4; ++i) {
+        if (!(sg_isfinite(p->meas_max[i]) && (p->meas_min[i] < p->meas_max[i]))) {
+            return 15;
+        }
+    }
+    /* ref_min: finite */
+    for (i = 0; i < 4; ++i) {
+        if (!(sg_isfinite(p->ref_min[i]))) {
+            return 16;
+        }
+    }
+    /* ref_max: finite, ref_min < ref_max */
+    for (i = 0; i < 4; ++i) {
+        if (!(sg_isfinite(p->ref_max[i]) && (p->ref_min[i] < p->ref_max[i]))) {
+            return 17;
+        }
+    }
     /* control_period: finite, > 0, <= 1 */
     if (!(sg_isfinite(p->control_period) && p->control_period > 0.0 && p->control_period <= 1.0)) {
-        return 14;
+        return 18;
     }
     return -1;
 }
@@ -121,7 +149,17 @@ int cbf_reach_avoid_param_check(const cbf_reach_avoid_params_t *p)
 /* 1 when every measurement and reference entry lies in its declared physical range. */
 static int sg_inputs_plausible(const cbf_reach_avoid_params_t *p, const double *meas, const double *ref)
 {
-    (void)p; (void)meas; (void)ref; /* this model declares no input ranges */
+    int i;
+    for (i = 0; i < CBF_REACH_AVOID_NMEAS; ++i) {
+        if (meas[i] < p->meas_min[i] || meas[i] > p->meas_max[i]) {
+            return 0;
+        }
+    }
+    for (i = 0; i < CBF_REACH_AVOID_NREF; ++i) {
+        if (ref[i] < p->ref_min[i] || ref[i] > p->ref_max[i]) {
+            return 0;
+        }
+    }
     return 1;
 }
 
@@ -311,13 +349,8 @@ int cbf_reach_avoid_init(const cbf_reach_avoid_params_t *p, cbf_reach_avoid_stat
 {
     int i;
     memset(s, 0, sizeof(*s));
-    if (!(p->control_period > 0.0) || !(p->alpha_min > 0.0) || !(p->alpha_min <= p->alpha_bar)) {
+    if (cbf_reach_avoid_param_check(p) >= 0) { /* every declared domain, incl. alpha_min <= alpha_bar, u_max > 0 */
         return CBF_REACH_AVOID_STATUS_BAD_PARAMS;
-    }
-    for (i = 0; i < NU; ++i) {
-        if (!(p->u_max[i] > 0.0)) {
-            return CBF_REACH_AVOID_STATUS_BAD_PARAMS;
-        }
     }
     for (i = 0; i < 2; ++i) {
         s->alpha[i] = p->alpha_mode == 1 ? p->alpha0[i] : p->alpha[i];
@@ -445,6 +478,11 @@ int cbf_reach_avoid_step(const cbf_reach_avoid_params_t *p, cbf_reach_avoid_stat
     }
     if (!sg_all_finite(w->u, NU)) {
         return CBF_REACH_AVOID_STATUS_NONFINITE_OUTPUT;
+    }
+    /* actuator limits: the applied (saturated) command is the one remembered; status precedence:
+     * a failure (above), then BRAKING (the more important advisory), then COMMAND_LIMITED */
+    if (sg_limit_command(p, w->u) && code == CBF_REACH_AVOID_STATUS_OK) {
+        code = CBF_REACH_AVOID_STATUS_COMMAND_LIMITED;
     }
 
     /* commit */

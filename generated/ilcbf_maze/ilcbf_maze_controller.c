@@ -20,7 +20,7 @@ static int sg_isfinite(double x)
 
 /* ---- parameter domains (generated from the declarations; see `safegen show ilcbf_maze`) ---- */
 /* names as a character table (no pointer table: nothing to relocate, it stays in read-only memory) */
-static const char sg_param_names[36][18] = {
+static const char sg_param_names[41][18] = {
     "il_range",
     "il_fov",
     "v_eps",
@@ -32,6 +32,7 @@ static const char sg_param_names[36][18] = {
     "n_irls",
     "gamma_min",
     "d_safe",
+    "zeta_max",
     "alpha0",
     "alpha_bar",
     "alpha_min",
@@ -56,12 +57,16 @@ static const char sg_param_names[36][18] = {
     "v_max",
     "feas_tol",
     "qp_fallback",
+    "meas_min",
+    "meas_max",
+    "ref_min",
+    "ref_max",
     "control_period",
 };
 
 const char *ilcbf_maze_param_name(int index)
 {
-    return (index >= 0 && index < 36) ? sg_param_names[index] : "";
+    return (index >= 0 && index < 41) ? sg_param_names[index] : "";
 }
 
 int ilcbf_maze_param_check(const ilcbf_maze_params_t *p)
@@ -111,115 +116,145 @@ int ilcbf_maze_param_check(const ilcbf_maze_params_t *p)
     if (!(sg_isfinite(p->d_safe) && p->d_safe >= 0.0)) {
         return 10;
     }
+    /* zeta_max: finite, > 0, zeta_max[0] >= il_range */
+    for (i = 0; i < 3; ++i) {
+        if (!(sg_isfinite(p->zeta_max[i]) && p->zeta_max[i] > 0.0 && (p->zeta_max[0] >= p->il_range))) {
+            return 11;
+        }
+    }
     /* alpha0: finite, alpha0[0] > 0 and alpha0[1] > 0, alpha0[0] * alpha0[0] >= 4 * alpha0[1] */
     for (i = 0; i < 2; ++i) {
         if (!(sg_isfinite(p->alpha0[i]) && ((p->alpha0[0] > 0.0) && (p->alpha0[1] > 0.0)) && ((p->alpha0[0] * p->alpha0[0]) >= (4.0 * p->alpha0[1])))) {
-            return 11;
+            return 12;
         }
     }
     /* alpha_bar: finite, > 0 */
     if (!(sg_isfinite(p->alpha_bar) && p->alpha_bar > 0.0)) {
-        return 12;
-    }
-    /* alpha_min: finite, > 0 */
-    if (!(sg_isfinite(p->alpha_min) && p->alpha_min > 0.0)) {
         return 13;
+    }
+    /* alpha_min: finite, > 0, alpha_min <= alpha_bar */
+    if (!(sg_isfinite(p->alpha_min) && p->alpha_min > 0.0 && (p->alpha_min <= p->alpha_bar))) {
+        return 14;
     }
     /* alpha_guard: integer, >= 0, <= 1 */
     if (!(p->alpha_guard >= 0 && p->alpha_guard <= 1)) {
-        return 14;
+        return 15;
     }
     /* sampled_row: integer, >= 0, <= 1 */
     if (!(p->sampled_row >= 0 && p->sampled_row <= 1)) {
-        return 15;
+        return 16;
     }
     /* cbf_margin: finite, >= 0 */
     if (!(sg_isfinite(p->cbf_margin) && p->cbf_margin >= 0.0)) {
-        return 16;
+        return 17;
     }
     /* P: finite, P[1] == P[2], P[0] > 0 and P[0] * P[3] - P[1] * P[2] > 0 */
     for (i = 0; i < 4; ++i) {
         if (!(sg_isfinite(p->P[i]) && (p->P[1] == p->P[2]) && ((p->P[0] > 0.0) && (((p->P[0] * p->P[3]) - (p->P[1] * p->P[2])) > 0.0)))) {
-            return 17;
+            return 18;
         }
     }
     /* Q: finite, Q[1] == Q[2], Q[0] > 0 and Q[0] * Q[3] - Q[1] * Q[2] > 0 */
     for (i = 0; i < 4; ++i) {
         if (!(sg_isfinite(p->Q[i]) && (p->Q[1] == p->Q[2]) && ((p->Q[0] > 0.0) && (((p->Q[0] * p->Q[3]) - (p->Q[1] * p->Q[2])) > 0.0)))) {
-            return 18;
+            return 19;
         }
     }
     /* c1: finite, > 0 */
     if (!(sg_isfinite(p->c1) && p->c1 > 0.0)) {
-        return 19;
+        return 20;
     }
     /* c2: finite, > 0 */
     if (!(sg_isfinite(p->c2) && p->c2 > 0.0)) {
-        return 20;
+        return 21;
     }
     /* k_v: finite, >= 0 */
     if (!(sg_isfinite(p->k_v) && p->k_v >= 0.0)) {
-        return 21;
+        return 22;
     }
     /* v_ref: finite, > 0 */
     if (!(sg_isfinite(p->v_ref) && p->v_ref > 0.0)) {
-        return 22;
+        return 23;
     }
     /* sub_range: finite, > 0 */
     if (!(sg_isfinite(p->sub_range) && p->sub_range > 0.0)) {
-        return 23;
+        return 24;
     }
     /* sub_clearance: finite, >= 0 */
     if (!(sg_isfinite(p->sub_clearance) && p->sub_clearance >= 0.0)) {
-        return 24;
+        return 25;
     }
     /* subgoal_tol: finite, > 0 */
     if (!(sg_isfinite(p->subgoal_tol) && p->subgoal_tol > 0.0)) {
-        return 25;
+        return 26;
     }
     /* goal_snap: finite, > 0 */
     if (!(sg_isfinite(p->goal_snap) && p->goal_snap > 0.0)) {
-        return 26;
+        return 27;
     }
     /* sub_memory: integer, >= 0, <= 64 */
     if (!(p->sub_memory >= 0 && p->sub_memory <= 64)) {
-        return 27;
+        return 28;
     }
     /* sub_memory_radius: finite, > 0 */
     if (!(sg_isfinite(p->sub_memory_radius) && p->sub_memory_radius > 0.0)) {
-        return 28;
+        return 29;
     }
     /* subgoal_timeout: finite, >= 0 */
     if (!(sg_isfinite(p->subgoal_timeout) && p->subgoal_timeout >= 0.0)) {
-        return 29;
+        return 30;
     }
     /* subgoal_progress: finite, > 0 */
     if (!(sg_isfinite(p->subgoal_progress) && p->subgoal_progress > 0.0)) {
-        return 30;
+        return 31;
     }
     /* u_max: finite, > 0, <= 1000 */
     for (i = 0; i < 2; ++i) {
         if (!(sg_isfinite(p->u_max[i]) && p->u_max[i] > 0.0 && p->u_max[i] <= 1000.0)) {
-            return 31;
+            return 32;
         }
     }
-    /* v_max: finite, > 0 */
+    /* v_max: finite, > 0, il_range * sqrt(u_max[0] * u_max[0] + u_max[1] * u_max[1]) >= v_max[0] * v_max[0] + v_max[1] * v_max[1] */
     for (i = 0; i < 2; ++i) {
-        if (!(sg_isfinite(p->v_max[i]) && p->v_max[i] > 0.0)) {
-            return 32;
+        if (!(sg_isfinite(p->v_max[i]) && p->v_max[i] > 0.0 && ((p->il_range * sqrt(((p->u_max[0] * p->u_max[0]) + (p->u_max[1] * p->u_max[1])))) >= ((p->v_max[0] * p->v_max[0]) + (p->v_max[1] * p->v_max[1]))))) {
+            return 33;
         }
     }
     /* feas_tol: finite, > 0 */
     if (!(sg_isfinite(p->feas_tol) && p->feas_tol > 0.0)) {
-        return 33;
+        return 34;
     }
     /* qp_fallback: integer, >= 0, <= 1 */
     if (!(p->qp_fallback >= 0 && p->qp_fallback <= 1)) {
-        return 34;
+        return 35;
+    }
+    /* meas_min: finite */
+    for (i = 0; i < 76; ++i) {
+        if (!(sg_isfinite(p->meas_min[i]))) {
+            return 36;
+        }
+    }
+    /* meas_max: finite, meas_min < meas_max */
+    for (i = 0; i < 76; ++i) {
+        if (!(sg_isfinite(p->meas_max[i]) && (p->meas_min[i] < p->meas_max[i]))) {
+            return 37;
+        }
+    }
+    /* ref_min: finite */
+    for (i = 0; i < 4; ++i) {
+        if (!(sg_isfinite(p->ref_min[i]))) {
+            return 38;
+        }
+    }
+    /* ref_max: finite, ref_min < ref_max */
+    for (i = 0; i < 4; ++i) {
+        if (!(sg_isfinite(p->ref_max[i]) && (p->ref_min[i] < p->ref_max[i]))) {
+            return 39;
+        }
     }
     /* control_period: finite, > 0, <= 1 */
     if (!(sg_isfinite(p->control_period) && p->control_period > 0.0 && p->control_period <= 1.0)) {
-        return 35;
+        return 40;
     }
     return -1;
 }
@@ -228,7 +263,17 @@ int ilcbf_maze_param_check(const ilcbf_maze_params_t *p)
 /* 1 when every measurement and reference entry lies in its declared physical range. */
 static int sg_inputs_plausible(const ilcbf_maze_params_t *p, const double *meas, const double *ref)
 {
-    (void)p; (void)meas; (void)ref; /* this model declares no input ranges */
+    int i;
+    for (i = 0; i < ILCBF_MAZE_NMEAS; ++i) {
+        if (meas[i] < p->meas_min[i] || meas[i] > p->meas_max[i]) {
+            return 0;
+        }
+    }
+    for (i = 0; i < ILCBF_MAZE_NREF; ++i) {
+        if (ref[i] < p->ref_min[i] || ref[i] > p->ref_max[i]) {
+            return 0;
+        }
+    }
     return 1;
 }
 
@@ -819,6 +864,9 @@ static void sg_il_fit_cluster(int n, const int *idx, const double (*pts)[2], con
         w->xi[i] = f->e_xi[0] * qx + f->e_xi[1] * qy;
         w->eta[i] = f->e_eta[0] * qx + f->e_eta[1] * qy;
         w->w[i] = 1.0;
+        if (i == 0 || w->eta[i] > f->eta_max) {
+            f->eta_max = w->eta[i];
+        }
     }
     f->deg = degree < n - 1 ? degree : n - 1;
     f->npts = n;
@@ -894,18 +942,11 @@ static int sg_il_learn(int n, const double (*pts)[2], const double *robot, doubl
 
 int ilcbf_maze_init(const ilcbf_maze_params_t *p, ilcbf_maze_state_t *s)
 {
-    int i;
     memset(s, 0, sizeof(*s));
-    if (!(p->control_period > 0.0) || !(p->alpha_min > 0.0) || !(p->alpha_min <= p->alpha_bar)
-        || p->k_max < 1 || p->k_max > KMAX || p->degree < 0 || p->degree > 2 || p->n_irls < 0
-        || p->n_irls > ILCBF_MAZE_N_IRLS_MAX || p->min_pts < 1 || p->sub_memory < 0
-        || p->sub_memory > ILCBF_MAZE_SUB_MEM_MAX || !(p->sub_memory_radius > 0.0)) {
+    /* every declared domain: 1 <= k_max <= K_MAX, 0 <= degree <= 2, 0 <= n_irls <= N_IRLS_MAX,
+     * 2 <= min_pts <= NBEAMS, 0 <= sub_memory <= SUB_MEM_MAX, u_max, v_max > 0, the horizon rule (4.6), ... */
+    if (ilcbf_maze_param_check(p) >= 0) {
         return ILCBF_MAZE_STATUS_BAD_PARAMS;
-    }
-    for (i = 0; i < 2; ++i) {
-        if (!(p->u_max[i] > 0.0) || !(p->v_max[i] > 0.0)) {
-            return ILCBF_MAZE_STATUS_BAD_PARAMS;
-        }
     }
     s->alpha[0] = p->alpha0[0];
     s->alpha[1] = p->alpha0[1];
@@ -922,7 +963,7 @@ int ilcbf_maze_step(const ilcbf_maze_params_t *p, ilcbf_maze_state_t *s,
     const double *r = meas + 4;
     int full;
     double vn2, vn, cf, h_crit = 0.0, Lfh_crit = 0.0, dx, dy, viol = 0.0, nu = 0.0;
-    int i, k, K, n_obs = 0, jmin = -1, lp_fail = 0, flag, sflag, solver = -1, fallback = 0;
+    int i, k, K, n_obs = 0, jmin = -1, lp_fail = 0, refused = 0, flag, sflag, solver = -1, fallback = 0;
     int have, is_goal, pushed = 0, stalled, code = ILCBF_MAZE_STATUS_OK;
     long count, stall;
     double best_d;
@@ -988,6 +1029,17 @@ int ilcbf_maze_step(const ilcbf_maze_params_t *p, ilcbf_maze_state_t *s,
     /* 3. Algorithm 2: DBSCAN + M-estimate (4.9) -> IL-CBFs (4.10) */
     K = sg_il_learn(n_obs, (const double (*)[2])w->obs, meas, p->dbscan_eps, p->min_pts, p->k_max, p->degree,
                     p->n_irls, p->gamma_min, &w->il, w->fits);
+    for (k = 0; k < K; ++k) { /* an absurd or non-finite fit: the cluster's half-plane (refuse_absurd_fits) */
+        const double *z = w->fits[k].zeta;
+        if (!(sg_isfinite(z[0]) && sg_isfinite(z[1]) && sg_isfinite(z[2]) && fabs(z[0]) <= p->zeta_max[0]
+              && fabs(z[1]) <= p->zeta_max[1] && fabs(z[2]) <= p->zeta_max[2])) {
+            w->fits[k].zeta[0] = w->fits[k].eta_max;
+            w->fits[k].zeta[1] = 0.0;
+            w->fits[k].zeta[2] = 0.0;
+            w->fits[k].deg = 0;
+            ++refused;
+        }
+    }
 
     /* 4. HO-CBF rows (4.12b), alpha per barrier by (4.14) (alpha0 where it has no solution) */
     memset(w->A, 0, sizeof(w->A));
@@ -1234,6 +1286,11 @@ int ilcbf_maze_step(const ilcbf_maze_params_t *p, ilcbf_maze_state_t *s,
     if (!sg_all_finite(w->u, 2)) {
         return ILCBF_MAZE_STATUS_NONFINITE_OUTPUT;
     }
+    /* actuator limits: the applied (saturated) command is the one remembered; status precedence:
+     * a failure (above), then BRAKING (the more important advisory), then COMMAND_LIMITED */
+    if (sg_limit_command(p, w->u) && code == ILCBF_MAZE_STATUS_OK) {
+        code = ILCBF_MAZE_STATUS_COMMAND_LIMITED;
+    }
 
     /* commit */
     memcpy(s->alpha, w->alpha_crit, sizeof(s->alpha));
@@ -1256,6 +1313,7 @@ int ilcbf_maze_step(const ilcbf_maze_params_t *p, ilcbf_maze_state_t *s,
     s->braking_count += s->braking;
     s->fallback_count += fallback;
     s->lp_fail_count += lp_fail;
+    s->fit_refused_count += refused;
     memcpy(s->u_last, w->u, sizeof(w->u));
     memcpy(cmd, w->u, sizeof(w->u));
     if (pushed && p->sub_memory > 0) { /* remember the new subgoal (ring buffer of the last sub_memory) */
