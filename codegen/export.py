@@ -152,7 +152,12 @@ def param_checks(model) -> list[dict]:
             conds = p.c_conditions(member, sizes)
         except ValueError as exc:
             raise BuildError(f"{model.name}: {exc}") from None
-        rows.append(dict(name=p.name, index=i, size=p.size, domain=p.domain_text(), conds=conds or ["1"]))
+        groups = {}
+        for n, cond in conds:               # conditions grouped by how many entries they loop over
+            groups.setdefault(n, []).append(cond)
+        rows.append(dict(name=p.name, index=i, domain=p.domain_text(),
+                         groups=[dict(size=n, conds=cs) for n, cs in sorted(groups.items())] or
+                         [dict(size=1, conds=["1"])]))
     return rows
 
 

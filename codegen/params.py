@@ -163,12 +163,14 @@ class Param:
         parts += [expr for expr, _ in self.require]
         return ", ".join(parts)
 
-    def c_conditions(self, member: Callable[[str, bool], str], sizes: Mapping[str, int]) -> list[str]:
-        """C conditions (true = inside the domain) on entry ``i`` of this parameter.
+    def c_conditions(self, member: Callable[[str, bool], str], sizes: Mapping[str, int]) -> list[tuple[int, str]]:
+        """C conditions (true = inside the domain) as ``(entries, condition on entry i)`` pairs: the
+        parameter's own conditions over its ``size`` entries, then each ``require`` over the entries it
+        broadcasts to (a condition on a scalar may name a vector: ``abs(W0) <= W_max``).
 
         ``member(name, indexed)`` renders a parameter of the same struct (``p->k1[i]`` or ``p->kt``);
-        ``sizes`` gives every parameter's size (a scalar broadcasts in ``require``).  Finiteness is
-        tested on the IEEE bit pattern (``sg_isfinite``), so the check survives ``-ffast-math``.
+        ``sizes`` gives every parameter's size.  Finiteness is tested on the IEEE bit pattern
+        (``sg_isfinite``), so the check survives ``-ffast-math``.
         """
         v = member(self.name, self.size > 1)
         conds = [] if self.integer else [f"sg_isfinite({v})"]
@@ -185,9 +187,11 @@ class Param:
             conds.append(f"{v} <= {_c_num(self.high, self.integer)}")
         if self.choices:
             conds.append("(" + " || ".join(f"{v} == {c}" for _, c in self.choices) + ")")
+        out = [(self.size, c) for c in conds]
         for expr, _ in self.require:
-            conds.append(condition_to_c(expr, member, sizes, self.size))
-        return conds
+            n = condition_entries(expr, sizes)
+            out.append((n, condition_to_c(expr, member, sizes, n)))
+        return out
 
 
 def _c_num(x: float, integer: bool) -> str:
@@ -271,6 +275,19 @@ def evaluate_condition(expr: str, values: Mapping[str, np.ndarray]) -> np.ndarra
 
     with np.errstate(all="ignore"):
         return np.asarray(ev(parse_condition(expr)), bool).reshape(-1)
+
+
+def condition_entries(expr: str, sizes: Mapping[str, int]) -> int:
+    """How many entries a ``require`` condition has: the common size of the vectors it names whole
+    (1 if it names only scalars and entries ``name[k]``)."""
+    tree = parse_condition(expr)
+    subscripted = {id(n.value) for n in ast.walk(tree) if isinstance(n, ast.Subscript)}
+    whole = {n.id for n in ast.walk(tree)
+             if isinstance(n, ast.Name) and id(n) not in subscripted and n.id not in _COND_FUNCS}
+    vec = {sizes[n] for n in whole if sizes.get(n, 1) > 1}
+    if len(vec) > 1:
+        raise ValueError(f"condition {expr!r} names vectors of different sizes {sorted(vec)}")
+    return vec.pop() if vec else 1
 
 
 def condition_to_c(expr: str, member: Callable[[str, bool], str], sizes: Mapping[str, int], size: int) -> str:

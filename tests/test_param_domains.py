@@ -78,7 +78,11 @@ def test_domain_text_and_c_conditions_come_from_the_same_fields():
     p = Param("g", (1.0, 2.0), "-", "gains", size=2, positive=True, high=10.0, require=(("g != 5", "resonance"),))
     assert p.domain_text() == "finite, > 0, <= 10, g != 5"
     conds = p.c_conditions(lambda n, ix: f"p->{n}[i]" if ix else f"p->{n}", {"g": 2})
-    assert conds == ["sg_isfinite(p->g[i])", "p->g[i] > 0.0", "p->g[i] <= 10.0", "(p->g[i] != 5.0)"]
+    assert conds == [(2, "sg_isfinite(p->g[i])"), (2, "p->g[i] > 0.0"), (2, "p->g[i] <= 10.0"), (2, "(p->g[i] != 5.0)")]
+    # a condition declared on a scalar may name a vector: it loops over the vector's entries
+    w = Param("W_max", 1.0, "-", "bound", positive=True, require=(("abs(W0) <= W_max", "inside"),))
+    assert w.c_conditions(lambda n, ix: f"p->{n}[i]" if ix else f"p->{n}", {"W0": 3, "W_max": 1})[-1] == \
+        (3, "(fabs(p->W0[i]) <= p->W_max)")
     with pytest.raises(ParameterError, match="must be <= 10"):
         p.coerce([1.0, 11.0])
 
@@ -101,6 +105,6 @@ def test_enumerated_parameters_take_names_and_codes():
         ps.resolve(parse_assignments(["replay=alg6"]))
     with pytest.raises(ParameterError, match="expected one of"):
         p.coerce(3)   # inside [low, high] would not be enough: the codes are the domain
-    assert "(p->replay == 4 || p->replay == 5)" in p.c_conditions(lambda n, ix: f"p->{n}", {"replay": 1})
+    assert (1, "(p->replay == 4 || p->replay == 5)") in p.c_conditions(lambda n, ix: f"p->{n}", {"replay": 1})
     with pytest.raises(ParameterError, match="is not a number"):
         Param("k", 1.0, "-", "gain").coerce("fast")

@@ -98,13 +98,14 @@ def learning_params(N: int, *, Gamma, kc, ke, P, record_every, W0, P_max: int, e
         Param("record_every", record_every, "steps", "record the current model terms into the next buffer "
               "slot every k steps (sequential replacement)", eq, integer=True, low=1, high=STEP_COUNT_MAX),
         Param("W0", _vec(W0, ncrit * N), "-", "initial critic weights, basis [" + ", ".join(names) + "]" + per,
-              eq, size=ncrit * N, require=(("abs(W0) <= W_max", "the initial weights must lie in the weight box"),)),
+              eq, size=ncrit * N),
         Param("policy", 0, "-", "0 = printed closed form (6.34)/(7.45); 1 = consistent stationary point of "
               "the Hamiltonian with xi_o = cbar ||Delta|| (fixed-count Newton)", "(6.16), (7.19)", integer=True,
               low=0, high=1),
         Param("W_max", W_max, "-", "bound of every critic weight: each update is projected onto |W_i| <= W_max "
               "(keeps the UUB result if |W*_i| <= W_max; far above the weights of the scenarios)",
-              eq + ", projection", positive=True),
+              eq + ", projection", positive=True,
+              require=(("abs(W0) <= W_max", "the initial weights must lie in the weight box"),)),
     )
 
 

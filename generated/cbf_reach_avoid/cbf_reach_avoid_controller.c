@@ -55,14 +55,20 @@ int cbf_reach_avoid_param_check(const cbf_reach_avoid_params_t *p)
         return 0;
     }
     /* alpha: finite, alpha[0] > 0 and alpha[1] > 0, alpha[0] * alpha[0] >= 4 * alpha[1] */
+    if (!(((p->alpha[0] > 0.0) && (p->alpha[1] > 0.0)) && ((p->alpha[0] * p->alpha[0]) >= (4.0 * p->alpha[1])))) {
+        return 1;
+    }
     for (i = 0; i < 2; ++i) {
-        if (!(sg_isfinite(p->alpha[i]) && ((p->alpha[0] > 0.0) && (p->alpha[1] > 0.0)) && ((p->alpha[0] * p->alpha[0]) >= (4.0 * p->alpha[1])))) {
+        if (!(sg_isfinite(p->alpha[i]))) {
             return 1;
         }
     }
     /* alpha0: finite, alpha0[0] > 0 and alpha0[1] > 0, alpha0[0] * alpha0[0] >= 4 * alpha0[1] */
+    if (!(((p->alpha0[0] > 0.0) && (p->alpha0[1] > 0.0)) && ((p->alpha0[0] * p->alpha0[0]) >= (4.0 * p->alpha0[1])))) {
+        return 2;
+    }
     for (i = 0; i < 2; ++i) {
-        if (!(sg_isfinite(p->alpha0[i]) && ((p->alpha0[0] > 0.0) && (p->alpha0[1] > 0.0)) && ((p->alpha0[0] * p->alpha0[0]) >= (4.0 * p->alpha0[1])))) {
+        if (!(sg_isfinite(p->alpha0[i]))) {
             return 2;
         }
     }

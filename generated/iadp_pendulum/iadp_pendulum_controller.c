@@ -56,8 +56,11 @@ int iadp_pendulum_param_check(const iadp_pendulum_params_t *p)
 {
     int i;
     /* gbar: finite, abs(gbar[0]) + abs(gbar[1]) > 0 */
+    if (!(((fabs(p->gbar[0]) + fabs(p->gbar[1])) > 0.0))) {
+        return 0;
+    }
     for (i = 0; i < 2; ++i) {
-        if (!(sg_isfinite(p->gbar[i]) && ((fabs(p->gbar[0]) + fabs(p->gbar[1])) > 0.0))) {
+        if (!(sg_isfinite(p->gbar[i]))) {
             return 0;
         }
     }
@@ -97,9 +100,9 @@ int iadp_pendulum_param_check(const iadp_pendulum_params_t *p)
     if (!(p->record_every >= 1 && p->record_every <= 1000000000)) {
         return 8;
     }
-    /* W0: finite, abs(W0) <= W_max */
+    /* W0: finite */
     for (i = 0; i < 6; ++i) {
-        if (!(sg_isfinite(p->W0[i]) && (fabs(p->W0[i]) <= p->W_max))) {
+        if (!(sg_isfinite(p->W0[i]))) {
             return 9;
         }
     }
@@ -107,9 +110,14 @@ int iadp_pendulum_param_check(const iadp_pendulum_params_t *p)
     if (!(p->policy >= 0 && p->policy <= 1)) {
         return 10;
     }
-    /* W_max: finite, > 0 */
+    /* W_max: finite, > 0, abs(W0) <= W_max */
     if (!(sg_isfinite(p->W_max) && p->W_max > 0.0)) {
         return 11;
+    }
+    for (i = 0; i < 6; ++i) {
+        if (!((fabs(p->W0[i]) <= p->W_max))) {
+            return 11;
+        }
     }
     /* u_init: finite, abs(u_init) < beta */
     if (!(sg_isfinite(p->u_init) && (fabs(p->u_init) < p->beta))) {
@@ -120,8 +128,11 @@ int iadp_pendulum_param_check(const iadp_pendulum_params_t *p)
         return 13;
     }
     /* alpha: finite, > 0, alpha[0] * alpha[0] >= 4 * alpha[1] */
+    if (!(((p->alpha[0] * p->alpha[0]) >= (4.0 * p->alpha[1])))) {
+        return 14;
+    }
     for (i = 0; i < 2; ++i) {
-        if (!(sg_isfinite(p->alpha[i]) && p->alpha[i] > 0.0 && ((p->alpha[0] * p->alpha[0]) >= (4.0 * p->alpha[1])))) {
+        if (!(sg_isfinite(p->alpha[i]) && p->alpha[i] > 0.0)) {
             return 14;
         }
     }

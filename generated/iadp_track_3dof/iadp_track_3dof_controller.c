@@ -117,9 +117,9 @@ int iadp_track_3dof_param_check(const iadp_track_3dof_params_t *p)
     if (!(p->record_every >= 1 && p->record_every <= 1000000000)) {
         return 10;
     }
-    /* W0: finite, abs(W0) <= W_max */
+    /* W0: finite */
     for (i = 0; i < 12; ++i) {
-        if (!(sg_isfinite(p->W0[i]) && (fabs(p->W0[i]) <= p->W_max))) {
+        if (!(sg_isfinite(p->W0[i]))) {
             return 11;
         }
     }
@@ -127,9 +127,14 @@ int iadp_track_3dof_param_check(const iadp_track_3dof_params_t *p)
     if (!(p->policy >= 0 && p->policy <= 1)) {
         return 12;
     }
-    /* W_max: finite, > 0 */
+    /* W_max: finite, > 0, abs(W0) <= W_max */
     if (!(sg_isfinite(p->W_max) && p->W_max > 0.0)) {
         return 13;
+    }
+    for (i = 0; i < 12; ++i) {
+        if (!((fabs(p->W0[i]) <= p->W_max))) {
+            return 13;
+        }
     }
     /* critic: integer, >= 0, <= 1 */
     if (!(p->critic >= 0 && p->critic <= 1)) {

@@ -117,14 +117,20 @@ int ilcbf_outdoor_param_check(const ilcbf_outdoor_params_t *p)
         return 10;
     }
     /* zeta_max: finite, > 0, zeta_max[0] >= il_range */
+    if (!((p->zeta_max[0] >= p->il_range))) {
+        return 11;
+    }
     for (i = 0; i < 3; ++i) {
-        if (!(sg_isfinite(p->zeta_max[i]) && p->zeta_max[i] > 0.0 && (p->zeta_max[0] >= p->il_range))) {
+        if (!(sg_isfinite(p->zeta_max[i]) && p->zeta_max[i] > 0.0)) {
             return 11;
         }
     }
     /* alpha0: finite, alpha0[0] > 0 and alpha0[1] > 0, alpha0[0] * alpha0[0] >= 4 * alpha0[1] */
+    if (!(((p->alpha0[0] > 0.0) && (p->alpha0[1] > 0.0)) && ((p->alpha0[0] * p->alpha0[0]) >= (4.0 * p->alpha0[1])))) {
+        return 12;
+    }
     for (i = 0; i < 2; ++i) {
-        if (!(sg_isfinite(p->alpha0[i]) && ((p->alpha0[0] > 0.0) && (p->alpha0[1] > 0.0)) && ((p->alpha0[0] * p->alpha0[0]) >= (4.0 * p->alpha0[1])))) {
+        if (!(sg_isfinite(p->alpha0[i]))) {
             return 12;
         }
     }
@@ -149,14 +155,20 @@ int ilcbf_outdoor_param_check(const ilcbf_outdoor_params_t *p)
         return 17;
     }
     /* P: finite, P[1] == P[2], P[0] > 0 and P[0] * P[3] - P[1] * P[2] > 0 */
+    if (!((p->P[1] == p->P[2]) && ((p->P[0] > 0.0) && (((p->P[0] * p->P[3]) - (p->P[1] * p->P[2])) > 0.0)))) {
+        return 18;
+    }
     for (i = 0; i < 4; ++i) {
-        if (!(sg_isfinite(p->P[i]) && (p->P[1] == p->P[2]) && ((p->P[0] > 0.0) && (((p->P[0] * p->P[3]) - (p->P[1] * p->P[2])) > 0.0)))) {
+        if (!(sg_isfinite(p->P[i]))) {
             return 18;
         }
     }
     /* Q: finite, Q[1] == Q[2], Q[0] > 0 and Q[0] * Q[3] - Q[1] * Q[2] > 0 */
+    if (!((p->Q[1] == p->Q[2]) && ((p->Q[0] > 0.0) && (((p->Q[0] * p->Q[3]) - (p->Q[1] * p->Q[2])) > 0.0)))) {
+        return 19;
+    }
     for (i = 0; i < 4; ++i) {
-        if (!(sg_isfinite(p->Q[i]) && (p->Q[1] == p->Q[2]) && ((p->Q[0] > 0.0) && (((p->Q[0] * p->Q[3]) - (p->Q[1] * p->Q[2])) > 0.0)))) {
+        if (!(sg_isfinite(p->Q[i]))) {
             return 19;
         }
     }
@@ -215,8 +227,11 @@ int ilcbf_outdoor_param_check(const ilcbf_outdoor_params_t *p)
         }
     }
     /* v_max: finite, > 0, il_range * sqrt(u_max[0] * u_max[0] + u_max[1] * u_max[1]) >= v_max[0] * v_max[0] + v_max[1] * v_max[1] */
+    if (!(((p->il_range * sqrt(((p->u_max[0] * p->u_max[0]) + (p->u_max[1] * p->u_max[1])))) >= ((p->v_max[0] * p->v_max[0]) + (p->v_max[1] * p->v_max[1]))))) {
+        return 33;
+    }
     for (i = 0; i < 2; ++i) {
-        if (!(sg_isfinite(p->v_max[i]) && p->v_max[i] > 0.0 && ((p->il_range * sqrt(((p->u_max[0] * p->u_max[0]) + (p->u_max[1] * p->u_max[1])))) >= ((p->v_max[0] * p->v_max[0]) + (p->v_max[1] * p->v_max[1]))))) {
+        if (!(sg_isfinite(p->v_max[i]) && p->v_max[i] > 0.0)) {
             return 33;
         }
     }
