@@ -20,12 +20,17 @@ def controller_assignments(model, values) -> str:
     return "\n".join(c_assign(p, values[p.name]) for p in model.controller_params)
 
 
-def compile_driver(model, source: str, workdir: Path) -> Path:
+def compile_driver(model, source: str, workdir: Path, controller_only: bool = False) -> Path:
     """Generate and compile ``model`` into ``workdir`` and compile ``source`` against its controller
-    objects with the strict flags; returns the executable."""
+    objects with the strict flags; returns the executable.  ``controller_only`` builds just the two
+    controller objects (not the plant and the harness)."""
     workdir = Path(workdir)
     export.write(model, workdir)
-    build.make(model, "all", workdir)
+    if controller_only:
+        for suffix in ("", "_kernels"):
+            build.make(model, f"build/{model.name}_controller{suffix}.o", workdir)
+    else:
+        build.make(model, "all", workdir)
     gen = workdir / model.name
     (workdir / "drv.c").write_text(source)
     exe = workdir / "drv"

@@ -7,13 +7,12 @@ flags of ``cdriver.compile_driver``.
 import dataclasses
 import math
 from pathlib import Path
-from unittest import mock
 
 import numpy as np
 import pytest
 from cdriver import compile_driver, controller_assignments
 
-from safegen import build, export, status
+from safegen import export, status
 from safegen import qp as sqp
 from safegen.errors import ParameterError
 from safegen.params import first_violation
@@ -43,14 +42,7 @@ def outdoor():
 
 def compile_controller(model, source: str, workdir: Path) -> Path:
     """``cdriver.compile_driver`` building only the controller objects (not the plant and harness)."""
-    real = build.make
-
-    def controller_only(m, target="all", root=None):
-        for suffix in ("", "_kernels"):
-            real(m, f"build/{m.name}_controller{suffix}.o", root)
-
-    with mock.patch.object(build, "make", controller_only):
-        return compile_driver(model, source, workdir)
+    return compile_driver(model, source, workdir, controller_only=True)
 
 
 # ------------------------------------------------------------------ (a), (b) parameter domains
