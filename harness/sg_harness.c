@@ -17,9 +17,9 @@
  *   DIR    receives trajectory.csv and harness_summary.json (written to temp names, then renamed)
  *   --times FILE  raw per-step controller times (int64 ns, binary) for `safegen bench`
  * The harness may use stdio and the heap; the controller and plant code it drives use neither.
+ * What the fuzz driver (sg_fuzz.c) uses as well -- parameter file, noise, RK4 -- is in sg_common.h.
  */
 #define _POSIX_C_SOURCE 199309L
-#include <errno.h>
 #include <math.h>
 #include <stdint.h>
 #include <stdio.h>
@@ -28,101 +28,11 @@
 #include <time.h>
 
 #include "sg_harness_config.h"
+#include "sg_common.h"
 
 
 static sg_params_t g_params;       /* harness-side world: parameters (events mutate plant params) */
 static sg_ctrl_state_t g_ctrl;     /* controller state (large: kept out of the stack) */
-
-static int64_t now_ns(void)
-{
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (int64_t)ts.tv_sec * 1000000000LL + (int64_t)ts.tv_nsec;
-}
-
-static int fail(const char *msg, const char *arg)
-{
-    fprintf(stderr, "harness (%s): %s%s%s\n", SG_MODEL_NAME, msg, arg ? ": " : "", arg ? arg : "");
-    return 2;
-}
-
-static int read_params(const char *path)
-{
-    FILE *fh = fopen(path, "r");
-    char line[65536];
-    int seen[SG_NPARAM_ENTRIES];
-    int i;
-    memset(seen, 0, sizeof(seen));
-    if (!fh) {
-        return fail("cannot open parameter file", path);
-    }
-    while (fgets(line, sizeof(line), fh)) {
-        char *tok = strtok(line, " \t\r\n");
-        int matched = 0;
-        if (!tok || tok[0] == '#') {
-            continue;
-        }
-        for (i = 0; i < SG_NPARAM_ENTRIES; ++i) {
-            const sg_param_entry_t *e = &sg_param_table[i];
-            char *rest;
-            int j;
-            if (strcmp(e->name, tok) != 0) {
-                continue;
-            }
-            matched = 1;
-            rest = tok + strlen(tok) + 1;
-            for (j = 0; j < e->size; ++j) {
-                char *end;
-                double v;
-                while (*rest == ' ' || *rest == '\t') {
-                    ++rest;
-                }
-                errno = 0;
-                v = strtod(rest, &end);
-                if (end == rest || errno != 0) {
-                    fclose(fh);
-                    return fail("bad or missing value for parameter", e->name);
-                }
-                rest = end;
-                if (e->integer) {
-                    ((int *)((char *)&g_params + e->offset))[j] = (int)v;
-                } else {
-                    ((double *)((char *)&g_params + e->offset))[j] = v;
-                }
-            }
-            seen[i] = 1;
-        }
-        if (!matched) {
-            fclose(fh);
-            return fail("unknown parameter in parameter file", tok);
-        }
-    }
-    fclose(fh);
-    for (i = 0; i < SG_NPARAM_ENTRIES; ++i) {
-        if (!seen[i]) {
-            return fail("parameter missing from parameter file", sg_param_table[i].name);
-        }
-    }
-    return 0;
-}
-
-/* Sensor noise: SplitMix64 uniforms + Box-Muller (cosine branch); the Python twin is
- * codegen/noise.py (same bits: both call the C library's log, cos and sqrt). */
-static double sg_noise_uniform53(unsigned long long *s, int open_at_zero)
-{
-    unsigned long long z = (*s += 0x9E3779B97F4A7C15ULL);
-    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
-    z = (z ^ (z >> 27)) * 0x94D049BB133111EBULL;
-    z ^= z >> 31;
-    return (double)((z >> 11) + (open_at_zero ? 1ULL : 0ULL)) * (1.0 / 9007199254740992.0);
-}
-
-static double sg_noise_normal(unsigned long long *s)
-{
-    const double u1 = sg_noise_uniform53(s, 1);
-    const double u2 = sg_noise_uniform53(s, 0);
-    return sqrt(-2.0 * log(u1)) * cos(6.283185307179586 * u2);
-}
 
 /* Check monitor i at signal vector sig: returns 1 if outside its box; records |s|, min, max. */
 static int check_monitor(int i, const double *sig, double mon_max[][SG_NSIG], double mon_min_s[][SG_NSIG],
@@ -143,22 +53,6 @@ static int check_monitor(int i, const double *sig, double mon_max[][SG_NSIG], do
     (void)i; (void)sig; (void)mon_max; (void)mon_min_s; (void)mon_max_s;
 #endif
     return bad;
-}
-
-/* One RK4 step of the plant; returns non-zero on a non-finite derivative. */
-static int rk4(sg_plant_work_t *w, double *x, const double *u, double h)
-{
-    double k1[SG_NX], k2[SG_NX], k3[SG_NX], k4[SG_NX], xt[SG_NX];
-    int i, rc = 0;
-    rc |= sg_plant_deriv(&g_params, w, x, u, k1);
-    for (i = 0; i < SG_NX; ++i) xt[i] = x[i] + 0.5 * h * k1[i];
-    rc |= sg_plant_deriv(&g_params, w, xt, u, k2);
-    for (i = 0; i < SG_NX; ++i) xt[i] = x[i] + 0.5 * h * k2[i];
-    rc |= sg_plant_deriv(&g_params, w, xt, u, k3);
-    for (i = 0; i < SG_NX; ++i) xt[i] = x[i] + h * k3[i];
-    rc |= sg_plant_deriv(&g_params, w, xt, u, k4);
-    for (i = 0; i < SG_NX; ++i) x[i] = x[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-    return rc;
 }
 
 static void write_row(FILE *fh, const double *row, int n)
@@ -208,7 +102,7 @@ int main(int argc, char **argv)
         return fail("usage: harness --params FILE --out DIR [--times FILE]", 0);
     }
     memset(&g_params, 0, sizeof(g_params));
-    if ((rc = read_params(params_path)) != 0) {
+    if ((rc = read_params(params_path, &g_params)) != 0) {
         return rc;
     }
     h = g_params.scen.control_period;
@@ -265,15 +159,9 @@ int main(int argc, char **argv)
         int64_t t0, t1;
         int col = 0;
         sg_apply_events(&g_params, t, applied);
-        if (sg_reference(&g_params, &sw, t, ref) != 0) {
-            status_name = "reference_failed";
-            break;
-        }
-        for (i = 0; i < SG_NW; ++i) {
-            noise[i] = sg_noise_normal(&rng);
-        }
-        if (sg_sense(&g_params, &sw, t, x, u, noise, meas) != 0) {
-            status_name = "sensor_failed";
+        rc = sg_sample_inputs(&g_params, &sw, t, x, u, &rng, noise, ref, meas);
+        if (rc != 0) {
+            status_name = rc == 1 ? "reference_failed" : "sensor_failed";
             break;
         }
         t0 = now_ns();
@@ -314,7 +202,7 @@ int main(int argc, char **argv)
         }
         rc = 0;
         for (i = 0; i < nsub; ++i) {
-            rc |= rk4(&pw, x, u, h / nsub);
+            rc |= rk4(&g_params, &pw, x, u, h / nsub);
 #if SG_ANY_FINE && SG_NMON > 0
             {
                 const double ts = t + (double)(i + 1) * (h / nsub);
