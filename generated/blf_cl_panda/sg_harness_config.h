@@ -29,6 +29,10 @@
 typedef blf_cl_panda_params_t sg_ctrl_params_t;
 typedef blf_cl_panda_state_t sg_ctrl_state_t;
 typedef blf_cl_panda_plant_work_t sg_plant_work_t;
+/* The controller state's per-step scratch member `work` (no meaning between steps): everything else
+ * in the state is what a failed step must leave byte-identical. */
+#define SG_CTRL_WORK_OFFSET offsetof(sg_ctrl_state_t, work)
+#define SG_CTRL_WORK_SIZE sizeof(((sg_ctrl_state_t *)0)->work)
 
 typedef struct {
     double duration; /* length of the run [s] */
