@@ -1,4 +1,4 @@
-"""The ``safegen`` command: list, show, build, run, check, bench.
+"""The ``safegen`` command: list, show, build, run, check, bench, fuzz.
 
 Exit status: 0 success, 1 a check or acceptance failed, 2 invalid input (bad model, bad ``--set``,
 invalid declaration) or a build/run error; the message on stderr says what to change.
@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .errors import SafegenError
+from .errors import ParameterError, SafegenError
 
 EPILOG = """\
 examples:
@@ -25,6 +25,8 @@ examples:
   safegen run blf_cl_2dof --backend python --out /tmp/py
   safegen check blf_cl_2dof --set duration=5
   safegen bench blf_cl_2dof
+  safegen fuzz blf_cl_2dof --steps 20000 --seed 3   # sanitizer build, injected faults, step contract
+  safegen fuzz blf_cl_2dof --replay runs/fuzz/blf_cl_2dof/repro-1.txt
 """
 
 
@@ -232,6 +234,77 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_fuzz(args) -> int:
+    from . import fuzz
+
+    root = Path(args.generated) if args.generated else None
+    if args.replay:
+        rep = fuzz.read_reproducer(Path(args.replay))
+        if len(args.models) > 1:
+            raise ParameterError("--replay takes at most one MODEL (the reproducer names its model)")
+        m = _load(args.models[0] if args.models else rep.model)
+        _say(f"{m.name}: replaying {args.replay} ({rep.signature or 'no violation recorded'})")
+        r = fuzz.replay(m, Path(args.replay), root=root, fast_math=True if args.fast_math else None)
+        if r.reproduced:
+            print(f"{m.name}: reproduced: {r.found}")
+        elif r.found:
+            print(f"{m.name}: a different violation: {r.found} (the reproducer recorded {r.expected})")
+        else:
+            print(f"{m.name}: passes: the case no longer violates the contract (recorded: {r.expected})")
+        for b in r.outcome.blocks[:1]:
+            print(f"  {b['detail']}")
+        if r.outcome.crash:
+            print(f"  {r.outcome.crash['detail']}")
+        return 1 if r.found else 0
+    names = args.models or _models().names()
+    models = [_load(n) for n in names]         # unknown names fail before anything is built
+    if args.set and len(models) > 1:
+        raise ParameterError("--set applies to one model; give exactly one MODEL")
+    values = {m.name: _values(m, args.set) for m in models}
+    out = Path(args.out) if args.out else Path("runs") / "fuzz"
+    bad = 0
+    for m in models:
+        _say(f"{m.name}: building the fuzz driver ({'-O3 -ffast-math' if args.fast_math else 'ASan + UBSan, -O1'}) ...")
+        res = fuzz.fuzz(m, values[m.name], steps=args.steps, seconds=args.seconds, seed=args.seed, out=out / m.name,
+                        max_len=args.max_len, fast_math=args.fast_math, root=root, max_violations=args.max_violations,
+                        log=_say)
+        for v in res.distinct:
+            print(fuzz.format_reproducer(v))
+        print(res.summary_line(), flush=True)
+        bad += res.violations > 0
+    return 1 if bad else 0
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {v}")
+    return v
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= v < 2 ** 63:
+        raise argparse.ArgumentTypeError(f"must be in 0 .. 2^63 - 1, got {v}")
+    return v
+
+
 # ---------------------------------------------------------------------- main
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
@@ -286,6 +359,30 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--repeat", type=int, default=3,
                     help="C runs; the worst step is the max over steps of the per-step minimum (default 3)")
     sp.set_defaults(fn=cmd_bench)
+
+    sp = sub.add_parser("fuzz", help="drive the generated controller with injected faults under ASan/UBSan and "
+                                     "check the step contract; minimal reproducers for what fails",
+                        description="Builds the model's controller, plant and the fuzz driver with "
+                                    "-fsanitize=address,undefined and runs closed-loop episodes with hostile "
+                                    "measurements, references and init parameters; checks the status codes, the "
+                                    "held command and the untouched state of every failed step.  Exit status 1 if "
+                                    "anything violates the contract (a shrunk reproducer is printed and written to "
+                                    "--out), 2 on invalid input or a build error.")
+    sp.add_argument("models", nargs="*", metavar="MODEL", help="models to fuzz (default: all)")
+    sp.add_argument("--steps", type=_positive_int, default=20000, help="controller steps per model (default 20000)")
+    sp.add_argument("--seconds", type=_positive_float, help="stop each model after this wall time")
+    sp.add_argument("--seed", type=_seed, default=1, help="seed of the fault generator (default 1)")
+    sp.add_argument("--out", metavar="DIR", help="reproducers and summary.json go to DIR/MODEL/ (default runs/fuzz)")
+    sp.add_argument("--replay", metavar="FILE", help="run a written reproducer again; exit 1 if it still fails")
+    sp.add_argument("--fast-math", action="store_true",
+                    help="compile the controller with -O3 -ffast-math instead (same checks, no sanitizers)")
+    sp.add_argument("--max-len", type=_positive_int, default=1000, help="longest episode in steps (default 1000)")
+    sp.add_argument("--max-violations", type=_positive_int, default=20,
+                    help="stop a model after this many violating episodes (default 20)")
+    sp.add_argument("--generated", metavar="DIR",
+                    help="take the sources from DIR/MODEL/ instead of generated/ (not checked for staleness)")
+    add_set(sp)
+    sp.set_defaults(fn=cmd_fuzz)
     return ap
 
 
