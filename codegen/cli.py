@@ -262,12 +262,16 @@ def cmd_fuzz(args) -> int:
         raise ParameterError("--set applies to one model; give exactly one MODEL")
     values = {m.name: _values(m, args.set) for m in models}
     out = Path(args.out) if args.out else Path("runs") / "fuzz"
+    _say(f"building the fuzz driver of {len(models)} model{'s' if len(models) > 1 else ''} "
+         f"({'-O3 -ffast-math' if args.fast_math else 'ASan + UBSan, -O1'}; each source once) ...")
+    fuzz.build_drivers(models, fast_math=args.fast_math, root=root)
     bad = 0
     for m in models:
-        _say(f"{m.name}: building the fuzz driver ({'-O3 -ffast-math' if args.fast_math else 'ASan + UBSan, -O1'}) ...")
+        _say(f"{m.name}: fuzzing ({args.steps} steps{f', at most {args.seconds:g} s' if args.seconds else ''}, "
+             f"seed {args.seed}) ...")
         res = fuzz.fuzz(m, values[m.name], steps=args.steps, seconds=args.seconds, seed=args.seed, out=out / m.name,
-                        max_len=args.max_len, fast_math=args.fast_math, root=root, max_violations=args.max_violations,
-                        log=_say)
+                        max_len=args.max_len, fast_math=args.fast_math, root=root, check_stale=False,
+                        max_violations=args.max_violations, log=_say)
         for v in res.distinct:
             print(fuzz.format_reproducer(v))
         print(res.summary_line(), flush=True)

@@ -84,6 +84,20 @@ def build_driver(model, *, fast_math: bool = False, root: Path | None = None, ch
     A stale ``generated/`` is refused (it would fuzz old code); ``check_stale`` defaults to True for the
     project's ``generated/`` and False for another ``root`` (e.g. a hand-modified copy).
     """
+    return build_drivers([model], fast_math=fast_math, root=root, check_stale=check_stale, jobs=jobs)[model.name]
+
+
+def build_drivers(models, *, fast_math: bool = False, root: Path | None = None, check_stale: bool | None = None,
+                  jobs: int | None = None) -> dict[str, Path]:
+    """:func:`build_driver` for several models, all translation units in one pool of ``jobs`` compilers."""
+    plans = [_plan(m, fast_math, root, check_stale) for m in models]
+    _run_parallel([job for objs, _ in plans for job in objs], jobs)
+    _run_parallel([link for _, link in plans if link is not None], jobs)
+    return {m.name: build_dir(m, fast_math, root) / "fuzz" for m in models}
+
+
+def _plan(model, fast_math: bool, root: Path | None, check_stale: bool | None):
+    """The compile jobs (object, argv, stamp) of ``model``'s driver that are not up to date, and its link."""
     src = build.model_dir(model, root)
     if check_stale is None:
         check_stale = root is None
@@ -106,8 +120,7 @@ def build_driver(model, *, fast_math: bool = False, root: Path | None = None, ch
     headers = b"".join(h.read_bytes() for h in sorted(src.glob("*.h")))
     shared = b"".join((harness / n).read_bytes() for n in (DRIVER, "sg_common.h"))
     version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout.splitlines()[:1]
-    todo = []           # (object, command, stamp) of what is not compiled yet
-    objs, stamps = [], []
+    todo, objs, stamps = [], [], []
     for u in units:
         obj = out / (u.stem + ".o")
         stamp = _digest(version, flags, GENERATED_EXTRA, u.read_bytes(), headers)
@@ -115,13 +128,13 @@ def build_driver(model, *, fast_math: bool = False, root: Path | None = None, ch
         stamps.append(stamp)
         if not _fresh(obj, stamp):
             todo.append((obj, [cc, *flags, *GENERATED_EXTRA, f"-I{src}", "-c", str(u), "-o", str(obj)], stamp))
-    _run_parallel(todo, jobs)
     exe = out / "fuzz"
     link_stamp = _digest(version, driver_flags, shared, headers, *stamps)
-    if not _fresh(exe, link_stamp):
-        cmd = [cc, *driver_flags, f"-I{src}", str(harness / DRIVER), *map(str, objs), "-lm", "-o", str(exe)]
-        _run_parallel([(exe, cmd, link_stamp)], 1)
-    return exe
+    link = None
+    if todo or not _fresh(exe, link_stamp):
+        link = (exe, [cc, *driver_flags, f"-I{src}", str(harness / DRIVER), *map(str, objs), "-lm", "-o", str(exe)],
+                link_stamp)
+    return todo, link
 
 
 def _stamp_of(path: Path) -> str | None:
@@ -287,8 +300,9 @@ def classify_crash(stderr: str, returncode: int) -> dict:
     m = _UBSAN.search(stderr)
     if m:
         what = m.group("msg").split(":")[0].strip()
-        return {"kind": "sanitizer", "signature": f"sanitizer {Path(m.group('file')).name}:{m.group('line')} {what}",
-                "detail": m.group(0), "report": _report_excerpt(stderr)}
+        where = Path(m.group("file")).name
+        return {"kind": "sanitizer", "signature": f"sanitizer {where}:{m.group('line')} {what}",
+                "detail": m.group(0).replace(m.group("file"), where, 1), "report": _report_excerpt(stderr)}
     m = _ASAN.search(stderr)
     if m:
         loc = "?"
@@ -366,6 +380,7 @@ class Violation:
     init: list[str]                  # controller parameters passed to the failing init
     vectors: list[str]               # meas / ref (and commands) of the failing call, hex floats
     report: str = ""                 # sanitizer report excerpt
+    after_steps: int = 0             # steps of the run when it was first found
     occurrences: int = 1
     path: Path | None = None
 
@@ -397,7 +412,8 @@ class FuzzResult:
                 "sanitizer_reports": self.sanitizer_reports, "seconds": round(self.seconds, 3),
                 "stopped": self.stopped,
                 "distinct": [{"signature": v.signature, "occurrences": v.occurrences, "episode": v.episode,
-                              "step": v.step, "reproducer": str(v.path) if v.path else None} for v in self.distinct]}
+                              "step": v.step, "found_after_steps": v.after_steps,
+                              "reproducer": str(v.path) if v.path else None} for v in self.distinct]}
 
 
 def prepare(model, values: Mapping[str, np.ndarray], out: Path, *, fast_math: bool = False, root: Path | None = None,
@@ -437,9 +453,9 @@ def fuzz(model, values: Mapping[str, np.ndarray], *, steps: int, seconds: float 
         if seconds is not None:
             args += ["--seconds", f"{seconds - elapsed:.3f}"]
         o = drv.run(args)
-        found = []     # (signature, case, block-or-crash)
+        found = []     # (signature, case, block-or-crash, steps of the run when found)
         for b in o.blocks:
-            found.append((b["signature"], b["case"], b))
+            found.append((b["signature"], b["case"], b, res.steps + b["counts"].get("steps", 0)))
         if o.summary is not None and o.crash is None:
             res.steps += o.summary["steps"]
             res.episodes += o.summary["episodes"]
@@ -459,15 +475,16 @@ def fuzz(model, values: Mapping[str, np.ndarray], *, steps: int, seconds: float 
             crash = o.crash or {"kind": "crash", "signature": "crash", "detail": "", "report": ""}
             if crash["kind"] == "sanitizer":
                 res.sanitizer_reports += 1
-            found.append((crash["signature"], case, dict(crash, episode=ep, **_trace_position(t))))
+            found.append((crash["signature"], case, dict(crash, episode=ep, **_trace_position(t)), res.steps))
             episode = ep + 1
-        for sig, case, info in found:
+        for sig, case, info, after in found:
             res.violations += 1
             if sig in by_sig:
                 by_sig[sig].occurrences += 1
                 continue
             say(f"  {model.name}: {sig} in episode {info['episode']}; shrinking ...")
             v = _shrink(drv, model.name, seed, info["episode"], sig, case, info, shrink)
+            v.after_steps = after
             v.path = write_reproducer(out / f"repro-{len(by_sig) + 1}.txt", v, model, values, drv.fast_math)
             by_sig[sig] = v
             say(f"  {model.name}: wrote {v.path} ({v.items_before} -> {v.case.size} injected items, "
@@ -521,6 +538,12 @@ def _shrink(drv: Driver, model: str, seed: int, episode: int, sig: str, case: Ca
         compact = cur.with_items(cur.items(), drop_empty_trials=True)
         if compact.trials != cur.trials and replays[0] < SHRINK_REPLAYS and same(compact):
             cur = compact
+        if step >= 0:               # fewer faults may fail earlier: end the episode at that step
+            pos = _trace_position(drv.replay(cur, trace=True))
+            if pos["trial"] == -1 and pos["phase"] == "step":
+                shorter = cur.with_items(cur.items(), length=pos["step"] + 1)
+                if shorter.text() != cur.text() and same(shorter):
+                    cur = shorter
     final = drv.replay(cur, trace=True)
     if final.signature != sig:      # not reproducible in a fresh process: report the episode as found
         cur, final = case, drv.replay(case, trace=True)
@@ -588,7 +611,7 @@ def reproducer_text(v: Violation, model, values: Mapping[str, np.ndarray], fast_
 def format_reproducer(v: Violation) -> str:
     """The reproducer as printed on the terminal (the file holds the same and the parameters)."""
     rows = [f"  {v.signature}: {v.detail}",
-            f"  model {v.model}, seed {v.seed}, episode {v.episode}, {_where(v)}; "
+            f"  model {v.model}, seed {v.seed}, episode {v.episode} (after {v.after_steps} steps), {_where(v)}; "
             f"shrunk {v.items_before} -> {v.case.size} injected items",
             *("    " + ln for ln in v.init), *("    " + ln for ln in (v.vectors if v.phase == "step" else [])),
             *("    " + ln for ln in v.case.text().splitlines() if ln.split()[0] in ("perturb", "fault", "trial",

@@ -14,9 +14,11 @@
  *     no longer finite.
  * Every call is checked against the contract (codegen/status.py): init returns ok or bad_params; after a
  * failed init, step returns not_initialised; on ok / advisory the command is finite; on a failure
- * status the command output equals the previous command byte for byte and the controller state outside
- * its scratch member `work` is byte-identical to before the call.  The command buffer is filled with a
- * NaN pattern before every call, so a step that does not write its output is caught.  A sanitizer report
+ * status the command output equals the previous command byte for byte (and is finite: the last *valid*
+ * command) and the controller state outside its scratch member `work` is byte-identical to before the
+ * call; a step after a successful init does not answer not_initialised, and every status is a known
+ * code.  The command buffer is filled with a NaN pattern before every call, so a step that does not write
+ * its output is caught.  A sanitizer report
  * (compiled with -fsanitize=address,undefined -fno-sanitize-recover=all by `safegen fuzz`) or a signal
  * ends the process: the line "episode E" printed before each episode names the case, and its replay
  * with --trace prints every call's inputs before the call, so the last one printed is the failing call.
@@ -182,6 +184,7 @@ static void param_set(sg_params_t *p, int r, int j, double v)
 }
 
 static int g_ctrl_rows[SG_NPARAM_ENTRIES], g_nctrl_rows, g_int_rows[SG_NPARAM_ENTRIES], g_nint_rows;
+static int g_real_rows[SG_NPARAM_ENTRIES];
 
 #define FZ_INT_CLASSES 8    /* value classes of an integer entry (a random one follows them) */
 #define FZ_REAL_CLASSES 10  /* ... of a real entry (a random rescaling follows them) */
@@ -193,11 +196,11 @@ static double perturbed_value(int r, int j, int cls)
     if (sg_param_table[r].integer) {
         switch (cls) {
         case 0: return (double)INT_MIN;
-        case 1: return (double)INT_MAX;
-        case 2: return 0.0;
-        case 3: return -1.0;
-        case 4: return 1073741824.0;
-        case 5: return -1073741824.0;
+        case 1: return 0.0;
+        case 2: return -1.0;
+        case 3: return (double)INT_MAX;
+        case 4: return -1073741824.0;
+        case 5: return 1073741824.0;
         case 6: return v < (double)INT_MAX ? v + 1.0 : v;
         case 7: return v > (double)INT_MIN ? v - 1.0 : v;
         default: return (double)(below(2 * (long)fabs(v) + 5) - 2);
@@ -205,9 +208,9 @@ static double perturbed_value(int r, int j, int cls)
     }
     switch (cls) {
     case 0: return NAN;
-    case 1: return INFINITY;
-    case 2: return -INFINITY;
-    case 3: return 0.0;
+    case 1: return 0.0;
+    case 2: return INFINITY;
+    case 3: return -INFINITY;
     case 4: return v != 0.0 ? -fabs(v) : -1.0;
     case 5: return 1e30;
     case 6: return DBL_MAX;
@@ -232,27 +235,23 @@ static void gen_perturb(fz_perturb_t *pt)
     pt->value = perturbed_value(r, pt->elem, (int)below(n + 1));
 }
 
-/* The boundary sweep: every controller row (integer rows first) with every fixed value class, one at a
- * time.  Item i -> row and class; returns 0 past the end. */
+/* The boundary sweep: every controller row with every fixed value class, one at a time, class by class
+ * (the most extreme values of all rows first), the integer rows before the real ones.  Item i -> row and
+ * class; returns 0 past the end. */
 static int sweep_item(long i, int *row, int *cls)
 {
-    int k;
+    const long nreal = g_nctrl_rows - g_nint_rows;
     if (i < 0) return 0;
-    for (k = 0; k < g_nint_rows; ++k, i -= FZ_INT_CLASSES) {
-        if (i < FZ_INT_CLASSES) {
-            *row = g_int_rows[k];
-            *cls = (int)i;
-            return 1;
-        }
+    if (g_nint_rows > 0 && i < (long)g_nint_rows * FZ_INT_CLASSES) {
+        *row = g_int_rows[i % g_nint_rows];
+        *cls = (int)(i / g_nint_rows);
+        return 1;
     }
-    for (k = 0; k < g_nctrl_rows; ++k) {
-        if (sg_param_table[g_ctrl_rows[k]].integer) continue;
-        if (i < FZ_REAL_CLASSES) {
-            *row = g_ctrl_rows[k];
-            *cls = (int)i;
-            return 1;
-        }
-        i -= FZ_REAL_CLASSES;
+    i -= (long)g_nint_rows * FZ_INT_CLASSES;
+    if (nreal > 0 && i < nreal * FZ_REAL_CLASSES) {
+        *row = g_real_rows[i % nreal];
+        *cls = (int)(i / nreal);
+        return 1;
     }
     return 0;
 }
@@ -283,17 +282,15 @@ static void case_clear(fz_case_t *c)
     memset(c, 0, sizeof(*c));
 }
 
-/* Episode `episode` of seed `seed`: a pure function of both (and of the scenario's parameters).  The
- * boundary sweep (one perturbed entry, then FZ_SWEEP_LEN closed-loop steps with small measurement noise
- * and no faults) takes the first episodes for the integer rows, then every other episode for the real
- * rows until it is done; the other episodes are random. */
+/* Episode `episode` of seed `seed`: a pure function of both (and of the scenario's parameters).  Even
+ * episodes walk the boundary sweep (one perturbed entry, then FZ_SWEEP_LEN closed-loop steps with small
+ * measurement noise and no faults) until it is done; the others, and all after it, are random. */
 #define FZ_SWEEP_LEN 100
 
 static int gen_case(fz_case_t *c, unsigned long long seed, long episode, long max_len)
 {
     static const double rates[] = {0.0, 0.002, 0.02, 0.1, 0.5};
     long k, jumps[3];
-    const long nint = (long)g_nint_rows * FZ_INT_CLASSES; /* sweep items of the integer rows */
     int t, i, njumps = 0, row, cls;
     double rate;
     case_clear(c);
@@ -302,8 +299,7 @@ static int gen_case(fz_case_t *c, unsigned long long seed, long episode, long ma
     c->seed = seed;
     c->episode = episode;
     c->noise_seed = rnd();
-    if (sweep_item(episode < nint ? episode : (episode - nint) % 2 == 0 ? nint + (episode - nint) / 2 : -1, &row,
-                   &cls)) {
+    if (episode % 2 == 0 && sweep_item(episode / 2, &row, &cls)) {
         c->length = max_len < FZ_SWEEP_LEN ? max_len : FZ_SWEEP_LEN;
         c->noise = pow10u(-3.3, -2.0); /* excites learning (history stacks, replay buffers) */
         c->ntrials = 1;
@@ -531,7 +527,7 @@ static int checked_step(const double *meas, const double *ref, double *cmd, doub
             if (!fz_finite(cmd[i])) {
                 snprintf(detail, sizeof(detail), "status %s: held cmd[%d] = %a is not finite (or not written)",
                          status_name(st), i, cmd[i]);
-                report("held_command", st, detail, *have_prev ? prev : 0, cmd);
+                report("nonfinite_held_command", st, detail, *have_prev ? prev : 0, cmd);
                 return 1;
             }
         }
@@ -669,8 +665,9 @@ static int setup(const char *params_path)
     if (g_status_not_init < 0 || g_status_bad_params < 0) return fail("status table lacks not_initialised / bad_params", 0);
     for (i = 0; i < SG_NPARAM_ENTRIES; ++i) {
         if (!is_ctrl_row(i)) continue;
-        g_ctrl_rows[g_nctrl_rows++] = i;
         if (sg_param_table[i].integer) g_int_rows[g_nint_rows++] = i;
+        else g_real_rows[g_nctrl_rows - g_nint_rows] = i;
+        g_ctrl_rows[g_nctrl_rows++] = i;
     }
     if (g_nctrl_rows == 0) return fail("no controller parameters in the binding", 0);
     g_snap = (unsigned char *)calloc(1, sizeof(sg_ctrl_state_t));
