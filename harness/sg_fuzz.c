@@ -111,7 +111,7 @@ static int g_trace; /* --trace: print every call's inputs before making it (a cr
 /* ------------------------------------------------------------------ random source */
 static unsigned long long g_rng;
 #ifdef SG_LIBFUZZER
-static const uint8_t *g_data; /* libFuzzer's input: consumed first, then SplitMix64 */
+static const uint8_t *g_data; /* libFuzzer's input: consumed first (8 bytes a draw), then SplitMix64 */
 static size_t g_data_len;
 #endif
 
@@ -124,7 +124,7 @@ static unsigned long long rnd(void)
         for (i = 0; i < n; ++i) v = (v << 8) | g_data[i];
         g_data += n;
         g_data_len -= n;
-        return v ^ sg_splitmix64(&g_rng);
+        return v; /* the input's own bits: libFuzzer's comparisons steer every choice */
     }
 #endif
     return sg_splitmix64(&g_rng);
@@ -685,15 +685,18 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {
     static int ready = 0;
     static fz_case_t c;
+    long nsweep;
     if (!ready) {
         const char *path = getenv("SG_FUZZ_PARAMS");
         if (!path || setup(path) != 0) abort();
         (void)now_ns; /* the clock serves the standalone driver's --seconds */
         ready = 1;
     }
+    nsweep = (long)g_nint_rows * FZ_INT_CLASSES + (long)(g_nctrl_rows - g_nint_rows) * FZ_REAL_CLASSES;
     g_data = data;
     g_data_len = size;
-    if (gen_case(&c, 0ULL, -1L, 400L) != 0) abort(); /* episode -1: not a sweep item */
+    /* the first draw picks the episode: even ones below 2 x the sweep's length are its items */
+    if (gen_case(&c, 0ULL, (long)(rnd() % (unsigned long long)(2L * nsweep + 2L)), 400L) != 0) abort();
     if (run_case(&c, LONG_MAX)) abort();
     return 0;
 }

@@ -177,3 +177,13 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys, monkeypatch):
 def test_help_names_the_command():
     p = subprocess.run([sys.executable, "-m", "safegen.cli", "fuzz", "--help"], capture_output=True, text=True)
     assert p.returncode == 0 and "--replay" in p.stdout and "--fast-math" in p.stdout and "sanitizer" in p.stdout
+
+
+def test_campaign_script_prints_the_table(drivers, tmp_path, capsys):
+    from safegen.benchmarks import fuzz_campaign
+
+    assert fuzz_campaign.main(["--steps", "300", "--models", "issblf_tool_2dof", "rsrl_orp", "--out",
+                               str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "model" in out and "sanit." in out and "issblf_tool_2dof" in out and "total: 600 steps, 0 violations" in out
+    assert (tmp_path / "campaign.json").exists() and (tmp_path / "rsrl_orp" / "summary.json").exists()
