@@ -279,34 +279,23 @@ def cmd_fuzz(args) -> int:
     return 1 if bad else 0
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {v}")
-    return v
+def _bounded(convert, ok, need):
+    """An argparse type: ``convert(text)``, refused with ``need`` unless ``ok`` accepts it."""
+    def parse(text: str):
+        try:
+            v = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if convert is int else 'a number'}") \
+                from None
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"{need}, got {text}")
+        return v
+    return parse
 
 
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not v > 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
-    return v
-
-
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if not 0 <= v < 2 ** 63:
-        raise argparse.ArgumentTypeError(f"must be in 0 .. 2^63 - 1, got {v}")
-    return v
+_positive_int = _bounded(int, lambda v: v >= 1, "must be at least 1")
+_positive_float = _bounded(float, lambda v: 0 < v < float("inf"), "must be a positive number of seconds")
+_seed = _bounded(int, lambda v: 0 <= v < 2 ** 63, "must be in 0 .. 2^63 - 1")
 
 
 # ---------------------------------------------------------------------- main
