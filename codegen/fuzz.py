@@ -275,7 +275,8 @@ def parse_output(stdout: str, stderr: str, returncode: int) -> Outcome:
                 a, z = body.index("case-begin"), body.index("case-end")
                 b["case"] = Case.parse(body[a + 1:z])
             b["init"] = [ln for ln in body if ln.startswith("init ")]
-            b["vectors"] = [ln for ln in body if ln.split()[0] in ("meas", "ref", "cmd_previous", "cmd_returned")]
+            b["vectors"] = [ln for ln in body if ln.split()[:1] in (["meas"], ["ref"], ["cmd_previous"],
+                                                                    ["cmd_returned"])]
             b["signature"] = f"{b['kind']} ({b['status']})"
             blocks.append(b)
             i = j + 1
@@ -489,9 +490,8 @@ def fuzz(model, values: Mapping[str, np.ndarray], *, steps: int, seconds: float 
             by_sig[sig] = v
             say(f"  {model.name}: wrote {v.path} ({v.items_before} -> {v.case.size} injected items, "
                 f"{v.replays} replays)")
-        if o.summary is not None and o.crash is None and o.summary["next_episode"] == episode and \
-                o.summary["steps"] == 0:
-            break     # nothing ran (time budget)
+        if o.summary is not None and o.crash is None and o.summary["steps"] == 0 and not o.blocks:
+            break     # nothing ran (the time budget is spent)
     res.seconds = time.perf_counter() - t0
     res.distinct = list(by_sig.values())
     if res.violations >= max_violations and res.steps < steps:
