@@ -1,4 +1,4 @@
-"""The ``safegen`` command: list, show, build, run, check, bench.
+"""The ``safegen`` command: list, show, build, run, check, bench, fuzz.
 
 Exit status: 0 success, 1 a check or acceptance failed, 2 invalid input (bad model, bad ``--set``,
 invalid declaration) or a build/run error; the message on stderr says what to change.
@@ -26,6 +26,8 @@ examples:
   safegen run blf_cl_2dof --backend python --out /tmp/py
   safegen check blf_cl_2dof --set duration=5
   safegen bench blf_cl_2dof
+  safegen fuzz blf_cl_2dof --steps 20000 --seed 3   # sanitizer build, injected faults, step contract
+  safegen fuzz blf_cl_2dof --replay runs/fuzz/blf_cl_2dof/repro-1.txt
 """
 
 
@@ -351,6 +353,68 @@ def cmd_falsify(args) -> int:
         print(f"  {len(res['unscored'])} run(s) without the metric (crash, timeout, invalid input): see {out}/records")
     print(f"  history: {out / 'falsification.json'} (best_so_far per run)")
     return 1 if violated else 0
+def cmd_fuzz(args) -> int:
+    from . import fuzz
+
+    root = Path(args.generated) if args.generated else None
+    if args.replay:
+        rep = fuzz.read_reproducer(Path(args.replay))
+        if len(args.models) > 1:
+            raise ParameterError("--replay takes at most one MODEL (the reproducer names its model)")
+        m = _load(args.models[0] if args.models else rep.model)
+        _say(f"{m.name}: replaying {args.replay} ({rep.signature or 'no violation recorded'})")
+        r = fuzz.replay(m, Path(args.replay), root=root, fast_math=True if args.fast_math else None)
+        if r.reproduced:
+            print(f"{m.name}: reproduced: {r.found}")
+        elif r.found:
+            print(f"{m.name}: a different violation: {r.found} (the reproducer recorded {r.expected})")
+        else:
+            print(f"{m.name}: passes: the case no longer violates the contract (recorded: {r.expected})")
+        for b in r.outcome.blocks[:1]:
+            print(f"  {b['detail']}")
+        if r.outcome.crash:
+            print(f"  {r.outcome.crash['detail']}")
+        return 1 if r.found else 0
+    names = args.models or _models().names()
+    models = [_load(n) for n in names]         # unknown names fail before anything is built
+    if args.set and len(models) > 1:
+        raise ParameterError("--set applies to one model; give exactly one MODEL")
+    values = {m.name: _values(m, args.set) for m in models}
+    out = Path(args.out) if args.out else Path("runs") / "fuzz"
+    _say(f"building the fuzz driver of {len(models)} model{'s' if len(models) > 1 else ''} "
+         f"({'-O3 -ffast-math' if args.fast_math else 'ASan + UBSan, -O1'}; each source once) ...")
+    fuzz.build_drivers(models, fast_math=args.fast_math, root=root)
+    bad = 0
+    for m in models:
+        _say(f"{m.name}: fuzzing ({args.steps} steps{f', at most {args.seconds:g} s' if args.seconds else ''}, "
+             f"seed {args.seed}) ...")
+        res = fuzz.fuzz(m, values[m.name], steps=args.steps, seconds=args.seconds, seed=args.seed, out=out / m.name,
+                        max_len=args.max_len, fast_math=args.fast_math, root=root, check_stale=False,
+                        max_violations=args.max_violations, log=_say)
+        for v in res.distinct:
+            print(fuzz.format_reproducer(v))
+        print(res.summary_line(), flush=True)
+        bad += res.violations > 0
+    return 1 if bad else 0
+
+
+def _bounded(convert, ok, need):
+    """An argparse type: ``convert(text)``, refused with ``need`` unless ``ok`` accepts it."""
+    def parse(text: str):
+        try:
+            v = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if convert is int else 'a number'}") \
+                from None
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"{need}, got {text}")
+        return v
+    return parse
+
+
+_positive_int = _bounded(int, lambda v: v >= 1, "must be at least 1")
+_positive_float = _bounded(float, lambda v: 0 < v < float("inf"), "must be a positive number of seconds")
+_seed = _bounded(int, lambda v: 0 <= v < 2 ** 63, "must be in 0 .. 2^63 - 1")
 
 
 # ---------------------------------------------------------------------- main
@@ -454,6 +518,30 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--repeat", type=int, default=3,
                     help="C runs; the worst step is the max over steps of the per-step minimum (default 3)")
     sp.set_defaults(fn=cmd_bench)
+
+    sp = sub.add_parser("fuzz", help="drive the generated controller with injected faults under ASan/UBSan and "
+                                     "check the step contract; minimal reproducers for what fails",
+                        description="Builds the model's controller, plant and the fuzz driver with "
+                                    "-fsanitize=address,undefined and runs closed-loop episodes with hostile "
+                                    "measurements, references and init parameters; checks the status codes, the "
+                                    "held command and the untouched state of every failed step.  Exit status 1 if "
+                                    "anything violates the contract (a shrunk reproducer is printed and written to "
+                                    "--out), 2 on invalid input or a build error.")
+    sp.add_argument("models", nargs="*", metavar="MODEL", help="models to fuzz (default: all)")
+    sp.add_argument("--steps", type=_positive_int, default=20000, help="controller steps per model (default 20000)")
+    sp.add_argument("--seconds", type=_positive_float, help="stop each model after this wall time")
+    sp.add_argument("--seed", type=_seed, default=1, help="seed of the fault generator (default 1)")
+    sp.add_argument("--out", metavar="DIR", help="reproducers and summary.json go to DIR/MODEL/ (default runs/fuzz)")
+    sp.add_argument("--replay", metavar="FILE", help="run a written reproducer again; exit 1 if it still fails")
+    sp.add_argument("--fast-math", action="store_true",
+                    help="compile the controller with -O3 -ffast-math instead (same checks, no sanitizers)")
+    sp.add_argument("--max-len", type=_positive_int, default=1000, help="longest episode in steps (default 1000)")
+    sp.add_argument("--max-violations", type=_positive_int, default=20,
+                    help="stop a model after this many violating episodes (default 20)")
+    sp.add_argument("--generated", metavar="DIR",
+                    help="take the sources from DIR/MODEL/ instead of generated/ (not checked for staleness)")
+    add_set(sp)
+    sp.set_defaults(fn=cmd_fuzz)
     return ap
 
 
