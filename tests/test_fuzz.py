@@ -24,39 +24,21 @@ STEPS = 3000
 BUDGET = {"blf_cl_ur5": 1500, "blf_cl_panda": 1500, "rsrl_pp_otcp_2dof": 1000, "rsrl_otcp_2dof_quadratic": 1000,
           "ilcbf_outdoor": 1500, "ilcbf_maze": 1500}
 
-#: violations of the current generated code (the controller templates' validation is being rewritten):
-#: the test of such a model is a strict xfail and flips to a failure once the defect is fixed
-_STACK_EVALS = ("cl_blf init does not validate stack_evals: Algorithm 1's w->pend_next + p->stack_evals overflows "
-                "for a huge negative stack_evals (found by the boundary sweep)")
-_RECORD_EVERY = ("step evaluates s->k % p->record_every before its initialised check: division by zero in the "
-                 "step after an init that rejected record_every = 0")
-_T_INIT = ("init accepts T_init = +inf (the check is T_init >= 0): the first failed step then holds the "
-           "non-finite initial thrust")
-KNOWN = {name: (_STACK_EVALS, ("signed integer overflow",)) for name in MODELS if name.startswith("blf_cl_")}
-KNOWN.update({name: (_RECORD_EVERY, ("division by zero",)) for name in ("iadp_track_3dof", "iadp_circles_3dof")})
-KNOWN["iadp_track_quadrotor"] = (_RECORD_EVERY + "; " + _T_INIT, ("division by zero", "nonfinite_held_command"))
-
-
 @pytest.fixture(scope="module")
 def drivers():
     """All sanitizer drivers, built up front (the stale check of generated/ included)."""
     return fuzz.build_drivers([catalogue.load(n) for n in MODELS])
 
 
-def _param(name):
-    if name in KNOWN:
-        return pytest.param(name, marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=KNOWN[name][0]))
-    return name
-
-
-@pytest.mark.parametrize("name", [_param(n) for n in MODELS])
+@pytest.mark.parametrize("name", MODELS)
 def test_step_contract_holds_under_fuzzing(drivers, name, tmp_path):
+    """Zero contract violations and sanitizer reports for every model (before the parameter domains were
+    generated into init, the boundary sweep found a signed overflow in the chapter-2 models'
+    stack_evals, a division by zero by record_every in the chapter-7 models and a non-finite held
+    thrust from T_init = +inf in iadp_track_quadrotor)."""
     m = catalogue.load(name)
     steps = BUDGET.get(name, STEPS)
     res = fuzz.fuzz(m, m.resolve(), steps=steps, seed=SEED, out=tmp_path, check_stale=False, max_violations=1)
-    for v in res.distinct:           # a known model may only show its known defect
-        if name in KNOWN and not any(sig in v.signature for sig in KNOWN[name][1]):
-            pytest.fail(f"unexpected violation:\n{fuzz.format_reproducer(v)}")
     assert res.violations == 0, "\n".join(fuzz.format_reproducer(v) for v in res.distinct)
     assert res.steps == steps and res.episodes > 1 and res.init_trials > 1
 
