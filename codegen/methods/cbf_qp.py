@@ -97,7 +97,8 @@ class CbfQpController(ControllerMethod):
         nu = self.nu
         self.params = (
             Param("alpha_mode", alpha_mode, "-", "0: fixed alpha; 1: alpha optimised each period by (4.14)",
-                  "(4.14)", integer=True, low=0, high=1),
+                  "(4.14)", integer=True, low=0, high=1,
+                  choices=(("fixed", 0), ("optimised", 1))),
             Param("alpha", tuple(alpha), "-", "fixed HO-CBF coefficients [alpha_1, alpha_2] (alpha_mode = 0)",
                   "(4.3)", size=2, require=alpha_roots("alpha")),
             Param("alpha0", tuple(alpha0), "-", "alpha(t0): initial coefficients of the optimised mode",

@@ -136,7 +136,8 @@ class ClBlfController(ControllerMethod):
             Param("pinv_delta", pinv_delta, "rad/s",
                   "regularisation of the Moore-Penrose term: e2 L/(e2'e2 + delta^2)", "(2.42)", low=0.0),
             Param("cross_term", cross_term, "-", "0: Moore-Penrose term (e2')^+ L as printed; 1: gradient "
-                  "b = dV1/de1 (smooth, same dV/dt)", "(2.42)", integer=True, low=0, high=1),
+                  "b = dV1/de1 (smooth, same dV/dt)", "(2.42)", integer=True, low=0, high=1,
+                  choices=(("pinv", 0), ("gradient", 1))),
             Param("theta_hat0", tuple(np.broadcast_to(theta_hat0, (m,)).tolist()), "mixed",
                   "initial parameter estimate [" + ", ".join(manip.theta_names) + "]", "(2.41)", size=m),
             Param("theta_min", tuple(box_lo.tolist()), "mixed", "lower corner of the parameter box the estimate "

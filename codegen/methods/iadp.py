@@ -101,7 +101,7 @@ def learning_params(N: int, *, Gamma, kc, ke, P, record_every, W0, P_max: int, e
               eq, size=ncrit * N),
         Param("policy", 0, "-", "0 = printed closed form (6.34)/(7.45); 1 = consistent stationary point of "
               "the Hamiltonian with xi_o = cbar ||Delta|| (fixed-count Newton)", "(6.16), (7.19)", integer=True,
-              low=0, high=1),
+              low=0, high=1, choices=(("printed", 0), ("consistent", 1))),
         Param("W_max", W_max, "-", "bound of every critic weight: each update is projected onto |W_i| <= W_max "
               "(keeps the UUB result if |W*_i| <= W_max; far above the weights of the scenarios)",
               eq + ", projection", positive=True,
@@ -581,7 +581,8 @@ class IadpTrackController(ControllerMethod):
             Param("critic", 1, "-", "1: apply the learned Delta_u_ib (7.45); 0: zero critic (Delta_u_ib = 0, "
                   "learning still runs)", "(7.46)", integer=True, low=0, high=1),
             Param("tde_source", tde_source, "-", "x'_i2,0: 0 = measured (plant), 1 = backward differences of the "
-                  "measured angles (the experiment)", "(7.5)", integer=True, low=0, high=1),
+                  "measured angles (the experiment)", "(7.5)", integer=True, low=0, high=1,
+                  choices=(("measured", 0), ("differentiated", 1))),
             Param("diff_filter", diff_filter, "s", "time constant of the differentiation filter (0: none)",
                   "(7.5)", low=0.0),
             tde.sync_param(tde_sync, "u_i,0", "(7.5), (7.46)"),

@@ -93,7 +93,8 @@ class IssBlfController(ControllerMethod):
             Param("eps_hi", tuple(eps.tolist()), "m", "upper performance bound: e1 < eps_hi", "(3.15)", size=m,
                   positive=True),
             Param("tde_source", tde_source, "-", "x2'_0 for the time-delay estimate: 0 = measured (plant), "
-                  "1 = backward differences of the measured position", "(3.6)", integer=True, low=0, high=1),
+                  "1 = backward differences of the measured position", "(3.6)", integer=True, low=0, high=1,
+                  choices=(("measured", 0), ("differentiated", 1))),
             Param("diff_filter", diff_filter, "s", "time constant of the first-order filter on the differenced "
                   "velocity and acceleration (0: none; tde_source = 1 only)", "(3.6)", low=0.0),
             tde.sync_param(tde_sync, "u_0", "(3.6), (3.22)"),

@@ -82,7 +82,7 @@ class IssBlfQuadrotorController(ControllerMethod):
                   "Sec. 3.4.2", size=3, positive=True),
             Param("yaw_ref", yaw_ref, "rad", "reference yaw psi_d", "(A.8)"),
             Param("tde_source", tde_source, "-", "0 = measured second derivatives, 1 = backward differences",
-                  "(3.6)", integer=True, low=0, high=1),
+                  "(3.6)", integer=True, low=0, high=1, choices=(("measured", 0), ("differentiated", 1))),
             Param("diff_filter", diff_filter, "s", "filter time constant on differenced signals (0: none)",
                   "(3.6)", low=0.0),
             tde.sync_param(tde_sync, "U_0 (realised T_(k-1) R(eta_k) e3) and tau_0", "(3.6), (3.22)"),

@@ -131,11 +131,13 @@ class RsrlController(ControllerMethod):
                   "Alg. 4", low=0.0),
             Param("xi_rate", xi_rate, "-", "Alg. 4 line 4: 1 = compare the rate ||W_k - W_k-1|| / h with xi "
                   "(sampling-independent, ||Wdot|| of (5.32)); 0 = the per-step increment with xi (literal; at "
-                  "1 kHz prioritised only while ||Wdot|| > 1000 xi)", "Alg. 4", integer=True, low=0, high=1),
+                  "1 kHz prioritised only while ||Wdot|| > 1000 xi)", "Alg. 4", integer=True, low=0, high=1,
+                  choices=(("increment", 0), ("rate", 1))),
             Param("alg4_data", alg4_data, "-", "Alg. 4 buffer content: 1 = the recorded state's model terms "
                   "(F_l, G_l, H_l, K_l, rd_l), Y_l and Theta_l re-evaluated under W_k every step (exact off-policy "
                   "residual, as Alg. 5); 0 = (Y_l, Theta_l) frozen as recorded (policy of the recording time)",
-                  "(5.29), Alg. 4", integer=True, low=0, high=1),
+                  "(5.29), Alg. 4", integer=True, low=0, high=1,
+                  choices=(("frozen", 0), ("reevaluated", 1))),
             Param("probe_amp", probe_amp, "as u", "exploration added to the applied input: bound of |p_j(t)|, "
                   "p_j = amp e^(-decay t) (1/4) sum_i sin(omega_i t + (i+1) j), omega = " + str(PROBE_OMEGA)
                   + " rad/s; 0 = none (as printed: Sec. 5.2.2 uses no probing noise)", "Sec. 5.2.2 (departure)",
@@ -149,7 +151,8 @@ class RsrlController(ControllerMethod):
                   "Thm. 5.1 (departure)", low=0.0),
             Param("replay", replay, "-", "experience buffer: 4 = Algorithm 4 (online), 5 = Algorithm 5 (grid)"
                   if self.has_grid else "experience buffer: 4 = Algorithm 4 (online prioritised replay)",
-                  "Alg. 4/5", integer=True, low=4, high=5 if self.has_grid else 4),
+                  "Alg. 4/5", integer=True, low=4, high=5 if self.has_grid else 4,
+                  choices=(("alg4", 4), ("alg5", 5)) if self.has_grid else (("alg4", 4),)),
             Param("W_max", W_max, "-", "weight bound: every update (5.32)/(5.57) is projected onto |W_i| <= W_max "
                   "(the Gamma^-1-metric projection of a diagonal Gamma; must exceed max |W*_i|, then the Lyapunov "
                   "function (5.33) does not increase by it)", "(5.33) (projection)", positive=True),

@@ -61,7 +61,8 @@ def sync_param(default: int, inputs: str, eq: str) -> Param:
     """The ``tde_sync`` switch of a TDE method (module doc); ``inputs`` names its delayed inputs."""
     return Param("tde_sync", default, "-", f"1: {inputs} synchronised with the differentiated accelerations "
                  "(F(z) (u_(k-1) + u_(k-2)) / 2, tde.synchronise); 0: the printed pairing u_0 = u_(k-1) "
-                 "(tde_source = 1 only; use 1 with diff_filter > 0)", eq, integer=True, low=0, high=1)
+                 "(tde_source = 1 only; use 1 with diff_filter > 0)", eq, integer=True, low=0, high=1,
+                 choices=(("printed", 0), ("synchronised", 1)))
 
 
 def sync_enabled(values) -> bool:

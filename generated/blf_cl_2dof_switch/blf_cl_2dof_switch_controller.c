@@ -115,8 +115,8 @@ int blf_cl_2dof_switch_param_check(const blf_cl_2dof_switch_params_t *p)
     if (!(sg_isfinite(p->pinv_delta) && p->pinv_delta >= 0.0)) {
         return 12;
     }
-    /* cross_term: integer, >= 0, <= 1 */
-    if (!(p->cross_term >= 0 && p->cross_term <= 1)) {
+    /* cross_term: one of pinv (0), gradient (1) */
+    if (!(p->cross_term >= 0 && p->cross_term <= 1 && (p->cross_term == 0 || p->cross_term == 1))) {
         return 13;
     }
     /* theta_hat0: finite */

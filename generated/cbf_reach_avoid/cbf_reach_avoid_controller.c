@@ -50,8 +50,8 @@ const char *cbf_reach_avoid_param_name(int index)
 int cbf_reach_avoid_param_check(const cbf_reach_avoid_params_t *p)
 {
     int i;
-    /* alpha_mode: integer, >= 0, <= 1 */
-    if (!(p->alpha_mode >= 0 && p->alpha_mode <= 1)) {
+    /* alpha_mode: one of fixed (0), optimised (1) */
+    if (!(p->alpha_mode >= 0 && p->alpha_mode <= 1 && (p->alpha_mode == 0 || p->alpha_mode == 1))) {
         return 0;
     }
     /* alpha: finite, alpha[0] > 0 and alpha[1] > 0, alpha[0] * alpha[0] >= 4 * alpha[1] */

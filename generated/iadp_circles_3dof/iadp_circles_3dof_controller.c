@@ -123,8 +123,8 @@ int iadp_circles_3dof_param_check(const iadp_circles_3dof_params_t *p)
             return 11;
         }
     }
-    /* policy: integer, >= 0, <= 1 */
-    if (!(p->policy >= 0 && p->policy <= 1)) {
+    /* policy: one of printed (0), consistent (1) */
+    if (!(p->policy >= 0 && p->policy <= 1 && (p->policy == 0 || p->policy == 1))) {
         return 12;
     }
     /* W_max: finite, > 0, abs(W0) <= W_max */
@@ -140,16 +140,16 @@ int iadp_circles_3dof_param_check(const iadp_circles_3dof_params_t *p)
     if (!(p->critic >= 0 && p->critic <= 1)) {
         return 14;
     }
-    /* tde_source: integer, >= 0, <= 1 */
-    if (!(p->tde_source >= 0 && p->tde_source <= 1)) {
+    /* tde_source: one of measured (0), differentiated (1) */
+    if (!(p->tde_source >= 0 && p->tde_source <= 1 && (p->tde_source == 0 || p->tde_source == 1))) {
         return 15;
     }
     /* diff_filter: finite, >= 0 */
     if (!(sg_isfinite(p->diff_filter) && p->diff_filter >= 0.0)) {
         return 16;
     }
-    /* tde_sync: integer, >= 0, <= 1 */
-    if (!(p->tde_sync >= 0 && p->tde_sync <= 1)) {
+    /* tde_sync: one of printed (0), synchronised (1) */
+    if (!(p->tde_sync >= 0 && p->tde_sync <= 1 && (p->tde_sync == 0 || p->tde_sync == 1))) {
         return 17;
     }
     /* u_init: finite */

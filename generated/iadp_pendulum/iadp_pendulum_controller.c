@@ -106,8 +106,8 @@ int iadp_pendulum_param_check(const iadp_pendulum_params_t *p)
             return 9;
         }
     }
-    /* policy: integer, >= 0, <= 1 */
-    if (!(p->policy >= 0 && p->policy <= 1)) {
+    /* policy: one of printed (0), consistent (1) */
+    if (!(p->policy >= 0 && p->policy <= 1 && (p->policy == 0 || p->policy == 1))) {
         return 10;
     }
     /* W_max: finite, > 0, abs(W0) <= W_max */

@@ -101,16 +101,16 @@ int issblf_quadrotor_param_check(const issblf_quadrotor_params_t *p)
     if (!(sg_isfinite(p->yaw_ref))) {
         return 8;
     }
-    /* tde_source: integer, >= 0, <= 1 */
-    if (!(p->tde_source >= 0 && p->tde_source <= 1)) {
+    /* tde_source: one of measured (0), differentiated (1) */
+    if (!(p->tde_source >= 0 && p->tde_source <= 1 && (p->tde_source == 0 || p->tde_source == 1))) {
         return 9;
     }
     /* diff_filter: finite, >= 0 */
     if (!(sg_isfinite(p->diff_filter) && p->diff_filter >= 0.0)) {
         return 10;
     }
-    /* tde_sync: integer, >= 0, <= 1 */
-    if (!(p->tde_sync >= 0 && p->tde_sync <= 1)) {
+    /* tde_sync: one of printed (0), synchronised (1) */
+    if (!(p->tde_sync >= 0 && p->tde_sync <= 1 && (p->tde_sync == 0 || p->tde_sync == 1))) {
         return 11;
     }
     /* acc_init: finite */

@@ -77,16 +77,16 @@ int issblf_tool_2dof_param_check(const issblf_tool_2dof_params_t *p)
             return 4;
         }
     }
-    /* tde_source: integer, >= 0, <= 1 */
-    if (!(p->tde_source >= 0 && p->tde_source <= 1)) {
+    /* tde_source: one of measured (0), differentiated (1) */
+    if (!(p->tde_source >= 0 && p->tde_source <= 1 && (p->tde_source == 0 || p->tde_source == 1))) {
         return 5;
     }
     /* diff_filter: finite, >= 0 */
     if (!(sg_isfinite(p->diff_filter) && p->diff_filter >= 0.0)) {
         return 6;
     }
-    /* tde_sync: integer, >= 0, <= 1 */
-    if (!(p->tde_sync >= 0 && p->tde_sync <= 1)) {
+    /* tde_sync: one of printed (0), synchronised (1) */
+    if (!(p->tde_sync >= 0 && p->tde_sync <= 1 && (p->tde_sync == 0 || p->tde_sync == 1))) {
         return 7;
     }
     /* u_init: finite */

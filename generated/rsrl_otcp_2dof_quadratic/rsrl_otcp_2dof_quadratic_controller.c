@@ -74,12 +74,12 @@ int rsrl_otcp_2dof_quadratic_param_check(const rsrl_otcp_2dof_quadratic_params_t
     if (!(sg_isfinite(p->xi) && p->xi >= 0.0)) {
         return 4;
     }
-    /* xi_rate: integer, >= 0, <= 1 */
-    if (!(p->xi_rate >= 0 && p->xi_rate <= 1)) {
+    /* xi_rate: one of increment (0), rate (1) */
+    if (!(p->xi_rate >= 0 && p->xi_rate <= 1 && (p->xi_rate == 0 || p->xi_rate == 1))) {
         return 5;
     }
-    /* alg4_data: integer, >= 0, <= 1 */
-    if (!(p->alg4_data >= 0 && p->alg4_data <= 1)) {
+    /* alg4_data: one of frozen (0), reevaluated (1) */
+    if (!(p->alg4_data >= 0 && p->alg4_data <= 1 && (p->alg4_data == 0 || p->alg4_data == 1))) {
         return 6;
     }
     /* probe_amp: finite, >= 0 */
@@ -98,8 +98,8 @@ int rsrl_otcp_2dof_quadratic_param_check(const rsrl_otcp_2dof_quadratic_params_t
     if (!(sg_isfinite(p->pd_floor) && p->pd_floor >= 0.0)) {
         return 10;
     }
-    /* replay: integer, >= 4, <= 4 */
-    if (!(p->replay >= 4 && p->replay <= 4)) {
+    /* replay: one of alg4 (4) */
+    if (!(p->replay >= 4 && p->replay <= 4 && (p->replay == 4))) {
         return 11;
     }
     /* W_max: finite, > 0 */
