@@ -1,8 +1,28 @@
-"""Shared fixtures: models are declared once per session (symbolic derivation takes a moment)."""
+"""Shared fixtures: models are declared once per session (symbolic derivation takes a moment).
+
+``require_tool(name)``: tests that need an OS tool (cppcheck, clang, ...) call it first.  It returns the
+tool's path; when the tool is missing the test is skipped, except under ``CI=true``, where it fails (CI
+installs every tool with ``.ci/install-os-packages``, so a missing one there is a broken setup, not a
+reason to pass quietly).
+"""
+import os
+import shutil
+
 import numpy as np
 import pytest
 
 import safegen.models as catalogue
+
+
+def require_tool(name: str) -> str:
+    """Absolute path of the executable ``name``; skip the test if it is missing (fail if CI=true)."""
+    path = shutil.which(name)
+    if path is None:
+        msg = f"{name} is not installed (`bash .ci/install-os-packages` installs the tools the tests need)"
+        if os.environ.get("CI", "").strip().lower() == "true":
+            pytest.fail(f"CI=true and {msg}", pytrace=False)
+        pytest.skip(msg)
+    return path
 
 
 @pytest.fixture(scope="session")
