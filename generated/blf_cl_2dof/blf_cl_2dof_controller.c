@@ -113,17 +113,16 @@ static int sg_sturm_count(int n, const double *d, const double *e, double mu, do
 {
     int i, count = 0;
     double q = d[0] - mu;
-    for (i = 0;; ++i) {
+    for (i = 0; i < n; ++i) {
         if (fabs(q) < pivmin) {
             q = -pivmin;
         }
         if (q < 0.0) {
             ++count;
         }
-        if (i + 1 >= n) {
-            break;
+        if (i + 1 < n) {
+            q = d[i + 1] - mu - e[i] * e[i] / q;
         }
-        q = d[i + 1] - mu - e[i] * e[i] / q;
     }
     return count;
 }
@@ -136,9 +135,15 @@ static double sg_tridiag_eig(int n, const double *d, const double *e, int index)
     int i, it;
     for (i = 0; i < n; ++i) { /* Gershgorin interval */
         double rad = (i > 0 ? fabs(e[i - 1]) : 0.0) + (i + 1 < n ? fabs(e[i]) : 0.0);
-        if (d[i] - rad < lo) lo = d[i] - rad;
-        if (d[i] + rad > hi) hi = d[i] + rad;
-        if (fabs(d[i]) + rad > scale) scale = fabs(d[i]) + rad;
+        if (d[i] - rad < lo) {
+            lo = d[i] - rad;
+        }
+        if (d[i] + rad > hi) {
+            hi = d[i] + rad;
+        }
+        if (fabs(d[i]) + rad > scale) {
+            scale = fabs(d[i]) + rad;
+        }
     }
     pivmin = 1e-300 + 1e-290 * scale;
     lo -= 1e-15 * scale + 1e-300;

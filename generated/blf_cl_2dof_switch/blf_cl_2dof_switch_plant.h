@@ -19,11 +19,11 @@ const double *arg[3];
     double *res[1];
     long long int iw[1]; /* casadi_int */
     double w[12];
-    double p[5];
+    double p[BLF_CL_2DOF_SWITCH_PLANT_NP];
 } blf_cl_2dof_switch_plant_work_t;
 
 /* The parameter vector p of the plant kernels: the struct's fields concatenated in order. */
-void blf_cl_2dof_switch_plant_pack(const blf_cl_2dof_switch_plant_params_t *p, double out[5]);
+void blf_cl_2dof_switch_plant_pack(const blf_cl_2dof_switch_plant_params_t *p, double out[BLF_CL_2DOF_SWITCH_PLANT_NP]);
 
 /* xdot = f(x, u, p). Returns 0, or non-zero if the kernel failed or xdot is not finite. */
 int blf_cl_2dof_switch_plant_deriv(const blf_cl_2dof_switch_plant_params_t *p, blf_cl_2dof_switch_plant_work_t *w,

@@ -5,6 +5,7 @@
 #ifndef SG_HARNESS_CONFIG_H
 #define SG_HARNESS_CONFIG_H
 
+#include <math.h>
 #include <stddef.h>
 #include <string.h>
 
@@ -225,7 +226,7 @@ static int sg_sense(const sg_params_t *p, sg_scen_work_t *w, double t, const dou
                     const double *noise, double *meas)
 {
     (void)p; (void)w; (void)t; (void)u; (void)noise;
-    memcpy(meas, x, sizeof(double) * SG_NX);
+    (void)memcpy(meas, x, sizeof(double) * (size_t)SG_NX);
     return 0;
 }
 
@@ -238,16 +239,16 @@ static unsigned long long sg_noise_seed(const sg_params_t *p)
 
 static void sg_initial_state(const sg_params_t *p, double *x0)
 {
-    memcpy(x0 + 0, p->scen.x1_0, sizeof(double) * 2);
-    memcpy(x0 + 2, p->scen.x2_0, sizeof(double) * 2);
+    (void)memcpy(&x0[0], p->scen.x1_0, sizeof(double) * 2u);
+    (void)memcpy(&x0[2], p->scen.x2_0, sizeof(double) * 2u);
 }
 
 /* Scenario events: at t >= time, set a plant parameter once. */
 static void sg_apply_events(sg_params_t *p, double t, int *applied)
 {
     (void)p; (void)t; (void)applied;
-    if (!applied[0] && t >= p->scen.switch_time) {
-        memcpy(&p->plant.theta_true, &p->scen.theta_true_after, sizeof(p->plant.theta_true));
+    if ((applied[0] == 0) && (t >= p->scen.switch_time)) {
+        (void)memcpy(&p->plant.theta_true, &p->scen.theta_true_after, sizeof(p->plant.theta_true));
         applied[0] = 1;
     }
 }
@@ -256,15 +257,15 @@ static void sg_apply_events(sg_params_t *p, double t, int *applied)
 static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
 {
     int n = 0;
-    memcpy(out + n, s->theta_hat, sizeof(double) * 5);
+    (void)memcpy(&out[n], s->theta_hat, sizeof(double) * 5u);
     n += 5;
-    memcpy(out + n, s->e2, sizeof(double) * 2);
+    (void)memcpy(&out[n], s->e2, sizeof(double) * 2u);
     n += 2;
     out[n] = (double)s->V1;
     n += 1;
-    memcpy(out + n, s->tauf, sizeof(double) * 2);
+    (void)memcpy(&out[n], s->tauf, sizeof(double) * 2u);
     n += 2;
-    memcpy(out + n, s->Yf, sizeof(double) * 10);
+    (void)memcpy(&out[n], s->Yf, sizeof(double) * 10u);
     n += 10;
     out[n] = (double)s->stack_count;
     n += 1;

@@ -5,6 +5,7 @@
 #ifndef SG_HARNESS_CONFIG_H
 #define SG_HARNESS_CONFIG_H
 
+#include <math.h>
 #include <stddef.h>
 #include <string.h>
 
@@ -243,9 +244,8 @@ static int sg_plant_deriv(const sg_params_t *p, sg_plant_work_t *w, const double
 
 static int sg_reference(const sg_params_t *p, sg_scen_work_t *w, double t, double *ref)
 {
-    memcpy(w->rp + 0, p->scen.k_amp, sizeof(double) * 3);
-    memcpy(w->rp + 3, &p->scen.t_start, sizeof(double) * 1);
-    (void)p;
+    (void)memcpy(&w->rp[0], p->scen.k_amp, sizeof(double) * 3u);
+    (void)memcpy(&w->rp[3], &p->scen.t_start, sizeof(double) * 1u);
     w->arg[0] = &t;
     w->arg[1] = w->rp;
     w->res[0] = ref;
@@ -266,7 +266,7 @@ static int sg_sense(const sg_params_t *p, sg_scen_work_t *w, double t, const dou
                     const double *noise, double *meas)
 {
     (void)p; (void)w; (void)t; (void)u; (void)noise;
-    memcpy(meas, x, sizeof(double) * SG_NX);
+    (void)memcpy(meas, x, sizeof(double) * (size_t)SG_NX);
     return 0;
 }
 
@@ -279,8 +279,8 @@ static unsigned long long sg_noise_seed(const sg_params_t *p)
 
 static void sg_initial_state(const sg_params_t *p, double *x0)
 {
-    memcpy(x0 + 0, p->scen.x1_0, sizeof(double) * 3);
-    memcpy(x0 + 3, p->scen.x2_0, sizeof(double) * 3);
+    (void)memcpy(&x0[0], p->scen.x1_0, sizeof(double) * 3u);
+    (void)memcpy(&x0[3], p->scen.x2_0, sizeof(double) * 3u);
 }
 
 /* Scenario events: at t >= time, set a plant parameter once. */
@@ -293,15 +293,15 @@ static void sg_apply_events(sg_params_t *p, double t, int *applied)
 static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
 {
     int n = 0;
-    memcpy(out + n, s->theta_hat, sizeof(double) * 11);
+    (void)memcpy(&out[n], s->theta_hat, sizeof(double) * 11u);
     n += 11;
-    memcpy(out + n, s->e2, sizeof(double) * 3);
+    (void)memcpy(&out[n], s->e2, sizeof(double) * 3u);
     n += 3;
     out[n] = (double)s->V1;
     n += 1;
-    memcpy(out + n, s->tauf, sizeof(double) * 3);
+    (void)memcpy(&out[n], s->tauf, sizeof(double) * 3u);
     n += 3;
-    memcpy(out + n, s->Yf, sizeof(double) * 33);
+    (void)memcpy(&out[n], s->Yf, sizeof(double) * 33u);
     n += 33;
     out[n] = (double)s->stack_count;
     n += 1;

@@ -8,17 +8,16 @@
 #include "blf_cl_panda_plant.h"
 #include "blf_cl_panda_plant_kernels.h"
 
-void blf_cl_panda_plant_pack(const blf_cl_panda_plant_params_t *p, double out[50])
+void blf_cl_panda_plant_pack(const blf_cl_panda_plant_params_t *p, double out[BLF_CL_PANDA_PLANT_NP])
 {
-    memcpy(out + 0, p->theta_true, sizeof(double) * 50);
-    (void)p;
-    (void)out;
+    (void)memcpy(&out[0], p->theta_true, sizeof(double) * 50u);
 }
 
 int blf_cl_panda_plant_deriv(const blf_cl_panda_plant_params_t *p, blf_cl_panda_plant_work_t *w,
                             const double x[BLF_CL_PANDA_PLANT_NX], const double u[BLF_CL_PANDA_PLANT_NU],
                             double xdot[BLF_CL_PANDA_PLANT_NX])
 {
+    int status = 0;
     int i;
     blf_cl_panda_plant_pack(p, w->p);
     w->arg[0] = x;
@@ -26,12 +25,13 @@ int blf_cl_panda_plant_deriv(const blf_cl_panda_plant_params_t *p, blf_cl_panda_
     w->arg[2] = w->p;
     w->res[0] = xdot;
     if (blf_cl_panda_plant_xdot(w->arg, w->res, w->iw, w->w, 0) != 0) {
-        return 1;
-    }
-    for (i = 0; i < BLF_CL_PANDA_PLANT_NX; ++i) {
-        if (!isfinite(xdot[i])) {
-            return 2;
+        status = 1;
+    } else {
+        for (i = 0; i < BLF_CL_PANDA_PLANT_NX; ++i) {
+            if (isfinite(xdot[i]) == 0) {
+                status = 2;
+            }
         }
     }
-    return 0;
+    return status;
 }

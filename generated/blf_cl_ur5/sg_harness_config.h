@@ -5,6 +5,7 @@
 #ifndef SG_HARNESS_CONFIG_H
 #define SG_HARNESS_CONFIG_H
 
+#include <math.h>
 #include <stddef.h>
 #include <string.h>
 
@@ -525,10 +526,9 @@ static int sg_plant_deriv(const sg_params_t *p, sg_plant_work_t *w, const double
 
 static int sg_reference(const sg_params_t *p, sg_scen_work_t *w, double t, double *ref)
 {
-    memcpy(w->rp + 0, p->scen.q_mid, sizeof(double) * 6);
-    memcpy(w->rp + 6, p->scen.q_amp, sizeof(double) * 6);
-    memcpy(w->rp + 12, p->scen.q_omega, sizeof(double) * 6);
-    (void)p;
+    (void)memcpy(&w->rp[0], p->scen.q_mid, sizeof(double) * 6u);
+    (void)memcpy(&w->rp[6], p->scen.q_amp, sizeof(double) * 6u);
+    (void)memcpy(&w->rp[12], p->scen.q_omega, sizeof(double) * 6u);
     w->arg[0] = &t;
     w->arg[1] = w->rp;
     w->res[0] = ref;
@@ -549,7 +549,7 @@ static int sg_sense(const sg_params_t *p, sg_scen_work_t *w, double t, const dou
                     const double *noise, double *meas)
 {
     (void)p; (void)w; (void)t; (void)u; (void)noise;
-    memcpy(meas, x, sizeof(double) * SG_NX);
+    (void)memcpy(meas, x, sizeof(double) * (size_t)SG_NX);
     return 0;
 }
 
@@ -562,8 +562,8 @@ static unsigned long long sg_noise_seed(const sg_params_t *p)
 
 static void sg_initial_state(const sg_params_t *p, double *x0)
 {
-    memcpy(x0 + 0, p->scen.x1_0, sizeof(double) * 6);
-    memcpy(x0 + 6, p->scen.x2_0, sizeof(double) * 6);
+    (void)memcpy(&x0[0], p->scen.x1_0, sizeof(double) * 6u);
+    (void)memcpy(&x0[6], p->scen.x2_0, sizeof(double) * 6u);
 }
 
 /* Scenario events: at t >= time, set a plant parameter once. */
@@ -576,15 +576,15 @@ static void sg_apply_events(sg_params_t *p, double t, int *applied)
 static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
 {
     int n = 0;
-    memcpy(out + n, s->theta_hat, sizeof(double) * 42);
+    (void)memcpy(&out[n], s->theta_hat, sizeof(double) * 42u);
     n += 42;
-    memcpy(out + n, s->e2, sizeof(double) * 6);
+    (void)memcpy(&out[n], s->e2, sizeof(double) * 6u);
     n += 6;
     out[n] = (double)s->V1;
     n += 1;
-    memcpy(out + n, s->tauf, sizeof(double) * 6);
+    (void)memcpy(&out[n], s->tauf, sizeof(double) * 6u);
     n += 6;
-    memcpy(out + n, s->Yf, sizeof(double) * 252);
+    (void)memcpy(&out[n], s->Yf, sizeof(double) * 252u);
     n += 252;
     out[n] = (double)s->stack_count;
     n += 1;

@@ -18,6 +18,7 @@ int cbf_reach_avoid_plant_deriv(const cbf_reach_avoid_plant_params_t *p, cbf_rea
                             const double x[CBF_REACH_AVOID_PLANT_NX], const double u[CBF_REACH_AVOID_PLANT_NU],
                             double xdot[CBF_REACH_AVOID_PLANT_NX])
 {
+    int status = 0;
     int i;
     cbf_reach_avoid_plant_pack(p, w->p);
     w->arg[0] = x;
@@ -25,12 +26,13 @@ int cbf_reach_avoid_plant_deriv(const cbf_reach_avoid_plant_params_t *p, cbf_rea
     w->arg[2] = w->p;
     w->res[0] = xdot;
     if (cbf_reach_avoid_plant_xdot(w->arg, w->res, w->iw, w->w, 0) != 0) {
-        return 1;
-    }
-    for (i = 0; i < CBF_REACH_AVOID_PLANT_NX; ++i) {
-        if (!isfinite(xdot[i])) {
-            return 2;
+        status = 1;
+    } else {
+        for (i = 0; i < CBF_REACH_AVOID_PLANT_NX; ++i) {
+            if (isfinite(xdot[i]) == 0) {
+                status = 2;
+            }
         }
     }
-    return 0;
+    return status;
 }

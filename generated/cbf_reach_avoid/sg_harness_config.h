@@ -5,6 +5,7 @@
 #ifndef SG_HARNESS_CONFIG_H
 #define SG_HARNESS_CONFIG_H
 
+#include <math.h>
 #include <stddef.h>
 #include <string.h>
 
@@ -186,8 +187,7 @@ static int sg_plant_deriv(const sg_params_t *p, sg_plant_work_t *w, const double
 
 static int sg_reference(const sg_params_t *p, sg_scen_work_t *w, double t, double *ref)
 {
-    memcpy(w->rp + 0, p->scen.p_d, sizeof(double) * 2);
-    (void)p;
+    (void)memcpy(&w->rp[0], p->scen.p_d, sizeof(double) * 2u);
     w->arg[0] = &t;
     w->arg[1] = w->rp;
     w->res[0] = ref;
@@ -197,8 +197,8 @@ static int sg_reference(const sg_params_t *p, sg_scen_work_t *w, double t, doubl
 #define SG_SIGNAL_PARAMS 1
 static void sg_signal_params_load(const sg_params_t *p, sg_scen_work_t *w)
 {
-    memcpy(w->sigp + 0, p->scen.obstacle_c, sizeof(double) * 2);
-    memcpy(w->sigp + 2, &p->scen.obstacle_r, sizeof(double) * 1);
+    (void)memcpy(&w->sigp[0], p->scen.obstacle_c, sizeof(double) * 2u);
+    (void)memcpy(&w->sigp[2], &p->scen.obstacle_r, sizeof(double) * 1u);
 }
 
 static int sg_signals(sg_scen_work_t *w, double t, const double *x, const double *ref, double *sig)
@@ -216,7 +216,7 @@ static int sg_sense(const sg_params_t *p, sg_scen_work_t *w, double t, const dou
                     const double *noise, double *meas)
 {
     (void)p; (void)w; (void)t; (void)u; (void)noise;
-    memcpy(meas, x, sizeof(double) * SG_NX);
+    (void)memcpy(meas, x, sizeof(double) * (size_t)SG_NX);
     return 0;
 }
 
@@ -229,8 +229,8 @@ static unsigned long long sg_noise_seed(const sg_params_t *p)
 
 static void sg_initial_state(const sg_params_t *p, double *x0)
 {
-    memcpy(x0 + 0, p->scen.p0, sizeof(double) * 2);
-    memcpy(x0 + 2, p->scen.v0, sizeof(double) * 2);
+    (void)memcpy(&x0[0], p->scen.p0, sizeof(double) * 2u);
+    (void)memcpy(&x0[2], p->scen.v0, sizeof(double) * 2u);
 }
 
 /* Scenario events: at t >= time, set a plant parameter once. */
@@ -243,13 +243,13 @@ static void sg_apply_events(sg_params_t *p, double t, int *applied)
 static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
 {
     int n = 0;
-    memcpy(out + n, s->alpha, sizeof(double) * 2);
+    (void)memcpy(&out[n], s->alpha, sizeof(double) * 2u);
     n += 2;
     out[n] = (double)s->h;
     n += 1;
     out[n] = (double)s->Lfh;
     n += 1;
-    memcpy(out + n, s->u_nom, sizeof(double) * 2);
+    (void)memcpy(&out[n], s->u_nom, sizeof(double) * 2u);
     n += 2;
     out[n] = (double)s->qp_flag;
     n += 1;

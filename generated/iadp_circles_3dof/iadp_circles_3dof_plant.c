@@ -8,17 +8,16 @@
 #include "iadp_circles_3dof_plant.h"
 #include "iadp_circles_3dof_plant_kernels.h"
 
-void iadp_circles_3dof_plant_pack(const iadp_circles_3dof_plant_params_t *p, double out[1])
+void iadp_circles_3dof_plant_pack(const iadp_circles_3dof_plant_params_t *p, double out[IADP_CIRCLES_3DOF_PLANT_NP])
 {
     out[0] = (double)p->payload;
-    (void)p;
-    (void)out;
 }
 
 int iadp_circles_3dof_plant_deriv(const iadp_circles_3dof_plant_params_t *p, iadp_circles_3dof_plant_work_t *w,
                             const double x[IADP_CIRCLES_3DOF_PLANT_NX], const double u[IADP_CIRCLES_3DOF_PLANT_NU],
                             double xdot[IADP_CIRCLES_3DOF_PLANT_NX])
 {
+    int status = 0;
     int i;
     iadp_circles_3dof_plant_pack(p, w->p);
     w->arg[0] = x;
@@ -26,12 +25,13 @@ int iadp_circles_3dof_plant_deriv(const iadp_circles_3dof_plant_params_t *p, iad
     w->arg[2] = w->p;
     w->res[0] = xdot;
     if (iadp_circles_3dof_plant_xdot(w->arg, w->res, w->iw, w->w, 0) != 0) {
-        return 1;
-    }
-    for (i = 0; i < IADP_CIRCLES_3DOF_PLANT_NX; ++i) {
-        if (!isfinite(xdot[i])) {
-            return 2;
+        status = 1;
+    } else {
+        for (i = 0; i < IADP_CIRCLES_3DOF_PLANT_NX; ++i) {
+            if (isfinite(xdot[i]) == 0) {
+                status = 2;
+            }
         }
     }
-    return 0;
+    return status;
 }

@@ -8,7 +8,7 @@
 #include "iadp_pendulum_plant.h"
 #include "iadp_pendulum_plant_kernels.h"
 
-void iadp_pendulum_plant_pack(const iadp_pendulum_plant_params_t *p, double out[11])
+void iadp_pendulum_plant_pack(const iadp_pendulum_plant_params_t *p, double out[IADP_PENDULUM_PLANT_NP])
 {
     out[0] = (double)p->mass;
     out[1] = (double)p->length;
@@ -21,14 +21,13 @@ void iadp_pendulum_plant_pack(const iadp_pendulum_plant_params_t *p, double out[
     out[8] = (double)p->dist_off;
     out[9] = (double)p->w1;
     out[10] = (double)p->w2;
-    (void)p;
-    (void)out;
 }
 
 int iadp_pendulum_plant_deriv(const iadp_pendulum_plant_params_t *p, iadp_pendulum_plant_work_t *w,
                             const double x[IADP_PENDULUM_PLANT_NX], const double u[IADP_PENDULUM_PLANT_NU],
                             double xdot[IADP_PENDULUM_PLANT_NX])
 {
+    int status = 0;
     int i;
     iadp_pendulum_plant_pack(p, w->p);
     w->arg[0] = x;
@@ -36,12 +35,13 @@ int iadp_pendulum_plant_deriv(const iadp_pendulum_plant_params_t *p, iadp_pendul
     w->arg[2] = w->p;
     w->res[0] = xdot;
     if (iadp_pendulum_plant_xdot(w->arg, w->res, w->iw, w->w, 0) != 0) {
-        return 1;
-    }
-    for (i = 0; i < IADP_PENDULUM_PLANT_NX; ++i) {
-        if (!isfinite(xdot[i])) {
-            return 2;
+        status = 1;
+    } else {
+        for (i = 0; i < IADP_PENDULUM_PLANT_NX; ++i) {
+            if (isfinite(xdot[i]) == 0) {
+                status = 2;
+            }
         }
     }
-    return 0;
+    return status;
 }

@@ -5,6 +5,7 @@
 #ifndef SG_HARNESS_CONFIG_H
 #define SG_HARNESS_CONFIG_H
 
+#include <math.h>
 #include <stddef.h>
 #include <string.h>
 
@@ -218,10 +219,9 @@ static int sg_plant_deriv(const sg_params_t *p, sg_plant_work_t *w, const double
 
 static int sg_reference(const sg_params_t *p, sg_scen_work_t *w, double t, double *ref)
 {
-    memcpy(w->rp + 0, p->scen.kp1, sizeof(double) * 3);
-    memcpy(w->rp + 3, p->scen.kp2, sizeof(double) * 3);
-    memcpy(w->rp + 6, &p->scen.kp_switch, sizeof(double) * 1);
-    (void)p;
+    (void)memcpy(&w->rp[0], p->scen.kp1, sizeof(double) * 3u);
+    (void)memcpy(&w->rp[3], p->scen.kp2, sizeof(double) * 3u);
+    (void)memcpy(&w->rp[6], &p->scen.kp_switch, sizeof(double) * 1u);
     w->arg[0] = &t;
     w->arg[1] = w->rp;
     w->res[0] = ref;
@@ -241,7 +241,7 @@ static int sg_signals(sg_scen_work_t *w, double t, const double *x, const double
 static int sg_sense(const sg_params_t *p, sg_scen_work_t *w, double t, const double *x, const double *u,
                     const double *noise, double *meas)
 {
-    memcpy(w->sp + 0, &p->scen.noise_std, sizeof(double) * 1);
+    (void)memcpy(&w->sp[0], &p->scen.noise_std, sizeof(double) * 1u);
     iadp_track_3dof_plant_pack(&p->plant, w->pp);
     w->arg[0] = &t;
     w->arg[1] = x;
@@ -261,8 +261,8 @@ static unsigned long long sg_noise_seed(const sg_params_t *p)
 
 static void sg_initial_state(const sg_params_t *p, double *x0)
 {
-    memcpy(x0 + 0, p->scen.q0, sizeof(double) * 3);
-    memcpy(x0 + 3, p->scen.qd0, sizeof(double) * 3);
+    (void)memcpy(&x0[0], p->scen.q0, sizeof(double) * 3u);
+    (void)memcpy(&x0[3], p->scen.qd0, sizeof(double) * 3u);
 }
 
 /* Scenario events: at t >= time, set a plant parameter once. */
@@ -275,19 +275,19 @@ static void sg_apply_events(sg_params_t *p, double t, int *applied)
 static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
 {
     int n = 0;
-    memcpy(out + n, s->W, sizeof(double) * 12);
+    (void)memcpy(&out[n], s->W, sizeof(double) * 12u);
     n += 12;
-    memcpy(out + n, s->e1, sizeof(double) * 3);
+    (void)memcpy(&out[n], s->e1, sizeof(double) * 3u);
     n += 3;
-    memcpy(out + n, s->e2, sizeof(double) * 3);
+    (void)memcpy(&out[n], s->e2, sizeof(double) * 3u);
     n += 3;
-    memcpy(out + n, s->du_f, sizeof(double) * 3);
+    (void)memcpy(&out[n], s->du_f, sizeof(double) * 3u);
     n += 3;
-    memcpy(out + n, s->du_b, sizeof(double) * 3);
+    (void)memcpy(&out[n], s->du_b, sizeof(double) * 3u);
     n += 3;
-    memcpy(out + n, s->resid, sizeof(double) * 3);
+    (void)memcpy(&out[n], s->resid, sizeof(double) * 3u);
     n += 3;
-    memcpy(out + n, s->buffer_lmin, sizeof(double) * 3);
+    (void)memcpy(&out[n], s->buffer_lmin, sizeof(double) * 3u);
     n += 3;
     out[n] = (double)s->input_violations;
     n += 1;

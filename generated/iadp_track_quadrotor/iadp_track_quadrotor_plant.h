@@ -19,11 +19,11 @@ const double *arg[3];
     double *res[1];
     long long int iw[1]; /* casadi_int */
     double w[43];
-    double p[3];
+    double p[IADP_TRACK_QUADROTOR_PLANT_NP];
 } iadp_track_quadrotor_plant_work_t;
 
 /* The parameter vector p of the plant kernels: the struct's fields concatenated in order. */
-void iadp_track_quadrotor_plant_pack(const iadp_track_quadrotor_plant_params_t *p, double out[3]);
+void iadp_track_quadrotor_plant_pack(const iadp_track_quadrotor_plant_params_t *p, double out[IADP_TRACK_QUADROTOR_PLANT_NP]);
 
 /* xdot = f(x, u, p). Returns 0, or non-zero if the kernel failed or xdot is not finite. */
 int iadp_track_quadrotor_plant_deriv(const iadp_track_quadrotor_plant_params_t *p, iadp_track_quadrotor_plant_work_t *w,

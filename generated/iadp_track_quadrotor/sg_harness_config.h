@@ -5,6 +5,7 @@
 #ifndef SG_HARNESS_CONFIG_H
 #define SG_HARNESS_CONFIG_H
 
+#include <math.h>
 #include <stddef.h>
 #include <string.h>
 
@@ -275,10 +276,9 @@ static int sg_plant_deriv(const sg_params_t *p, sg_plant_work_t *w, const double
 
 static int sg_reference(const sg_params_t *p, sg_scen_work_t *w, double t, double *ref)
 {
-    memcpy(w->rp + 0, p->scen.spiral_amplitude, sizeof(double) * 2);
-    memcpy(w->rp + 2, &p->scen.spiral_rate, sizeof(double) * 1);
-    memcpy(w->rp + 3, &p->scen.climb_rate, sizeof(double) * 1);
-    (void)p;
+    (void)memcpy(&w->rp[0], p->scen.spiral_amplitude, sizeof(double) * 2u);
+    (void)memcpy(&w->rp[2], &p->scen.spiral_rate, sizeof(double) * 1u);
+    (void)memcpy(&w->rp[3], &p->scen.climb_rate, sizeof(double) * 1u);
     w->arg[0] = &t;
     w->arg[1] = w->rp;
     w->res[0] = ref;
@@ -298,8 +298,8 @@ static int sg_signals(sg_scen_work_t *w, double t, const double *x, const double
 static int sg_sense(const sg_params_t *p, sg_scen_work_t *w, double t, const double *x, const double *u,
                     const double *noise, double *meas)
 {
-    memcpy(w->sp + 0, &p->scen.noise_std, sizeof(double) * 1);
-    memcpy(w->sp + 1, &p->scen.noise_std_att, sizeof(double) * 1);
+    (void)memcpy(&w->sp[0], &p->scen.noise_std, sizeof(double) * 1u);
+    (void)memcpy(&w->sp[1], &p->scen.noise_std_att, sizeof(double) * 1u);
     iadp_track_quadrotor_plant_pack(&p->plant, w->pp);
     w->arg[0] = &t;
     w->arg[1] = x;
@@ -319,10 +319,10 @@ static unsigned long long sg_noise_seed(const sg_params_t *p)
 
 static void sg_initial_state(const sg_params_t *p, double *x0)
 {
-    memcpy(x0 + 0, p->scen.p0, sizeof(double) * 3);
-    memcpy(x0 + 3, p->scen.eta0, sizeof(double) * 3);
-    memcpy(x0 + 6, p->scen.v0, sizeof(double) * 3);
-    memcpy(x0 + 9, p->scen.w0, sizeof(double) * 3);
+    (void)memcpy(&x0[0], p->scen.p0, sizeof(double) * 3u);
+    (void)memcpy(&x0[3], p->scen.eta0, sizeof(double) * 3u);
+    (void)memcpy(&x0[6], p->scen.v0, sizeof(double) * 3u);
+    (void)memcpy(&x0[9], p->scen.w0, sizeof(double) * 3u);
 }
 
 /* Scenario events: at t >= time, set a plant parameter once. */
@@ -335,27 +335,27 @@ static void sg_apply_events(sg_params_t *p, double t, int *applied)
 static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
 {
     int n = 0;
-    memcpy(out + n, s->W, sizeof(double) * 24);
+    (void)memcpy(&out[n], s->W, sizeof(double) * 24u);
     n += 24;
-    memcpy(out + n, s->e1, sizeof(double) * 6);
+    (void)memcpy(&out[n], s->e1, sizeof(double) * 6u);
     n += 6;
-    memcpy(out + n, s->e2, sizeof(double) * 6);
+    (void)memcpy(&out[n], s->e2, sizeof(double) * 6u);
     n += 6;
-    memcpy(out + n, s->du_f, sizeof(double) * 6);
+    (void)memcpy(&out[n], s->du_f, sizeof(double) * 6u);
     n += 6;
-    memcpy(out + n, s->du_b, sizeof(double) * 6);
+    (void)memcpy(&out[n], s->du_b, sizeof(double) * 6u);
     n += 6;
-    memcpy(out + n, s->resid, sizeof(double) * 6);
+    (void)memcpy(&out[n], s->resid, sizeof(double) * 6u);
     n += 6;
-    memcpy(out + n, s->buffer_lmin, sizeof(double) * 6);
+    (void)memcpy(&out[n], s->buffer_lmin, sizeof(double) * 6u);
     n += 6;
     out[n] = (double)s->input_violations;
     n += 1;
-    memcpy(out + n, s->buffer_lmax, sizeof(double) * 6);
+    (void)memcpy(&out[n], s->buffer_lmax, sizeof(double) * 6u);
     n += 6;
-    memcpy(out + n, s->U, sizeof(double) * 3);
+    (void)memcpy(&out[n], s->U, sizeof(double) * 3u);
     n += 3;
-    memcpy(out + n, s->eta_des, sizeof(double) * 3);
+    (void)memcpy(&out[n], s->eta_des, sizeof(double) * 3u);
     n += 3;
     return n;
 }

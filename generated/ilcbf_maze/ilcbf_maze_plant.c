@@ -18,6 +18,7 @@ int ilcbf_maze_plant_deriv(const ilcbf_maze_plant_params_t *p, ilcbf_maze_plant_
                             const double x[ILCBF_MAZE_PLANT_NX], const double u[ILCBF_MAZE_PLANT_NU],
                             double xdot[ILCBF_MAZE_PLANT_NX])
 {
+    int status = 0;
     int i;
     ilcbf_maze_plant_pack(p, w->p);
     w->arg[0] = x;
@@ -25,12 +26,13 @@ int ilcbf_maze_plant_deriv(const ilcbf_maze_plant_params_t *p, ilcbf_maze_plant_
     w->arg[2] = w->p;
     w->res[0] = xdot;
     if (ilcbf_maze_plant_xdot(w->arg, w->res, w->iw, w->w, 0) != 0) {
-        return 1;
-    }
-    for (i = 0; i < ILCBF_MAZE_PLANT_NX; ++i) {
-        if (!isfinite(xdot[i])) {
-            return 2;
+        status = 1;
+    } else {
+        for (i = 0; i < ILCBF_MAZE_PLANT_NX; ++i) {
+            if (isfinite(xdot[i]) == 0) {
+                status = 2;
+            }
         }
     }
-    return 0;
+    return status;
 }

@@ -5,6 +5,7 @@
 #ifndef SG_HARNESS_CONFIG_H
 #define SG_HARNESS_CONFIG_H
 
+#include <math.h>
 #include <stddef.h>
 #include <string.h>
 
@@ -218,8 +219,7 @@ static int sg_plant_deriv(const sg_params_t *p, sg_plant_work_t *w, const double
 
 static int sg_reference(const sg_params_t *p, sg_scen_work_t *w, double t, double *ref)
 {
-    memcpy(w->rp + 0, p->scen.p_d, sizeof(double) * 2);
-    (void)p;
+    (void)memcpy(&w->rp[0], p->scen.p_d, sizeof(double) * 2u);
     w->arg[0] = &t;
     w->arg[1] = w->rp;
     w->res[0] = ref;
@@ -230,8 +230,8 @@ static int sg_reference(const sg_params_t *p, sg_scen_work_t *w, double t, doubl
 static void sg_signal_params_load(const sg_params_t *p, sg_scen_work_t *w)
 {
     w->sigp[0] = (double)p->scen.seed; /* integer parameter */
-    memcpy(w->sigp + 1, p->scen.p0, sizeof(double) * 2);
-    memcpy(w->sigp + 3, p->scen.p_d, sizeof(double) * 2);
+    (void)memcpy(&w->sigp[1], p->scen.p0, sizeof(double) * 2u);
+    (void)memcpy(&w->sigp[3], p->scen.p_d, sizeof(double) * 2u);
 }
 
 static int sg_signals(sg_scen_work_t *w, double t, const double *x, const double *ref, double *sig)
@@ -249,12 +249,12 @@ static int sg_sense(const sg_params_t *p, sg_scen_work_t *w, double t, const dou
                     const double *noise, double *meas)
 {
     w->sp[0] = (double)p->scen.seed; /* integer parameter */
-    memcpy(w->sp + 1, &p->scen.lidar_range, sizeof(double) * 1);
-    memcpy(w->sp + 2, &p->scen.range_sigma, sizeof(double) * 1);
-    memcpy(w->sp + 3, &p->scen.outlier_z, sizeof(double) * 1);
-    memcpy(w->sp + 4, &p->scen.outlier_range, sizeof(double) * 1);
-    memcpy(w->sp + 5, p->scen.p0, sizeof(double) * 2);
-    memcpy(w->sp + 7, p->scen.p_d, sizeof(double) * 2);
+    (void)memcpy(&w->sp[1], &p->scen.lidar_range, sizeof(double) * 1u);
+    (void)memcpy(&w->sp[2], &p->scen.range_sigma, sizeof(double) * 1u);
+    (void)memcpy(&w->sp[3], &p->scen.outlier_z, sizeof(double) * 1u);
+    (void)memcpy(&w->sp[4], &p->scen.outlier_range, sizeof(double) * 1u);
+    (void)memcpy(&w->sp[5], p->scen.p0, sizeof(double) * 2u);
+    (void)memcpy(&w->sp[7], p->scen.p_d, sizeof(double) * 2u);
     ilcbf_outdoor_plant_pack(&p->plant, w->pp);
     w->arg[0] = &t;
     w->arg[1] = x;
@@ -274,8 +274,8 @@ static unsigned long long sg_noise_seed(const sg_params_t *p)
 
 static void sg_initial_state(const sg_params_t *p, double *x0)
 {
-    memcpy(x0 + 0, p->scen.p0, sizeof(double) * 2);
-    memcpy(x0 + 2, p->scen.v0, sizeof(double) * 2);
+    (void)memcpy(&x0[0], p->scen.p0, sizeof(double) * 2u);
+    (void)memcpy(&x0[2], p->scen.v0, sizeof(double) * 2u);
 }
 
 /* Scenario events: at t >= time, set a plant parameter once. */
@@ -288,7 +288,7 @@ static void sg_apply_events(sg_params_t *p, double t, int *applied)
 static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
 {
     int n = 0;
-    memcpy(out + n, s->alpha, sizeof(double) * 2);
+    (void)memcpy(&out[n], s->alpha, sizeof(double) * 2u);
     n += 2;
     out[n] = (double)s->h;
     n += 1;
@@ -298,7 +298,7 @@ static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
     n += 1;
     out[n] = (double)s->n_obs;
     n += 1;
-    memcpy(out + n, s->subgoal, sizeof(double) * 2);
+    (void)memcpy(&out[n], s->subgoal, sizeof(double) * 2u);
     n += 2;
     out[n] = (double)s->subgoal_count;
     n += 1;

@@ -20,11 +20,11 @@ const double *arg[3];
     double *res[1];
     long long int iw[1]; /* casadi_int */
     double w[28];
-    double p[4];
+    double p[ISSBLF_3DOF_PLANT_NP];
 } issblf_3dof_plant_work_t;
 
 /* The parameter vector p of the plant kernels: the struct's fields concatenated in order. */
-void issblf_3dof_plant_pack(const issblf_3dof_plant_params_t *p, double out[4]);
+void issblf_3dof_plant_pack(const issblf_3dof_plant_params_t *p, double out[ISSBLF_3DOF_PLANT_NP]);
 
 /* xdot = f(x, u, p). Returns 0, or non-zero if the kernel failed or xdot is not finite. */
 int issblf_3dof_plant_deriv(const issblf_3dof_plant_params_t *p, issblf_3dof_plant_work_t *w,

@@ -5,6 +5,7 @@
 #ifndef SG_HARNESS_CONFIG_H
 #define SG_HARNESS_CONFIG_H
 
+#include <math.h>
 #include <stddef.h>
 #include <string.h>
 
@@ -206,11 +207,10 @@ static int sg_plant_deriv(const sg_params_t *p, sg_plant_work_t *w, const double
 
 static int sg_reference(const sg_params_t *p, sg_scen_work_t *w, double t, double *ref)
 {
-    memcpy(w->rp + 0, p->scen.centre, sizeof(double) * 2);
-    memcpy(w->rp + 2, &p->scen.radius, sizeof(double) * 1);
-    memcpy(w->rp + 3, &p->scen.omega, sizeof(double) * 1);
-    memcpy(w->rp + 4, &p->scen.ramp_time, sizeof(double) * 1);
-    (void)p;
+    (void)memcpy(&w->rp[0], p->scen.centre, sizeof(double) * 2u);
+    (void)memcpy(&w->rp[2], &p->scen.radius, sizeof(double) * 1u);
+    (void)memcpy(&w->rp[3], &p->scen.omega, sizeof(double) * 1u);
+    (void)memcpy(&w->rp[4], &p->scen.ramp_time, sizeof(double) * 1u);
     w->arg[0] = &t;
     w->arg[1] = w->rp;
     w->res[0] = ref;
@@ -230,7 +230,7 @@ static int sg_signals(sg_scen_work_t *w, double t, const double *x, const double
 static int sg_sense(const sg_params_t *p, sg_scen_work_t *w, double t, const double *x, const double *u,
                     const double *noise, double *meas)
 {
-    memcpy(w->sp + 0, &p->scen.noise_std, sizeof(double) * 1);
+    (void)memcpy(&w->sp[0], &p->scen.noise_std, sizeof(double) * 1u);
     issblf_3dof_plant_pack(&p->plant, w->pp);
     w->arg[0] = &t;
     w->arg[1] = x;
@@ -250,20 +250,20 @@ static unsigned long long sg_noise_seed(const sg_params_t *p)
 
 static void sg_initial_state(const sg_params_t *p, double *x0)
 {
-    memcpy(x0 + 0, p->scen.q0, sizeof(double) * 3);
-    memcpy(x0 + 3, p->scen.qd0, sizeof(double) * 3);
+    (void)memcpy(&x0[0], p->scen.q0, sizeof(double) * 3u);
+    (void)memcpy(&x0[3], p->scen.qd0, sizeof(double) * 3u);
 }
 
 /* Scenario events: at t >= time, set a plant parameter once. */
 static void sg_apply_events(sg_params_t *p, double t, int *applied)
 {
     (void)p; (void)t; (void)applied;
-    if (!applied[0] && t >= p->scen.disturbance_time) {
-        memcpy(&p->plant.tau_ext, &p->scen.disturbance_torque, sizeof(p->plant.tau_ext));
+    if ((applied[0] == 0) && (t >= p->scen.disturbance_time)) {
+        (void)memcpy(&p->plant.tau_ext, &p->scen.disturbance_torque, sizeof(p->plant.tau_ext));
         applied[0] = 1;
     }
-    if (!applied[1] && t >= p->scen.disturbance_end) {
-        memcpy(&p->plant.tau_ext, &p->scen.no_torque, sizeof(p->plant.tau_ext));
+    if ((applied[1] == 0) && (t >= p->scen.disturbance_end)) {
+        (void)memcpy(&p->plant.tau_ext, &p->scen.no_torque, sizeof(p->plant.tau_ext));
         applied[1] = 1;
     }
 }
@@ -272,17 +272,17 @@ static void sg_apply_events(sg_params_t *p, double t, int *applied)
 static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
 {
     int n = 0;
-    memcpy(out + n, s->e1, sizeof(double) * 2);
+    (void)memcpy(&out[n], s->e1, sizeof(double) * 2u);
     n += 2;
-    memcpy(out + n, s->e2, sizeof(double) * 2);
+    (void)memcpy(&out[n], s->e2, sizeof(double) * 2u);
     n += 2;
     out[n] = (double)s->V1;
     n += 1;
-    memcpy(out + n, s->du, sizeof(double) * 3);
+    (void)memcpy(&out[n], s->du, sizeof(double) * 3u);
     n += 3;
-    memcpy(out + n, s->a0, sizeof(double) * 2);
+    (void)memcpy(&out[n], s->a0, sizeof(double) * 2u);
     n += 2;
-    memcpy(out + n, s->xi, sizeof(double) * 3);
+    (void)memcpy(&out[n], s->xi, sizeof(double) * 3u);
     n += 3;
     out[n] = (double)s->xi_max;
     n += 1;

@@ -8,17 +8,16 @@
 #include "issblf_quadrotor_plant.h"
 #include "issblf_quadrotor_plant_kernels.h"
 
-void issblf_quadrotor_plant_pack(const issblf_quadrotor_plant_params_t *p, double out[3])
+void issblf_quadrotor_plant_pack(const issblf_quadrotor_plant_params_t *p, double out[ISSBLF_QUADROTOR_PLANT_NP])
 {
-    memcpy(out + 0, p->wind, sizeof(double) * 3);
-    (void)p;
-    (void)out;
+    (void)memcpy(&out[0], p->wind, sizeof(double) * 3u);
 }
 
 int issblf_quadrotor_plant_deriv(const issblf_quadrotor_plant_params_t *p, issblf_quadrotor_plant_work_t *w,
                             const double x[ISSBLF_QUADROTOR_PLANT_NX], const double u[ISSBLF_QUADROTOR_PLANT_NU],
                             double xdot[ISSBLF_QUADROTOR_PLANT_NX])
 {
+    int status = 0;
     int i;
     issblf_quadrotor_plant_pack(p, w->p);
     w->arg[0] = x;
@@ -26,12 +25,13 @@ int issblf_quadrotor_plant_deriv(const issblf_quadrotor_plant_params_t *p, issbl
     w->arg[2] = w->p;
     w->res[0] = xdot;
     if (issblf_quadrotor_plant_xdot(w->arg, w->res, w->iw, w->w, 0) != 0) {
-        return 1;
-    }
-    for (i = 0; i < ISSBLF_QUADROTOR_PLANT_NX; ++i) {
-        if (!isfinite(xdot[i])) {
-            return 2;
+        status = 1;
+    } else {
+        for (i = 0; i < ISSBLF_QUADROTOR_PLANT_NX; ++i) {
+            if (isfinite(xdot[i]) == 0) {
+                status = 2;
+            }
         }
     }
-    return 0;
+    return status;
 }

@@ -5,6 +5,7 @@
 #ifndef SG_HARNESS_CONFIG_H
 #define SG_HARNESS_CONFIG_H
 
+#include <math.h>
 #include <stddef.h>
 #include <string.h>
 
@@ -241,9 +242,8 @@ static int sg_plant_deriv(const sg_params_t *p, sg_plant_work_t *w, const double
 
 static int sg_reference(const sg_params_t *p, sg_scen_work_t *w, double t, double *ref)
 {
-    memcpy(w->rp + 0, p->scen.waypoints, sizeof(double) * 36);
-    memcpy(w->rp + 36, p->scen.segment_time, sizeof(double) * 11);
-    (void)p;
+    (void)memcpy(&w->rp[0], p->scen.waypoints, sizeof(double) * 36u);
+    (void)memcpy(&w->rp[36], p->scen.segment_time, sizeof(double) * 11u);
     w->arg[0] = &t;
     w->arg[1] = w->rp;
     w->res[0] = ref;
@@ -253,9 +253,9 @@ static int sg_reference(const sg_params_t *p, sg_scen_work_t *w, double t, doubl
 #define SG_SIGNAL_PARAMS 1
 static void sg_signal_params_load(const sg_params_t *p, sg_scen_work_t *w)
 {
-    memcpy(w->sigp + 0, p->scen.obstacle_centres, sizeof(double) * 28);
-    memcpy(w->sigp + 28, p->scen.obstacle_radii, sizeof(double) * 14);
-    memcpy(w->sigp + 42, &p->scen.d_q, sizeof(double) * 1);
+    (void)memcpy(&w->sigp[0], p->scen.obstacle_centres, sizeof(double) * 28u);
+    (void)memcpy(&w->sigp[28], p->scen.obstacle_radii, sizeof(double) * 14u);
+    (void)memcpy(&w->sigp[42], &p->scen.d_q, sizeof(double) * 1u);
 }
 
 static int sg_signals(sg_scen_work_t *w, double t, const double *x, const double *ref, double *sig)
@@ -272,8 +272,8 @@ static int sg_signals(sg_scen_work_t *w, double t, const double *x, const double
 static int sg_sense(const sg_params_t *p, sg_scen_work_t *w, double t, const double *x, const double *u,
                     const double *noise, double *meas)
 {
-    memcpy(w->sp + 0, &p->scen.noise_std, sizeof(double) * 1);
-    memcpy(w->sp + 1, &p->scen.noise_std_att, sizeof(double) * 1);
+    (void)memcpy(&w->sp[0], &p->scen.noise_std, sizeof(double) * 1u);
+    (void)memcpy(&w->sp[1], &p->scen.noise_std_att, sizeof(double) * 1u);
     issblf_quadrotor_plant_pack(&p->plant, w->pp);
     w->arg[0] = &t;
     w->arg[1] = x;
@@ -293,22 +293,22 @@ static unsigned long long sg_noise_seed(const sg_params_t *p)
 
 static void sg_initial_state(const sg_params_t *p, double *x0)
 {
-    memcpy(x0 + 0, p->scen.p0, sizeof(double) * 3);
-    memcpy(x0 + 3, p->scen.eta0, sizeof(double) * 3);
-    memcpy(x0 + 6, p->scen.v0, sizeof(double) * 3);
-    memcpy(x0 + 9, p->scen.w0, sizeof(double) * 3);
+    (void)memcpy(&x0[0], p->scen.p0, sizeof(double) * 3u);
+    (void)memcpy(&x0[3], p->scen.eta0, sizeof(double) * 3u);
+    (void)memcpy(&x0[6], p->scen.v0, sizeof(double) * 3u);
+    (void)memcpy(&x0[9], p->scen.w0, sizeof(double) * 3u);
 }
 
 /* Scenario events: at t >= time, set a plant parameter once. */
 static void sg_apply_events(sg_params_t *p, double t, int *applied)
 {
     (void)p; (void)t; (void)applied;
-    if (!applied[0] && t >= p->scen.gust_time) {
-        memcpy(&p->plant.wind, &p->scen.gust_force, sizeof(p->plant.wind));
+    if ((applied[0] == 0) && (t >= p->scen.gust_time)) {
+        (void)memcpy(&p->plant.wind, &p->scen.gust_force, sizeof(p->plant.wind));
         applied[0] = 1;
     }
-    if (!applied[1] && t >= p->scen.gust_end) {
-        memcpy(&p->plant.wind, &p->scen.calm, sizeof(p->plant.wind));
+    if ((applied[1] == 0) && (t >= p->scen.gust_end)) {
+        (void)memcpy(&p->plant.wind, &p->scen.calm, sizeof(p->plant.wind));
         applied[1] = 1;
     }
 }
@@ -317,17 +317,17 @@ static void sg_apply_events(sg_params_t *p, double t, int *applied)
 static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
 {
     int n = 0;
-    memcpy(out + n, s->e1, sizeof(double) * 3);
+    (void)memcpy(&out[n], s->e1, sizeof(double) * 3u);
     n += 3;
-    memcpy(out + n, s->e2, sizeof(double) * 3);
+    (void)memcpy(&out[n], s->e2, sizeof(double) * 3u);
     n += 3;
     out[n] = (double)s->V1;
     n += 1;
-    memcpy(out + n, s->U, sizeof(double) * 3);
+    (void)memcpy(&out[n], s->U, sizeof(double) * 3u);
     n += 3;
-    memcpy(out + n, s->eta_des, sizeof(double) * 3);
+    (void)memcpy(&out[n], s->eta_des, sizeof(double) * 3u);
     n += 3;
-    memcpy(out + n, s->xi, sizeof(double) * 3);
+    (void)memcpy(&out[n], s->xi, sizeof(double) * 3u);
     n += 3;
     out[n] = (double)s->xi_max;
     n += 1;

@@ -8,18 +8,17 @@
 #include "issblf_tool_2dof_plant.h"
 #include "issblf_tool_2dof_plant_kernels.h"
 
-void issblf_tool_2dof_plant_pack(const issblf_tool_2dof_plant_params_t *p, double out[2])
+void issblf_tool_2dof_plant_pack(const issblf_tool_2dof_plant_params_t *p, double out[ISSBLF_TOOL_2DOF_PLANT_NP])
 {
     out[0] = (double)p->tool_length_rate;
     out[1] = (double)p->tool_angle_rate;
-    (void)p;
-    (void)out;
 }
 
 int issblf_tool_2dof_plant_deriv(const issblf_tool_2dof_plant_params_t *p, issblf_tool_2dof_plant_work_t *w,
                             const double x[ISSBLF_TOOL_2DOF_PLANT_NX], const double u[ISSBLF_TOOL_2DOF_PLANT_NU],
                             double xdot[ISSBLF_TOOL_2DOF_PLANT_NX])
 {
+    int status = 0;
     int i;
     issblf_tool_2dof_plant_pack(p, w->p);
     w->arg[0] = x;
@@ -27,12 +26,13 @@ int issblf_tool_2dof_plant_deriv(const issblf_tool_2dof_plant_params_t *p, issbl
     w->arg[2] = w->p;
     w->res[0] = xdot;
     if (issblf_tool_2dof_plant_xdot(w->arg, w->res, w->iw, w->w, 0) != 0) {
-        return 1;
-    }
-    for (i = 0; i < ISSBLF_TOOL_2DOF_PLANT_NX; ++i) {
-        if (!isfinite(xdot[i])) {
-            return 2;
+        status = 1;
+    } else {
+        for (i = 0; i < ISSBLF_TOOL_2DOF_PLANT_NX; ++i) {
+            if (isfinite(xdot[i]) == 0) {
+                status = 2;
+            }
         }
     }
-    return 0;
+    return status;
 }

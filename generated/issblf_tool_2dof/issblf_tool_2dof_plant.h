@@ -20,11 +20,11 @@ const double *arg[3];
     double *res[1];
     long long int iw[1]; /* casadi_int */
     double w[18];
-    double p[2];
+    double p[ISSBLF_TOOL_2DOF_PLANT_NP];
 } issblf_tool_2dof_plant_work_t;
 
 /* The parameter vector p of the plant kernels: the struct's fields concatenated in order. */
-void issblf_tool_2dof_plant_pack(const issblf_tool_2dof_plant_params_t *p, double out[2]);
+void issblf_tool_2dof_plant_pack(const issblf_tool_2dof_plant_params_t *p, double out[ISSBLF_TOOL_2DOF_PLANT_NP]);
 
 /* xdot = f(x, u, p). Returns 0, or non-zero if the kernel failed or xdot is not finite. */
 int issblf_tool_2dof_plant_deriv(const issblf_tool_2dof_plant_params_t *p, issblf_tool_2dof_plant_work_t *w,

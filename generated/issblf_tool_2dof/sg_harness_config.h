@@ -5,6 +5,7 @@
 #ifndef SG_HARNESS_CONFIG_H
 #define SG_HARNESS_CONFIG_H
 
+#include <math.h>
 #include <stddef.h>
 #include <string.h>
 
@@ -201,11 +202,10 @@ static int sg_plant_deriv(const sg_params_t *p, sg_plant_work_t *w, const double
 
 static int sg_reference(const sg_params_t *p, sg_scen_work_t *w, double t, double *ref)
 {
-    memcpy(w->rp + 0, p->scen.centre, sizeof(double) * 2);
-    memcpy(w->rp + 2, &p->scen.radius, sizeof(double) * 1);
-    memcpy(w->rp + 3, &p->scen.omega, sizeof(double) * 1);
-    memcpy(w->rp + 4, &p->scen.phase, sizeof(double) * 1);
-    (void)p;
+    (void)memcpy(&w->rp[0], p->scen.centre, sizeof(double) * 2u);
+    (void)memcpy(&w->rp[2], &p->scen.radius, sizeof(double) * 1u);
+    (void)memcpy(&w->rp[3], &p->scen.omega, sizeof(double) * 1u);
+    (void)memcpy(&w->rp[4], &p->scen.phase, sizeof(double) * 1u);
     w->arg[0] = &t;
     w->arg[1] = w->rp;
     w->res[0] = ref;
@@ -225,7 +225,7 @@ static int sg_signals(sg_scen_work_t *w, double t, const double *x, const double
 static int sg_sense(const sg_params_t *p, sg_scen_work_t *w, double t, const double *x, const double *u,
                     const double *noise, double *meas)
 {
-    memcpy(w->sp + 0, &p->scen.noise_std, sizeof(double) * 1);
+    (void)memcpy(&w->sp[0], &p->scen.noise_std, sizeof(double) * 1u);
     issblf_tool_2dof_plant_pack(&p->plant, w->pp);
     w->arg[0] = &t;
     w->arg[1] = x;
@@ -245,10 +245,10 @@ static unsigned long long sg_noise_seed(const sg_params_t *p)
 
 static void sg_initial_state(const sg_params_t *p, double *x0)
 {
-    memcpy(x0 + 0, p->scen.q0, sizeof(double) * 2);
-    memcpy(x0 + 2, p->scen.qd0, sizeof(double) * 2);
-    memcpy(x0 + 4, &p->scen.tool_length0, sizeof(double) * 1);
-    memcpy(x0 + 5, &p->scen.tool_angle0, sizeof(double) * 1);
+    (void)memcpy(&x0[0], p->scen.q0, sizeof(double) * 2u);
+    (void)memcpy(&x0[2], p->scen.qd0, sizeof(double) * 2u);
+    (void)memcpy(&x0[4], &p->scen.tool_length0, sizeof(double) * 1u);
+    (void)memcpy(&x0[5], &p->scen.tool_angle0, sizeof(double) * 1u);
 }
 
 /* Scenario events: at t >= time, set a plant parameter once. */
@@ -261,17 +261,17 @@ static void sg_apply_events(sg_params_t *p, double t, int *applied)
 static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
 {
     int n = 0;
-    memcpy(out + n, s->e1, sizeof(double) * 2);
+    (void)memcpy(&out[n], s->e1, sizeof(double) * 2u);
     n += 2;
-    memcpy(out + n, s->e2, sizeof(double) * 2);
+    (void)memcpy(&out[n], s->e2, sizeof(double) * 2u);
     n += 2;
     out[n] = (double)s->V1;
     n += 1;
-    memcpy(out + n, s->du, sizeof(double) * 2);
+    (void)memcpy(&out[n], s->du, sizeof(double) * 2u);
     n += 2;
-    memcpy(out + n, s->a0, sizeof(double) * 2);
+    (void)memcpy(&out[n], s->a0, sizeof(double) * 2u);
     n += 2;
-    memcpy(out + n, s->xi, sizeof(double) * 2);
+    (void)memcpy(&out[n], s->xi, sizeof(double) * 2u);
     n += 2;
     out[n] = (double)s->xi_max;
     n += 1;

@@ -8,18 +8,17 @@
 #include "rsrl_crsp_2dof_plant.h"
 #include "rsrl_crsp_2dof_plant_kernels.h"
 
-void rsrl_crsp_2dof_plant_pack(const rsrl_crsp_2dof_plant_params_t *p, double out[7])
+void rsrl_crsp_2dof_plant_pack(const rsrl_crsp_2dof_plant_params_t *p, double out[RSRL_CRSP_2DOF_PLANT_NP])
 {
-    memcpy(out + 0, p->theta_true, sizeof(double) * 5);
-    memcpy(out + 5, p->delta, sizeof(double) * 2);
-    (void)p;
-    (void)out;
+    (void)memcpy(&out[0], p->theta_true, sizeof(double) * 5u);
+    (void)memcpy(&out[5], p->delta, sizeof(double) * 2u);
 }
 
 int rsrl_crsp_2dof_plant_deriv(const rsrl_crsp_2dof_plant_params_t *p, rsrl_crsp_2dof_plant_work_t *w,
                             const double x[RSRL_CRSP_2DOF_PLANT_NX], const double u[RSRL_CRSP_2DOF_PLANT_NU],
                             double xdot[RSRL_CRSP_2DOF_PLANT_NX])
 {
+    int status = 0;
     int i;
     rsrl_crsp_2dof_plant_pack(p, w->p);
     w->arg[0] = x;
@@ -27,12 +26,13 @@ int rsrl_crsp_2dof_plant_deriv(const rsrl_crsp_2dof_plant_params_t *p, rsrl_crsp
     w->arg[2] = w->p;
     w->res[0] = xdot;
     if (rsrl_crsp_2dof_plant_xdot(w->arg, w->res, w->iw, w->w, 0) != 0) {
-        return 1;
-    }
-    for (i = 0; i < RSRL_CRSP_2DOF_PLANT_NX; ++i) {
-        if (!isfinite(xdot[i])) {
-            return 2;
+        status = 1;
+    } else {
+        for (i = 0; i < RSRL_CRSP_2DOF_PLANT_NX; ++i) {
+            if (isfinite(xdot[i]) == 0) {
+                status = 2;
+            }
         }
     }
-    return 0;
+    return status;
 }

@@ -20,11 +20,11 @@ const double *arg[3];
     double *res[1];
     long long int iw[1]; /* casadi_int */
     double w[11];
-    double p[7];
+    double p[RSRL_CRSP_2DOF_PLANT_NP];
 } rsrl_crsp_2dof_plant_work_t;
 
 /* The parameter vector p of the plant kernels: the struct's fields concatenated in order. */
-void rsrl_crsp_2dof_plant_pack(const rsrl_crsp_2dof_plant_params_t *p, double out[7]);
+void rsrl_crsp_2dof_plant_pack(const rsrl_crsp_2dof_plant_params_t *p, double out[RSRL_CRSP_2DOF_PLANT_NP]);
 
 /* xdot = f(x, u, p). Returns 0, or non-zero if the kernel failed or xdot is not finite. */
 int rsrl_crsp_2dof_plant_deriv(const rsrl_crsp_2dof_plant_params_t *p, rsrl_crsp_2dof_plant_work_t *w,

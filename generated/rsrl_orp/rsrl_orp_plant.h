@@ -19,11 +19,11 @@ const double *arg[3];
     double *res[1];
     long long int iw[1]; /* casadi_int */
     double w[5];
-    double p[1];
+    double p[RSRL_ORP_PLANT_NP];
 } rsrl_orp_plant_work_t;
 
 /* The parameter vector p of the plant kernels: the struct's fields concatenated in order. */
-void rsrl_orp_plant_pack(const rsrl_orp_plant_params_t *p, double out[1]);
+void rsrl_orp_plant_pack(const rsrl_orp_plant_params_t *p, double out[RSRL_ORP_PLANT_NP]);
 
 /* xdot = f(x, u, p). Returns 0, or non-zero if the kernel failed or xdot is not finite. */
 int rsrl_orp_plant_deriv(const rsrl_orp_plant_params_t *p, rsrl_orp_plant_work_t *w,

@@ -5,6 +5,7 @@
 #ifndef SG_HARNESS_CONFIG_H
 #define SG_HARNESS_CONFIG_H
 
+#include <math.h>
 #include <stddef.h>
 #include <string.h>
 
@@ -169,7 +170,7 @@ static int sg_sense(const sg_params_t *p, sg_scen_work_t *w, double t, const dou
                     const double *noise, double *meas)
 {
     (void)p; (void)w; (void)t; (void)u; (void)noise;
-    memcpy(meas, x, sizeof(double) * SG_NX);
+    (void)memcpy(meas, x, sizeof(double) * (size_t)SG_NX);
     return 0;
 }
 
@@ -182,7 +183,7 @@ static unsigned long long sg_noise_seed(const sg_params_t *p)
 
 static void sg_initial_state(const sg_params_t *p, double *x0)
 {
-    memcpy(x0 + 0, p->scen.x0, sizeof(double) * 2);
+    (void)memcpy(&x0[0], p->scen.x0, sizeof(double) * 2u);
 }
 
 /* Scenario events: at t >= time, set a plant parameter once. */
@@ -195,7 +196,7 @@ static void sg_apply_events(sg_params_t *p, double t, int *applied)
 static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
 {
     int n = 0;
-    memcpy(out + n, s->W, sizeof(double) * 3);
+    (void)memcpy(&out[n], s->W, sizeof(double) * 3u);
     n += 3;
     out[n] = (double)s->theta_err;
     n += 1;

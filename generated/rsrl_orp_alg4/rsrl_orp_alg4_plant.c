@@ -8,17 +8,16 @@
 #include "rsrl_orp_alg4_plant.h"
 #include "rsrl_orp_alg4_plant_kernels.h"
 
-void rsrl_orp_alg4_plant_pack(const rsrl_orp_alg4_plant_params_t *p, double out[1])
+void rsrl_orp_alg4_plant_pack(const rsrl_orp_alg4_plant_params_t *p, double out[RSRL_ORP_ALG4_PLANT_NP])
 {
     out[0] = (double)p->b;
-    (void)p;
-    (void)out;
 }
 
 int rsrl_orp_alg4_plant_deriv(const rsrl_orp_alg4_plant_params_t *p, rsrl_orp_alg4_plant_work_t *w,
                             const double x[RSRL_ORP_ALG4_PLANT_NX], const double u[RSRL_ORP_ALG4_PLANT_NU],
                             double xdot[RSRL_ORP_ALG4_PLANT_NX])
 {
+    int status = 0;
     int i;
     rsrl_orp_alg4_plant_pack(p, w->p);
     w->arg[0] = x;
@@ -26,12 +25,13 @@ int rsrl_orp_alg4_plant_deriv(const rsrl_orp_alg4_plant_params_t *p, rsrl_orp_al
     w->arg[2] = w->p;
     w->res[0] = xdot;
     if (rsrl_orp_alg4_plant_xdot(w->arg, w->res, w->iw, w->w, 0) != 0) {
-        return 1;
-    }
-    for (i = 0; i < RSRL_ORP_ALG4_PLANT_NX; ++i) {
-        if (!isfinite(xdot[i])) {
-            return 2;
+        status = 1;
+    } else {
+        for (i = 0; i < RSRL_ORP_ALG4_PLANT_NX; ++i) {
+            if (isfinite(xdot[i]) == 0) {
+                status = 2;
+            }
         }
     }
-    return 0;
+    return status;
 }

@@ -8,17 +8,16 @@
 #include "rsrl_otcp_2dof_quadratic_plant.h"
 #include "rsrl_otcp_2dof_quadratic_plant_kernels.h"
 
-void rsrl_otcp_2dof_quadratic_plant_pack(const rsrl_otcp_2dof_quadratic_plant_params_t *p, double out[5])
+void rsrl_otcp_2dof_quadratic_plant_pack(const rsrl_otcp_2dof_quadratic_plant_params_t *p, double out[RSRL_OTCP_2DOF_QUADRATIC_PLANT_NP])
 {
-    memcpy(out + 0, p->theta_true, sizeof(double) * 5);
-    (void)p;
-    (void)out;
+    (void)memcpy(&out[0], p->theta_true, sizeof(double) * 5u);
 }
 
 int rsrl_otcp_2dof_quadratic_plant_deriv(const rsrl_otcp_2dof_quadratic_plant_params_t *p, rsrl_otcp_2dof_quadratic_plant_work_t *w,
                             const double x[RSRL_OTCP_2DOF_QUADRATIC_PLANT_NX], const double u[RSRL_OTCP_2DOF_QUADRATIC_PLANT_NU],
                             double xdot[RSRL_OTCP_2DOF_QUADRATIC_PLANT_NX])
 {
+    int status = 0;
     int i;
     rsrl_otcp_2dof_quadratic_plant_pack(p, w->p);
     w->arg[0] = x;
@@ -26,12 +25,13 @@ int rsrl_otcp_2dof_quadratic_plant_deriv(const rsrl_otcp_2dof_quadratic_plant_pa
     w->arg[2] = w->p;
     w->res[0] = xdot;
     if (rsrl_otcp_2dof_quadratic_plant_xdot(w->arg, w->res, w->iw, w->w, 0) != 0) {
-        return 1;
-    }
-    for (i = 0; i < RSRL_OTCP_2DOF_QUADRATIC_PLANT_NX; ++i) {
-        if (!isfinite(xdot[i])) {
-            return 2;
+        status = 1;
+    } else {
+        for (i = 0; i < RSRL_OTCP_2DOF_QUADRATIC_PLANT_NX; ++i) {
+            if (isfinite(xdot[i]) == 0) {
+                status = 2;
+            }
         }
     }
-    return 0;
+    return status;
 }

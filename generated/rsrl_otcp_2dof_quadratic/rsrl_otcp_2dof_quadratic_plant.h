@@ -19,11 +19,11 @@ const double *arg[3];
     double *res[1];
     long long int iw[1]; /* casadi_int */
     double w[12];
-    double p[5];
+    double p[RSRL_OTCP_2DOF_QUADRATIC_PLANT_NP];
 } rsrl_otcp_2dof_quadratic_plant_work_t;
 
 /* The parameter vector p of the plant kernels: the struct's fields concatenated in order. */
-void rsrl_otcp_2dof_quadratic_plant_pack(const rsrl_otcp_2dof_quadratic_plant_params_t *p, double out[5]);
+void rsrl_otcp_2dof_quadratic_plant_pack(const rsrl_otcp_2dof_quadratic_plant_params_t *p, double out[RSRL_OTCP_2DOF_QUADRATIC_PLANT_NP]);
 
 /* xdot = f(x, u, p). Returns 0, or non-zero if the kernel failed or xdot is not finite. */
 int rsrl_otcp_2dof_quadratic_plant_deriv(const rsrl_otcp_2dof_quadratic_plant_params_t *p, rsrl_otcp_2dof_quadratic_plant_work_t *w,

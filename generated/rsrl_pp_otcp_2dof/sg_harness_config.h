@@ -5,6 +5,7 @@
 #ifndef SG_HARNESS_CONFIG_H
 #define SG_HARNESS_CONFIG_H
 
+#include <math.h>
 #include <stddef.h>
 #include <string.h>
 
@@ -216,10 +217,9 @@ static int sg_plant_deriv(const sg_params_t *p, sg_plant_work_t *w, const double
 
 static int sg_reference(const sg_params_t *p, sg_scen_work_t *w, double t, double *ref)
 {
-    memcpy(w->rp + 0, &p->scen.ppf_rho0, sizeof(double) * 1);
-    memcpy(w->rp + 1, &p->scen.ppf_rhoinf, sizeof(double) * 1);
-    memcpy(w->rp + 2, &p->scen.ppf_decay, sizeof(double) * 1);
-    (void)p;
+    (void)memcpy(&w->rp[0], &p->scen.ppf_rho0, sizeof(double) * 1u);
+    (void)memcpy(&w->rp[1], &p->scen.ppf_rhoinf, sizeof(double) * 1u);
+    (void)memcpy(&w->rp[2], &p->scen.ppf_decay, sizeof(double) * 1u);
     w->arg[0] = &t;
     w->arg[1] = w->rp;
     w->res[0] = ref;
@@ -240,7 +240,7 @@ static int sg_sense(const sg_params_t *p, sg_scen_work_t *w, double t, const dou
                     const double *noise, double *meas)
 {
     (void)p; (void)w; (void)t; (void)u; (void)noise;
-    memcpy(meas, x, sizeof(double) * SG_NX);
+    (void)memcpy(meas, x, sizeof(double) * (size_t)SG_NX);
     return 0;
 }
 
@@ -253,7 +253,7 @@ static unsigned long long sg_noise_seed(const sg_params_t *p)
 
 static void sg_initial_state(const sg_params_t *p, double *x0)
 {
-    memcpy(x0 + 0, p->scen.x0_pp, sizeof(double) * 4);
+    (void)memcpy(&x0[0], p->scen.x0_pp, sizeof(double) * 4u);
 }
 
 /* Scenario events: at t >= time, set a plant parameter once. */
@@ -266,7 +266,7 @@ static void sg_apply_events(sg_params_t *p, double t, int *applied)
 static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
 {
     int n = 0;
-    memcpy(out + n, s->W, sizeof(double) * 23);
+    (void)memcpy(&out[n], s->W, sizeof(double) * 23u);
     n += 23;
     out[n] = (double)s->theta_err;
     n += 1;

@@ -8,7 +8,7 @@
 #include "tadp_pendulum_plant.h"
 #include "tadp_pendulum_plant_kernels.h"
 
-void tadp_pendulum_plant_pack(const tadp_pendulum_plant_params_t *p, double out[11])
+void tadp_pendulum_plant_pack(const tadp_pendulum_plant_params_t *p, double out[TADP_PENDULUM_PLANT_NP])
 {
     out[0] = (double)p->mass;
     out[1] = (double)p->length;
@@ -21,14 +21,13 @@ void tadp_pendulum_plant_pack(const tadp_pendulum_plant_params_t *p, double out[
     out[8] = (double)p->dist_off;
     out[9] = (double)p->w1;
     out[10] = (double)p->w2;
-    (void)p;
-    (void)out;
 }
 
 int tadp_pendulum_plant_deriv(const tadp_pendulum_plant_params_t *p, tadp_pendulum_plant_work_t *w,
                             const double x[TADP_PENDULUM_PLANT_NX], const double u[TADP_PENDULUM_PLANT_NU],
                             double xdot[TADP_PENDULUM_PLANT_NX])
 {
+    int status = 0;
     int i;
     tadp_pendulum_plant_pack(p, w->p);
     w->arg[0] = x;
@@ -36,12 +35,13 @@ int tadp_pendulum_plant_deriv(const tadp_pendulum_plant_params_t *p, tadp_pendul
     w->arg[2] = w->p;
     w->res[0] = xdot;
     if (tadp_pendulum_plant_xdot(w->arg, w->res, w->iw, w->w, 0) != 0) {
-        return 1;
-    }
-    for (i = 0; i < TADP_PENDULUM_PLANT_NX; ++i) {
-        if (!isfinite(xdot[i])) {
-            return 2;
+        status = 1;
+    } else {
+        for (i = 0; i < TADP_PENDULUM_PLANT_NX; ++i) {
+            if (isfinite(xdot[i]) == 0) {
+                status = 2;
+            }
         }
     }
-    return 0;
+    return status;
 }

@@ -5,6 +5,7 @@
 #ifndef SG_HARNESS_CONFIG_H
 #define SG_HARNESS_CONFIG_H
 
+#include <math.h>
 #include <stddef.h>
 #include <string.h>
 
@@ -222,8 +223,8 @@ static int sg_signals(sg_scen_work_t *w, double t, const double *x, const double
 static int sg_sense(const sg_params_t *p, sg_scen_work_t *w, double t, const double *x, const double *u,
                     const double *noise, double *meas)
 {
-    memcpy(w->sp + 0, &p->scen.noise_std, sizeof(double) * 1);
-    memcpy(w->sp + 1, &p->scen.noise_std_rate, sizeof(double) * 1);
+    (void)memcpy(&w->sp[0], &p->scen.noise_std, sizeof(double) * 1u);
+    (void)memcpy(&w->sp[1], &p->scen.noise_std_rate, sizeof(double) * 1u);
     zsadp_pendulum_plant_pack(&p->plant, w->pp);
     w->arg[0] = &t;
     w->arg[1] = x;
@@ -243,8 +244,8 @@ static unsigned long long sg_noise_seed(const sg_params_t *p)
 
 static void sg_initial_state(const sg_params_t *p, double *x0)
 {
-    memcpy(x0 + 0, p->scen.x0, sizeof(double) * 2);
-    memcpy(x0 + 2, &p->scen.clock0, sizeof(double) * 1);
+    (void)memcpy(&x0[0], p->scen.x0, sizeof(double) * 2u);
+    (void)memcpy(&x0[2], &p->scen.clock0, sizeof(double) * 1u);
 }
 
 /* Scenario events: at t >= time, set a plant parameter once. */
@@ -257,7 +258,7 @@ static void sg_apply_events(sg_params_t *p, double t, int *applied)
 static int sg_ctrl_log(const sg_ctrl_state_t *s, double *out)
 {
     int n = 0;
-    memcpy(out + n, s->W, sizeof(double) * 6);
+    (void)memcpy(&out[n], s->W, sizeof(double) * 6u);
     n += 6;
     out[n] = (double)s->theta_err;
     n += 1;

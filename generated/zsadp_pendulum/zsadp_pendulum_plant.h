@@ -29,11 +29,11 @@ const double *arg[3];
     double *res[1];
     long long int iw[1]; /* casadi_int */
     double w[9];
-    double p[11];
+    double p[ZSADP_PENDULUM_PLANT_NP];
 } zsadp_pendulum_plant_work_t;
 
 /* The parameter vector p of the plant kernels: the struct's fields concatenated in order. */
-void zsadp_pendulum_plant_pack(const zsadp_pendulum_plant_params_t *p, double out[11]);
+void zsadp_pendulum_plant_pack(const zsadp_pendulum_plant_params_t *p, double out[ZSADP_PENDULUM_PLANT_NP]);
 
 /* xdot = f(x, u, p). Returns 0, or non-zero if the kernel failed or xdot is not finite. */
 int zsadp_pendulum_plant_deriv(const zsadp_pendulum_plant_params_t *p, zsadp_pendulum_plant_work_t *w,
