@@ -1,0 +1,106 @@
+"""MISRA C:2012 (cppcheck's misra addon) over the generated C, against the deviation record.
+
+``docs/misra-deviations.md`` lists, per scope (``controller``, ``plant``, ``harness binding``, ``kernels``),
+every rule that still has findings.  A finding of a rule that is not listed for its scope fails; so does
+any mandatory or required finding in the scopes that are clean (the plant and the harness binding),
+whatever the record says.
+
+Default suite: the template-written files of all models, and the CasADi kernels of a few small models
+(cppcheck needs minutes for the large kernels of blf_cl_ur5 and blf_cl_panda); ``-m slow``: the kernels
+of every model.
+"""
+import re
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+import safegen.models as catalogue
+from conftest import require_tool
+from safegen import misra
+
+MODELS = catalogue.names()
+#: the kernels analysed in the default suite: small, and between them every kind of CasADi output the
+#: models use (plain SX functions; the qrqp QP solver runtime of cbf_reach_avoid)
+KERNEL_MODELS = ("blf_cl_2dof", "issblf_tool_2dof", "cbf_reach_avoid")
+#: scopes that must have no mandatory or required finding at all
+CLEAN_SCOPES = ("plant", "harness binding")
+DOC = Path(__file__).resolve().parent.parent / "docs" / "misra-deviations.md"
+#: a row: | rule (or cppcheck's id of its own finding) | category | scope | status | ...
+_ROW = re.compile(r"^\|\s*(\d+\.\d+|[A-Za-z]\w*)\s*\|\s*(mandatory|required|advisory|cppcheck)\s*\|\s*"
+                  r"(controller|plant|harness binding|kernels)\s*\|\s*(deviation|open)\s*\|")
+
+
+def deviation_record() -> dict[tuple[str, str], tuple[str, str]]:
+    """{(scope, rule): (category, status)} of docs/misra-deviations.md."""
+    rows = {}
+    for line in DOC.read_text().splitlines():
+        m = _ROW.match(line)
+        if m:
+            rule, cat, scope, status = m.groups()
+            assert (scope, rule) not in rows, f"rule {rule} is listed twice for scope {scope}"
+            rows[(scope, rule)] = (cat, status)
+    return rows
+
+
+@pytest.fixture(scope="module")
+def cppcheck():
+    return require_tool("cppcheck")  # a cppcheck without its misra addon fails in misra.analyse
+
+
+def _analyse(models, kernels_for, cppcheck):
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        res = pool.map(lambda m: misra.findings(m, kernels=m in kernels_for, cppcheck=cppcheck), models)
+        return dict(zip(models, res))
+
+
+@pytest.fixture(scope="module")
+def default_findings(cppcheck):
+    """{model: findings}: every model's template-written files; kernels of KERNEL_MODELS too."""
+    return _analyse(MODELS, KERNEL_MODELS, cppcheck)
+
+
+def _check(per_model, scopes):
+    record = deviation_record()
+    unrecorded, dirty = [], []
+    for model, found in per_model.items():
+        for f in found:
+            if f.scope not in scopes:
+                continue
+            what = f"rule {f.rule} ({f.category})" if f.misra else f"cppcheck's own finding {f.rule}"
+            where = f"{f.file}:{f.line}:{f.column}"
+            if (f.scope, f.rule) not in record:
+                unrecorded.append(f"{model}: {what} at {where}, scope {f.scope}")
+            if f.scope in CLEAN_SCOPES and (not f.misra or f.category in ("mandatory", "required")):
+                dirty.append(f"{model}: {what} at {where}")
+    assert not dirty, "mandatory/required findings in template-written code that is clean:\n" + "\n".join(dirty)
+    assert not unrecorded, ("findings of rules not in docs/misra-deviations.md for their scope (fix the "
+                            "template, or record a deviation):\n" + "\n".join(unrecorded[:60]))
+
+
+def test_deviation_record_is_consistent():
+    record = deviation_record()
+    assert len(record) > 10  # the table is read (a format change would silently empty it)
+    for (scope, rule), (cat, status) in sorted(record.items()):
+        expected = misra.categorise(rule) if rule[0].isdigit() else "cppcheck"
+        assert cat == expected, f"rule {rule}: the record says {cat}, safegen.misra.CATEGORY says {expected}"
+        if scope in CLEAN_SCOPES:
+            assert cat == "advisory", f"{scope} is clean of mandatory/required rules; rule {rule} is {cat}"
+        if status == "open":
+            assert scope == "controller", f"rule {rule}, {scope}: only the controller templates have open work"
+
+
+def test_template_written_code_against_deviation_record(default_findings):
+    _check(default_findings, misra.TEMPLATE_SCOPES)
+
+
+def test_kernels_of_small_models_against_deviation_record(default_findings):
+    _check({m: default_findings[m] for m in KERNEL_MODELS}, ("kernels",))
+    assert any(f.scope == "kernels" for m in KERNEL_MODELS for f in default_findings[m])
+
+
+@pytest.mark.slow
+def test_kernels_of_every_model_against_deviation_record(cppcheck):
+    rest = sorted((m for m in MODELS if m not in KERNEL_MODELS), key=misra.kernel_bytes, reverse=True)
+    per_model = _analyse(rest, MODELS, cppcheck)  # the largest first: two workers finish together
+    _check(per_model, ("kernels",))
