@@ -34,3 +34,18 @@ def test_install_script_is_valid_bash_and_lists_the_tools():
     for ln in listed.splitlines():  # one package a line, each with what needs it
         if ln.split("#")[0].strip():
             assert "#" in ln and ln.split("#", 1)[1].strip(), ln
+
+
+def test_require_tool_skips_a_missing_tool_and_fails_under_ci(monkeypatch):
+    import pytest
+
+    from conftest import require_tool
+
+    missing = "safegen-no-such-tool"
+    monkeypatch.delenv("CI", raising=False)
+    with pytest.raises(pytest.skip.Exception):
+        require_tool(missing)
+    monkeypatch.setenv("CI", "true")
+    with pytest.raises(pytest.fail.Exception):
+        require_tool(missing)
+    assert Path(require_tool("sh")).is_absolute()

@@ -90,6 +90,23 @@ def test_deviation_record_is_consistent():
             assert scope == "controller", f"rule {rule}, {scope}: only the controller templates have open work"
 
 
+def test_the_gate_flags_unrecorded_rules_and_required_findings_in_clean_scopes():
+    """The check itself, on findings made up for the purpose (no cppcheck needed)."""
+    out = "\n".join(["m_plant.c|3|5|misra-c2012-15.6|style", "m_plant.c|4|1|misra-c2012-2.5|style",
+                     "m_controller.c|9|2|misra-c2012-21.3|style", "sg_harness_config.h|7|1|negativeIndex|error",
+                     "m_controller_kernels.c|1|1|misra-c2012-8.4|style", "nofindings: junk"])
+    found = misra.parse(out, "m")
+    assert [(f.scope, f.rule) for f in found] == [
+        ("controller", "21.3"), ("kernels", "8.4"), ("plant", "15.6"), ("plant", "2.5"),
+        ("harness binding", "negativeIndex")]
+    with pytest.raises(AssertionError, match="clean") as err:
+        _check({"m": found}, misra.TEMPLATE_SCOPES)
+    assert "15.6" in str(err.value) and "negativeIndex" in str(err.value) and "2.5" not in str(err.value)
+    with pytest.raises(AssertionError, match="21.3"):
+        _check({"m": [f for f in found if f.scope == "controller"]}, misra.TEMPLATE_SCOPES)
+    _check({"m": [f for f in found if f.scope == "kernels"]}, ("kernels",))
+
+
 def test_template_written_code_against_deviation_record(default_findings):
     _check(default_findings, misra.TEMPLATE_SCOPES)
 
