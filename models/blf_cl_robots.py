@@ -105,7 +105,7 @@ def chapter2_model(name: str, robot: str, q_mid, amp, omega, duration: float, pi
     ranges = ch2.joint_ranges(lo - 0.1, hi + 0.1, 2 * model.velocityLimit,
                               "URDF joint limits plus 0.1 rad; speeds: twice the URDF velocity limits")
     return ch2.Ch2Model(name=name, title=f"TF-CL + asymmetric BLF on {robot} (base parameters, gravity)",
-                        section="Sec. 2.4 (issue #3)", plant=_plant(manip, theta_b), controller=ctrl, scenario=scen,
+                        section="Sec. 2.4", plant=_plant(manip, theta_b), controller=ctrl, scenario=scen,
                         input_ranges=ranges,
                         notes=f"{manip.m} base parameters; see models/blf_cl_robots.py for every choice")
 

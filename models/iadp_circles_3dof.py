@@ -1,5 +1,5 @@
 """``iadp_circles_3dof`` (Sec. 7.5, second experiment, in simulation): three task-space circles in sequence,
-turned into joint references by the CLIK helper of issue #3, tracked by the decoupled incremental ADP of
+turned into joint references by the CLIK helper of the rigid-body layer, tracked by the decoupled incremental ADP of
 chapter 7 (``iadp_track``, parallel 2-D critics) on the 3-DoF LSR arm (``models/lsr3dof.py``, ``payload``).
 
 Printed and used: circles c = (0.68, 0.05), (0.72, 0.05), (0.75, 0.05), r = 0.2, 0.16, 0.12, in sequence;

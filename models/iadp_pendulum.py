@@ -175,7 +175,7 @@ class PendulumModel(Model):
 
 
 class BaselineController(RsrlController):
-    """The chapter-5 method (Algorithm 4) as a model-based baseline, with the regulation metrics of issue #7."""
+    """The chapter-5 method (Algorithm 4) as a model-based baseline, with the chapter-6 regulation metrics."""
 
     def metrics(self, model, values, result) -> dict:
         out = super().metrics(model, values, result)

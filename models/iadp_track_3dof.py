@@ -1,5 +1,5 @@
 """``iadp_track_3dof`` (Sec. 7.5, in simulation): decoupled incremental tracking with parallel critics on
-the 3-DoF LSR arm of issue #3 (``models/lsr3dof.py``, point ``payload`` at the end effector).
+the 3-DoF LSR arm (``models/lsr3dof.py``, point ``payload`` at the end effector).
 
 Printed and used: q_d = (1 + sin(t/2 - pi/2)) k_p, k_p = [0.3, 0.6, 1] for t < 5 s and [0.2, 0.5, 0.8]
 after (the reference jumps at 5 s, as printed), 10 s; Phi_i = [e1^2, e2^2, e1 e2, e2^3];

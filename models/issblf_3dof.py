@@ -1,6 +1,6 @@
 """Scenario ``issblf_3dof`` (Sec. 3.5, in simulation): task-space circle on the 3-DoF LSR arm.
 
-The plant is the LSR arm of issue #3 (``models/lsr3dof.py``: grouped model (A.1) of
+The plant is the LSR arm (``models/lsr3dof.py``: grouped model (A.1) of
 ``models/urdf/lsr_3dof.urdf``, point ``payload`` at the end effector) with an external joint-torque
 pulse ``disturbance_torque`` applied over [disturbance_time, disturbance_time + disturbance_width)
 (the stick of Fig. 3.5b), by scenario events on the plant parameter ``tau_ext``.  The controller
@@ -77,7 +77,7 @@ def plant() -> tuple[Plant, ca.SX]:
 
 @lru_cache(maxsize=None)
 def start_configuration() -> np.ndarray:
-    """Elbow-up joint angles whose tip is the circle's first point c + (r, 0) (CLIK of issue #3)."""
+    """Elbow-up joint angles whose tip is the circle's first point c + (r, 0) (CLIK of the rigid-body layer)."""
     _, urdf, _ = _arm()
     target = np.array([[CENTRE[0] + RADIUS, CENTRE[1], 0.0]])
     res = clik(urdf, "ee", target, np.array([-0.6, 1.2, 0.6]), axes=(0, 1))

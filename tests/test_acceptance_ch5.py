@@ -18,8 +18,8 @@ def _run(name, overrides):
 
 @pytest.mark.parametrize("W0,t_max", [([1.0, 1.0, 1.0], 1.0), ([0.5, 0.5, 0.5], 3.0), ([2.0, 0.0, 2.0], 1.0)])
 def test_orp_alg5_converges_to_w_star(W0, t_max):
-    """rsrl_orp, Algorithm 5: max|W - W*| <= 1e-3 at 10 s and time_to_converge <= 1 s from W0 = [1, 1, 1]
-    (issue #4); from [0.5, 0.5, 0.5] it takes longer (measured 2.45 s: Gamma_3 = 0.01 is slow)."""
+    """rsrl_orp, Algorithm 5: max|W - W*| <= 1e-3 at 10 s and time_to_converge <= 1 s from W0 = [1, 1, 1];
+    from [0.5, 0.5, 0.5] it takes longer (measured 2.45 s: Gamma_3 = 0.01 is slow)."""
     res, met = _run("rsrl_orp", {"W0": W0})
     assert res.status == "ok" and res.steps == 10000
     assert met["weights_max_abs_error"] <= 1e-3, met["weights_final"]

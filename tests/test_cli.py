@@ -1,4 +1,4 @@
-"""The CLI contract of issue #2 (scripts depend on it): commands, outputs, exit codes, errors."""
+"""The CLI contract (scripts depend on it): commands, outputs, exit codes, errors."""
 import json
 import subprocess
 import sys

@@ -1,4 +1,4 @@
-"""Symbolic rigid-body layer vs Pinocchio (numerical ground truth), issue 3.
+"""Symbolic rigid-body layer vs Pinocchio (numerical ground truth).
 
 Every symbolic quantity is compared with Pinocchio on random states to <= 1e-10 relative:
 rnea, crba, computeCoriolisMatrix (Christoffel C, both by AD of M and by the recursion),

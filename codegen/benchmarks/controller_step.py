@@ -1,4 +1,4 @@
-"""Controller-step scaling of the chapter-2 controller (issue #3's scaling table, controller column).
+"""Controller-step scaling of the chapter-2 controller (the controller column of the scaling table in docs/rigid-body.md).
 
     python -m safegen.benchmarks.controller_step [--out runs/benchmarks] [--duration 10] [--repeat 3]
         [--only NAME[,NAME]] [--stack-evals K[,K...]]

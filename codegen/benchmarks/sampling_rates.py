@@ -1,4 +1,4 @@
-"""Sampling-rate sensitivity of the chapter-3 controller (issue #6), with Remark 6.3's bandwidth rule.
+"""Sampling-rate sensitivity of the chapter-3 controller, with Remark 6.3's bandwidth rule.
 
     python -m safegen.benchmarks.sampling_rates [--model issblf_tool_2dof] [--tasks 1 2 3 4]
                                                 [--rates 1000 500 200 100] [--duration 60]

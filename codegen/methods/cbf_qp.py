@@ -236,7 +236,7 @@ def qp_sample(nz: int, nrow: int, iname: str, shape, rng, cache: dict):
 
 
 def cbf_metrics(model, values, result, method) -> dict:
-    """Chapter-4 metrics (issue #5) from a finished run (either backend)."""
+    """Chapter-4 metrics from a finished run (either backend)."""
     out: dict = {}
     if result.data.shape[0] == 0:
         return out

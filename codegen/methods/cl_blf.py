@@ -233,7 +233,7 @@ class ClBlfController(ControllerMethod):
 
 
     def metrics(self, model, values, result) -> dict:
-        """Chapter-2 metrics (issue #2): estimate error, stack rank/conditioning, filter identity residual."""
+        """Chapter-2 metrics: estimate error, stack rank/conditioning, filter identity residual."""
         n, m = self.n, self.m
         out: dict = {}
         if result.data.shape[0] == 0:

@@ -1,1 +1,1 @@
-"""Rigid-body layer: Pinocchio models -> symbolic CasADi dynamics, regressors, kinematics (issue 3)."""
+"""Rigid-body layer: Pinocchio models -> symbolic CasADi dynamics, regressors, kinematics."""
