@@ -413,16 +413,27 @@ def _assert_same_loop(c, py, rtol=1e-9):
     assert np.all(np.abs(c.data - py.data) <= rtol * scale)
 
 
-@pytest.mark.parametrize("name, limit", [("blf_cl_3dof", 2.0), ("issblf_tool_2dof", 5.0)])
-def test_tight_actuator_limits_saturate_in_c_and_python(name, limit):
+# blf_cl_3dof starts at rest with a reference at rest: its torques stay 0 for seconds and reach
+# [0.90, 2.09, 3.73] N m within 10 s.  Clipped at 2 N m its loop then chatters between the limits, and the C and
+# Python loops separate at rounding level (a bang-bang discontinuity), so that case checks the saturation
+# itself in both backends; the tool arm's loop is compared entry by entry.
+@pytest.mark.parametrize("name, limit, duration, same_loop", [("blf_cl_3dof", 2.0, 10.0, False),
+                                                              ("issblf_tool_2dof", 5.0, 0.3, True)])
+def test_tight_actuator_limits_saturate_in_c_and_python(name, limit, duration, same_loop):
     """(d) cmd_min/cmd_max set tight: steps return command_limited (counted as advisory by the loop), every
-    applied command lies inside the limits, and C and Python agree on the whole loop."""
+    applied command lies inside the limits, and C and Python agree on the loop."""
     model = catalogue.load(name)
     nu = model.controller.nu
-    values = model.resolve({"duration": 0.3, "cmd_min": [-limit] * nu, "cmd_max": [limit] * nu})
+    values = model.resolve({"duration": duration, "cmd_min": [-limit] * nu, "cmd_max": [limit] * nu})
     c, py = _c_and_python(model, values)
-    _assert_same_loop(c, py)
-    assert c.extra["advisory_steps"] == py.extra["advisory_steps"] > 0
+    if same_loop:
+        _assert_same_loop(c, py)
+        assert c.extra["advisory_steps"] == py.extra["advisory_steps"] > 0
+    else:
+        assert c.status == py.status == "ok" and c.steps == py.steps
+        assert c.extra["advisory_steps"] > 0 and py.extra["advisory_steps"] > 0
+        up = py.data[:, [py.columns.index(n) for n in model.plant.input_names]]
+        assert np.all(np.abs(up) <= limit) and np.max(np.abs(up)) == limit
     u = c.data[:, [c.columns.index(n) for n in model.plant.input_names]]
     assert np.all(np.abs(u) <= limit) and np.max(np.abs(u)) == limit
 
@@ -431,13 +442,14 @@ def test_tight_limits_return_command_limited_from_the_step():
     """(d) The Python step itself reports command_limited and the stored u_0 of the time-delay estimate is
     the applied (saturated) command."""
     model = catalogue.load("issblf_tool_2dof")
-    values = model.resolve({"cmd_min": [-1.0, -1.0], "cmd_max": [1.0, 1.0]})
+    # the first command from this state is [0.0235, 0.0124] N m: limits of 0.01 N m clip both entries
+    values = model.resolve({"cmd_min": [-0.01, -0.01], "cmd_max": [0.01, 0.01]})
     rt = model.controller.python_runtime(values)
     assert rt.init() == status.OK
     meas = np.array([2.2, 0.05, 0.0, 0.0, 0.0, 0.0])
     ref = np.array([2.3, 0.0, 0.0, 0.1, -0.05, 0.0])
     code, u = rt.step(meas, ref)
-    assert code == status.COMMAND_LIMITED and np.all(np.abs(u) <= 1.0) and np.array_equal(rt.state.u_last, u)
+    assert code == status.COMMAND_LIMITED and np.all(np.abs(u) <= 0.01) and np.array_equal(rt.state.u_last, u)
 
 
 def test_parameter_box_projects_the_estimate_in_c_and_python():
