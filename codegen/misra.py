@@ -191,8 +191,10 @@ def analyse(model: str, kernels: bool = True, root: Path = GENERATED, cppcheck: 
         proc.stdout.close()
         _, status, usage = os.wait4(proc.pid, 0)
         code = proc.returncode = os.waitstatus_to_exitcode(status)
-    if code != 0:
-        raise RuntimeError(f"cppcheck failed on {model} (exit {code}):\n{out}")
+    if code != 0 or "misra-c2012-" not in out:
+        # the addon always reports on harness/sg_harness.c (it uses stdio and the heap): no MISRA finding at
+        # all means that the addon did not run (cppcheck exits 0 when it cannot find or start an addon)
+        raise RuntimeError(f"cppcheck's misra addon did not run on {model} (exit {code}):\n{out[-4000:]}")
     found = parse(out, model)
     if not kernels:
         found = [f for f in found if f.scope != "kernels"]
@@ -205,10 +207,12 @@ def findings(model: str, kernels: bool = True, root: Path = GENERATED, cppcheck:
     return analyse(model, kernels, root, cppcheck)[0]
 
 
-def findings_of_models(models: list[str], kernels: bool = True, jobs: int = 2, **kw) -> dict[str, list[Finding]]:
-    """``findings`` of several models, ``jobs`` cppcheck processes at a time."""
+def findings_of_models(models: list[str], kernels=True, jobs: int = 2, **kw) -> dict[str, list[Finding]]:
+    """``findings`` of several models, ``jobs`` cppcheck processes at a time; ``kernels``: True, False or
+    the collection of models whose kernels are analysed."""
+    with_kernels = (lambda m: kernels) if isinstance(kernels, bool) else (lambda m: m in kernels)
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        res = pool.map(lambda m: findings(m, kernels=kernels, **kw), models)
+        res = pool.map(lambda m: findings(m, kernels=with_kernels(m), **kw), models)
         return dict(zip(models, res))
 
 

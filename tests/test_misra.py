@@ -10,7 +10,6 @@ Default suite: the template-written files of all models, and the CasADi kernels 
 of every model.
 """
 import re
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -48,16 +47,10 @@ def cppcheck():
     return require_tool("cppcheck")  # a cppcheck without its misra addon fails in misra.analyse
 
 
-def _analyse(models, kernels_for, cppcheck):
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        res = pool.map(lambda m: misra.findings(m, kernels=m in kernels_for, cppcheck=cppcheck), models)
-        return dict(zip(models, res))
-
-
 @pytest.fixture(scope="module")
 def default_findings(cppcheck):
     """{model: findings}: every model's template-written files; kernels of KERNEL_MODELS too."""
-    return _analyse(MODELS, KERNEL_MODELS, cppcheck)
+    return misra.findings_of_models(MODELS, kernels=KERNEL_MODELS, cppcheck=cppcheck)
 
 
 def _check(per_model, scopes):
@@ -119,5 +112,5 @@ def test_kernels_of_small_models_against_deviation_record(default_findings):
 @pytest.mark.slow
 def test_kernels_of_every_model_against_deviation_record(cppcheck):
     rest = sorted((m for m in MODELS if m not in KERNEL_MODELS), key=misra.kernel_bytes, reverse=True)
-    per_model = _analyse(rest, MODELS, cppcheck)  # the largest first: two workers finish together
+    per_model = misra.findings_of_models(rest, cppcheck=cppcheck)  # the largest first: the two workers finish together
     _check(per_model, ("kernels",))
