@@ -40,23 +40,17 @@ from pathlib import Path
 
 from .export import GENERATED, HARNESS
 
-#: MISRA C:2012 (third edition, with Amendments 1 and 2) category of every rule the addon has reported on
-#: the generated code, from the standard's guideline headers and its Appendix A "Summary of guidelines".
+#: MISRA C:2012 (with Amendments 1 and 2) category of every rule the addon has reported on the generated code
+#: and the harness, as the standard classifies it (its guideline headers and Appendix A "Summary of
+#: guidelines").  The comments paraphrase the rules' subjects.
 #: A rule not in this table makes ``categorise`` raise: look its category up and add it here.
 CATEGORY = {
     "2.2": "required",    # no dead code
-    "2.3": "advisory",    # unused type declarations
-    "2.4": "advisory",    # unused tag declarations
     "2.5": "advisory",    # unused macro declarations
-    "2.7": "advisory",    # unused function parameters
-    "5.9": "advisory",    # identifiers with internal linkage unique
-    "7.2": "required",    # "u" suffix on unsigned integer constants
-    "8.2": "required",    # function types in prototype form with named parameters
     "8.4": "required",    # compatible declaration visible when an external object/function is defined
     "8.7": "advisory",    # no external linkage if referenced in one translation unit only
     "8.9": "advisory",    # object defined at block scope if used in one function only
-    "8.13": "advisory",   # pointer to const-qualified type where possible
-    "10.1": "required",   # operands of an inappropriate essential type
+    "9.3": "required",    # arrays not partially initialised
     "10.3": "required",   # assignment to a narrower or different essential type category
     "10.4": "required",   # usual arithmetic conversions on operands of the same essential type category
     "10.6": "required",   # composite expression assigned to a wider essential type
