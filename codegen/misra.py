@@ -40,23 +40,17 @@ from pathlib import Path
 
 from .export import GENERATED, HARNESS
 
-#: MISRA C:2012 (third edition, with Amendments 1 and 2) category of every rule the addon has reported on
-#: the generated code, from the standard's guideline headers and its Appendix A "Summary of guidelines".
+#: MISRA C:2012 (with Amendments 1 and 2) category of every rule the addon has reported on the generated code
+#: and the harness, as the standard classifies it (its guideline headers and Appendix A "Summary of
+#: guidelines").  The comments paraphrase the rules' subjects.
 #: A rule not in this table makes ``categorise`` raise: look its category up and add it here.
 CATEGORY = {
     "2.2": "required",    # no dead code
-    "2.3": "advisory",    # unused type declarations
-    "2.4": "advisory",    # unused tag declarations
     "2.5": "advisory",    # unused macro declarations
-    "2.7": "advisory",    # unused function parameters
-    "5.9": "advisory",    # identifiers with internal linkage unique
-    "7.2": "required",    # "u" suffix on unsigned integer constants
-    "8.2": "required",    # function types in prototype form with named parameters
     "8.4": "required",    # compatible declaration visible when an external object/function is defined
     "8.7": "advisory",    # no external linkage if referenced in one translation unit only
     "8.9": "advisory",    # object defined at block scope if used in one function only
-    "8.13": "advisory",   # pointer to const-qualified type where possible
-    "10.1": "required",   # operands of an inappropriate essential type
+    "9.3": "required",    # arrays not partially initialised
     "10.3": "required",   # assignment to a narrower or different essential type category
     "10.4": "required",   # usual arithmetic conversions on operands of the same essential type category
     "10.6": "required",   # composite expression assigned to a wider essential type
@@ -191,8 +185,10 @@ def analyse(model: str, kernels: bool = True, root: Path = GENERATED, cppcheck: 
         proc.stdout.close()
         _, status, usage = os.wait4(proc.pid, 0)
         code = proc.returncode = os.waitstatus_to_exitcode(status)
-    if code != 0:
-        raise RuntimeError(f"cppcheck failed on {model} (exit {code}):\n{out}")
+    if code != 0 or "misra-c2012-" not in out:
+        # the addon always reports on harness/sg_harness.c (it uses stdio and the heap): no MISRA finding at
+        # all means that the addon did not run (cppcheck exits 0 when it cannot find or start an addon)
+        raise RuntimeError(f"cppcheck's misra addon did not run on {model} (exit {code}):\n{out[-4000:]}")
     found = parse(out, model)
     if not kernels:
         found = [f for f in found if f.scope != "kernels"]
@@ -205,10 +201,12 @@ def findings(model: str, kernels: bool = True, root: Path = GENERATED, cppcheck:
     return analyse(model, kernels, root, cppcheck)[0]
 
 
-def findings_of_models(models: list[str], kernels: bool = True, jobs: int = 2, **kw) -> dict[str, list[Finding]]:
-    """``findings`` of several models, ``jobs`` cppcheck processes at a time."""
+def findings_of_models(models: list[str], kernels=True, jobs: int = 2, **kw) -> dict[str, list[Finding]]:
+    """``findings`` of several models, ``jobs`` cppcheck processes at a time; ``kernels``: True, False or
+    the collection of models whose kernels are analysed."""
+    with_kernels = (lambda m: kernels) if isinstance(kernels, bool) else (lambda m: m in kernels)
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        res = pool.map(lambda m: findings(m, kernels=kernels, **kw), models)
+        res = pool.map(lambda m: findings(m, kernels=with_kernels(m), **kw), models)
         return dict(zip(models, res))
 
 
