@@ -406,14 +406,11 @@ static void report(const char *kind, int st, const char *detail, const double *c
 {
     ++g_violations;
     printf("violation kind=%s status=%d status_name=%s episode=%ld step=%ld trial=%d phase=%s steps=%ld episodes=%ld "
-           "init_trials=%ld\n", kind, st, st == -1 ? "none" : status_name(st), g_case ? g_case->episode : -1L,
+           "init_trials=%ld\n", kind, st, status_name(st), g_case ? g_case->episode : -1L,
            g_phase == PH_STEP ? g_step : -1L, g_trial, g_phase == PH_INIT ? "init" : g_phase == PH_STEP ? "step" : "idle",
            g_steps, g_episodes, g_init_trials);
     printf("detail %s\n", detail);
-    if (g_case) {
-        fflush(stdout);
-        print_case(stdout, g_case);
-    }
+    if (g_case) print_case(stdout, g_case);
     print_init_params();
     if (g_phase == PH_STEP && g_meas && g_ref) {
         print_vector("meas", g_meas, SG_NMEAS);

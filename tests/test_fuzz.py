@@ -38,9 +38,12 @@ KNOWN["iadp_track_quadrotor"] = (_RECORD_EVERY + "; " + _T_INIT, ("division by z
 
 
 @pytest.fixture(scope="module")
-def drivers():
-    """All sanitizer drivers, built up front (the stale check of generated/ included)."""
-    return fuzz.build_drivers([catalogue.load(n) for n in MODELS])
+def drivers(request):
+    """The sanitizer drivers of the models this session tests, built up front in one pool of compilers
+    (the stale check of generated/ included)."""
+    names = {item.callspec.params["name"] for item in request.session.items
+             if getattr(item, "callspec", None) is not None and "name" in item.callspec.params}
+    return fuzz.build_drivers([catalogue.load(n) for n in MODELS if n in names or not names])
 
 
 def _param(name):
@@ -179,7 +182,7 @@ def test_help_names_the_command():
     assert p.returncode == 0 and "--replay" in p.stdout and "--fast-math" in p.stdout and "sanitizer" in p.stdout
 
 
-def test_campaign_script_prints_the_table(drivers, tmp_path, capsys):
+def test_campaign_script_prints_the_table(tmp_path, capsys):
     from safegen.benchmarks import fuzz_campaign
 
     assert fuzz_campaign.main(["--steps", "300", "--models", "issblf_tool_2dof", "rsrl_orp", "--out",
