@@ -17,6 +17,8 @@ import safegen.models as catalogue
 from safegen import fuzz
 from safegen.cli import main
 
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="safegen fuzz needs gcc and its sanitizers")
+
 MODELS = catalogue.names()
 SEED = 1
 STEPS = 3000
