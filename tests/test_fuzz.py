@@ -66,6 +66,18 @@ def test_step_contract_holds_under_fuzzing(drivers, name, tmp_path):
     assert res.steps == steps and res.episodes > 1 and res.init_trials > 1
 
 
+def test_fast_math_build_runs_the_same_checks(tmp_path):
+    """-O3 -ffast-math, no sanitizers: whatever it finds is reported the same way (NaN tests compiled away
+    by -ffinite-math-only typically show as nonfinite_command)."""
+    m = catalogue.load("issblf_tool_2dof")
+    res = fuzz.fuzz(m, m.resolve(), steps=500, seed=SEED, out=tmp_path, fast_math=True, max_violations=2)
+    assert res.mode == "fast-math" and res.episodes > 1
+    assert fuzz.build_dir(m, fast_math=True).name == "fuzz-fast-math"
+    for v in res.distinct:
+        assert v.path is not None and v.path.exists() and v.kind in ("nonfinite_command", "nonfinite_held_command",
+                                                                       "held_command", "state_changed", "signal")
+
+
 # ------------------------------------------------------------------------- the fuzzer can fail
 BROKEN = {
     # a rejected step still counts itself: the state changes on a failure status
