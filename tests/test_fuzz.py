@@ -17,6 +17,8 @@ import safegen.models as catalogue
 from safegen import fuzz
 from safegen.cli import main
 
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="safegen fuzz needs gcc and its sanitizers")
+
 MODELS = catalogue.names()
 SEED = 1
 STEPS = 3000
@@ -25,9 +27,12 @@ BUDGET = {"blf_cl_ur5": 1500, "blf_cl_panda": 1500, "rsrl_pp_otcp_2dof": 1000, "
           "ilcbf_outdoor": 1500, "ilcbf_maze": 1500}
 
 @pytest.fixture(scope="module")
-def drivers():
-    """All sanitizer drivers, built up front (the stale check of generated/ included)."""
-    return fuzz.build_drivers([catalogue.load(n) for n in MODELS])
+def drivers(request):
+    """The sanitizer drivers of the models this session tests, built up front in one pool of compilers
+    (the stale check of generated/ included)."""
+    names = {item.callspec.params["name"] for item in request.session.items
+             if getattr(item, "callspec", None) is not None and "name" in item.callspec.params}
+    return fuzz.build_drivers([catalogue.load(n) for n in MODELS if n in names or not names])
 
 
 @pytest.mark.parametrize("name", MODELS)
@@ -41,6 +46,18 @@ def test_step_contract_holds_under_fuzzing(drivers, name, tmp_path):
     res = fuzz.fuzz(m, m.resolve(), steps=steps, seed=SEED, out=tmp_path, check_stale=False, max_violations=1)
     assert res.violations == 0, "\n".join(fuzz.format_reproducer(v) for v in res.distinct)
     assert res.steps == steps and res.episodes > 1 and res.init_trials > 1
+
+
+def test_fast_math_build_runs_the_same_checks(tmp_path):
+    """-O3 -ffast-math, no sanitizers: whatever it finds is reported the same way (NaN tests compiled away
+    by -ffinite-math-only typically show as nonfinite_command)."""
+    m = catalogue.load("issblf_tool_2dof")
+    res = fuzz.fuzz(m, m.resolve(), steps=500, seed=SEED, out=tmp_path, fast_math=True, max_violations=2)
+    assert res.mode == "fast-math" and res.episodes > 1
+    assert fuzz.build_dir(m, fast_math=True).name == "fuzz-fast-math"
+    for v in res.distinct:
+        assert v.path is not None and v.path.exists() and v.kind in ("nonfinite_command", "nonfinite_held_command",
+                                                                       "held_command", "state_changed", "signal")
 
 
 # ------------------------------------------------------------------------- the fuzzer can fail
@@ -161,7 +178,7 @@ def test_help_names_the_command():
     assert p.returncode == 0 and "--replay" in p.stdout and "--fast-math" in p.stdout and "sanitizer" in p.stdout
 
 
-def test_campaign_script_prints_the_table(drivers, tmp_path, capsys):
+def test_campaign_script_prints_the_table(tmp_path, capsys):
     from safegen.benchmarks import fuzz_campaign
 
     assert fuzz_campaign.main(["--steps", "300", "--models", "issblf_tool_2dof", "rsrl_orp", "--out",
