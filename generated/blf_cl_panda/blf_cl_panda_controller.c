@@ -19,35 +19,80 @@ static int sg_isfinite(double x)
 }
 
 /* ---- parameter domains (generated from the declarations; see `safegen show blf_cl_panda`) ---- */
-/* names as a character table (no pointer table: nothing to relocate, it stays in read-only memory) */
-static const char sg_param_names[22][15] = {
-    "Gamma",
-    "kt",
-    "kh",
-    "P",
-    "eps",
-    "stack_evals",
-    "Yf_min",
-    "k",
-    "k1",
-    "k2",
-    "ka",
-    "kb",
-    "pinv_delta",
-    "cross_term",
-    "theta_hat0",
-    "theta_min",
-    "theta_max",
-    "meas_min",
-    "meas_max",
-    "ref_min",
-    "ref_max",
-    "control_period",
-};
-
 const char *blf_cl_panda_param_name(int index)
 {
-    return (index >= 0 && index < 22) ? sg_param_names[index] : "";
+    const char *name = ""; /* string literals: read-only, no table to relocate */
+    switch (index) {
+    case 0:
+        name = "Gamma";
+        break;
+    case 1:
+        name = "kt";
+        break;
+    case 2:
+        name = "kh";
+        break;
+    case 3:
+        name = "P";
+        break;
+    case 4:
+        name = "eps";
+        break;
+    case 5:
+        name = "stack_evals";
+        break;
+    case 6:
+        name = "Yf_min";
+        break;
+    case 7:
+        name = "k";
+        break;
+    case 8:
+        name = "k1";
+        break;
+    case 9:
+        name = "k2";
+        break;
+    case 10:
+        name = "ka";
+        break;
+    case 11:
+        name = "kb";
+        break;
+    case 12:
+        name = "pinv_delta";
+        break;
+    case 13:
+        name = "cross_term";
+        break;
+    case 14:
+        name = "theta_hat0";
+        break;
+    case 15:
+        name = "theta_min";
+        break;
+    case 16:
+        name = "theta_max";
+        break;
+    case 17:
+        name = "meas_min";
+        break;
+    case 18:
+        name = "meas_max";
+        break;
+    case 19:
+        name = "ref_min";
+        break;
+    case 20:
+        name = "ref_max";
+        break;
+    case 21:
+        name = "control_period";
+        break;
+    default:
+        break;
+    }
+    return name;
 }
 
 int blf_cl_panda_param_check(const blf_cl_panda_params_t *p)

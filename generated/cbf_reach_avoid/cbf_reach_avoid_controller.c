@@ -19,32 +19,71 @@ static int sg_isfinite(double x)
 }
 
 /* ---- parameter domains (generated from the declarations; see `safegen show cbf_reach_avoid`) ---- */
-/* names as a character table (no pointer table: nothing to relocate, it stays in read-only memory) */
-static const char sg_param_names[19][15] = {
-    "alpha_mode",
-    "alpha",
-    "alpha0",
-    "alpha_bar",
-    "alpha_min",
-    "alpha_guard",
-    "sampled_row",
-    "cbf_margin",
-    "u_max",
-    "feas_tol",
-    "Kp",
-    "Kd",
-    "cbf_c",
-    "cbf_r",
-    "meas_min",
-    "meas_max",
-    "ref_min",
-    "ref_max",
-    "control_period",
-};
-
 const char *cbf_reach_avoid_param_name(int index)
 {
-    return (index >= 0 && index < 19) ? sg_param_names[index] : "";
+    const char *name = ""; /* string literals: read-only, no table to relocate */
+    switch (index) {
+    case 0:
+        name = "alpha_mode";
+        break;
+    case 1:
+        name = "alpha";
+        break;
+    case 2:
+        name = "alpha0";
+        break;
+    case 3:
+        name = "alpha_bar";
+        break;
+    case 4:
+        name = "alpha_min";
+        break;
+    case 5:
+        name = "alpha_guard";
+        break;
+    case 6:
+        name = "sampled_row";
+        break;
+    case 7:
+        name = "cbf_margin";
+        break;
+    case 8:
+        name = "u_max";
+        break;
+    case 9:
+        name = "feas_tol";
+        break;
+    case 10:
+        name = "Kp";
+        break;
+    case 11:
+        name = "Kd";
+        break;
+    case 12:
+        name = "cbf_c";
+        break;
+    case 13:
+        name = "cbf_r";
+        break;
+    case 14:
+        name = "meas_min";
+        break;
+    case 15:
+        name = "meas_max";
+        break;
+    case 16:
+        name = "ref_min";
+        break;
+    case 17:
+        name = "ref_max";
+        break;
+    case 18:
+        name = "control_period";
+        break;
+    default:
+        break;
+    }
+    return name;
 }
 
 int cbf_reach_avoid_param_check(const cbf_reach_avoid_params_t *p)

@@ -19,37 +19,86 @@ static int sg_isfinite(double x)
 }
 
 /* ---- parameter domains (generated from the declarations; see `safegen show iadp_pendulum`) ---- */
-/* names as a character table (no pointer table: nothing to relocate, it stays in read-only memory) */
-static const char sg_param_names[24][15] = {
-    "gbar",
-    "Q",
-    "cbar",
-    "beta",
-    "Gamma",
-    "kc",
-    "ke",
-    "P",
-    "record_every",
-    "W0",
-    "policy",
-    "W_max",
-    "u_init",
-    "safety_filter",
-    "alpha",
-    "cbf_gbar",
-    "feas_tol",
-    "p_min",
-    "p_max",
-    "meas_min",
-    "meas_max",
-    "ref_min",
-    "ref_max",
-    "control_period",
-};
-
 const char *iadp_pendulum_param_name(int index)
 {
-    return (index >= 0 && index < 24) ? sg_param_names[index] : "";
+    const char *name = ""; /* string literals: read-only, no table to relocate */
+    switch (index) {
+    case 0:
+        name = "gbar";
+        break;
+    case 1:
+        name = "Q";
+        break;
+    case 2:
+        name = "cbar";
+        break;
+    case 3:
+        name = "beta";
+        break;
+    case 4:
+        name = "Gamma";
+        break;
+    case 5:
+        name = "kc";
+        break;
+    case 6:
+        name = "ke";
+        break;
+    case 7:
+        name = "P";
+        break;
+    case 8:
+        name = "record_every";
+        break;
+    case 9:
+        name = "W0";
+        break;
+    case 10:
+        name = "policy";
+        break;
+    case 11:
+        name = "W_max";
+        break;
+    case 12:
+        name = "u_init";
+        break;
+    case 13:
+        name = "safety_filter";
+        break;
+    case 14:
+        name = "alpha";
+        break;
+    case 15:
+        name = "cbf_gbar";
+        break;
+    case 16:
+        name = "feas_tol";
+        break;
+    case 17:
+        name = "p_min";
+        break;
+    case 18:
+        name = "p_max";
+        break;
+    case 19:
+        name = "meas_min";
+        break;
+    case 20:
+        name = "meas_max";
+        break;
+    case 21:
+        name = "ref_min";
+        break;
+    case 22:
+        name = "ref_max";
+        break;
+    case 23:
+        name = "control_period";
+        break;
+    default:
+        break;
+    }
+    return name;
 }
 
 int iadp_pendulum_param_check(const iadp_pendulum_params_t *p)

@@ -19,39 +19,92 @@ static int sg_isfinite(double x)
 }
 
 /* ---- parameter domains (generated from the declarations; see `safegen show iadp_track_3dof`) ---- */
-/* names as a character table (no pointer table: nothing to relocate, it stays in read-only memory) */
-static const char sg_param_names[26][15] = {
-    "gbar",
-    "k1",
-    "k2",
-    "Q",
-    "cbar",
-    "beta",
-    "Gamma",
-    "kc",
-    "ke",
-    "P",
-    "record_every",
-    "W0",
-    "policy",
-    "W_max",
-    "critic",
-    "tde_source",
-    "diff_filter",
-    "tde_sync",
-    "u_init",
-    "meas_min",
-    "meas_max",
-    "ref_min",
-    "ref_max",
-    "cmd_min",
-    "cmd_max",
-    "control_period",
-};
-
 const char *iadp_track_3dof_param_name(int index)
 {
-    return (index >= 0 && index < 26) ? sg_param_names[index] : "";
+    const char *name = ""; /* string literals: read-only, no table to relocate */
+    switch (index) {
+    case 0:
+        name = "gbar";
+        break;
+    case 1:
+        name = "k1";
+        break;
+    case 2:
+        name = "k2";
+        break;
+    case 3:
+        name = "Q";
+        break;
+    case 4:
+        name = "cbar";
+        break;
+    case 5:
+        name = "beta";
+        break;
+    case 6:
+        name = "Gamma";
+        break;
+    case 7:
+        name = "kc";
+        break;
+    case 8:
+        name = "ke";
+        break;
+    case 9:
+        name = "P";
+        break;
+    case 10:
+        name = "record_every";
+        break;
+    case 11:
+        name = "W0";
+        break;
+    case 12:
+        name = "policy";
+        break;
+    case 13:
+        name = "W_max";
+        break;
+    case 14:
+        name = "critic";
+        break;
+    case 15:
+        name = "tde_source";
+        break;
+    case 16:
+        name = "diff_filter";
+        break;
+    case 17:
+        name = "tde_sync";
+        break;
+    case 18:
+        name = "u_init";
+        break;
+    case 19:
+        name = "meas_min";
+        break;
+    case 20:
+        name = "meas_max";
+        break;
+    case 21:
+        name = "ref_min";
+        break;
+    case 22:
+        name = "ref_max";
+        break;
+    case 23:
+        name = "cmd_min";
+        break;
+    case 24:
+        name = "cmd_max";
+        break;
+    case 25:
+        name = "control_period";
+        break;
+    default:
+        break;
+    }
+    return name;
 }
 
 int iadp_track_3dof_param_check(const iadp_track_3dof_params_t *p)

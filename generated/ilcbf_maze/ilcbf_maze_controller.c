@@ -19,54 +19,137 @@ static int sg_isfinite(double x)
 }
 
 /* ---- parameter domains (generated from the declarations; see `safegen show ilcbf_maze`) ---- */
-/* names as a character table (no pointer table: nothing to relocate, it stays in read-only memory) */
-static const char sg_param_names[41][18] = {
-    "il_range",
-    "il_fov",
-    "v_eps",
-    "sampled_fov",
-    "dbscan_eps",
-    "min_pts",
-    "k_max",
-    "degree",
-    "n_irls",
-    "gamma_min",
-    "d_safe",
-    "zeta_max",
-    "alpha0",
-    "alpha_bar",
-    "alpha_min",
-    "alpha_guard",
-    "sampled_row",
-    "cbf_margin",
-    "P",
-    "Q",
-    "c1",
-    "c2",
-    "k_v",
-    "v_ref",
-    "sub_range",
-    "sub_clearance",
-    "subgoal_tol",
-    "goal_snap",
-    "sub_memory",
-    "sub_memory_radius",
-    "subgoal_timeout",
-    "subgoal_progress",
-    "u_max",
-    "v_max",
-    "feas_tol",
-    "qp_fallback",
-    "meas_min",
-    "meas_max",
-    "ref_min",
-    "ref_max",
-    "control_period",
-};
-
 const char *ilcbf_maze_param_name(int index)
 {
-    return (index >= 0 && index < 41) ? sg_param_names[index] : "";
+    const char *name = ""; /* string literals: read-only, no table to relocate */
+    switch (index) {
+    case 0:
+        name = "il_range";
+        break;
+    case 1:
+        name = "il_fov";
+        break;
+    case 2:
+        name = "v_eps";
+        break;
+    case 3:
+        name = "sampled_fov";
+        break;
+    case 4:
+        name = "dbscan_eps";
+        break;
+    case 5:
+        name = "min_pts";
+        break;
+    case 6:
+        name = "k_max";
+        break;
+    case 7:
+        name = "degree";
+        break;
+    case 8:
+        name = "n_irls";
+        break;
+    case 9:
+        name = "gamma_min";
+        break;
+    case 10:
+        name = "d_safe";
+        break;
+    case 11:
+        name = "zeta_max";
+        break;
+    case 12:
+        name = "alpha0";
+        break;
+    case 13:
+        name = "alpha_bar";
+        break;
+    case 14:
+        name = "alpha_min";
+        break;
+    case 15:
+        name = "alpha_guard";
+        break;
+    case 16:
+        name = "sampled_row";
+        break;
+    case 17:
+        name = "cbf_margin";
+        break;
+    case 18:
+        name = "P";
+        break;
+    case 19:
+        name = "Q";
+        break;
+    case 20:
+        name = "c1";
+        break;
+    case 21:
+        name = "c2";
+        break;
+    case 22:
+        name = "k_v";
+        break;
+    case 23:
+        name = "v_ref";
+        break;
+    case 24:
+        name = "sub_range";
+        break;
+    case 25:
+        name = "sub_clearance";
+        break;
+    case 26:
+        name = "subgoal_tol";
+        break;
+    case 27:
+        name = "goal_snap";
+        break;
+    case 28:
+        name = "sub_memory";
+        break;
+    case 29:
+        name = "sub_memory_radius";
+        break;
+    case 30:
+        name = "subgoal_timeout";
+        break;
+    case 31:
+        name = "subgoal_progress";
+        break;
+    case 32:
+        name = "u_max";
+        break;
+    case 33:
+        name = "v_max";
+        break;
+    case 34:
+        name = "feas_tol";
+        break;
+    case 35:
+        name = "qp_fallback";
+        break;
+    case 36:
+        name = "meas_min";
+        break;
+    case 37:
+        name = "meas_max";
+        break;
+    case 38:
+        name = "ref_min";
+        break;
+    case 39:
+        name = "ref_max";
+        break;
+    case 40:
+        name = "control_period";
+        break;
+    default:
+        break;
+    }
+    return name;
 }
 
 int ilcbf_maze_param_check(const ilcbf_maze_params_t *p)

@@ -19,31 +19,68 @@ static int sg_isfinite(double x)
 }
 
 /* ---- parameter domains (generated from the declarations; see `safegen show issblf_quadrotor`) ---- */
-/* names as a character table (no pointer table: nothing to relocate, it stays in read-only memory) */
-static const char sg_param_names[18][15] = {
-    "gbar",
-    "L1",
-    "L2",
-    "eps_lo",
-    "eps_hi",
-    "gbar_att",
-    "kp_att",
-    "kd_att",
-    "yaw_ref",
-    "tde_source",
-    "diff_filter",
-    "tde_sync",
-    "acc_init",
-    "meas_min",
-    "meas_max",
-    "ref_min",
-    "ref_max",
-    "control_period",
-};
-
 const char *issblf_quadrotor_param_name(int index)
 {
-    return (index >= 0 && index < 18) ? sg_param_names[index] : "";
+    const char *name = ""; /* string literals: read-only, no table to relocate */
+    switch (index) {
+    case 0:
+        name = "gbar";
+        break;
+    case 1:
+        name = "L1";
+        break;
+    case 2:
+        name = "L2";
+        break;
+    case 3:
+        name = "eps_lo";
+        break;
+    case 4:
+        name = "eps_hi";
+        break;
+    case 5:
+        name = "gbar_att";
+        break;
+    case 6:
+        name = "kp_att";
+        break;
+    case 7:
+        name = "kd_att";
+        break;
+    case 8:
+        name = "yaw_ref";
+        break;
+    case 9:
+        name = "tde_source";
+        break;
+    case 10:
+        name = "diff_filter";
+        break;
+    case 11:
+        name = "tde_sync";
+        break;
+    case 12:
+        name = "acc_init";
+        break;
+    case 13:
+        name = "meas_min";
+        break;
+    case 14:
+        name = "meas_max";
+        break;
+    case 15:
+        name = "ref_min";
+        break;
+    case 16:
+        name = "ref_max";
+        break;
+    case 17:
+        name = "control_period";
+        break;
+    default:
+        break;
+    }
+    return name;
 }
 
 int issblf_quadrotor_param_check(const issblf_quadrotor_params_t *p)

@@ -19,29 +19,62 @@ static int sg_isfinite(double x)
 }
 
 /* ---- parameter domains (generated from the declarations; see `safegen show issblf_tool_2dof`) ---- */
-/* names as a character table (no pointer table: nothing to relocate, it stays in read-only memory) */
-static const char sg_param_names[16][15] = {
-    "gbar",
-    "L1",
-    "L2",
-    "eps_lo",
-    "eps_hi",
-    "tde_source",
-    "diff_filter",
-    "tde_sync",
-    "u_init",
-    "meas_min",
-    "meas_max",
-    "ref_min",
-    "ref_max",
-    "cmd_min",
-    "cmd_max",
-    "control_period",
-};
-
 const char *issblf_tool_2dof_param_name(int index)
 {
-    return (index >= 0 && index < 16) ? sg_param_names[index] : "";
+    const char *name = ""; /* string literals: read-only, no table to relocate */
+    switch (index) {
+    case 0:
+        name = "gbar";
+        break;
+    case 1:
+        name = "L1";
+        break;
+    case 2:
+        name = "L2";
+        break;
+    case 3:
+        name = "eps_lo";
+        break;
+    case 4:
+        name = "eps_hi";
+        break;
+    case 5:
+        name = "tde_source";
+        break;
+    case 6:
+        name = "diff_filter";
+        break;
+    case 7:
+        name = "tde_sync";
+        break;
+    case 8:
+        name = "u_init";
+        break;
+    case 9:
+        name = "meas_min";
+        break;
+    case 10:
+        name = "meas_max";
+        break;
+    case 11:
+        name = "ref_min";
+        break;
+    case 12:
+        name = "ref_max";
+        break;
+    case 13:
+        name = "cmd_min";
+        break;
+    case 14:
+        name = "cmd_max";
+        break;
+    case 15:
+        name = "control_period";
+        break;
+    default:
+        break;
+    }
+    return name;
 }
 
 int issblf_tool_2dof_param_check(const issblf_tool_2dof_params_t *p)

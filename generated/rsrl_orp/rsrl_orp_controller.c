@@ -19,38 +19,89 @@ static int sg_isfinite(double x)
 }
 
 /* ---- parameter domains (generated from the declarations; see `safegen show rsrl_orp`) ---- */
-/* names as a character table (no pointer table: nothing to relocate, it stays in read-only memory) */
-static const char sg_param_names[25][15] = {
-    "Gamma",
-    "kc",
-    "ke",
-    "P",
-    "xi",
-    "xi_rate",
-    "alg4_data",
-    "probe_amp",
-    "probe_decay",
-    "pd_guard",
-    "pd_floor",
-    "replay",
-    "W_max",
-    "W0",
-    "Q",
-    "R",
-    "grid_lower",
-    "grid_upper",
-    "grid_count",
-    "replace_every",
-    "meas_min",
-    "meas_max",
-    "ref_min",
-    "ref_max",
-    "control_period",
-};
-
 const char *rsrl_orp_param_name(int index)
 {
-    return (index >= 0 && index < 25) ? sg_param_names[index] : "";
+    const char *name = ""; /* string literals: read-only, no table to relocate */
+    switch (index) {
+    case 0:
+        name = "Gamma";
+        break;
+    case 1:
+        name = "kc";
+        break;
+    case 2:
+        name = "ke";
+        break;
+    case 3:
+        name = "P";
+        break;
+    case 4:
+        name = "xi";
+        break;
+    case 5:
+        name = "xi_rate";
+        break;
+    case 6:
+        name = "alg4_data";
+        break;
+    case 7:
+        name = "probe_amp";
+        break;
+    case 8:
+        name = "probe_decay";
+        break;
+    case 9:
+        name = "pd_guard";
+        break;
+    case 10:
+        name = "pd_floor";
+        break;
+    case 11:
+        name = "replay";
+        break;
+    case 12:
+        name = "W_max";
+        break;
+    case 13:
+        name = "W0";
+        break;
+    case 14:
+        name = "Q";
+        break;
+    case 15:
+        name = "R";
+        break;
+    case 16:
+        name = "grid_lower";
+        break;
+    case 17:
+        name = "grid_upper";
+        break;
+    case 18:
+        name = "grid_count";
+        break;
+    case 19:
+        name = "replace_every";
+        break;
+    case 20:
+        name = "meas_min";
+        break;
+    case 21:
+        name = "meas_max";
+        break;
+    case 22:
+        name = "ref_min";
+        break;
+    case 23:
+        name = "ref_max";
+        break;
+    case 24:
+        name = "control_period";
+        break;
+    default:
+        break;
+    }
+    return name;
 }
 
 int rsrl_orp_param_check(const rsrl_orp_params_t *p)
