@@ -55,8 +55,8 @@ def test_sweep_records_table_summary_and_a_failing_run(tmp_path, capsys):
     assert rc == 0
     recs = [json.loads(p.read_text()) for p in sorted((out / "records").glob("*.json"))]
     assert len(recs) == 2 and all(r["outcome"] == "finished" for r in recs)
-    statuses = sorted(r["status"] for r in recs)
-    assert statuses[0] == "ok" and statuses[1] != "ok"
+    statuses = [r["status"] for r in recs]
+    assert statuses.count("ok") == 1   # the other: implausible_input (200 rad/s is outside the velocity range)
     t = pq.read_table(out / "results.parquet")
     assert t.num_rows == 2 and "param.x2_0" in t.column_names and "metric.theta_rel_error" in t.column_names
     summ = json.loads((out / "summary.json").read_text())
