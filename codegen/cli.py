@@ -418,6 +418,19 @@ _seed = _bounded(int, lambda v: 0 <= v < 2 ** 63, "must be in 0 .. 2^63 - 1")
 
 
 # ---------------------------------------------------------------------- main
+def add_campaign_options(sp, default_out: str) -> None:
+    """How a campaign's runs execute (shared by sweep and falsify)."""
+    from .campaign import DEFAULT_TIMEOUT
+
+    sp.add_argument("--backend", choices=("c", "python"), default="c")
+    sp.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="local parallel runs (default: cores)")
+    sp.add_argument("--scheduler", metavar="ADDRESS", help="a Dask scheduler (tcp://host:8786) instead of the local pool")
+    sp.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT,
+                    help=f"seconds a run may take (default {DEFAULT_TIMEOUT:g})")
+    sp.add_argument("--out", metavar="DIR", help=f"campaign folder (default {default_out})")
+    sp.add_argument("--resume", action="store_true", help="continue the campaign in --out, skipping finished runs")
+
+
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="safegen", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG,
@@ -472,12 +485,7 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--seed-param", default="seed", help="parameter the seeds set (default seed)")
     sp.add_argument("--design-seed", type=int, default=0, help="seed of the random design (default 0)")
     add_set(sp)
-    sp.add_argument("--backend", choices=("c", "python"), default="c")
-    sp.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="local parallel runs (default: cores)")
-    sp.add_argument("--scheduler", metavar="ADDRESS", help="a Dask scheduler (tcp://host:8786) instead of the local pool")
-    sp.add_argument("--timeout", type=float, default=600.0, help="seconds a run may take (default 600)")
-    sp.add_argument("--out", metavar="DIR", help="campaign folder (default campaigns/MODEL)")
-    sp.add_argument("--resume", action="store_true", help="continue the campaign in --out, skipping finished runs")
+    add_campaign_options(sp, "campaigns/MODEL")
     sp.set_defaults(fn=cmd_sweep)
 
     sp = sub.add_parser(
@@ -494,12 +502,7 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--method", choices=("cmaes", "random"), default="cmaes")
     sp.add_argument("--seed", type=int, default=0, help="seed of the search (default 0)")
     add_set(sp)
-    sp.add_argument("--backend", choices=("c", "python"), default="c")
-    sp.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    sp.add_argument("--scheduler", metavar="ADDRESS")
-    sp.add_argument("--timeout", type=float, default=600.0)
-    sp.add_argument("--out", metavar="DIR", help="campaign folder (default campaigns/MODEL-falsify-METHOD)")
-    sp.add_argument("--resume", action="store_true")
+    add_campaign_options(sp, "campaigns/MODEL-falsify-METHOD")
     sp.set_defaults(fn=cmd_falsify)
 
     sp = sub.add_parser("check", help="generated C vs CasADi per function, then C vs Python closed loop")
