@@ -99,6 +99,20 @@ def cmd_show(args) -> int:
           "outside it init returns bad_params and <model>_param_check names the parameter)")
     if any(r[1].endswith(")") and ", ...]" in r[1] for r in rows):
         print("  (long vectors shortened; `safegen show MODEL --full` prints every value)")
+    if m.mujoco is not None:
+        from .plants.mujoco_arm import mismatch_params
+
+        mj = mismatch_params(m.mujoco)
+        print(f"\nMuJoCo plant (--plant mujoco: {Path(m.mujoco.urdf).name}; model mismatch the controller does not "
+              "know, --set NAME=VALUE):")
+        rows = [(pr.name, shown(pr), pr.unit, pr.domain_text(), pr.doc) for pr in mj]
+        head = ("name", "default", "unit", "domain")
+        w = [max(len(r[i]) for r in rows + [head + ("",)]) for i in range(len(head))]
+        print("  " + "  ".join(f"{h:<{w[i]}}" for i, h in enumerate(head)) + "  meaning")
+        for r in rows:
+            print("  " + "  ".join(f"{r[i]:<{w[i]}}" for i in range(len(head))) + f"  {r[-1]}")
+        roles = "; ".join(f"{nm}: {role}" for nm, role in m.mujoco.param_roles)
+        print(f"  (the declared plant parameters on MuJoCo: {roles})")
     tolerances = [pr for pr in m.param_set if pr.tolerance]
     if tolerances:
         from .precision import carry_tolerance
@@ -188,24 +202,37 @@ def _progress(label):
 
 
 def cmd_run(args) -> int:
-    from . import build
+    from . import build, plants
+    from .params import parse_assignments
     from .results import build_summary, write_csv, write_summary
-    from .simulate import run_python
+    from .simulate import CompiledController, PythonController, run_loop, run_python
 
     m = _load(args.model)
     if args.precision != "double" and args.backend != "c":
         raise ParameterError(f"--precision {args.precision} is a property of the generated C controller; the "
                              "Python reference computes in double (use --backend c)")
-    values = _values(m, args.set, args.precision)
-    out = Path(args.out) if args.out else Path("runs") / m.name / args.backend
-    _say(f"{m.name}: {m.scenario.steps(values)} steps at {values['control_period'][0]:g} s, backend {args.backend}")
+    if args.mismatch and args.plant != "mujoco":
+        raise ParameterError("--mismatch is a MuJoCo plant preset: add --plant mujoco")
+    if args.plant == "mujoco" and args.mismatch:
+        _say(f"{m.name}: the {args.mismatch} mismatch preset needs the nominal run's peak torques (C harness) ...")
+    values, plant, plant_info = plants.make(m, args.plant, parse_assignments(args.set or []), args.precision,
+                                            args.mismatch)
+    label = args.backend if args.plant == "generated" else f"{args.backend}+{args.plant}"
+    out = Path(args.out) if args.out else Path("runs") / m.name / label
+    _say(f"{m.name}: {m.scenario.steps(values)} steps at {values['control_period'][0]:g} s, backend {args.backend}"
+         + ("" if args.plant == "generated" else f", plant {args.plant}"))
     t0 = time.perf_counter()
-    if args.backend == "c":
+    if args.plant == "generated" and args.backend == "c":
         res = build.run_c(m, values, out_dir=out, precision=args.precision)
-    else:
+    elif args.plant == "generated":
         res = run_python(m, values, progress=_progress("python reference"))
         write_csv(out / "trajectory.csv", res.columns, res.data)
+    else:
+        ctrl = CompiledController(m, values, args.precision) if args.backend == "c" else PythonController(m, values)
+        res = run_loop(m, values, ctrl, plant, label, progress=_progress(f"{label} loop"))
+        write_csv(out / "trajectory.csv", res.columns, res.data)
     summary = build_summary(m, values, res)
+    summary["plant"] = plant_info
     summary["wall_time_s"] = round(time.perf_counter() - t0, 3)
     write_summary(out / "summary.json", summary)
     if args.json:
@@ -268,6 +295,8 @@ def cmd_check(args) -> int:
     from . import check
 
     m = _load(args.model)
+    if args.plant == "mujoco":
+        return _check_mujoco(m, args)
     values = _values(m, args.set)
     if args.precision == "single":
         return _check_single(m, values, _values(m, args.set, "single"), args)
@@ -289,6 +318,37 @@ def cmd_check(args) -> int:
     print(f"  worst relative deviation (|c - py| / max|py|): {rel:.3e}; "
           f"loop sensitivity floor (relative): {frel:.3e}")
     ok &= lc.ok
+    print("check: " + ("passed" if ok else "FAILED"))
+    return 0 if ok else 1
+
+
+def _check_mujoco(m, args) -> int:
+    """`safegen check MODEL --plant mujoco`: MuJoCo's dynamics against the generated plant's at random states,
+    then the generated C controller on MuJoCo against the C harness over a short window."""
+    from . import check
+    from .params import parse_assignments
+    from .plants import mujoco_arm
+
+    if args.precision != "double":
+        raise ParameterError("--plant mujoco is checked with the double controller")
+    rest, mine = mujoco_arm.split_overrides(m, parse_assignments(args.set or []))
+    if mine:
+        raise ParameterError(f"{', '.join(sorted(mine))}: the MuJoCo check compares the plants without mismatch; "
+                             "run a mismatched plant with `safegen run --plant mujoco`")
+    values = m.resolve(rest)
+    mj = mujoco_arm.resolve(m, values, {})
+    _say(f"{m.name}: MuJoCo ({Path(m.mujoco.urdf).name}) vs the generated plant's dynamics, {args.samples} random "
+         "states and torques")
+    dc = check.check_mujoco_dynamics(m, values, mj, samples=args.samples)
+    print(f"  {'ok ' if dc.ok else 'BAD'} xdot  worst abs {dc.worst_abs:.3e}  rel {dc.worst_rel:.3e}  "
+          f"(tolerance {check.MUJOCO_DYNAMICS_RTOL:g} relative)")
+    window = min(check.MUJOCO_WINDOW_S, float(values["duration"][0]))
+    _say(f"{m.name}: closed loop over the first {window:g} s, generated C controller on MuJoCo vs the C harness")
+    lc, _, _ = check.check_mujoco_loop(m, values, mj, rtol=args.rtol, atol=args.atol)
+    print(f"  status mujoco={lc.status_c} harness={lc.status_py}; steps mujoco={lc.steps_c} harness={lc.steps_py}; "
+          f"monitor counts equal: {lc.monitors_equal}")
+    _print_loop_table(lc, "|mujoco - c|", "max|c|", "  <-- exceeds")
+    ok = dc.ok and lc.ok
     print("check: " + ("passed" if ok else "FAILED"))
     return 0 if ok else 1
 
@@ -642,6 +702,18 @@ def parser() -> argparse.ArgumentParser:
     add_precision(sp, "real type of the generated controller")
     sp.set_defaults(fn=cmd_build)
 
+    def add_plant(p):
+        from .plants.mujoco_arm import PRESETS
+
+        p.add_argument("--plant", choices=("generated", "mujoco"), default="generated",
+                       help="generated: the declaration's own dynamics (default; with --backend c the compiled "
+                            "harness); mujoco: a MuJoCo model of the robot's URDF, driven by the generated C "
+                            "controller through its Python binding (the arm models; its mj_* parameters are "
+                            "listed by `safegen show MODEL`)")
+        p.add_argument("--mismatch", choices=sorted(PRESETS), default=None,
+                       help="a MuJoCo model-mismatch preset applied before the --set values: " +
+                            "; ".join(f"{k}: {v}" for k, v in PRESETS.items()).replace("%", "%%"))
+
     def add_set(p):
         p.add_argument("--set", action="append", metavar="NAME=VALUE", default=[],
                        help="override a parameter listed by `safegen show` (repeatable); "
@@ -658,12 +730,14 @@ def parser() -> argparse.ArgumentParser:
         epilog="examples:\n"
                "  safegen run blf_cl_2dof --set duration=20\n"
                "  safegen run cbf_reach_avoid --set alpha_mode=0 --set alpha=[4,1] --json\n"
-               "  safegen run iadp_pendulum --backend python --out /tmp/py")
+               "  safegen run iadp_pendulum --backend python --out /tmp/py\n"
+               "  safegen run blf_cl_ur5 --plant mujoco --mismatch realistic --set duration=20")
     sp.add_argument("model")
     sp.add_argument("--backend", choices=("c", "python"), default="c",
-                    help="c: compiled harness (default); python: the CasADi/numpy reference")
+                    help="c: the generated C controller (default); python: the CasADi/numpy reference")
+    add_plant(sp)
     add_set(sp)
-    sp.add_argument("--out", metavar="DIR", help="output folder (default runs/MODEL/BACKEND)")
+    sp.add_argument("--out", metavar="DIR", help="output folder (default runs/MODEL/BACKEND[+PLANT])")
     sp.add_argument("--json", action="store_true",
                     help="print status, steps and metrics as JSON instead of the short table")
     add_precision(sp, "the C backend's controller")
@@ -754,8 +828,16 @@ def parser() -> argparse.ArgumentParser:
     add_campaign_options(sp, "campaigns/MODEL-falsify-METHOD")
     sp.set_defaults(fn=cmd_falsify)
 
-    sp = sub.add_parser("check", help="generated C vs CasADi per function, then C vs Python closed loop")
+    sp = sub.add_parser("check", help="generated C vs CasADi per function, then C vs Python closed loop",
+                        description="Every generated C function against its CasADi Function at random inputs, then "
+                                    "the closed loop of the C harness against the Python reference (per signal, "
+                                    "against the loop's own sensitivity floor). With --plant mujoco instead: the "
+                                    "MuJoCo model of the robot against the generated plant's dynamics at random "
+                                    "states, and the generated controller on MuJoCo against the C harness over the "
+                                    "first second.")
     sp.add_argument("model")
+    sp.add_argument("--plant", choices=("generated", "mujoco"), default="generated",
+                    help="mujoco: check the MuJoCo plant of an arm model (no mismatch) instead")
     add_set(sp)
     sp.add_argument("--rtol", type=float, default=1e-9, help="closed-loop relative tolerance (default 1e-9)")
     sp.add_argument("--atol", type=float, default=1e-12, help="closed-loop absolute tolerance (default 1e-12)")

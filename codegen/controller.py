@@ -34,21 +34,25 @@ def _binding_source() -> Path:
     return Path(export.HARNESS) / "sg_binding.c"
 
 
-def library_path(model, root: Path | None = None) -> Path:
-    """Where the model's binding library is built."""
+def library_path(model, root: Path | None = None, precision: str = "double") -> Path:
+    """Where the model's binding library is built (in the precision's generated tree)."""
+    root = export.root_for(precision) if root is None else root
     return build.model_dir(model, root) / "build" / f"lib{model.name}_binding.so"
 
 
-def build_library(model, root: Path | None = None) -> Path:
+def build_library(model, root: Path | None = None, precision: str = "double") -> Path:
     """Compile ``harness/sg_binding.c`` with the model's controller objects into a shared library
-    (rebuilt when the binding source or an object is newer)."""
-    build.ensure_built(model, root)            # generated/ current, controller objects compiled
+    (rebuilt when the binding source or an object is newer).  ``precision``: the controller's real
+    type; the binding's interface is double either way (a single controller converts at its boundary,
+    saturating, as the C harness does)."""
+    root = export.root_for(precision) if root is None else root
+    build.ensure_built(model, root, precision)  # sources current, controller objects compiled
     d = build.model_dir(model, root)
     objs = [d / "build" / f"{model.name}_controller.o", d / "build" / f"{model.name}_controller_kernels.o",
             d / "build" / f"{model.name}_plant.o", d / "build" / f"{model.name}_plant_kernels.o",
             d / "build" / f"{model.name}_scenario_kernels.o"]
     src = _binding_source()
-    lib = library_path(model, root)
+    lib = library_path(model, root, precision)
     deps = [src, d / "sg_harness_config.h", *objs]
     if lib.exists() and all(lib.stat().st_mtime >= p.stat().st_mtime for p in deps):
         return lib
@@ -72,8 +76,9 @@ class Controller:
     first parameter outside its domain (as the generated ``<model>_param_check`` sees it).
     """
 
-    def __init__(self, model, values: Mapping[str, np.ndarray], lib_path: Path):
+    def __init__(self, model, values: Mapping[str, np.ndarray], lib_path: Path, precision: str = "double"):
         self.model = model
+        self.precision = precision
         self.values = {k: np.array(v, copy=True) for k, v in values.items()}
         lib = ctypes.CDLL(str(lib_path))
         self._lib = lib
@@ -169,13 +174,12 @@ def load(model, params: Mapping[str, object] | None = None, precision: str = "do
     ``params`` overriding the declared defaults (validated against their domains first).
 
     The model must have been generated (``safegen build MODEL``); its controller objects and the
-    binding library are compiled here if needed.  Only ``precision="double"`` is available.
+    binding library are compiled here if needed.  ``precision="single"`` loads the controller generated
+    in float (its sources are generated on demand, as ``safegen run --precision single`` does).
     """
-    if precision != "double":
-        raise BuildError(f"precision {precision!r}: the Python binding is built in double precision only")
     if isinstance(model, str):
         import safegen.models as catalogue
 
         model = catalogue.load(model)
-    values = model.resolve(params or {})
-    return Controller(model, values, build_library(model, root))
+    values = model.resolve(params or {}, precision)
+    return Controller(model, values, build_library(model, root, precision), precision)

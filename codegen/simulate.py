@@ -8,52 +8,87 @@ Time is owned here, not by the controller.  Step k (t_k = k h, h = control_perio
 3. ``status, u_k = controller.step(y_k, r_k)``; a non-zero status ends the run, except an advisory
    one (``status.advisory``: a valid new command, e.g. braking), which is counted;
 4. evaluate the scenario signals at (t_k, x_k, r_k), update the monitors, log the row;
-5. integrate the plant over [t_k, t_k + h] with u_k held (zero-order hold) by ``substeps`` RK4 steps;
-   after each, monitors declared ``fine`` are checked at (t, x, r(t)) of that sub-step.
+5. advance the plant over [t_k, t_k + h] with u_k held (zero-order hold) by ``substeps`` sub-steps
+   (RK4 for the declared plant); after each, monitors declared ``fine`` are checked at (t, x, r(t)).
 
-The C harness implements exactly this loop (``harness/sg_harness.c``).
+The C harness implements exactly this loop (``harness/sg_harness.c``).  Either side is
+interchangeable (:func:`run_loop`): the controller is the Python reference (:class:`PythonController`)
+or the generated C through its binding (:class:`CompiledController`), the plant the declared one or
+a MuJoCo model of the same robot (``safegen.plants``).
 """
 from __future__ import annotations
 
 import time
-from typing import Callable, Mapping
+from typing import Callable, Mapping, Protocol
 
 import numpy as np
 
 from . import status as st
 from .noise import NormalNoise
+from .plants.generated import GeneratedPlant
 from .results import MonitorBank, RunResult, columns
 
 
-def rk4_step(f: Callable, x: np.ndarray, u: np.ndarray, p: np.ndarray, h: float) -> np.ndarray:
-    """Classical 4th-order Runge-Kutta step of xdot = f(x, u, p) with u held."""
-    k1 = f(x, u, p)
-    k2 = f(x + 0.5 * h * k1, u, p)
-    k3 = f(x + 0.5 * h * k2, u, p)
-    k4 = f(x + h * k3, u, p)
-    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+class LoopController(Protocol):
+    """The controller side of the loop: ``init() -> status``, ``step(meas, ref) -> (status, u)`` and the
+    logged controller quantities after a step (``logs()``, in ``controller.log_signals`` order)."""
+
+    def init(self) -> int: ...
+
+    def step(self, meas: np.ndarray, ref: np.ndarray) -> tuple[int, np.ndarray]: ...
+
+    def logs(self) -> list[np.ndarray]: ...
 
 
-class PlantSim:
-    """Numeric plant with mutable parameters (events change them during a run)."""
+class PythonController:
+    """The Python reference runtime of the model's controller method."""
 
     def __init__(self, model, values: Mapping[str, np.ndarray]):
-        self.model = model
-        self.fn = model.plant.deriv_function("plant_deriv")
-        self.pvals = {p.name: np.asarray(values[p.name], float).copy() for p in model.plant.params}
+        self.rt = model.controller.python_runtime(values)
+        self.signals = model.controller.log_signals
 
-    def p(self) -> np.ndarray:
-        return np.concatenate([self.pvals[p.name] for p in self.model.plant.params]) \
-            if self.model.plant.params else np.zeros(0)
+    def init(self) -> int:
+        return self.rt.init()
 
-    def deriv(self, x, u, p):
-        return np.asarray(self.fn(x, u, p), float).reshape(-1)
+    def step(self, meas, ref):
+        return self.rt.step(meas, ref)
+
+    def logs(self) -> list[np.ndarray]:
+        return [np.asarray(getattr(self.rt.state, s.name), float).reshape(-1, order="F") for s in self.signals]
+
+
+class CompiledController:
+    """The generated C controller through its Python binding (``safegen.controller``)."""
+
+    def __init__(self, model, values: Mapping[str, np.ndarray], precision: str = "double"):
+        from . import controller
+
+        self.ctrl = controller.Controller(model, values, controller.build_library(model, precision=precision),
+                                          precision=precision)
+
+    def init(self) -> int:
+        return self.ctrl.init()
+
+    def step(self, meas, ref):
+        u, code = self.ctrl.step(meas, ref)
+        return code, u
+
+    def logs(self) -> list[np.ndarray]:
+        return list(self.ctrl.learned().values())
 
 
 def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[float], None] | None = None,
                max_steps: int | None = None) -> RunResult:
-    """Run ``model``'s scenario with the Python reference controller."""
-    sc, ctrl = model.scenario, model.controller
+    """Run ``model``'s scenario with the Python reference controller on the declared plant."""
+    return run_loop(model, values, PythonController(model, values), GeneratedPlant(model, values), "python",
+                    progress, max_steps)
+
+
+def run_loop(model, values: Mapping[str, np.ndarray], ctrl: LoopController, plant, backend: str,
+             progress: Callable[[float], None] | None = None, max_steps: int | None = None) -> RunResult:
+    """The fixed-step closed loop of the module docstring with any controller and plant
+    (``safegen.plants``); ``backend`` labels the result (e.g. ``python``, ``c+mujoco``)."""
+    sc = model.scenario
     h = float(values["control_period"][0])
     nsub = int(values["substeps"][0])
     log_every = int(values["log_every"][0])
@@ -67,17 +102,14 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
         sig_fn = lambda t_, x_, r_: sig_fn0(t_, x_, r_, sigp)  # noqa: E731
     else:
         sig_fn = sig_fn0
-    plant = PlantSim(model, values)
     mons = MonitorBank(model, values)
     sensor = model.sensor
     if sensor is not None:
-        sensor_fn = sensor.function("sensor", model.plant)
         sp = np.concatenate([np.asarray(values[n], float).reshape(-1) for n in sensor.param_names]) \
             if sensor.param_names else np.zeros(0)
         noise = NormalNoise(int(values[sensor.seed_param][0])) if sensor.nw > 0 else None
-    rt = ctrl.python_runtime(values)
-    code = rt.init()
-    x = model.initial_state(values).astype(float)
+    code = ctrl.init()
+    plant.reset(model.initial_state(values).astype(float))
     applied = [False] * len(sc.events)
     rows, times = [], np.zeros(N, dtype=np.int64)
     status_name, done, advisory_steps = st.name(code), 0, 0
@@ -85,22 +117,21 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
     nu = model.plant.nu
     du_max, du_sq, u_prev, u_abs = np.zeros(nu), np.zeros(nu), np.zeros(nu), np.zeros(nu)
     if code == st.OK:
-        p = plant.p()
         for k in range(N):
             t = k * h
             for i, ev in enumerate(sc.events):
                 if not applied[i] and t >= float(values[ev.time][0]):
-                    plant.pvals[ev.target] = np.asarray(values[ev.value], float).copy()
+                    plant.set_param(ev.target, values[ev.value])
                     applied[i] = True
-                    p = plant.p()
             ref = np.asarray(ref_fn(t, rp), float).reshape(-1)
+            x = plant.x
             if sensor is None:
                 meas = x.copy()
             else:
                 w = np.array(noise.draw(sensor.nw)) if noise is not None else np.zeros(0)
-                meas = np.asarray(sensor_fn(t, x, u_prev, p, sp, w), float).reshape(-1)
+                meas = plant.measure(t, sp, w)
             t0 = time.perf_counter_ns()
-            code, u = rt.step(meas, ref)
+            code, u = ctrl.step(meas, ref)
             times[k] = time.perf_counter_ns() - t0
             if st.advisory(code):   # a valid new command (e.g. braking): the run goes on
                 advisory_steps += 1
@@ -118,22 +149,22 @@ def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[floa
             sig = np.asarray(sig_fn(t, x, ref), float).reshape(-1)
             mons.update(sig)
             if k % log_every == 0 or k == N - 1:
-                logs = [np.asarray(getattr(rt.state, s.name), float).reshape(-1, order="F")
-                        for s in ctrl.log_signals]
-                rows.append(np.concatenate([[t], x, u, ref, sig, *logs]))
+                rows.append(np.concatenate([[t], x, u, ref, sig, *ctrl.logs()]))
             hs = h / nsub
+            plant.hold(u)
             for j in range(nsub):
-                x = rk4_step(plant.deriv, x, u, p, hs)
+                plant.substep(hs)
                 if mons.any_fine:
                     ts = t + (j + 1) * hs
-                    mons.update_fine(np.asarray(sig_fn(ts, x, np.asarray(ref_fn(ts, rp), float)), float).reshape(-1))
+                    mons.update_fine(np.asarray(sig_fn(ts, plant.x, np.asarray(ref_fn(ts, rp), float)),
+                                                float).reshape(-1))
             done = k + 1
             if progress is not None and k % 1000 == 0:
                 progress(k / N)
-        if not np.all(np.isfinite(x)):
+        if not np.all(np.isfinite(plant.x)):
             status_name = "plant_nonfinite"
     data = np.array(rows) if rows else np.zeros((0, len(columns(model))))
-    res = RunResult(model.name, "python", columns(model), data, status_name, done, mons.summary(),
+    res = RunResult(model.name, backend, columns(model), data, status_name, done, mons.summary(),
                     step_time_ns=times[:max(done, 0)])
     res.extra["advisory_steps"] = advisory_steps
     res.extra["advisory_counts"] = advisory_counts

@@ -306,8 +306,16 @@ class Sensor:
     #: ``noise``/``param_syms`` only give sizes), e.g. an MX Function built with ``map`` so that the
     #: generated C is a loop instead of an unrolled expression (a ray-casting lidar: ``lidar.py``)
     fn: ca.Function | None = None
+    #: the same measurement with the plant's state derivative as an input (``xdot``, an SX symbol of
+    #: the state's size): ``expr_of_xdot`` with ``xdot := f(x, u, p)`` is ``expr``.  A sensor that reads
+    #: the plant's dynamics (accelerations for time-delay estimation) declares it, so that it can
+    #: measure a plant whose dynamics are not the declaration's (MuJoCo: ``safegen.plants``)
+    xdot: ca.SX | None = None
+    expr_of_xdot: ca.SX | None = None
 
     def __post_init__(self) -> None:
+        if (self.xdot is None) != (self.expr_of_xdot is None):
+            raise DeclarationError("sensor: declare xdot and expr_of_xdot together")
         if self.fn is not None:
             if self.fn.n_in() != 6 or self.fn.n_out() != 1 or self.fn.size2_out(0) != 1:
                 raise DeclarationError("sensor: fn must map (t, x, u, p, sp, w) to one column y")
@@ -345,6 +353,33 @@ class Sensor:
                          ["t", "x", "u", "p", "sp", "w"], ["y"])
         if fn.has_free():
             raise DeclarationError(f"sensor uses undeclared symbols: {fn.free_sx()}")
+        return fn
+
+    def reads_dynamics(self, plant: "Plant") -> bool:
+        """Whether the measurement depends on the command or on the plant's parameters (through xdot);
+        a prebuilt ``fn`` is assumed to."""
+        if self.fn is not None:
+            return True
+        up = ca.vertcat(plant.u, plant.p)
+        return up.numel() > 0 and bool(ca.depends_on(self.expr, up))
+
+    def function_of_xdot(self, fname: str, plant: "Plant") -> ca.Function:
+        """``fname(t, x, xdot, p, sp, w) -> y`` for a plant whose dynamics are not ``plant.xdot``.
+
+        A sensor that does not read the dynamics needs no ``expr_of_xdot``; one that does and has none
+        cannot measure an external plant (DeclarationError)."""
+        if self.expr_of_xdot is not None:
+            ins = [self.t, plant.x, self.xdot, plant.p, self.sp, self.noise]
+            expr = self.expr_of_xdot
+        elif not self.reads_dynamics(plant):
+            ins = [self.t, plant.x, ca.SX.sym("xdot", plant.nx), plant.p, self.sp, self.noise]
+            expr = self.expr
+        else:
+            raise DeclarationError("the sensor reads the plant's dynamics but declares no expr_of_xdot: it can "
+                                   "only measure the declared plant")
+        fn = ca.Function(fname, ins, [ca.densify(expr)], ["t", "x", "xdot", "p", "sp", "w"], ["y"])
+        if fn.has_free():
+            raise DeclarationError(f"sensor (of xdot) uses undeclared symbols: {fn.free_sx()}")
         return fn
 
 
@@ -463,6 +498,74 @@ class CommandLimits:
 
 
 # ====================================================================== model
+#: what a plant parameter of the declaration is in the MuJoCo model of the same robot
+MUJOCO_PARAM_ROLES = {
+    "payload_mass": "the mass [kg] of a point payload at the MuJoCo body ``payload_link``",
+    "joint_torque": "a joint torque [N m] added to the command (an external disturbance)",
+    "extra_state_rate": "enters only the derivatives of the states MuJoCo does not have (integrated beside it)",
+    "robot": "the robot itself (e.g. its true inertial parameters): MuJoCo takes it from the URDF, so it "
+             "cannot be changed with the MuJoCo plant",
+}
+
+
+@dataclass(frozen=True)
+class MujocoArm:
+    """How the plant of a model is built as a MuJoCo model of the same serial robot.
+
+    The plant's state must be ``[q, q', extra]``: ``q`` the positions of ``joints`` (MuJoCo joint names,
+    in state order), ``q'`` their velocities, ``extra`` states MuJoCo does not have (e.g. a drifting
+    massless tool), which are integrated beside MuJoCo from the declaration's own derivative rows.
+
+    ``urdf``: the robot description; ``lock``: joints fixed at a value (name, value), as the rigid-body
+    layer locks them; ``damping``: viscous friction per joint [N m s/rad] where the declaration assumes
+    one the URDF does not carry (None: the URDF's ``<dynamics damping>``); ``gravity``: the world's;
+    ``ee_link``: the body an unmodelled payload is attached to; ``payload_link``: the body of the
+    declared payload (if a plant parameter has role ``payload_mass``); ``param_roles``: (plant
+    parameter, role in :data:`MUJOCO_PARAM_ROLES`) for every plant parameter.
+    """
+
+    urdf: str
+    joints: tuple[str, ...]
+    param_roles: tuple[tuple[str, str], ...]
+    ee_link: str
+    lock: tuple[tuple[str, float], ...] = ()
+    damping: tuple[float, ...] | None = None
+    gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    payload_link: str | None = None
+    #: the realistic mismatch preset: armature [kg m^2] per joint (negative: that fraction of the smallest
+    #: diagonal entry of M(q0)) and an unmodelled payload [kg]
+    realistic_armature: float = -0.1
+    realistic_payload: float = 0.2
+    notes: str = ""
+
+    def __post_init__(self) -> None:
+        for name, role in self.param_roles:
+            if role not in MUJOCO_PARAM_ROLES:
+                raise DeclarationError(f"MuJoCo plant: parameter {name}: role {role!r} is not one of "
+                                       f"{sorted(MUJOCO_PARAM_ROLES)}")
+        if self.damping is not None and len(self.damping) != len(self.joints):
+            raise DeclarationError(f"MuJoCo plant: {len(self.damping)} damping values for {len(self.joints)} joints")
+        if any(r == "payload_mass" for _, r in self.param_roles) and self.payload_link is None:
+            raise DeclarationError("MuJoCo plant: a payload_mass parameter needs payload_link")
+
+    def role(self, param: str) -> str:
+        return dict(self.param_roles)[param]
+
+    def check_against(self, plant: "Plant") -> None:
+        """The declared plant fits: state ``[q, q', extra]`` with ``d q / dt = q'`` exactly, torque inputs,
+        a role for every plant parameter."""
+        n = len(self.joints)
+        if plant.nu != n or plant.nx < 2 * n:
+            raise DeclarationError(f"MuJoCo plant: {n} joints need {n} torques and a state [q, q', ...]; the plant "
+                                   f"has {plant.nu} inputs and {plant.nx} states")
+        kin = ca.simplify(plant.xdot[:n] - plant.x[n:2 * n])
+        if not all(kin[i].is_zero() for i in range(n)):
+            raise DeclarationError("MuJoCo plant: the plant's first n state derivatives are not its velocities q'")
+        missing = sorted({p.name for p in plant.params} - {nm for nm, _ in self.param_roles})
+        if missing:
+            raise DeclarationError(f"MuJoCo plant: no role for plant parameter(s) {missing}")
+
+
 @dataclass(frozen=True)
 class Model:
     """A catalogue entry: what ``safegen build/run/check/bench MODEL`` works on."""
@@ -480,6 +583,8 @@ class Model:
     input_ranges: InputRanges | None = None
     #: actuator limits; none: the command is not saturated
     command_limits: CommandLimits | None = None
+    #: the same robot as a MuJoCo model (``safegen run --plant mujoco``); none: no MuJoCo plant
+    mujoco: MujocoArm | None = None
 
     def __post_init__(self) -> None:
         if not self.name.isidentifier() or self.name.lower() != self.name:
@@ -528,6 +633,8 @@ class Model:
             lim = self.command_limits
             if (len(lim.cmd_min), len(lim.cmd_max)) != (c.nu, c.nu):
                 raise DeclarationError(f"{self.name}: command limits need {c.nu} bounds each")
+        if self.mujoco is not None:
+            self.mujoco.check_against(p)
         x0 = sum(self.param_set[n].size for n in s.initial_state)
         if x0 != p.nx:
             raise DeclarationError(f"{self.name}: initial_state parameters give {x0} values for {p.nx} states")

@@ -43,4 +43,5 @@ def blf_cl_3dof() -> Model:
                         command_limits=CommandLimits((-30.0,) * 3, (30.0,) * 3, "N m",
                                                      "URDF effort limit 30 N m per joint"),
                         notes="link masses/inertias of the LSR arm are assumed (models/urdf/lsr_3dof.urdf); "
-                              "payload is a point mass at the end effector")
+                              "payload is a point mass at the end effector",
+                        mujoco=lsr3dof.mujoco())

@@ -30,7 +30,7 @@ import numpy as np
 from safegen.params import Param
 from safegen.rigidbody import base_params, robots
 from safegen.rigidbody.symbolic import true_parameters
-from safegen.spec import Model, Plant
+from safegen.spec import Model, MujocoArm, Plant
 
 from . import ch2
 
@@ -65,6 +65,21 @@ def _plant(manip, theta_b) -> Plant:
                  state_names=tuple(f"q{i + 1}" for i in range(n)) + tuple(f"qd{i + 1}" for i in range(n)),
                  input_names=tuple(f"tau{i + 1}" for i in range(n)),
                  description=f"{manip.name} from example-robot-data, base-parameter dynamics")
+
+
+#: the end-effector link an unmodelled payload hangs on, per catalogue robot
+EE_LINKS = {"ur5": "tool0", "panda": "panda_hand"}
+
+
+def _mujoco(robot: str, model) -> MujocoArm | None:
+    """The catalogue robot's URDF as a MuJoCo plant (the same friction the declaration assumes)."""
+    if robot not in EE_LINKS:
+        return None
+    return MujocoArm(urdf=str(robots.available_robots()[robot]), joints=tuple(model.names[1:]),
+                     param_roles=(("theta_true", "robot"),), ee_link=EE_LINKS[robot],
+                     lock=tuple((f, 0.0) for f in FINGERS) if robot == "panda" else (),
+                     damping=tuple(float(v) for v in model.damping) if robot == "ur5" else None,
+                     realistic_armature=0.05, realistic_payload=0.5)
 
 
 def _k2_for(manip, theta_b, q_mid, amp, h: float) -> np.ndarray:
@@ -106,7 +121,7 @@ def chapter2_model(name: str, robot: str, q_mid, amp, omega, duration: float, pi
                               "URDF joint limits plus 0.1 rad; speeds: twice the URDF velocity limits")
     return ch2.Ch2Model(name=name, title=f"TF-CL + asymmetric BLF on {robot} (base parameters, gravity)",
                         section="Sec. 2.4", plant=_plant(manip, theta_b), controller=ctrl, scenario=scen,
-                        input_ranges=ranges,
+                        input_ranges=ranges, mujoco=_mujoco(robot, model) if pin_model is None else None,
                         notes=f"{manip.m} base parameters; see models/blf_cl_robots.py for every choice")
 
 

@@ -28,11 +28,17 @@ def task_sensor(plant, p_expr: ca.SX, names: Sequence[str], noise_param: str = "
     t = ca.SX.sym("t")
     w = ca.SX.sym("w", m)
     sigma = ca.SX.sym(noise_param)
-    pd = ca.jacobian(p_expr, plant.x) @ plant.xdot
-    pdd = ca.jacobian(pd, plant.x) @ plant.xdot
+    dp_dx = ca.jacobian(p_expr, plant.x)
+    pd = dp_dx @ plant.xdot                      # a function of x (and of rates in p), not of the command
+    dpd_dx = ca.jacobian(pd, plant.x)
+    pdd = dpd_dx @ plant.xdot
     expr = ca.vertcat(p_expr + sigma * w, pd, pdd)
+    # the same along any plant's state derivative xdot (an external plant, e.g. MuJoCo: same kinematics)
+    xdot = ca.SX.sym("xdot", plant.nx)
+    expr_of_xdot = ca.vertcat(p_expr + sigma * w, dp_dx @ xdot, dpd_dx @ xdot)
     labels = tuple(names) + tuple(f"{n}_d" for n in names) + tuple(f"{n}_dd" for n in names)
     return Sensor(expr=expr, t=t, names=labels, noise=w, param_names=(noise_param,), param_syms=(sigma,),
+                  xdot=xdot, expr_of_xdot=expr_of_xdot,
                   description="task-space position (with Gaussian noise), velocity and acceleration of the true plant")
 
 

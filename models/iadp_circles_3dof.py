@@ -44,7 +44,7 @@ from safegen.params import Param
 from safegen.rigidbody.ik import clik
 from safegen.spec import Monitor, Scenario, standard_scenario_params
 
-from . import ch3, iadp_track_3dof, issblf_3dof
+from . import ch3, iadp_track_3dof, issblf_3dof, lsr3dof
 
 SECTION = "Sec. 7.5"
 NC = 3                       # circles
@@ -312,5 +312,6 @@ def iadp_circles_3dof():
     model = ch3.Ch3Model(name="iadp_circles_3dof", title="decoupled incremental tracking of three CLIK circles on "
                          "the 3-DoF arm", section=SECTION, plant=pl, controller=controller(),
                          scenario=scenario("iadp_circles_3dof", x, fk_of), sensor=sensor, notes=__doc__,
-                         input_ranges=iadp_track_3dof.LSR_RANGES, command_limits=iadp_track_3dof.LSR_LIMITS)
+                         input_ranges=iadp_track_3dof.LSR_RANGES, command_limits=iadp_track_3dof.LSR_LIMITS,
+                         mujoco=lsr3dof.mujoco())
     return ch3.with_derived(model, derived_reference)

@@ -90,4 +90,5 @@ def iadp_track_3dof() -> Model:
     sensor = ch3.task_sensor(pl, pl.x[:3], ("q1", "q2", "q3"))
     return Model(name="iadp_track_3dof", title="decoupled incremental tracking with parallel critics on the 3-DoF arm",
                  section=SECTION, plant=pl, controller=controller(), scenario=scenario("iadp_track_3dof", x),
-                 sensor=sensor, notes=__doc__, input_ranges=LSR_RANGES, command_limits=LSR_LIMITS)
+                 sensor=sensor, notes=__doc__, input_ranges=LSR_RANGES, command_limits=LSR_LIMITS,
+                 mujoco=lsr3dof.mujoco())

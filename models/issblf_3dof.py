@@ -149,4 +149,5 @@ def issblf_3dof():
     ctrl = ch3.controller(2, 3, gbar=default_gbar(), L1=0.1, L2=20.0, eps=0.01, tde_source=0)
     return ch3.Ch3Model(name="issblf_3dof", title="ISS-PS-BLF task-space circle on the 3-DoF LSR arm",
                         section=SECTION, plant=pl, controller=ctrl, scenario=sc, sensor=sensor,
-                        input_ranges=RANGES, notes=__doc__)
+                        input_ranges=RANGES, notes=__doc__,
+                        mujoco=lsr3dof.mujoco(("tau_ext", "joint_torque")))

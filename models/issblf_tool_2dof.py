@@ -31,7 +31,7 @@ import numpy as np
 from safegen.params import Param
 from safegen.rigidbody.robots import PROJECT_URDF_DIR, load_urdf
 from safegen.rigidbody.symbolic import SymbolicTree, manipulator_from_pinocchio, true_parameters
-from safegen.spec import CommandLimits, Monitor, Plant, Scenario, standard_scenario_params
+from safegen.spec import CommandLimits, Monitor, MujocoArm, Plant, Scenario, standard_scenario_params
 
 from . import ch3
 
@@ -133,5 +133,11 @@ def issblf_tool_2dof():
                          section=SECTION, plant=pl, controller=ctrl, scenario=sc, sensor=sensor,
                          input_ranges=RANGES, notes=__doc__,
                          command_limits=CommandLimits((-100.0, -100.0), (100.0, 100.0), "N m",
-                                                      "URDF effort limit 100 N m per joint"))
+                                                      "URDF effort limit 100 N m per joint"),
+                         mujoco=MujocoArm(urdf=str(PROJECT_URDF_DIR / "planar_2dof.urdf"), joints=("joint1", "joint2"),
+                                          param_roles=(("tool_length_rate", "extra_state_rate"),
+                                                       ("tool_angle_rate", "extra_state_rate")),
+                                          ee_link="wrist", gravity=(0.0, -9.81, 0.0),
+                                          notes="the tool is massless: its length and angle are integrated beside "
+                                                "MuJoCo"))
     return ch3.with_tasks(model, TASKS)

@@ -14,7 +14,8 @@ import numpy as np
 
 from safegen.params import Param
 from safegen.rigidbody import lsr_3dof
-from safegen.spec import Plant
+from safegen.spec import MujocoArm, Plant
+from safegen.rigidbody.robots import PROJECT_URDF_DIR
 
 
 @lru_cache(maxsize=None)
@@ -52,3 +53,10 @@ def plant(manip, payload_default: float = 0.0) -> Plant:
                  state_names=tuple(f"q{i + 1}" for i in range(n)) + tuple(f"qd{i + 1}" for i in range(n)),
                  input_names=tuple(f"tau{i + 1}" for i in range(n)),
                  description="3-DoF LSR arm of App. A.1 (grouped model (A.1), URDF masses assumed)")
+
+
+def mujoco(*extra_roles: tuple[str, str]) -> MujocoArm:
+    """The LSR arm's URDF as a MuJoCo plant; the declared payload is a point mass at its ``ee`` body."""
+    return MujocoArm(urdf=str(PROJECT_URDF_DIR / "lsr_3dof.urdf"), joints=("joint1", "joint2", "joint3"),
+                     param_roles=(("payload", "payload_mass"), *extra_roles), ee_link="ee", payload_link="ee",
+                     gravity=(0.0, 0.0, -9.81))

@@ -4,7 +4,7 @@ import pytest
 
 from safegen import build, controller, status
 from safegen.errors import ParameterError
-from safegen.simulate import PlantSim, rk4_step
+from safegen.plants.generated import GeneratedPlant, rk4_step
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +34,7 @@ def test_closed_loop_in_python_equals_the_c_harness(ctrl, model_2dof, tmp_path):
     ref_run = build.run_c(m, values, out_dir=tmp_path)
     cols = ref_run.columns
     u_cols = [cols.index(n) for n in m.plant.input_names]
-    plant = PlantSim(m, values)
+    plant = GeneratedPlant(m, values)
     p = plant.p()
     h, nsub = float(values["control_period"][0]), int(values["substeps"][0])
     x = m.initial_state(values)

@@ -24,7 +24,7 @@ def params_in_domain(params, values):
     return first_violation([*params, control_period_param()], values) < 0
 from safegen.models import ch4, ch4_ilcbf
 from safegen.noise import NormalNoise
-from safegen.simulate import PlantSim, rk4_step
+from safegen.plants.generated import GeneratedPlant, rk4_step
 from safegen.spec import CommandLimits
 
 INT_MIN, INT_MAX = -2 ** 31, 2 ** 31 - 1
@@ -234,7 +234,7 @@ def closed_loop(model, values, steps: int, inject=None):
     sig_fn = sc.signals_function("signals")
     sigp = sc.signal_param_vector(values)
     ib = [n for n, _ in sc.signals].index("barrier")
-    plant = PlantSim(model, values)
+    plant = GeneratedPlant(model, values)
     p = plant.p()
     if sensor is not None:
         sensor_fn = sensor.function("sensor", model.plant)

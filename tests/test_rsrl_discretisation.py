@@ -10,7 +10,8 @@ import pytest
 
 import safegen.models as catalogue
 from safegen.methods.rsrl import RsrlRuntime
-from safegen.simulate import PlantSim, rk4_step, run_python
+from safegen.plants.generated import GeneratedPlant, rk4_step
+from safegen.simulate import run_python
 
 
 def _loop(model, values, scheme, steps):
@@ -21,7 +22,7 @@ def _loop(model, values, scheme, steps):
     P = int(values["P"][0])
     h, kc, ke = (float(values[k][0]) for k in ("control_period", "kc", "ke"))
     Gam = values["Gamma"]
-    plant = PlantSim(model, values)
+    plant = GeneratedPlant(model, values)
     p = plant.p()
     x = model.initial_state(values).astype(float)
     W = values["W0"].astype(float).copy()

@@ -197,12 +197,12 @@ class CbfQpController(ControllerMethod):
         """Positions of the *nominal* closed loop (u = u_nom, no barrier, no box) at the control samples
         t_k = k T: Fig. 4.5's "desired trajectory associated with u_pd", on the same zero-order hold and
         RK4 grid as the harness."""
-        from ..simulate import PlantSim, rk4_step
+        from ..plants.generated import GeneratedPlant, rk4_step
         h = float(values["control_period"][0])
         nsub = int(values["substeps"][0])
         f_nom = self.nominal_function("nd_")
         nargs = [np.asarray(values[p.name], float) for p, _ in self.nominal_params]
-        plant = PlantSim(model, values)
+        plant = GeneratedPlant(model, values)
         p = plant.p()
         x = model.initial_state(values).astype(float)
         out = np.zeros((steps, 2))

@@ -234,9 +234,9 @@ def tde_figures(model, values, states: np.ndarray, m: int, nu: int) -> dict:
     """
     gf = input_matrix_function(model, m)
     Gp = np.linalg.pinv(gbar_matrix(values, m, nu))
-    from ..simulate import PlantSim
+    from ..plants.generated import GeneratedPlant
 
-    p = PlantSim(model, values).p()
+    p = GeneratedPlant(model, values).p()
     sp = np.concatenate([np.asarray(values[n], float).reshape(-1) for n in model.sensor.param_names]) \
         if model.sensor.param_names else np.zeros(0)
     worst_in, worst_task, worst_rho, mu_min = 0.0, 0.0, 0.0, np.inf

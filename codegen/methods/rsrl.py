@@ -259,13 +259,13 @@ class RsrlController(ControllerMethod):
         ref0 = model.reference_at(values, 0.0)
         meas0 = x0
         if model.sensor is not None:   # the controller measures the sensor's output (noise-free, u = 0)
-            from ..simulate import PlantSim
+            from ..plants.generated import GeneratedPlant
 
             sen = model.sensor
             sp = np.concatenate([np.asarray(values[nm], float).reshape(-1) for nm in sen.param_names]) \
                 if sen.param_names else np.zeros(0)
             meas0 = np.asarray(sen.function("sen0", model.plant)(0.0, x0, np.zeros(model.plant.nu),
-                                                                 PlantSim(model, values).p(), sp, np.zeros(sen.nw)),
+                                                                 GeneratedPlant(model, values).p(), sp, np.zeros(sen.nw)),
                                float).reshape(-1)
         s0, aux0 = (np.asarray(o, float).reshape(-1) for o in rt.f_coords(meas0, ref0))
         terms = rt.model_terms(s0, aux0)
