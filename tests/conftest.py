@@ -14,6 +14,19 @@ import pytest
 import safegen.models as catalogue
 
 
+#: one model of each method family: a family's C comes from the same templates and runtime, so checks that
+#: cost seconds per model (cross compiles, sanitizer fuzzing, MISRA) run these by default and every model
+#: with ``-m slow``
+FAMILIES = ("blf_cl_2dof", "issblf_3dof", "issblf_quadrotor", "cbf_reach_avoid", "ilcbf_maze", "rsrl_orp",
+            "iadp_pendulum", "iadp_track_3dof", "iadp_track_quadrotor")
+
+
+def family_params(names, slow=()):
+    """``names`` as pytest params, those outside :data:`FAMILIES` (and any in ``slow``) marked slow."""
+    return [pytest.param(n, marks=[pytest.mark.slow] if n not in FAMILIES or n in slow else [], id=n)
+            for n in names]
+
+
 def require_tool(name: str) -> str:
     """Absolute path of the executable ``name``; skip the test if it is missing (fail if CI=true)."""
     path = shutil.which(name)

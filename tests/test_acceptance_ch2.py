@@ -36,7 +36,7 @@ def test_blf_cl_2dof_switch():
     assert mt["performance_violations"] == 0 and mt["safety_violations"] == 0
 
 
-@pytest.mark.parametrize("payload", [0.0, 0.5, 1.0])
+@pytest.mark.parametrize("payload", [0.0, pytest.param(0.5, marks=pytest.mark.slow), 1.0])
 def test_blf_cl_3dof_payloads(payload):
     """Issue #3: zero violations for payloads 0, 0.5 and 1 kg; theta_rel_error <= 5 % for payload 0."""
     mt = _run("blf_cl_3dof", {"payload": payload})

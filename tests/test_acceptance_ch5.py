@@ -87,7 +87,7 @@ def test_orp_alg4_frozen_data_is_biased_under_probing(probed):
 def crsp_sweeps():
     from safegen.models.rsrl_crsp_2dof import sweep
 
-    return {"default": sweep(), "no_guard": sweep(overrides={"pd_guard": 0})}
+    return {"default": sweep()}
 
 
 def test_crsp_sweep_meets_the_acceptance(crsp_sweeps):
@@ -99,11 +99,14 @@ def test_crsp_sweep_meets_the_acceptance(crsp_sweeps):
     assert not bad, bad
 
 
-def test_crsp_sweep_without_guard_reports_its_failures(crsp_sweeps):
+@pytest.mark.slow
+def test_crsp_sweep_without_guard_reports_its_failures():
     """The method as printed (pd_guard = 0, Gamma = I): some cases leave the state constraint (the controller
     refuses the state, status outside_set, counted as a state violation; measured 12 of 24 pass); each
     failure is such a run, and the passing ones meet the acceptance.  (Why: models/rsrl_crsp_2dof.py.)"""
-    rows = crsp_sweeps["no_guard"]
+    from safegen.models.rsrl_crsp_2dof import sweep
+
+    rows = sweep(overrides={"pd_guard": 0})
     assert 0 < sum(r["ok"] for r in rows) < len(rows)
     for r in rows:
         if r["ok"]:
@@ -113,16 +116,27 @@ def test_crsp_sweep_without_guard_reports_its_failures(crsp_sweeps):
     assert all(r["input_violations"] == 0 for r in rows)
 
 
+#: the default suite runs the first 25 s of the 40-s PP-OTCP scenarios (every claim below is decided by then:
+#: the errors peak in the first second and stay below 0.02 after 20 s); the full length runs with -m slow
+PP_DURATION = 25.0
+
+
 @pytest.fixture(scope="module")
 def pp_default():
-    return {n: _run(n, {}) for n in ("rsrl_pp_otcp_2dof", "rsrl_otcp_2dof_quadratic")}
+    return {n: _run(n, {"duration": PP_DURATION}) for n in ("rsrl_pp_otcp_2dof", "rsrl_otcp_2dof_quadratic")}
 
 
 def test_pp_otcp_has_no_ppf_violations(pp_default):
     res, met = pp_default["rsrl_pp_otcp_2dof"]
-    assert res.status == "ok" and res.steps == 40000
+    assert res.status == "ok" and res.steps == round(PP_DURATION / 1e-3)
     assert met["ppf_violations"] == 0
     assert max(res.monitors["ppf_violations"]["max_abs"]) < 1.0
+
+
+@pytest.mark.slow
+def test_pp_otcp_full_length_has_no_ppf_violations():
+    res, met = _run("rsrl_pp_otcp_2dof", {})
+    assert res.status == "ok" and res.steps == 40000 and met["ppf_violations"] == 0
 
 
 def test_quadratic_variant_reports_its_violations(pp_default):

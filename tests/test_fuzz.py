@@ -15,6 +15,7 @@ import pytest
 
 import safegen.models as catalogue
 from safegen import fuzz
+from conftest import family_params
 from safegen.cli import main
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="safegen fuzz needs gcc and its sanitizers")
@@ -35,7 +36,7 @@ def drivers(request):
     return fuzz.build_drivers([catalogue.load(n) for n in MODELS if n in names or not names])
 
 
-@pytest.mark.parametrize("name", MODELS)
+@pytest.mark.parametrize("name", family_params(MODELS))
 def test_step_contract_holds_under_fuzzing(drivers, name, tmp_path):
     """Zero contract violations and sanitizer reports for every model (before the parameter domains were
     generated into init, the boundary sweep found a signed overflow in the chapter-2 models'

@@ -5,9 +5,9 @@ every rule that still has findings.  A finding of a rule that is not listed for 
 any mandatory or required finding in template-written code (controller, plant, harness binding), whatever
 the record says.
 
-Default suite: the template-written files of all models, and the CasADi kernels of a few small models
-(cppcheck needs minutes for the large kernels of blf_cl_ur5 and blf_cl_panda); ``-m slow``: the kernels
-of every model.
+Default suite: the template-written files of a model of each method family, and the CasADi kernels of a few
+small models (cppcheck needs minutes for the large kernels of blf_cl_ur5 and blf_cl_panda); ``-m slow``: the
+template-written files and the kernels of every model.
 """
 import re
 from pathlib import Path
@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 import safegen.models as catalogue
-from conftest import require_tool
+from conftest import FAMILIES, require_tool
 from safegen import misra
 
 MODELS = catalogue.names()
@@ -49,8 +49,10 @@ def cppcheck():
 
 @pytest.fixture(scope="module")
 def default_findings(cppcheck):
-    """{model: findings}: every model's template-written files; kernels of KERNEL_MODELS too."""
-    return misra.findings_of_models(MODELS, kernels=KERNEL_MODELS, cppcheck=cppcheck)
+    """{model: findings}: the template-written files of a model of each family and of KERNEL_MODELS (every
+    model's with -m slow); kernels of KERNEL_MODELS too."""
+    names = [m for m in MODELS if m in FAMILIES or m in KERNEL_MODELS]
+    return misra.findings_of_models(names, kernels=KERNEL_MODELS, cppcheck=cppcheck)
 
 
 def _check(per_model, scopes):
@@ -109,6 +111,12 @@ def test_template_written_code_against_deviation_record(default_findings):
 def test_kernels_of_small_models_against_deviation_record(default_findings):
     _check({m: default_findings[m] for m in KERNEL_MODELS}, ("kernels",))
     assert any(f.scope == "kernels" for m in KERNEL_MODELS for f in default_findings[m])
+
+
+@pytest.mark.slow
+def test_template_written_code_of_every_model_against_deviation_record(cppcheck):
+    rest = [m for m in MODELS if m not in FAMILIES and m not in KERNEL_MODELS]
+    _check(misra.findings_of_models(rest, kernels=False, cppcheck=cppcheck), misra.TEMPLATE_SCOPES)
 
 
 @pytest.mark.slow

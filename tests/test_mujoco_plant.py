@@ -121,3 +121,20 @@ def test_urdf_features_mujoco_cannot_take_are_refused(tmp_path):
         mujoco_arm.urdf_for_mujoco(tmp_path / "missing.urdf")
     text = mujoco_arm.urdf_for_mujoco(bad, lock={"j2": 0.3})
     assert 'type="fixed"' in text and "mimic" not in text
+
+
+def test_realistic_preset_is_derived_from_the_model_and_its_nominal_run():
+    from safegen import build
+
+    m = catalogue.load("blf_cl_3dof")
+    values = m.resolve({"duration": 7.0})
+    mj = mujoco_arm.resolve(m, values, {}, preset="realistic")
+    peak = np.asarray(build.run_c(m, values).extra["command_increments"]["u_max_abs"])
+    assert np.allclose(mj["mj_frictionloss"], mujoco_arm.COULOMB_FRACTION * peak)
+    plant = mujoco_arm.MujocoArmPlant(m, values, mujoco_arm.resolve(m, values, {}))
+    plant.reset(m.initial_state(values))
+    M = mujoco_arm.mass_matrix(plant.m, plant.d)
+    assert np.allclose(mj["mj_armature"], 0.1 * np.min(np.diag(M)))     # 10 % of M's smallest diagonal entry
+    assert np.all(mj["mj_damping"] == 0.0) and mj["mj_payload_mass"][0] == m.mujoco.realistic_payload
+    with pytest.raises(ParameterError, match="--mismatch"):
+        mujoco_arm.resolve(m, values, {}, preset="optimistic")

@@ -7,7 +7,8 @@ the generated Makefile (and CMake toolchain file, when cmake is installed) build
 for a target; ``safegen build/bench --target`` warn, refuse and measure as documented.
 
 The cross compiles run in one module fixture, in parallel on every core, and each model x target pair
-is its own test; the two largest models' pairs are marked slow (``-m slow``).
+is its own test: every model on the Cortex-M7, a model of each family on the other profiles; the rest and
+the two largest models' pairs are marked slow (``-m slow``).
 """
 import concurrent.futures
 import dataclasses
@@ -21,7 +22,7 @@ from pathlib import Path
 import pytest
 
 import safegen.models as catalogue
-from conftest import require_tool
+from conftest import FAMILIES, require_tool
 from safegen import build, export, footprint, targets
 from safegen.cli import main
 from safegen.precision import LIBM
@@ -110,8 +111,9 @@ HEAVY = ("blf_cl_ur5", "blf_cl_panda")
 
 
 def _pair_params(names, targets_):
-    return [pytest.param(n, t, marks=[pytest.mark.slow] if n in HEAVY else [], id=f"{n}-{t}")
-            for n in names for t in targets_]
+    """Every model on the Cortex-M7; on the other profiles a model of each family (the rest with -m slow)."""
+    return [pytest.param(n, t, marks=[pytest.mark.slow] if n in HEAVY or (t != "cortex-m7" and n not in FAMILIES)
+                         else [], id=f"{n}-{t}") for n in names for t in targets_]
 
 
 #: the software-double helpers that must not appear in a single-precision build (any double operation)
@@ -179,8 +181,6 @@ def test_controller_cross_compiles_with_werror(cross_objects, name, target):
 #: single-precision FPUs, where the float build matters; the Cortex-M7 and the host build run with -m slow
 #: (besides a model of each family), the code is the same
 SINGLE_FPU = [t.name for t in targets.CROSS if t.fpu_precision == "single"]
-FAMILIES = ("blf_cl_2dof", "issblf_3dof", "issblf_quadrotor", "cbf_reach_avoid", "ilcbf_maze", "rsrl_orp",
-            "iadp_pendulum", "iadp_track_3dof", "iadp_track_quadrotor")
 
 
 def _single_params(targets_):

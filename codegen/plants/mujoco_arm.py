@@ -131,11 +131,21 @@ def realistic_preset(model, values: Mapping[str, np.ndarray]) -> dict[str, objec
         q0 = model.initial_state(values)[:n]
         d.qpos[[m.jnt_qposadr[m.joint(j).id] for j in decl.joints]] = q0
         mujoco.mj_forward(m, d)
-        M = np.zeros((m.nv, m.nv))
-        mujoco.mj_fullM(m, M, d.M if hasattr(d, "M") else d.qM)   # qM before MuJoCo 4
-        arm = -arm * float(np.min(np.diag(M)))
+        arm = -arm * float(np.min(np.diag(mass_matrix(m, d))))
     return {"mj_armature": [arm] * n, "mj_frictionloss": (COULOMB_FRACTION * peak).tolist(),
             "mj_damping": [0.0] * n, "mj_payload_mass": decl.realistic_payload}
+
+
+def mass_matrix(m, d) -> np.ndarray:
+    """MuJoCo's joint-space inertia matrix M(q) at ``d`` (after mj_forward), dense."""
+    import mujoco
+
+    M = np.zeros((m.nv, m.nv))
+    try:
+        mujoco.mj_fullM(m, d, M)                 # MuJoCo 4: (model, data, dst)
+    except TypeError:
+        mujoco.mj_fullM(m, M, d.qM)              # MuJoCo 3: (model, dst, qM)
+    return M
 
 
 # ----------------------------------------------------------------------------- URDF -> MuJoCo
