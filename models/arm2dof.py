@@ -12,7 +12,8 @@ from __future__ import annotations
 import casadi as ca
 
 from safegen.params import Param
-from safegen.spec import Plant
+from safegen.rigidbody.robots import PROJECT_URDF_DIR
+from safegen.spec import MujocoArm, Plant
 from safegen.symbolic.manipulator import ManipulatorModel
 
 THETA_NAMES = ("p1", "p2", "p3", "f1", "f2")
@@ -45,3 +46,10 @@ def plant(manip: ManipulatorModel, theta_default=THETA_STAR) -> Plant:
                  state_names=tuple(f"q{i + 1}" for i in range(manip.n)) + tuple(f"qd{i + 1}" for i in range(manip.n)),
                  input_names=tuple(f"tau{i + 1}" for i in range(manip.n)),
                  description="planar 2-DoF arm of Sec. 2.5.1")
+
+
+def mujoco() -> MujocoArm:
+    """The arm as a MuJoCo plant: ``models/urdf/arm2dof_benchmark.urdf``, one exact two-link realisation of
+    the printed grouped model at theta* (the URDF's comment derives it)."""
+    return MujocoArm(urdf=str(PROJECT_URDF_DIR / "arm2dof_benchmark.urdf"), joints=("joint1", "joint2"),
+                     param_roles=(("theta_true", "robot"),), ee_link="tip")

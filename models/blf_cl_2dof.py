@@ -39,8 +39,10 @@ def _model(name: str, title: str, section: str, duration: float, switch: bool) -
     ctrl = ch2.controller(manip, Gamma=1.0, kt=200.0, kh=0.001, P=7, eps=0.1, k=0.001,
                           k1=(40.0, 30.0), k2=(30.0, 40.0), ka=(0.17, 0.17), kb=(0.2, 0.2),
                           theta_hat0=(0.0, 9.0, 6.0, 0.0, 0.0))
+    # the switching variant changes the robot itself at t = 50 s, which a MuJoCo model of one URDF cannot
     return ch2.Ch2Model(name=name, title=title, section=section, plant=arm2dof.plant(manip),
-                        controller=ctrl, scenario=scen, input_ranges=RANGES)
+                        controller=ctrl, scenario=scen, input_ranges=RANGES,
+                        mujoco=None if switch else arm2dof.mujoco())
 
 
 def blf_cl_2dof() -> Model:

@@ -62,3 +62,28 @@ def test_reset_restarts_from_the_initial_estimate(ctrl, model_2dof):
     values = model_2dof.resolve()
     assert ctrl.reset() == status.OK
     assert np.array_equal(ctrl.learned()["theta_hat"], values["theta_hat0"])
+
+
+def test_single_precision_controller_through_the_binding(model_2dof):
+    """precision="single" loads the float controller (its interface stays double): along the double
+    controller's closed loop its commands agree to float rounding amplified by the loop's gains."""
+    m = model_2dof
+    dbl = controller.load(m, params={"duration": 0.2})
+    sgl = controller.load(m, params={"duration": 0.2}, precision="single")
+    assert sgl.precision == "single" and sgl.init() == status.OK and dbl.init() == status.OK
+    values = m.resolve({"duration": 0.2})
+    plant = GeneratedPlant(m, values)
+    h, nsub = float(values["control_period"][0]), int(values["substeps"][0])
+    plant.reset(m.initial_state(values))
+    worst, scale = 0.0, 0.0
+    for k in range(m.scenario.steps(values)):
+        ref = m.reference_at(values, k * h)
+        u, st = dbl.step(plant.x, ref)
+        us, sts = sgl.step(plant.x, ref)
+        assert st == sts == status.OK
+        worst, scale = max(worst, float(np.max(np.abs(us - u)))), max(scale, float(np.max(np.abs(u))))
+        plant.hold(u)
+        for _ in range(nsub):
+            plant.substep(h / nsub)
+    assert 0.0 < worst <= 1e3 * np.finfo(np.float32).eps * scale
+    assert sgl.learned()["theta_hat"].dtype == np.float64

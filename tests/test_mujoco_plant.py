@@ -10,7 +10,7 @@ from safegen.plants import mujoco_arm
 from safegen.plants.generated import GeneratedPlant
 from safegen.simulate import CompiledController, run_loop
 
-ARMS = ["blf_cl_3dof", "blf_cl_ur5", "blf_cl_panda", "issblf_tool_2dof", "issblf_3dof", "iadp_track_3dof",
+ARMS = ["blf_cl_2dof", "blf_cl_3dof", "blf_cl_ur5", "blf_cl_panda", "issblf_tool_2dof", "issblf_3dof", "iadp_track_3dof",
         "iadp_circles_3dof"]
 
 

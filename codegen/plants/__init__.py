@@ -49,5 +49,5 @@ def make(model, kind: str, overrides: Mapping[str, object], precision: str = "do
     mj = mujoco_arm.resolve(model, values, mine, preset)
     plant = mujoco_arm.MujocoArmPlant(model, values, mj)
     info = {"kind": "mujoco", "urdf": str(model.mujoco.urdf), "preset": preset,
-            "mismatch": {k: (v.tolist() if v.size > 1 else v.reshape(-1)[0].item()) for k, v in mj.items()}}
+            "mismatch": mujoco_arm.describe(model, mj)}
     return values, plant, info

@@ -76,6 +76,20 @@ def mismatch_param_set(model) -> ParamSet:
     return ParamSet(mismatch_params(model.mujoco))
 
 
+def describe(model, mj: Mapping[str, np.ndarray]) -> dict:
+    """The ``mj_*`` values for summary.json: scalars as numbers, vectors as lists, choices by name."""
+    out = {}
+    for prm in mismatch_params(model.mujoco):
+        v = np.asarray(mj[prm.name]).reshape(-1)
+        if prm.choices:
+            out[prm.name] = dict((c, n) for n, c in prm.choices)[int(v[0])]
+        elif prm.integer:
+            out[prm.name] = int(v[0]) if v.size == 1 else [int(x) for x in v]
+        else:
+            out[prm.name] = float(v[0]) if prm.size == 1 else [float(x) for x in v]
+    return out
+
+
 def split_overrides(model, overrides: Mapping[str, object]) -> tuple[dict, dict]:
     """(the model's overrides, the MuJoCo plant's ``mj_*`` overrides); refuses a ``--set`` of a plant
     parameter that is the robot itself (MuJoCo takes it from the URDF)."""
