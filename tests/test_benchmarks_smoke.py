@@ -64,3 +64,15 @@ def test_controller_step_only_and_stack_evals(tmp_path, capsys):
     rows = json.loads((tmp_path / "controller_step.json").read_text())
     assert [(r["model"], r["stack_evals"]) for r in rows] == [("blf_cl_2dof", 1), ("blf_cl_2dof", 14)]
     assert all(r["status"] == "ok" and r["steps"] == 200 for r in rows)
+
+
+def test_mujoco_table_has_the_three_plants_per_model(tmp_path):
+    from safegen.benchmarks import mujoco_table
+
+    out = tmp_path / "mujoco-table.md"
+    assert mujoco_table.main(["--set", "duration=0.3", "--out", str(out), "blf_cl_2dof"]) == 0
+    text = out.read_text()
+    assert "--set duration=0.3 blf_cl_2dof" in text and "do not edit" in text
+    rows = [line for line in text.splitlines() if line.startswith("| C harness") or line.startswith("| MuJoCo")]
+    assert len(rows) == 3 and all("| ok | 300 |" in r for r in rows)
+    assert mujoco_table.main(["cbf_reach_avoid"]) == 2 and not (tmp_path / "other.md").exists()
