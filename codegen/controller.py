@@ -20,6 +20,7 @@ import subprocess
 from pathlib import Path
 from typing import Mapping
 
+import casadi as ca
 import numpy as np
 
 from . import build, export, status
@@ -65,6 +66,40 @@ def build_library(model, root: Path | None = None, precision: str = "double") ->
         raise BuildError(f"compiling the Python binding of {model.name} failed:\n{proc.stderr}")
     tmp.replace(lib)
     return lib
+
+
+class Kernel:
+    """A CasADi-generated C function of a compiled library, called with buffers allocated once.
+
+    ``k(*inputs)`` returns the first output as a new array (dense inputs, column-major as CasADi's);
+    raises BuildError when the function returns non-zero.  A call costs a few microseconds against
+    the CasADi virtual machine's tens to hundreds for the same Function.
+    """
+
+    def __init__(self, lib, f: ca.Function, symbol: str | None = None):
+        self.f = f
+        if any(not f.sparsity_in(i).is_dense() for i in range(f.n_in())):
+            raise BuildError(f"kernel {f.name()}: sparse inputs are not supported by the binding")
+        self._ins = [np.zeros(max(1, f.nnz_in(i))) for i in range(f.n_in())]
+        self._outs = [np.zeros(max(1, f.nnz_out(i))) for i in range(f.n_out())]
+        self._n0 = f.nnz_out(0)
+        self._arg = (_VP * max(1, int(f.sz_arg())))(*[a.ctypes.data for a in self._ins])
+        self._res = (_VP * max(1, int(f.sz_res())))(*[o.ctypes.data for o in self._outs])
+        self._iw = (ctypes.c_longlong * max(1, int(f.sz_iw())))()
+        self._w = (ctypes.c_double * max(1, int(f.sz_w())))()
+        self._fn = getattr(lib, symbol or f.name())
+        self._fn.argtypes = [_VP] * 4 + [ctypes.c_int]
+        self._fn.restype = ctypes.c_int
+        self._sparse_out = not f.sparsity_out(0).is_dense()
+
+    def __call__(self, *inputs) -> np.ndarray:
+        for buf, v in zip(self._ins, inputs):
+            buf[:buf.size] = np.asarray(v, float).reshape(-1, order="F")
+        if self._fn(self._arg, self._res, self._iw, self._w, 0) != 0:
+            raise BuildError(f"kernel {self.f.name()} returned an error")
+        if self._sparse_out:
+            return np.asarray(ca.DM(self.f.sparsity_out(0), self._outs[0][:self._n0].tolist())).reshape(-1, order="F")
+        return self._outs[0][:self._n0].copy()
 
 
 class Controller:
@@ -166,6 +201,13 @@ class Controller:
     @staticmethod
     def status_name(code: int) -> str:
         return status.name(code)
+
+    def scenario_kernels(self) -> tuple[Kernel, Kernel]:
+        """The model's generated reference and signals functions (``<model>_reference(t, rp)``,
+        ``<model>_signals(t, x, ref[, sp])``) from the same library, for a fast Python loop."""
+        sc, name = self.model.scenario, self.model.name
+        return (Kernel(self._lib, sc.reference_function(f"{name}_reference")),
+                Kernel(self._lib, sc.signals_function(f"{name}_signals")))
 
 
 def load(model, params: Mapping[str, object] | None = None, precision: str = "double",

@@ -76,6 +76,10 @@ class CompiledController:
     def logs(self) -> list[np.ndarray]:
         return list(self.ctrl.learned().values())
 
+    def scenario_kernels(self):
+        """The scenario's reference and signals as the generated C kernels (what the harness evaluates)."""
+        return self.ctrl.scenario_kernels()
+
 
 def run_python(model, values: Mapping[str, np.ndarray], progress: Callable[[float], None] | None = None,
                max_steps: int | None = None) -> RunResult:
@@ -93,10 +97,12 @@ def run_loop(model, values: Mapping[str, np.ndarray], ctrl: LoopController, plan
     nsub = int(values["substeps"][0])
     log_every = int(values["log_every"][0])
     N = sc.steps(values) if max_steps is None else min(max_steps, sc.steps(values))
-    ref_fn = sc.reference_function("reference")
+    # a compiled controller brings the generated scenario kernels: the same functions, called in microseconds
+    kernels = ctrl.scenario_kernels() if hasattr(ctrl, "scenario_kernels") else None
+    ref_fn = kernels[0] if kernels else sc.reference_function("reference")
     rp = np.concatenate([np.asarray(values[n], float).reshape(-1) for n in sc.ref_p_names]) \
         if sc.ref_p_names else np.zeros(0)
-    sig_fn0 = sc.signals_function("signals")
+    sig_fn0 = kernels[1] if kernels else sc.signals_function("signals")
     if sc.signal_param_names:
         sigp = sc.signal_param_vector(values)
         sig_fn = lambda t_, x_, r_: sig_fn0(t_, x_, r_, sigp)  # noqa: E731
