@@ -80,7 +80,8 @@ class Kernel:
         self.f = f
         if any(not f.sparsity_in(i).is_dense() for i in range(f.n_in())):
             raise BuildError(f"kernel {f.name()}: sparse inputs are not supported by the binding")
-        self._ins = [np.zeros(max(1, f.nnz_in(i))) for i in range(f.n_in())]
+        self._nin = [f.nnz_in(i) for i in range(f.n_in())]
+        self._ins = [np.zeros(max(1, n)) for n in self._nin]
         self._outs = [np.zeros(max(1, f.nnz_out(i))) for i in range(f.n_out())]
         self._n0 = f.nnz_out(0)
         self._arg = (_VP * max(1, int(f.sz_arg())))(*[a.ctypes.data for a in self._ins])
@@ -93,8 +94,9 @@ class Kernel:
         self._sparse_out = not f.sparsity_out(0).is_dense()
 
     def __call__(self, *inputs) -> np.ndarray:
-        for buf, v in zip(self._ins, inputs):
-            buf[:buf.size] = np.asarray(v, float).reshape(-1, order="F")
+        for buf, n, v in zip(self._ins, self._nin, inputs):
+            if n:
+                buf[:n] = np.asarray(v, float).reshape(-1, order="F")
         if self._fn(self._arg, self._res, self._iw, self._w, 0) != 0:
             raise BuildError(f"kernel {self.f.name()} returned an error")
         if self._sparse_out:

@@ -87,3 +87,23 @@ def test_single_precision_controller_through_the_binding(model_2dof):
             plant.substep(h / nsub)
     assert 0.0 < worst <= 1e3 * np.finfo(np.float32).eps * scale
     assert sgl.learned()["theta_hat"].dtype == np.float64
+
+
+@pytest.mark.parametrize("name", ["blf_cl_2dof", "issblf_3dof"])   # without and with reference parameters
+def test_scenario_kernels_equal_their_casadi_functions(name):
+    import safegen.models as catalogue
+
+    m = catalogue.load(name)
+    values = m.resolve()
+    ref_k, sig_k = controller.load(m).scenario_kernels()
+    sc = m.scenario
+    rp = np.concatenate([np.asarray(values[n], float).reshape(-1) for n in sc.ref_p_names]) \
+        if sc.ref_p_names else np.zeros(0)
+    extra = [sc.signal_param_vector(values)] if sc.signal_param_names else []
+    rng = np.random.default_rng(0)
+    for t in (0.0, 0.37, 2.5):
+        ref = ref_k(t, rp)
+        assert np.allclose(ref, np.asarray(sc.reference_function("r")(t, rp)).ravel(), rtol=1e-14, atol=1e-14)
+        x = m.initial_state(values) + 0.01 * rng.normal(size=m.plant.nx)
+        sig = np.asarray(sc.signals_function("s")(t, x, ref, *extra)).ravel()
+        assert np.allclose(sig_k(t, x, ref, *extra), sig, rtol=1e-14, atol=1e-14)
