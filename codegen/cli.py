@@ -233,6 +233,10 @@ def cmd_run(args) -> int:
         write_csv(out / "trajectory.csv", res.columns, res.data)
     summary = build_summary(m, values, res)
     summary["plant"] = plant_info
+    if args.plant == "generated" and args.backend == "c":
+        from .site import code_identity
+
+        summary["code"] = code_identity(m, args.precision)   # lets `safegen report` reuse this run
     summary["wall_time_s"] = round(time.perf_counter() - t0, 3)
     write_summary(out / "summary.json", summary)
     if args.json:
@@ -274,6 +278,22 @@ def cmd_pil(args) -> int:
         print("\n".join(run_table(m, summary, out)))
         print("\n".join(pil.target_table(summary["target"])))
     return 0 if res.status == "ok" else 1
+
+
+def cmd_report(args) -> int:
+    from . import site
+
+    cat = _models()
+    names = args.models or cat.names()
+    for n in names:
+        _load(n)                                   # unknown names: a clear error before anything runs
+    out = Path(args.out)
+    _say(f"report of {len(names)} model(s) into {out}/ (runs in {args.runs}/)")
+    t0 = time.perf_counter()
+    index = site.build_site(names, out, runs=Path(args.runs), rerun=args.rerun, say=_say)
+    _say(f"  done in {time.perf_counter() - t0:.1f} s")
+    print(index)
+    return 0
 
 
 def cmd_plot(args) -> int:
@@ -827,6 +847,21 @@ def parser() -> argparse.ArgumentParser:
     add_set(sp)
     add_campaign_options(sp, "campaigns/MODEL-falsify-METHOD")
     sp.set_defaults(fn=cmd_falsify)
+
+    sp = sub.add_parser(
+        "report", help="an HTML site of the catalogue: per model its run, figures, metrics and claims",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Write a static HTML site into DIR: an index of the models with a verdict each, and a page per "
+                    "model with its default scenario's C run (reused from RUNS/MODEL/c/ when its parameters and "
+                    "generated code are the current ones, else run there), the figures of `safegen plot`, the "
+                    "metrics, and every claim (the monitors and what the dissertation states) next to the measured "
+                    "value with a verdict. The chapter narratives of docs/ are copied in and linked.",
+        epilog="examples:\n  safegen report\n  safegen report blf_cl_2dof cbf_reach_avoid --out /tmp/site")
+    sp.add_argument("models", nargs="*", metavar="MODEL", help="models to include (default: all)")
+    sp.add_argument("--out", metavar="DIR", default="report", help="site folder (default report/; replaced)")
+    sp.add_argument("--runs", metavar="DIR", default="runs", help="where runs are found and written (default runs/)")
+    sp.add_argument("--rerun", action="store_true", help="run every scenario again instead of reusing runs")
+    sp.set_defaults(fn=cmd_report)
 
     sp = sub.add_parser("check", help="generated C vs CasADi per function, then C vs Python closed loop",
                         description="Every generated C function against its CasADi Function at random inputs, then "

@@ -498,6 +498,47 @@ class CommandLimits:
 
 
 # ====================================================================== model
+@dataclass(frozen=True)
+class Claim:
+    """What the dissertation states about a scenario, as a test of one run: ``metric op value``.
+
+    ``text`` says the claim in words, ``source`` where the dissertation makes it, ``note`` why a run of
+    this declaration can differ from the print (a departure and the ``--set`` that restores it).  Every
+    monitor of a scenario is a claim too ("no sample outside the set"): :meth:`Model.all_claims`.
+    """
+
+    text: str
+    metric: str
+    op: str = "=="
+    value: float = 0.0
+    source: str = ""
+    note: str = ""
+
+    OPS = ("==", "<=", ">=", "<", ">")
+
+    def __post_init__(self) -> None:
+        if self.op not in self.OPS:
+            raise DeclarationError(f"claim {self.text!r}: op must be one of {self.OPS}")
+
+    def measured(self, metrics: Mapping[str, object]) -> float | None:
+        """The claim's metric in a run's metrics (the largest magnitude of a vector), or None."""
+        v = metrics.get(self.metric)
+        if isinstance(v, bool):
+            return float(v)
+        if isinstance(v, (int, float)):
+            return float(v)
+        if isinstance(v, (list, tuple)) and v and all(isinstance(x, (int, float)) for x in v):
+            return float(max(abs(float(x)) for x in v))
+        return None
+
+    def holds(self, metrics: Mapping[str, object]) -> bool:
+        v = self.measured(metrics)
+        if v is None:
+            return False
+        return {"==": v == self.value, "<=": v <= self.value, ">=": v >= self.value,
+                "<": v < self.value, ">": v > self.value}[self.op]
+
+
 #: what a plant parameter of the declaration is in the MuJoCo model of the same robot
 MUJOCO_PARAM_ROLES = {
     "payload_mass": "the mass [kg] of a point payload at the MuJoCo body ``payload_link``",
@@ -585,6 +626,8 @@ class Model:
     command_limits: CommandLimits | None = None
     #: the same robot as a MuJoCo model (``safegen run --plant mujoco``); none: no MuJoCo plant
     mujoco: MujocoArm | None = None
+    #: what the dissertation states about this scenario, beyond its monitors (``all_claims``)
+    claims: tuple[Claim, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.name.isidentifier() or self.name.lower() != self.name:
@@ -638,6 +681,12 @@ class Model:
         x0 = sum(self.param_set[n].size for n in s.initial_state)
         if x0 != p.nx:
             raise DeclarationError(f"{self.name}: initial_state parameters give {x0} values for {p.nx} states")
+
+    def all_claims(self) -> tuple[Claim, ...]:
+        """The scenario's monitors as claims (no violation of each monitored set), then the declared ones."""
+        mons = tuple(Claim(f"no violation: {m.doc or m.name}", m.name, source=self.section)
+                     for m in self.scenario.monitors)
+        return mons + tuple(self.claims)
 
     @cached_property
     def controller_params(self) -> tuple[Param, ...]:

@@ -10,7 +10,7 @@ import casadi as ca
 import numpy as np
 
 from safegen.params import Param
-from safegen.spec import Event, Model
+from safegen.spec import Claim, Event, Model
 
 from . import arm2dof, ch2
 
@@ -42,7 +42,12 @@ def _model(name: str, title: str, section: str, duration: float, switch: bool) -
     # the switching variant changes the robot itself at t = 50 s, which a MuJoCo model of one URDF cannot
     return ch2.Ch2Model(name=name, title=title, section=section, plant=arm2dof.plant(manip),
                         controller=ctrl, scenario=scen, input_ranges=RANGES,
-                        mujoco=None if switch else arm2dof.mujoco())
+                        mujoco=None if switch else arm2dof.mujoco(),
+                        claims=(Claim("the estimate converges to the true parameters (after the jump, to the new "
+                                      "ones)" if switch else "the estimate converges to the true parameters theta*",
+                                      "theta_rel_error", "<=", 0.02 if switch else 0.01, section,
+                                      "the print shows convergence in its figures; the bound is this reproduction's "
+                                      "acceptance figure"),))
 
 
 def blf_cl_2dof() -> Model:

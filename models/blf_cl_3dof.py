@@ -12,7 +12,7 @@ import casadi as ca
 import numpy as np
 
 from safegen.params import Param
-from safegen.spec import CommandLimits, Model
+from safegen.spec import Claim, CommandLimits, Model
 
 from . import ch2, lsr3dof
 
@@ -44,4 +44,7 @@ def blf_cl_3dof() -> Model:
                                                      "URDF effort limit 30 N m per joint"),
                         notes="link masses/inertias of the LSR arm are assumed (models/urdf/lsr_3dof.urdf); "
                               "payload is a point mass at the end effector",
-                        mujoco=lsr3dof.mujoco())
+                        mujoco=lsr3dof.mujoco(),
+                        claims=(Claim("the estimate converges to the arm's parameters", "theta_rel_error", "<=", 0.05,
+                                      "Sec. 2.6", "the experiment's figures; masses of the simulated arm are assumed "
+                                      "(models/urdf/lsr_3dof.urdf)"),))

@@ -15,7 +15,7 @@ import numpy as np
 
 from safegen.methods.cbf_qp import Barrier, CbfQpController
 from safegen.params import Param
-from safegen.spec import InputRanges, Model, Monitor, Plant, Scenario, standard_scenario_params
+from safegen.spec import Claim, InputRanges, Model, Monitor, Plant, Scenario, standard_scenario_params
 
 #: safety factor of the declared input ranges over the reachable set they are derived from
 RANGE_MARGIN = 1.25
@@ -122,7 +122,9 @@ def cbf_reach_avoid() -> Model:
     return Model(name="cbf_reach_avoid", title="known HO-CBF safety QP (4.15) with the alpha LP (4.14), reach-avoid",
                  section="Sec. 4.6.1", plant=plant, controller=ctrl, scenario=scen,
                  input_ranges=reachable_ranges(p0, v0, p_d, u_max, duration),
-                 notes="alpha_mode=0 with alpha=[4,1] / [4,2] gives the fixed-alpha comparisons of Fig. 4.5")
+                 notes="alpha_mode=0 with alpha=[4,1] / [4,2] gives the fixed-alpha comparisons of Fig. 4.5",
+                 claims=(Claim("the robot reaches the goal", "goal_reached", "==", 1.0, "Sec. 4.6.1 (Fig. 4.5)"),
+                         Claim("no collision with the obstacle", "collisions", "==", 0.0, "Sec. 4.6.1 (Fig. 4.5)")))
 
 
 # ============================================ study: readings of (4.14) vs the path claim of Fig. 4.5

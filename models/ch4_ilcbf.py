@@ -20,7 +20,7 @@ import casadi as ca
 from safegen import lidar
 from safegen.methods.ilcbf import IlcbfController
 from safegen.params import Param
-from safegen.spec import Model, Monitor, Sensor
+from safegen.spec import Claim, Model, Monitor, Sensor
 
 from .ch4 import RANGE_MARGIN, barrier_monitor_params, goal_scenario, mobile_robot, robot_ranges
 
@@ -110,7 +110,9 @@ def _model(name, title, section, scene_of, scene_syms, *, duration, p0, v0, p_d,
                               "RK4 sub-step"),))
     sensor = _sensor(plant, scene_of, scene_syms)
     return Model(name=name, title=title, section=section, plant=plant, controller=_controller(plant), scenario=scen,
-                 sensor=sensor, notes=notes, input_ranges=ranges)
+                 sensor=sensor, notes=notes, input_ranges=ranges,
+                 claims=(Claim("the robot reaches the goal", "goal_reached", "==", 1.0, section),
+                         Claim("no collision", "collisions", "==", 0.0, section)))
 
 
 def _outdoor_scene(seed, syms):

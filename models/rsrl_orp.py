@@ -22,7 +22,7 @@ import casadi as ca
 
 from safegen.params import Param
 from safegen.methods.rsrl import RsrlController
-from safegen.spec import Model, Plant
+from safegen.spec import Claim, Model, Plant
 from safegen.symbolic.critic import Critic, monomial_basis
 
 from .ch5 import regulation_ranges, regulation_scenario
@@ -77,8 +77,10 @@ def _model(name: str, replay: int) -> Model:
              else "single-critic RL with Algorithm-4 online prioritised replay on the Vamvoudakis-Lewis benchmark")
     ranges = regulation_ranges((X_RANGE, X_RANGE), "no physical plant: 60x the largest |x| of the tested runs "
                                "(a diverging Alg.-4 variant, 1.7e6)")
+    claims = (Claim("the critic weights converge to W* = [0.5, 0, 1]", "weights_max_abs_error", "<=", 1e-3,
+                    "Sec. 5.3.1 (Fig. 5.2)"),) if replay == 5 else ()
     return Model(name=name, title=title, section="Sec. 5.3.1", plant=plant, controller=ctrl, scenario=scen,
-                 input_ranges=ranges)
+                 input_ranges=ranges, claims=claims)
 
 
 def rsrl_orp() -> Model:
