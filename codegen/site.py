@@ -101,6 +101,7 @@ def _page_data(model, run_dir: Path, summary: dict, reused: bool, out: Path, doc
         metrics=[(k, value_text(v)) for k, v in metrics.items() if k != "monitors"],
         figures=[dict(src=f"{model.name}/{p.name}", alt=p.stem.replace("-", " ")) for p in figures],
         doc=doc, doc_label=CHAPTER_DOCS.get(ch, ""), notes=model.notes if len(model.notes) < 2000 else "",
+        departures=[dict(text=d.text, restore=f"safegen run {model.name} {d.restore}") for d in model.departures],
     )
 
 

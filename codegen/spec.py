@@ -539,6 +539,18 @@ class Claim:
                 "<": v < self.value, ">": v > self.value}[self.op]
 
 
+@dataclass(frozen=True)
+class Departure:
+    """Where a declaration's default differs from the print, why, and the ``--set`` that restores the print."""
+
+    text: str
+    restore: str
+
+    def __post_init__(self) -> None:
+        if not self.restore.startswith("--set "):
+            raise DeclarationError(f"departure {self.text!r}: restore must be a --set line")
+
+
 #: what a plant parameter of the declaration is in the MuJoCo model of the same robot
 MUJOCO_PARAM_ROLES = {
     "payload_mass": "the mass [kg] of a point payload at the MuJoCo body ``payload_link``",
@@ -628,6 +640,8 @@ class Model:
     mujoco: MujocoArm | None = None
     #: what the dissertation states about this scenario, beyond its monitors (``all_claims``)
     claims: tuple[Claim, ...] = ()
+    #: where the defaults depart from the print, each with the --set that restores it
+    departures: tuple[Departure, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.name.isidentifier() or self.name.lower() != self.name:

@@ -30,7 +30,7 @@ import numpy as np
 from safegen.params import Param
 from safegen.rigidbody import base_params, robots
 from safegen.rigidbody.symbolic import true_parameters
-from safegen.spec import Model, MujocoArm, Plant
+from safegen.spec import Departure, Model, MujocoArm, Plant
 
 from . import ch2
 
@@ -122,6 +122,9 @@ def chapter2_model(name: str, robot: str, q_mid, amp, omega, duration: float, pi
     return ch2.Ch2Model(name=name, title=f"TF-CL + asymmetric BLF on {robot} (base parameters, gravity)",
                         section="Sec. 2.4", plant=_plant(manip, theta_b), controller=ctrl, scenario=scen,
                         input_ranges=ranges, mujoco=_mujoco(robot, model) if pin_model is None else None,
+                        departures=(Departure("the cross term is the smooth gradient form; the printed Moore-Penrose "
+                                              "form switches with e2 and makes the light wrist joints' torque "
+                                              "chatter by ~1 N m per step", "--set cross_term=0"),),
                         notes=f"{manip.m} base parameters; see models/blf_cl_robots.py for every choice")
 
 

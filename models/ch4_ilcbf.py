@@ -20,7 +20,7 @@ import casadi as ca
 from safegen import lidar
 from safegen.methods.ilcbf import IlcbfController
 from safegen.params import Param
-from safegen.spec import Claim, Model, Monitor, Sensor
+from safegen.spec import Claim, Departure, Model, Monitor, Sensor
 
 from .ch4 import RANGE_MARGIN, barrier_monitor_params, goal_scenario, mobile_robot, robot_ranges
 
@@ -91,7 +91,7 @@ def _ranges(world_lo, world_hi, margin: float, why: str):
                             f"lidar ranges in [0, {LIDAR_RANGE:g} m], the sensor's range")
 
 
-def _model(name, title, section, scene_of, scene_syms, *, duration, p0, v0, p_d, notes, ranges) -> Model:
+def _model(name, title, section, scene_of, scene_syms, *, duration, p0, v0, p_d, notes, ranges, departures=()) -> Model:
     plant = mobile_robot()
     sig_syms = {n: ca.SX.sym(n, s.numel()) for n, s in scene_syms.items()}
     sig_seed = ca.SX.sym("seed")
@@ -110,7 +110,7 @@ def _model(name, title, section, scene_of, scene_syms, *, duration, p0, v0, p_d,
                               "RK4 sub-step"),))
     sensor = _sensor(plant, scene_of, scene_syms)
     return Model(name=name, title=title, section=section, plant=plant, controller=_controller(plant), scenario=scen,
-                 sensor=sensor, notes=notes, input_ranges=ranges,
+                 sensor=sensor, notes=notes, input_ranges=ranges, departures=tuple(departures),
                  claims=(Claim("the robot reaches the goal", "goal_reached", "==", 1.0, section),
                          Claim("no collision", "collisions", "==", 0.0, section)))
 
@@ -144,4 +144,6 @@ def ilcbf_maze() -> Model:
     return _model("ilcbf_maze", "IL-CBFs from lidar + GD-CLF subgoals, QP (4.12), maze", "Sec. 4.6.3",
                   _maze_scene, {}, duration=200.0, p0=(2.0, 2.0), v0=(0.0, 0.0), p_d=(22.0, 18.0),
                   notes="maze walls in models/ch4_ilcbf.py MAZE_WALLS; seed drives the sensor noise only",
-                  ranges=_ranges((0.0, 0.0), (24.0, 20.0), 2.0, "inside the outer walls [0, 24] x [0, 20] plus 2 m"))
+                  ranges=_ranges((0.0, 0.0), (24.0, 20.0), 2.0, "inside the outer walls [0, 24] x [0, 20] plus 2 m"),
+                  departures=(Departure("Algorithm 3 remembers visited subgoals and gives up a subgoal after a "
+                                        "timeout; as printed it has neither", "--set sub_memory=0 --set subgoal_timeout=0"),))

@@ -38,7 +38,7 @@ from safegen.params import Param
 from safegen.rigidbody.ik import clik
 from safegen.rigidbody.robots import PROJECT_URDF_DIR, load_urdf
 from safegen.rigidbody.symbolic import SymbolicTree
-from safegen.spec import Event, Monitor, Plant, Scenario, standard_scenario_params
+from safegen.spec import Departure, Event, Monitor, Plant, Scenario, standard_scenario_params
 
 from . import ch3, lsr3dof
 
@@ -150,4 +150,7 @@ def issblf_3dof():
     return ch3.Ch3Model(name="issblf_3dof", title="ISS-PS-BLF task-space circle on the 3-DoF LSR arm",
                         section=SECTION, plant=pl, controller=ctrl, scenario=sc, sensor=sensor,
                         input_ranges=RANGES, notes=__doc__,
-                        mujoco=lsr3dof.mujoco(("tau_ext", "joint_torque")))
+                        mujoco=lsr3dof.mujoco(("tau_ext", "joint_torque")),
+                        departures=(Departure("g_bar is derived from this arm's inertia at the circle's centre; the "
+                                              "printed matrix is in the real arm's drive units and ends this run "
+                                              "with outside_set at 4.1 s", "--set gbar=[120,0,0,0,120,80]"),))

@@ -39,7 +39,7 @@ import numpy as np
 
 from safegen.methods.rsrl import RsrlController
 from safegen.params import Param
-from safegen.spec import CommandLimits, Model, Monitor, Plant
+from safegen.spec import CommandLimits, Departure, Model, Monitor, Plant
 from safegen.symbolic.critic import (Critic, disturbance_bound_term, pseudo_control_split, quadratic_basis,
                                      quadratic_weights, risk_sensitive_penalty, risk_sensitivity)
 
@@ -190,6 +190,9 @@ def rsrl_crsp_2dof() -> Model:
     return Model(name="rsrl_crsp_2dof", title="risk-sensitive single-critic RL: constrained robust stabilisation "
                  "of the 2-DoF arm", section="Sec. 5.3.2", plant=plant, controller=ctrl, scenario=scen,
                  input_ranges=ranges, command_limits=limits,
+                 departures=(Departure("a safeguard (pd_guard) keeps the re-evaluated Algorithm-4 policy inside the "
+                                       "state constraint; as printed 12 of the 24 sweep cases leave it",
+                                       "--set pd_guard=0"),),
                  notes="sweep: python -m safegen.models.rsrl_crsp_2dof (8 positions x 3 deltas, C backend)")
 
 

@@ -84,3 +84,28 @@ def test_every_page_and_image_loads_in_a_headless_browser(report):
         loaded = re.search(r'data-images-loaded="(\d+)/(\d+)"', body.group(0))
         assert loaded, f"{page.name}: the load handler did not run"
         assert loaded.group(1) == loaded.group(2) == expected, f"{page.name}: {loaded.group(0)}"
+
+
+def test_every_departure_restores_a_valid_different_setting():
+    import shlex
+
+    import numpy as np
+
+    from safegen.params import parse_assignments
+
+    found = 0
+    for name in catalogue.names():
+        m = catalogue.load(name)
+        defaults = m.resolve()
+        for d in m.departures:
+            sets = parse_assignments([a for a in shlex.split(d.restore) if a != "--set"])
+            restored = m.resolve(sets)
+            assert any(not np.array_equal(restored[k], defaults[k]) for k in sets), (name, d.restore)
+            found += 1
+    assert found >= 5
+
+
+def test_model_pages_list_the_departures(tmp_path):
+    index = site.build_site(["issblf_3dof"], tmp_path / "site", runs=tmp_path / "runs")
+    page = (index.parent / "issblf_3dof.html").read_text()
+    assert "safegen run issblf_3dof --set gbar=[120,0,0,0,120,80]" in page
