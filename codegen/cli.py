@@ -80,6 +80,10 @@ def cmd_show(args) -> int:
         print("  " + line)
     for line in c.describe_model(m, m.resolve()):
         print("  " + line)
+    for c in m.all_claims():
+        print(f"  claim:       {c.text} ({c.metric} {c.op} {c.value:g}; {c.source})")
+    for d in m.departures:
+        print(f"  departure:   {d.text}; the print: `safegen run {m.name} {d.restore}`")
     if m.notes:
         print("  notes:       " + m.notes)
     print("\nparameters (override with --set NAME=VALUE; vectors as [a,b,...]):")
