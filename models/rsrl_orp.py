@@ -10,7 +10,7 @@ the unsaturated u = -1/2 R^-1 g^T grad(Phi)^T W, for which V* = 0.5 x1^2 + x2^2 
 Two catalogue entries of one declaration (the `replay` parameter switches between them at run time):
 
 * ``rsrl_orp``      -- Algorithm 5 + (5.57): 10 x 10 grid on [-2, 2] x [-4, 4], P = 100,
-  Gamma = diag(5, 0.5, 0.01), kc = ke = 1 (as printed); W0 = [1, 1, 1] (the issue's acceptance case;
+  Gamma = diag(5, 0.5, 0.01), kc = ke = 1 (as printed); W0 = [1, 1, 1] (this reproduction's acceptance case;
   the print does not give W0).
 * ``rsrl_orp_alg4`` -- Algorithm 4 + (5.32): P = 5, kc = ke = 1, Gamma = diag(2, 1.4, 1), xi = 1e-3.
 
@@ -70,7 +70,7 @@ def _model(name: str, replay: int) -> Model:
                           replay=replay, grid=((-2.0, -4.0), (2.0, 4.0), (10, 10)), weights_reference=W_STAR,
                           P_max=200, origin_notes=(
                               "W* = [0.5, 0, 1] from V* = 0.5 x1^2 + x2^2 (Sec. 5.3.1); W0 = [1, 1, 1] is the "
-                              "issue's acceptance case (not printed); W0 = 0 does not stabilise the plant",),
+                              "this reproduction's acceptance case (not printed); W0 = 0 does not stabilise the plant",),
                           **gains)
     scen = regulation_scenario(name, ca.SX.sym("x", 2), x0=(1.0, 1.0), duration=10.0, section="Sec. 5.3.1")
     title = ("single-critic RL with the Algorithm-5 grid buffer on the Vamvoudakis-Lewis benchmark" if replay == 5

@@ -1,4 +1,4 @@
-"""Issue #2 acceptance on the C backend, full length (each run takes ~1-3 s in C)."""
+"""Chapter-2 acceptance on the C backend, full length (each run takes ~1-3 s in C)."""
 import pytest
 
 import safegen.models as catalogue
@@ -38,7 +38,7 @@ def test_blf_cl_2dof_switch():
 
 @pytest.mark.parametrize("payload", [0.0, pytest.param(0.5, marks=pytest.mark.slow), 1.0])
 def test_blf_cl_3dof_payloads(payload):
-    """Issue #3: zero violations for payloads 0, 0.5 and 1 kg; theta_rel_error <= 5 % for payload 0."""
+    """Zero violations for payloads 0, 0.5 and 1 kg; theta_rel_error <= 5 % for payload 0."""
     mt = _run("blf_cl_3dof", {"payload": payload})
     assert mt["performance_violations"] == 0 and mt["safety_violations"] == 0
     assert mt["stack_rank"] == 11
@@ -48,7 +48,7 @@ def test_blf_cl_3dof_payloads(payload):
 
 @pytest.mark.parametrize("name", ["blf_cl_ur5", "blf_cl_panda"])
 def test_blf_cl_robots(name):
-    """Issue #3: the controller on base-parameter regressors of real robots: zero violations."""
+    """The controller on base-parameter regressors of real robots: zero violations."""
     mt = _run(name)
     assert mt["performance_violations"] == 0 and mt["safety_violations"] == 0
     assert mt["theta_rel_error"] < 0.2          # reported: ~6 % (UR5), ~8 % (Panda) after 60 s

@@ -1,4 +1,4 @@
-"""Issue #5 acceptance figures for cbf_reach_avoid (Sec. 4.6.1), measured in the generated C.
+"""Acceptance figures for cbf_reach_avoid (Sec. 4.6.1), measured in the generated C.
 
 min_barrier is the minimum of the true CBF over every RK4 sub-step (10 per control period), not only
 over control samples.  The path-length claim of Fig. 4.5 (optimised alpha path not longer than the

@@ -1,4 +1,4 @@
-"""Issue #5 acceptance figures for the IL-CBF scenarios (Sec. 4.6.2, 4.6.3), measured in the generated C.
+"""Acceptance figures for the IL-CBF scenarios (Sec. 4.6.2, 4.6.3), measured in the generated C.
 
 min_barrier is the true signed distance to the nearest obstacle, minimised over every RK4 sub-step
 (10 per control period); collisions count samples and sub-steps with distance <= 0.

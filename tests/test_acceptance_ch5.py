@@ -1,4 +1,4 @@
-"""Issue #4 acceptance figures, measured with the C backend (the C-vs-Python agreement is
+"""Chapter-5 acceptance figures, measured with the C backend (the C-vs-Python agreement is
 tests/test_c_vs_reference.py).  The numbers are recomputed on every run, nothing is pasted."""
 import numpy as np
 import pytest

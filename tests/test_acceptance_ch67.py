@@ -1,4 +1,4 @@
-"""Issue #7 acceptance figures (chapters 6-7), measured with the C backend (the C-vs-Python agreement is
+"""Acceptance figures of chapters 6-7, measured with the C backend (the C-vs-Python agreement is
 tests/test_c_vs_reference.py).  Recomputed on every run; the README quotes them."""
 import numpy as np
 import pytest

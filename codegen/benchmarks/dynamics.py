@@ -471,7 +471,7 @@ def comparison_rows(setup: RobotSetup, raw: dict, ir: dict | None) -> list[dict]
 
 
 def targets(rows: list[dict]) -> list[dict]:
-    """The issue-3 acceptance targets per robot: RNEA >= 4x faster; M no slower than crba."""
+    """The acceptance targets per robot: RNEA >= 4x faster; M no slower than crba."""
     out = []
     for row in rows:
         if row["generated_case"] == "rnea":
