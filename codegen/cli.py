@@ -195,6 +195,9 @@ def _values(m, sets, precision: str = "double"):
 
 
 def _progress(label):
+    """A progress callback that prints every 10 % on a terminal and nothing into a pipe or file."""
+    if not sys.stderr.isatty():
+        return None
     last = [-1]
 
     def cb(frac):
