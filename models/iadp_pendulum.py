@@ -49,7 +49,7 @@ import numpy as np
 from safegen.methods.iadp import IadpController, PositionBarrier, regulation_metrics
 from safegen.methods.rsrl import RsrlController
 from safegen.params import Param
-from safegen.spec import InputRanges, Model, Monitor, Plant, Scenario, Sensor, standard_scenario_params
+from safegen.spec import Claim, InputRanges, Model, Monitor, Plant, Scenario, Sensor, standard_scenario_params
 from safegen.symbolic.critic import Critic, monomial_basis, pseudo_control_split
 
 SECTION = "Sec. 6.4.1"
@@ -210,7 +210,10 @@ def iadp_pendulum(name: str = "iadp_pendulum", duration: float = 80.0, control_p
     return PendulumModel(name=name, title="IADP regulation of the pendulum in a complex environment, CBF filter",
                          section=SECTION, plant=pl, controller=_iadp_controller(), sensor=sensor(pl),
                          scenario=scenario(name, x, duration, control_period, False), notes=__doc__,
-                         input_ranges=PENDULUM_RANGES)
+                         input_ranges=PENDULUM_RANGES,
+                         claims=(Claim("the safety filter keeps x1 inside the safe set on every RK4 sub-step (6.53)",
+                                       "min_barrier", ">", 0.0, SECTION),
+                                 Claim("the command respects |u| <= 1", "input_violations", "==", 0.0, SECTION)))
 
 
 def _baseline(kind: str) -> Model:

@@ -36,7 +36,7 @@ from safegen.methods.iss_blf_quadrotor import IssBlfQuadrotorController
 from safegen.params import Param
 from safegen.rigidbody import quadrotor
 from safegen.rigidbody.robots import rigid_body
-from safegen.spec import Event, InputRanges, Monitor, Plant, Scenario, Sensor, standard_scenario_params
+from safegen.spec import Claim, Event, InputRanges, Monitor, Plant, Scenario, Sensor, standard_scenario_params
 
 from . import ch3
 
@@ -208,5 +208,9 @@ def issblf_quadrotor():
                                      gbar_att=np.diag(2.0 / np.diag(inertia)), kp_att=40000.0, kd_att=400.0)
     model = ch3.Ch3Model(name="issblf_quadrotor", title="ISS-PS-BLF position + INDI attitude: quadrotor through a "
                          "seeded column field", section=SECTION, plant=pl, controller=ctrl, scenario=sc,
-                         sensor=sensor(pl), input_ranges=input_ranges(), notes=__doc__)
+                         sensor=sensor(pl), input_ranges=input_ranges(), notes=__doc__,
+                         claims=(Claim("the quadrotor reaches the goal through the column field", "goal_reached", "==",
+                                       1.0, "Sec. 3.4.2"),
+                                 Claim("no collision: the rotor disc keeps clear of every column", "min_clearance", ">",
+                                       0.0, "Sec. 3.4.2")))
     return ch3.with_derived(model, derived_environment)

@@ -31,7 +31,7 @@ import numpy as np
 from safegen.params import Param
 from safegen.rigidbody.robots import PROJECT_URDF_DIR, load_urdf
 from safegen.rigidbody.symbolic import SymbolicTree, manipulator_from_pinocchio, true_parameters
-from safegen.spec import CommandLimits, Monitor, MujocoArm, Plant, Scenario, standard_scenario_params
+from safegen.spec import Claim, CommandLimits, Monitor, MujocoArm, Plant, Scenario, standard_scenario_params
 
 from . import ch3
 
@@ -134,6 +134,11 @@ def issblf_tool_2dof():
                          input_ranges=RANGES, notes=__doc__,
                          command_limits=CommandLimits((-100.0, -100.0), (100.0, 100.0), "N m",
                                                       "URDF effort limit 100 N m per joint"),
+                         claims=(Claim("after the start transient the tool tip follows the circle (Fig. 3.6)",
+                                       "max_abs_tracking_error_second_half", "<", 0.01, "Sec. 3.4.1",
+                                       "the print shows the errors; the 1 cm bound is this reproduction's figure"),
+                                 Claim("the time-delay estimation is stable: spectral radius of I - g g_bar^+ below 1",
+                                       "tde_spectral_radius_task", "<", 1.0, "Lemma 3.1")),
                          mujoco=MujocoArm(urdf=str(PROJECT_URDF_DIR / "planar_2dof.urdf"), joints=("joint1", "joint2"),
                                           param_roles=(("tool_length_rate", "extra_state_rate"),
                                                        ("tool_angle_rate", "extra_state_rate")),
