@@ -36,7 +36,7 @@ def test_blf_cl_2dof_switch():
     assert mt["performance_violations"] == 0 and mt["safety_violations"] == 0
 
 
-@pytest.mark.parametrize("payload", [0.0, pytest.param(0.5, marks=pytest.mark.slow), 1.0])
+@pytest.mark.parametrize("payload", [0.0, pytest.param(0.5, marks=pytest.mark.slow), pytest.param(1.0, marks=pytest.mark.slow)])
 def test_blf_cl_3dof_payloads(payload):
     """Zero violations for payloads 0, 0.5 and 1 kg; theta_rel_error <= 5 % for payload 0."""
     mt = _run("blf_cl_3dof", {"payload": payload})
@@ -46,7 +46,7 @@ def test_blf_cl_3dof_payloads(payload):
         assert mt["theta_rel_error"] <= 0.05
 
 
-@pytest.mark.parametrize("name", ["blf_cl_ur5", "blf_cl_panda"])
+@pytest.mark.parametrize("name", ["blf_cl_ur5", pytest.param("blf_cl_panda", marks=pytest.mark.slow)])
 def test_blf_cl_robots(name):
     """The controller on base-parameter regressors of real robots: zero violations."""
     mt = _run(name)

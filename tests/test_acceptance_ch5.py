@@ -116,21 +116,28 @@ def test_crsp_sweep_without_guard_reports_its_failures():
     assert all(r["input_violations"] == 0 for r in rows)
 
 
-#: the default suite runs the first 25 s of the 40-s PP-OTCP scenarios (every claim below is decided by then:
-#: the errors peak in the first second and stay below 0.02 after 20 s); the full length runs with -m slow
-PP_DURATION = 25.0
+#: the default suite runs the first 21 s of the 40-s PP-OTCP scenario (every claim below is decided by then:
+#: the errors peak in the first second and stay below 0.02 after 20 s); the full length and the quadratic-cost
+#: comparison run with -m slow (a PP-OTCP step costs about 1.2 ms on x86-64: `safegen bench rsrl_pp_otcp_2dof`)
+PP_DURATION = 21.0
 
 
 @pytest.fixture(scope="module")
-def pp_default():
-    return {n: _run(n, {"duration": PP_DURATION}) for n in ("rsrl_pp_otcp_2dof", "rsrl_otcp_2dof_quadratic")}
+def pp_run():
+    return _run("rsrl_pp_otcp_2dof", {"duration": PP_DURATION})
 
 
-def test_pp_otcp_has_no_ppf_violations(pp_default):
-    res, met = pp_default["rsrl_pp_otcp_2dof"]
+@pytest.fixture(scope="module")
+def quadratic_run():
+    return _run("rsrl_otcp_2dof_quadratic", {"duration": PP_DURATION})
+
+
+def test_pp_otcp_has_no_ppf_violations(pp_run):
+    res, met = pp_run
     assert res.status == "ok" and res.steps == round(PP_DURATION / 1e-3)
     assert met["ppf_violations"] == 0
     assert max(res.monitors["ppf_violations"]["max_abs"]) < 1.0
+    _assert_decided_by_the_initial_policy(res, met)
 
 
 @pytest.mark.slow
@@ -139,25 +146,29 @@ def test_pp_otcp_full_length_has_no_ppf_violations():
     assert res.status == "ok" and res.steps == 40000 and met["ppf_violations"] == 0
 
 
-def test_quadratic_variant_reports_its_violations(pp_default):
-    res, met = pp_default["rsrl_otcp_2dof_quadratic"]
+@pytest.mark.slow
+def test_quadratic_variant_reports_its_violations(quadratic_run):
+    res, met = quadratic_run
     assert res.status == "ok"
     # the count and the monitored peak of |e_i / rho_i| agree (a violation means a peak >= 1)
     assert (met["ppf_violations"] > 0) == (max(res.monitors["ppf_violations"]["max_abs"]) >= 1.0)
 
 
-def test_fig_5_7_comparison_from_the_default_start_is_decided_by_the_initial_policy(pp_default):
-    """Same W0 for both costs; from e(0) = [0.1, -0.1, 0, 0] the errors only decay (peak max|e_i/rho_i| is the
-    first second, 0.097, in both; below 0.02 after 20 s) under the initial policy plus the exact feed-forward u_d:
-    the state penalty makes no visible difference, so Fig. 5.7's violation cannot appear here."""
-    for name in ("rsrl_pp_otcp_2dof", "rsrl_otcp_2dof_quadratic"):
-        res, met = pp_default[name]
-        assert res.status == "ok" and met["ppf_violations"] == 0
-        t = res.col("t")
-        cols = [c for c in res.columns if c.startswith("e_over_rho")]
-        E = np.abs(np.stack([res.col(c) for c in cols], 1)).max(1)
-        assert E.max() == E[t <= 1.0].max() and E.max() < 0.1
-        assert E[t >= 20].max() < 0.02
+def _assert_decided_by_the_initial_policy(res, met) -> None:
+    """From e(0) = [0.1, -0.1, 0, 0] the errors only decay (peak max|e_i/rho_i| is the first second, 0.097, for
+    both costs; below 0.02 after 20 s) under the initial policy plus the exact feed-forward u_d: the state penalty
+    makes no visible difference, so Fig. 5.7's violation cannot appear here."""
+    assert res.status == "ok" and met["ppf_violations"] == 0
+    t = res.col("t")
+    cols = [c for c in res.columns if c.startswith("e_over_rho")]
+    E = np.abs(np.stack([res.col(c) for c in cols], 1)).max(1)
+    assert E.max() == E[t <= 1.0].max() and E.max() < 0.1
+    assert E[t >= 20].max() < 0.02
+
+
+@pytest.mark.slow
+def test_fig_5_7_comparison_from_the_default_start_is_decided_by_the_initial_policy(quadratic_run):
+    _assert_decided_by_the_initial_policy(*quadratic_run)
 
 
 def test_fig_5_7_comparison_from_a_start_near_the_barrier():

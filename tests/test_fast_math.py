@@ -132,7 +132,13 @@ def _driver(model, values) -> str:
                          range_pokes=pokes)
 
 
-@pytest.mark.parametrize("name", catalogue.names())
+#: the 6- and 7-DoF arms' -O3 -ffast-math builds take most of this test's time; their code is the same
+#: template as blf_cl_2dof's, so they run with -m slow
+HEAVY = ("blf_cl_ur5", "blf_cl_panda")
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=[pytest.mark.slow] if n in HEAVY else [])
+                                  for n in catalogue.names()])
 def test_guards_survive_fast_math(tmp_path, name):
     model = catalogue.load(name)
     values = model.resolve()

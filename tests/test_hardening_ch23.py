@@ -413,18 +413,19 @@ def _assert_same_loop(c, py, rtol=1e-9):
     assert np.all(np.abs(c.data - py.data) <= rtol * scale)
 
 
-# blf_cl_3dof starts at rest with a reference at rest: its torques stay 0 for seconds and reach
-# [0.90, 2.09, 3.73] N m within 10 s.  Clipped at 2 N m its loop then chatters between the limits, and the C and
-# Python loops separate at rounding level (a bang-bang discontinuity), so that case checks the saturation
-# itself in both backends; the tool arm's loop is compared entry by entry.
-@pytest.mark.parametrize("name, limit, duration, same_loop", [("blf_cl_3dof", 2.0, 10.0, False),
-                                                              ("issblf_tool_2dof", 5.0, 0.3, True)])
-def test_tight_actuator_limits_saturate_in_c_and_python(name, limit, duration, same_loop):
+# blf_cl_3dof with its sinusoid started at t = 0 (t_start = 0) needs more than 1 N m on every joint within
+# 0.5 s.  Clipped at 1 N m its loop then chatters between the limits, and the C and Python loops separate at
+# rounding level (a bang-bang discontinuity), so that case checks the saturation itself in both backends; the
+# tool arm's loop is compared entry by entry.
+@pytest.mark.parametrize("name, limit, duration, same_loop, extra", [
+    ("blf_cl_3dof", 1.0, 2.0, False, {"t_start": 0.0}),
+    ("issblf_tool_2dof", 5.0, 0.3, True, {})])
+def test_tight_actuator_limits_saturate_in_c_and_python(name, limit, duration, same_loop, extra):
     """(d) cmd_min/cmd_max set tight: steps return command_limited (counted as advisory by the loop), every
     applied command lies inside the limits, and C and Python agree on the loop."""
     model = catalogue.load(name)
     nu = model.controller.nu
-    values = model.resolve({"duration": duration, "cmd_min": [-limit] * nu, "cmd_max": [limit] * nu})
+    values = model.resolve({"duration": duration, "cmd_min": [-limit] * nu, "cmd_max": [limit] * nu, **extra})
     c, py = _c_and_python(model, values)
     if same_loop:
         _assert_same_loop(c, py)

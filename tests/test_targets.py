@@ -7,8 +7,8 @@ the generated Makefile (and CMake toolchain file, when cmake is installed) build
 for a target; ``safegen build/bench --target`` warn, refuse and measure as documented.
 
 The cross compiles run in one module fixture, in parallel on every core, and each model x target pair
-is its own test: every model on the Cortex-M7, a model of each family on the other profiles; the rest and
-the two largest models' pairs are marked slow (``-m slow``).
+is its own test: a model of each family on every profile by default; the other models and the two largest
+models' pairs are marked slow (``-m slow``).
 """
 import concurrent.futures
 import dataclasses
@@ -111,9 +111,9 @@ HEAVY = ("blf_cl_ur5", "blf_cl_panda")
 
 
 def _pair_params(names, targets_):
-    """Every model on the Cortex-M7; on the other profiles a model of each family (the rest with -m slow)."""
-    return [pytest.param(n, t, marks=[pytest.mark.slow] if n in HEAVY or (t != "cortex-m7" and n not in FAMILIES)
-                         else [], id=f"{n}-{t}") for n in names for t in targets_]
+    """A model of each family on every profile (the other models, with the same templates, with -m slow)."""
+    return [pytest.param(n, t, marks=[pytest.mark.slow] if n in HEAVY or n not in FAMILIES else [], id=f"{n}-{t}")
+            for n in names for t in targets_]
 
 
 #: the software-double helpers that must not appear in a single-precision build (any double operation)
@@ -213,7 +213,8 @@ def test_single_precision_controller_compiles_on_the_host(cross_objects, name, t
         assert obj.stat().st_size > 0
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=[pytest.mark.slow] if n in HEAVY else []) for n in MODELS])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=[pytest.mark.slow] if n in HEAVY or n not in FAMILIES else [])
+                                  for n in MODELS])
 def test_cortex_m7_objects_are_embedded_grade(cross_objects, name):
     built = cross_objects(name, "cortex-m7")
     assert all(rc == 0 for _, rc, _ in built)
