@@ -697,9 +697,11 @@ class Model:
             raise DeclarationError(f"{self.name}: initial_state parameters give {x0} values for {p.nx} states")
 
     def all_claims(self) -> tuple[Claim, ...]:
-        """The scenario's monitors as claims (no violation of each monitored set), then the declared ones."""
+        """The scenario's monitors as claims (no violation of each monitored set), then the declared ones; a
+        declared claim on a monitor's count replaces that monitor's (e.g. a baseline that leaves the set)."""
+        declared = {c.metric for c in self.claims}
         mons = tuple(Claim(f"no violation: {m.doc or m.name}", m.name, source=self.section)
-                     for m in self.scenario.monitors)
+                     for m in self.scenario.monitors if m.name not in declared)
         return mons + tuple(self.claims)
 
     @cached_property

@@ -250,8 +250,15 @@ def _baseline(kind: str) -> Model:
                           ke=0.3, P=8, xi=1e-3, W0=0.0, replay=4, P_max=16,
                           origin_notes=(f"{kind.upper()} baseline: f, g, k of (6.55) throughout",))
     name = f"{kind}_pendulum"
+    claims = (Claim("without a safety filter the baseline leaves the safe set x1 in (p_min, p_max)", "barrier", ">",
+                    0.0, "Sec. 6.4.1", "the comparison of Sec. 6.4.1: only the CBF-filtered IADP stays inside"),
+              Claim("the baseline diverges in the complex environment (Fig. 6.2)", "max_state_norm", ">", 10.0,
+                    "Sec. 6.4.1 (Fig. 6.2)", "measured: it stays bounded, its largest state is the initial swing "
+                    "(about 4); the downward position is open-loop stable before and after the plant change "
+                    "(docs/chapters6-7.md)"))
     return PendulumModel(name=name, title=title, section=sec, plant=pl, controller=ctrl, sensor=sensor(pl),
-                         scenario=scenario(name, x, 80.0, 1e-3, True), notes=__doc__, input_ranges=PENDULUM_RANGES)
+                         scenario=scenario(name, x, 80.0, 1e-3, True), notes=__doc__, input_ranges=PENDULUM_RANGES,
+                         claims=claims)
 
 
 def zsadp_pendulum() -> Model:
