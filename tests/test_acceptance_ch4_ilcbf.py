@@ -3,7 +3,6 @@
 min_barrier is the true signed distance to the nearest obstacle, minimised over every RK4 sub-step
 (10 per control period); collisions count samples and sub-steps with distance <= 0.
 """
-import numpy as np
 import pytest
 
 import safegen.models as catalogue

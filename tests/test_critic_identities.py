@@ -298,3 +298,14 @@ def test_hess_kernel_is_the_quadratic_form(crsp, rng):
             if i != j:
                 P[j, i] += w / 2
         assert np.allclose(np.asarray(fh(W), float), 2 * P, atol=1e-14)
+
+
+def test_a_basis_with_foreign_symbols_is_refused_by_name():
+    import casadi as ca
+
+    from safegen.errors import DeclarationError
+    from safegen.symbolic.critic import Basis
+
+    s, y = ca.SX.sym("s", 2), ca.SX.sym("y")
+    with pytest.raises(DeclarationError, match=r"other than the critic state: \['y'\]"):
+        Basis(s, ca.vertcat(s[0] ** 2, y * s[1]), ("s1^2", "y s2"))

@@ -15,7 +15,6 @@ import pytest
 
 from safegen.methods.iadp import W_MAX, CriticLearner, new_memory
 from safegen.symbolic import iadp as si
-from safegen.symbolic.critic import monomial_basis
 
 
 def _hamiltonian_gradient(N, m):

@@ -56,8 +56,9 @@ class Basis:
             raise DeclarationError(f"basis must be a column, got {self.phi.shape}")
         if len(self.names) != self.N:
             raise DeclarationError(f"basis: {len(self.names)} names for {self.N} terms")
-        if _has_free([self.s], [self.phi]):
-            raise DeclarationError(f"basis uses symbols other than the critic state: {fn.free_sx()}")
+        free = _free([self.s], [self.phi])
+        if free:
+            raise DeclarationError(f"basis uses symbols other than the critic state: {free}")
         # linearly dependent terms make rank(B) = N (Assumption 5.5) impossible: refuse them
         rng = np.random.default_rng(7)
         S = rng.uniform(-1.0, 1.0, size=(self.s.numel(), 4 * self.N + 8))
