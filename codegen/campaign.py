@@ -41,7 +41,7 @@ import numpy as np
 
 from .errors import ParameterError, SafegenError
 from .params import parse_value
-from .results import atomic_write
+from .results import atomic_write, compare
 
 #: default time limit of one run [s]
 DEFAULT_TIMEOUT = 600.0
@@ -240,14 +240,10 @@ def flatten(d: Mapping, prefix: str = "") -> dict:
 
 
 def manifest_digest(model_name: str, root: Path | None = None) -> str:
-    """SHA-256 of the model's generated ``manifest.json`` (which hashes every generated file)."""
+    """The identity of the model's generated code (``safegen.export.manifest_digest``)."""
     from . import export
 
-    path = Path(root or export.GENERATED) / model_name / "manifest.json"
-    try:
-        return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
-    except OSError:
-        return ""
+    return export.manifest_digest(model_name, root)
 
 
 def run_task(model: str, spec_id: str, set_args: list[str], backend: str, run_dir: str,
@@ -438,10 +434,7 @@ class Criterion:
         if self.metric is None:
             return rec.get("status") == "ok"
         v = _num(rec.get("metrics", {}).get(self.metric))
-        if v is None:
-            return False
-        return {"==": v == self.value, "<=": v <= self.value, ">=": v >= self.value,
-                "<": v < self.value, ">": v > self.value}[self.op]
+        return v is not None and compare(v, self.op, self.value)
 
 
 def default_criteria(model) -> list[Criterion]:

@@ -223,25 +223,9 @@ SENSITIVITY_DRAWS = 4
 def call_kernel(lib, f: ca.Function, inputs: list[np.ndarray], dtype) -> list[np.ndarray] | None:
     """Evaluate the generated kernel ``f.name()`` of the shared library ``lib`` (ctypes) in ``dtype``;
     None when it returns non-zero (e.g. a QP that did not converge)."""
-    import ctypes
+    from .controller import Kernel
 
-    ct = ctypes.c_float if dtype == np.float32 else ctypes.c_double
-    # CasADi's dense inputs are column-major; sparse inputs take their nonzeros
-    args = [np.ascontiguousarray(ca.DM(f.sparsity_in(i), ca.DM(v)[f.sparsity_in(i)]).nonzeros(), dtype=dtype)
-            if not f.sparsity_in(i).is_dense() else
-            np.ascontiguousarray(np.asarray(v, float).reshape(-1, order="F"), dtype=dtype)
-            for i, v in enumerate(inputs)]
-    outs = [np.zeros(max(1, f.nnz_out(i)), dtype=dtype) for i in range(f.n_out())]
-    arg = (ctypes.c_void_p * max(1, int(f.sz_arg())))(*[a.ctypes.data for a in args])
-    res = (ctypes.c_void_p * max(1, int(f.sz_res())))(*[o.ctypes.data for o in outs])
-    iw = (ctypes.c_longlong * max(1, int(f.sz_iw())))()
-    w = (ct * max(1, int(f.sz_w())))()
-    fn = getattr(lib, f.name())
-    fn.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int]
-    fn.restype = ctypes.c_int
-    if fn(arg, res, iw, w, 0) != 0:
-        return None
-    return [o[:f.nnz_out(i)].astype(float) for i, o in enumerate(outs)]
+    return Kernel(lib, f, dtype).evaluate(*inputs)
 
 
 @dataclass

@@ -241,9 +241,9 @@ def cmd_run(args) -> int:
     summary = build_summary(m, values, res)
     summary["plant"] = plant_info
     if args.plant == "generated" and args.backend == "c":
-        from .site import code_identity
+        from .export import manifest_digest, root_for
 
-        summary["code"] = code_identity(m, args.precision)   # lets `safegen report` reuse this run
+        summary["code"] = manifest_digest(m.name, root_for(args.precision))   # lets `safegen report` reuse the run
     summary["wall_time_s"] = round(time.perf_counter() - t0, 3)
     write_summary(out / "summary.json", summary)
     if args.json:

@@ -71,37 +71,52 @@ def build_library(model, root: Path | None = None, precision: str = "double") ->
 class Kernel:
     """A CasADi-generated C function of a compiled library, called with buffers allocated once.
 
-    ``k(*inputs)`` returns the first output as a new array (dense inputs, column-major as CasADi's);
-    raises BuildError when the function returns non-zero.  A call costs a few microseconds against
-    the CasADi virtual machine's tens to hundreds for the same Function.
+    ``dtype`` is the library's real type (float64, or float32 for a single-precision build).  Inputs are
+    taken column-major as CasADi's (a sparse input by its nonzeros).  ``k(*inputs)`` returns the first
+    output as a dense float64 vector and raises BuildError when the function returns non-zero;
+    :meth:`evaluate` returns every output's nonzeros, or None on a non-zero return (e.g. a QP that did
+    not converge).  A call costs a few microseconds against the CasADi virtual machine's tens to
+    hundreds for the same Function.
     """
 
-    def __init__(self, lib, f: ca.Function, symbol: str | None = None):
+    def __init__(self, lib, f: ca.Function, dtype=np.float64, symbol: str | None = None):
         self.f = f
-        if any(not f.sparsity_in(i).is_dense() for i in range(f.n_in())):
-            raise BuildError(f"kernel {f.name()}: sparse inputs are not supported by the binding")
+        real = ctypes.c_float if dtype == np.float32 else ctypes.c_double
         self._nin = [f.nnz_in(i) for i in range(f.n_in())]
-        self._ins = [np.zeros(max(1, n)) for n in self._nin]
-        self._outs = [np.zeros(max(1, f.nnz_out(i))) for i in range(f.n_out())]
-        self._n0 = f.nnz_out(0)
+        self._sparse_in = [not f.sparsity_in(i).is_dense() for i in range(f.n_in())]
+        self._ins = [np.zeros(max(1, n), dtype=dtype) for n in self._nin]
+        self._outs = [np.zeros(max(1, f.nnz_out(i)), dtype=dtype) for i in range(f.n_out())]
         self._arg = (_VP * max(1, int(f.sz_arg())))(*[a.ctypes.data for a in self._ins])
         self._res = (_VP * max(1, int(f.sz_res())))(*[o.ctypes.data for o in self._outs])
         self._iw = (ctypes.c_longlong * max(1, int(f.sz_iw())))()
-        self._w = (ctypes.c_double * max(1, int(f.sz_w())))()
+        self._w = (real * max(1, int(f.sz_w())))()
         self._fn = getattr(lib, symbol or f.name())
         self._fn.argtypes = [_VP] * 4 + [ctypes.c_int]
         self._fn.restype = ctypes.c_int
-        self._sparse_out = not f.sparsity_out(0).is_dense()
+
+    def _call(self, inputs) -> bool:
+        for i, (buf, n, v) in enumerate(zip(self._ins, self._nin, inputs)):
+            if not n:
+                continue
+            if self._sparse_in[i]:
+                sp = self.f.sparsity_in(i)
+                buf[:n] = ca.DM(sp, ca.DM(v)[sp]).nonzeros()
+            else:
+                buf[:n] = np.asarray(v, float).reshape(-1, order="F")
+        return self._fn(self._arg, self._res, self._iw, self._w, 0) == 0
+
+    def evaluate(self, *inputs) -> list[np.ndarray] | None:
+        if not self._call(inputs):
+            return None
+        return [o[:self.f.nnz_out(i)].astype(float) for i, o in enumerate(self._outs)]
 
     def __call__(self, *inputs) -> np.ndarray:
-        for buf, n, v in zip(self._ins, self._nin, inputs):
-            if n:
-                buf[:n] = np.asarray(v, float).reshape(-1, order="F")
-        if self._fn(self._arg, self._res, self._iw, self._w, 0) != 0:
+        if not self._call(inputs):
             raise BuildError(f"kernel {self.f.name()} returned an error")
-        if self._sparse_out:
-            return np.asarray(ca.DM(self.f.sparsity_out(0), self._outs[0][:self._n0].tolist())).reshape(-1, order="F")
-        return self._outs[0][:self._n0].copy()
+        nz = self._outs[0][:self.f.nnz_out(0)]
+        if not self.f.sparsity_out(0).is_dense():
+            return np.asarray(ca.DM(self.f.sparsity_out(0), nz.tolist())).reshape(-1, order="F")
+        return nz.astype(float)
 
 
 class Controller:

@@ -46,6 +46,17 @@ def root_for(precision: str = "double") -> Path:
 CFLAGS = " ".join(targets.COMMON_CFLAGS)
 
 
+def manifest_digest(model_name: str, root: Path | None = None) -> str:
+    """The identity of a model's generated code: SHA-256 (16 hex digits) of its ``manifest.json``, which
+    hashes every generated file; "" when the model has not been generated under ``root``.  Runs record
+    it, so that campaigns and ``safegen report`` know whether a run used the current code."""
+    path = Path(root or GENERATED) / model_name / "manifest.json"
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    except OSError:
+        return ""
+
+
 @dataclass(frozen=True)
 class KernelInfo:
     """What a template needs to call a CasADi-generated function from static work arrays."""

@@ -16,6 +16,16 @@ import numpy as np
 from .params import format_value
 
 
+#: the comparisons a claim or a campaign criterion states, ``metric op value``
+COMPARISONS = {"==": lambda v, x: v == x, "<=": lambda v, x: v <= x, ">=": lambda v, x: v >= x,
+               "<": lambda v, x: v < x, ">": lambda v, x: v > x}
+
+
+def compare(v: float, op: str, value: float) -> bool:
+    """``v op value`` for an op of :data:`COMPARISONS`."""
+    return COMPARISONS[op](v, value)
+
+
 def expand(name: str, size: int) -> list[str]:
     return [name] if size == 1 else [f"{name}_{i + 1}" for i in range(size)]
 

@@ -1,7 +1,7 @@
 """``safegen report``: the catalogue as a static HTML site, one page per model and an index.
 
 For each model the site shows its default scenario's C run. It reuses ``runs/MODEL/c/`` when that run
-has the same parameters and the same generated code (``code_identity``); otherwise it runs the
+has the same parameters and the same generated code (``export.manifest_digest``); otherwise it runs the
 scenario there. A page has the model's figures (``safegen.plots``), its metrics, and every claim
 (``spec.Claim``: the scenario's monitors and what the model declares the dissertation states) next
 to the measured value, with a verdict. The index lists every model with its verdict. The chapter
@@ -11,7 +11,6 @@ Pages are rendered from Jinja2 templates (``templates/report/``) and written ato
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 import tempfile
@@ -25,12 +24,6 @@ DOCS_DIR = Path(__file__).resolve().parent.parent / "docs"
 #: the narrative page of each chapter, by the chapter number of the model's section
 CHAPTER_DOCS = {"2": "chapter2.md", "3": "chapter3.md", "4": "chapter4.md", "5": "chapter5.md",
                 "6": "chapters6-7.md", "7": "chapters6-7.md"}
-
-
-def code_identity(model, precision: str = "double") -> str:
-    """A digest of the model's generated sources (their manifest), recorded in a run's summary.json."""
-    manifest = build.model_dir(model, export.root_for(precision)) / "manifest.json"
-    return hashlib.sha256(manifest.read_bytes()).hexdigest()[:16] if manifest.is_file() else ""
 
 
 def _chapter(model) -> str | None:
@@ -47,7 +40,7 @@ def reusable(model, summary: dict, values) -> bool:
     return (summary.get("model") == model.name and summary.get("backend") == "c"
             and summary.get("precision", "double") == "double"
             and summary.get("plant", {"kind": "generated"}).get("kind") == "generated"
-            and summary.get("params_text") == expected and summary.get("code") == code_identity(model)
+            and summary.get("params_text") == expected and summary.get("code") == export.manifest_digest(model.name)
             and bool(summary.get("code")))
 
 
@@ -68,7 +61,7 @@ def run_for(model, runs: Path, rerun: bool = False) -> tuple[Path, dict, bool]:
     res = build.run_c(model, values, out_dir=run_dir)
     summary = build_summary(model, values, res)
     summary["plant"] = {"kind": "generated"}
-    summary["code"] = code_identity(model)
+    summary["code"] = export.manifest_digest(model.name)
     write_summary(sj, summary)
     return run_dir, summary, False
 

@@ -514,11 +514,11 @@ class Claim:
     source: str = ""
     note: str = ""
 
-    OPS = ("==", "<=", ">=", "<", ">")
-
     def __post_init__(self) -> None:
-        if self.op not in self.OPS:
-            raise DeclarationError(f"claim {self.text!r}: op must be one of {self.OPS}")
+        from .results import COMPARISONS
+
+        if self.op not in COMPARISONS:
+            raise DeclarationError(f"claim {self.text!r}: op must be one of {tuple(COMPARISONS)}")
 
     def measured(self, metrics: Mapping[str, object]) -> float | None:
         """The claim's metric in a run's metrics (the largest magnitude of a vector), or None."""
@@ -532,11 +532,10 @@ class Claim:
         return None
 
     def holds(self, metrics: Mapping[str, object]) -> bool:
+        from .results import compare
+
         v = self.measured(metrics)
-        if v is None:
-            return False
-        return {"==": v == self.value, "<=": v <= self.value, ">=": v >= self.value,
-                "<": v < self.value, ">": v > self.value}[self.op]
+        return v is not None and compare(v, self.op, self.value)
 
 
 @dataclass(frozen=True)

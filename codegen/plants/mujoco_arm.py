@@ -227,22 +227,25 @@ def urdf_for_mujoco(urdf: str | Path, lock: Mapping[str, float] | None = None) -
     return ET.tostring(root, encoding="unicode")
 
 
-def _urdf_joint_values(decl, tag: str, attr: str, what: str) -> np.ndarray:
+def _urdf_joint_values(decl, tag: str, attr: str, missing: float) -> np.ndarray:
+    """``<joint><tag attr=...>`` of each declared joint in state order; ``missing`` where the URDF has none."""
     root = ET.parse(str(decl.urdf)).getroot()
     joints = {j.get("name"): j for j in root.findall("joint")}
     out = []
     for name in decl.joints:
         el = joints[name].find(tag)
-        out.append(float(el.get(attr, "0")) if el is not None else (np.inf if what == "effort" else 0.0))
+        out.append(float(el.get(attr, missing)) if el is not None else missing)
     return np.array(out)
 
 
 def urdf_damping(decl) -> np.ndarray:
-    return _urdf_joint_values(decl, "dynamics", "damping", "damping")
+    """Viscous friction [N m s/rad] per joint (``<dynamics damping>``; 0 where absent)."""
+    return _urdf_joint_values(decl, "dynamics", "damping", 0.0)
 
 
 def urdf_effort_limits(decl) -> np.ndarray:
-    return _urdf_joint_values(decl, "limit", "effort", "effort")
+    """Torque limit [N m] per joint (``<limit effort>``; unlimited where absent)."""
+    return _urdf_joint_values(decl, "limit", "effort", np.inf)
 
 
 @lru_cache(maxsize=32)
