@@ -2,6 +2,8 @@
 the controller library for an embedded target (``safegen build --target``)."""
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import shutil
 import subprocess
@@ -20,16 +22,37 @@ def model_dir(model, root: Path | None = None) -> Path:
     return Path(root or export.GENERATED) / model.name
 
 
+@contextlib.contextmanager
+def model_lock(model, root: Path | None = None, product: str = "harness"):
+    """Hold the lock of one build product of the model (``root/<model>/build/.<product>.lock``, an
+    advisory ``flock``) for the block.
+
+    Several processes may build one model at once -- the workers of a local campaign, each a ``safegen
+    run``, or parallel test workers -- and two compilers writing one folder would link half-written
+    objects.  Whoever comes second waits, then finds the work done.  Not reentrant: hold it around one
+    step (the products are "harness" -- sources and ``make`` --, "binding", "fuzz", "pil-<target>")."""
+    d = model_dir(model, root) / "build"
+    d.mkdir(parents=True, exist_ok=True)
+    with open(d / f".{product}.lock", "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
 def make(model, target: str = "all", root: Path | None = None) -> None:
-    """Run the generated Makefile (compile errors become a BuildError with the compiler output)."""
+    """Run the generated Makefile under the model's build lock (compile errors become a BuildError with
+    the compiler output)."""
     d = model_dir(model, root)
     if not (d / "Makefile").exists():
         raise BuildError(f"{d} has no Makefile: run `safegen build {model.name}` first")
     if shutil.which("make") is None or shutil.which("cc") is None:
         raise BuildError("`make` and a C compiler (`cc`) are needed to build the harness")
     harness_dir = Path(export.HARNESS).resolve()
-    proc = subprocess.run(["make", "-s", target, f"TARGET={targets.HOST}", f"HARNESS_DIR={harness_dir}"], cwd=d,
-                          capture_output=True, text=True)
+    with model_lock(model, root):
+        proc = subprocess.run(["make", "-s", target, f"TARGET={targets.HOST}", f"HARNESS_DIR={harness_dir}"],
+                              cwd=d, capture_output=True, text=True)
     if proc.returncode != 0:
         raise BuildError(f"compiling {d} failed:\n{proc.stdout}{proc.stderr}")
 
@@ -60,13 +83,15 @@ def build_for_target(model, target: targets.Target | str, root: Path | None = No
     t.require_toolchain()
     root = export.root_for(precision) if root is None else root
     out = target_build_dir(model, t, root)
-    objs = footprint.compile_controller(model, out, t, root, precision)
-    lib = out / f"lib{model.name}_controller.a"
-    lib.unlink(missing_ok=True)          # `ar r` would keep members of an older archive
-    proc = subprocess.run([t.tool("ar"), "rcs", str(lib), *[str(o) for o in objs]], capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise BuildError(f"{t.tool('ar')} failed for {lib}:\n{proc.stdout}{proc.stderr}")
-    return lib, footprint.measure(model, objs, t, root, precision)
+    with model_lock(model, root):
+        objs = footprint.compile_controller(model, out, t, root, precision)
+        lib = out / f"lib{model.name}_controller.a"
+        lib.unlink(missing_ok=True)          # `ar r` would keep members of an older archive
+        proc = subprocess.run([t.tool("ar"), "rcs", str(lib), *[str(o) for o in objs]], capture_output=True,
+                              text=True)
+        if proc.returncode != 0:
+            raise BuildError(f"{t.tool('ar')} failed for {lib}:\n{proc.stdout}{proc.stderr}")
+        return lib, footprint.measure(model, objs, t, root, precision)
 
 
 def harness_path(model, root: Path | None = None) -> Path:
@@ -90,7 +115,9 @@ def require_current(model, root: Path | None = None, precision: str = "double", 
     root = export.root_for(precision) if root is None else Path(root)
     stale = export.stale_files(model, root, precision)
     if stale and generate and precision != "double" and root == export.root_for(precision):
-        export.write(model, root, precision)
+        with model_lock(model, root):
+            if export.stale_files(model, root, precision):
+                export.write(model, root, precision)
         stale = export.stale_files(model, root, precision)
     if stale:
         option = "" if precision == "double" else f" --precision {precision}"

@@ -55,16 +55,17 @@ def build_library(model, root: Path | None = None, precision: str = "double") ->
     src = _binding_source()
     lib = library_path(model, root, precision)
     deps = [src, d / "sg_harness_config.h", *objs]
-    if lib.exists() and all(lib.stat().st_mtime >= p.stat().st_mtime for p in deps):
-        return lib
-    tmp = lib.with_suffix(".so.tmp")
-    # -Wno-unused-function: the harness binding's static helpers (plant, scenario) are not used here
-    cmd = ["cc", *export.CFLAGS.split(), "-Wno-unused-function", "-fPIC", "-shared", f"-I{d}", str(src),
-           *map(str, objs), "-lm", "-o", str(tmp)]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise BuildError(f"compiling the Python binding of {model.name} failed:\n{proc.stderr}")
-    tmp.replace(lib)
+    with build.model_lock(model, root, "binding"):
+        if lib.exists() and all(lib.stat().st_mtime >= p.stat().st_mtime for p in deps):
+            return lib
+        tmp = lib.with_suffix(".so.tmp")
+        # -Wno-unused-function: the harness binding's static helpers (plant, scenario) are not used here
+        cmd = ["cc", *export.CFLAGS.split(), "-Wno-unused-function", "-fPIC", "-shared", f"-I{d}", str(src),
+               *map(str, objs), "-lm", "-o", str(tmp)]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise BuildError(f"compiling the Python binding of {model.name} failed:\n{proc.stderr}")
+        tmp.replace(lib)
     return lib
 
 

@@ -16,6 +16,7 @@ its header for what an episode injects and what is checked).  This module
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -90,9 +91,13 @@ def build_driver(model, *, fast_math: bool = False, root: Path | None = None, ch
 def build_drivers(models, *, fast_math: bool = False, root: Path | None = None, check_stale: bool | None = None,
                   jobs: int | None = None) -> dict[str, Path]:
     """:func:`build_driver` for several models, all translation units in one pool of ``jobs`` compilers."""
-    plans = [_plan(m, fast_math, root, check_stale) for m in models]
-    _run_parallel([job for objs, _ in plans for job in objs], jobs)
-    _run_parallel([link for _, link in plans if link is not None], jobs)
+    product = "fuzz-fast-math" if fast_math else "fuzz"
+    with contextlib.ExitStack() as locks:    # every model's driver lock, in one order (no deadlock)
+        for m in sorted(models, key=lambda m: m.name):
+            locks.enter_context(build.model_lock(m, root, product))
+        plans = [_plan(m, fast_math, root, check_stale) for m in models]
+        _run_parallel([job for objs, _ in plans for job in objs], jobs)
+        _run_parallel([link for _, link in plans if link is not None], jobs)
     return {m.name: build_dir(m, fast_math, root) / "fuzz" for m in models}
 
 

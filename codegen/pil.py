@@ -28,7 +28,7 @@ import numpy as np
 
 from . import __version__, build, export, footprint, targets
 from .errors import BuildError, RunError
-from .results import RunResult
+from .results import RunResult, atomic_write
 
 QEMU = "qemu-system-arm"
 #: Debian package of QEMU's Arm system emulator
@@ -154,7 +154,7 @@ def build_firmware(model, target: str = "cortex-m7", precision: str = "double",
         text = env.get_template(f"pil/{tmpl}").render(**ctx)
         path = out / name
         if not path.exists() or path.read_text() != text:
-            path.write_text(text)
+            atomic_write(path, text)      # another process may be compiling this firmware's sources
     flags = [*t.cflags(precision), "-ffunction-sections", "-fdata-sections",
              *(f"-D{k}={int(v)}" for k, v in sorted((defines or {}).items()))]
     incs = [f"-I{out}", f"-I{src}", f"-I{Path(export.HARNESS).resolve()}"]
@@ -170,12 +170,13 @@ def build_firmware(model, target: str = "cortex-m7", precision: str = "double",
                      *(Path(export.HARNESS) / h for h in HARNESS_HEADERS)]):
         digest.update(f.name.encode() + f.read_bytes())
     stamp = out / "pil_firmware.stamp"
-    if not (elf.exists() and stamp.exists() and stamp.read_text() == digest.hexdigest()):
-        stamp.unlink(missing_ok=True)
-        for u, o in zip(units, objs):
-            _run([t.cc, *flags, *incs, "-c", u, "-o", o], out)
-        _run(link, out)
-        stamp.write_text(digest.hexdigest())
+    with build.model_lock(model, root, out.name):
+        if not (elf.exists() and stamp.exists() and stamp.read_text() == digest.hexdigest()):
+            stamp.unlink(missing_ok=True)
+            for u, o in zip(units, objs):
+                _run([t.cc, *flags, *incs, "-c", u, "-o", o], out)
+            _run(link, out)
+            stamp.write_text(digest.hexdigest())
     sizes = footprint.parse_size(_run([t.tool("size"), elf], out))
     text, data, bss = sizes.get("text", 0), sizes.get("data", 0), sizes.get("bss", 0)
     # bss includes the reserved stack (.stack is NOLOAD, counted by size as bss)
