@@ -165,9 +165,14 @@ class Design:
     seed_param: str = "seed"
     design_seed: int = 0
     fixed: tuple[tuple[str, object], ...] = ()
+    #: named sets of overrides that go together (e.g. a sampling rate and its sub-steps), each a run
+    #: of its own before the grid: ``((name, ((param, value), ...)), ...)``
+    cases: tuple[tuple[str, tuple[tuple[str, object], ...]], ...] = ()
 
     def __post_init__(self) -> None:
-        names = [n for n, _ in self.grid] + [n for n, _ in self.random] + ([self.seed_param] if self.seeds else [])
+        case_names = sorted({n for _, ov in self.cases for n, _ in ov})
+        names = [n for n, _ in self.grid] + [n for n, _ in self.random] + ([self.seed_param] if self.seeds else []) \
+            + case_names
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise ParameterError(f"parameters varied twice: {', '.join(dup)}")
@@ -180,9 +185,10 @@ class Design:
             if self.random else [()]
         grid = list(itertools.product(*[[(n, v) for v in vals] for n, vals in self.grid])) or [()]
         seeds = [((self.seed_param, s),) for s in self.seeds] or [()]
+        cases = [tuple(ov) for _, ov in self.cases] or [()]
         out = []
-        for i, (g, r, s) in enumerate(itertools.product(grid, samples, seeds)):
-            ov = tuple(self.fixed) + tuple(g) + tuple(r) + tuple(s)
+        for i, (c, g, r, s) in enumerate(itertools.product(cases, grid, samples, seeds)):
+            ov = tuple(self.fixed) + c + tuple(g) + tuple(r) + tuple(s)
             digest = hashlib.sha1(json.dumps([[k, format_override(v)] for k, v in ov]).encode()).hexdigest()[:8]
             out.append(RunSpec(f"{i:05d}-{digest}", ov))
         return out
@@ -191,17 +197,57 @@ class Design:
         return {"model": self.model, "grid": [[n, list(v)] for n, v in self.grid],
                 "random": [[n, d.kind, list(d.args)] for n, d in self.random], "samples": self.samples,
                 "seeds": list(self.seeds), "seed_param": self.seed_param, "design_seed": self.design_seed,
-                "fixed": [[n, format_override(v)] for n, v in self.fixed]}
+                "fixed": [[n, format_override(v)] for n, v in self.fixed],
+                **({"cases": [[c, [[n, format_override(v)] for n, v in ov]] for c, ov in self.cases]}
+                   if self.cases else {})}
+
+
+def shipped_sweeps(model: str | None = None) -> dict[str, Path]:
+    """The sweep files shipped with the catalogue (``safegen/models/sweeps/*.toml``) by name (the file's
+    stem); those of ``model`` only, if given."""
+    from . import models as catalogue
+
+    found = {}
+    for p in sorted(Path(catalogue.__file__).parent.joinpath("sweeps").glob("*.toml")):
+        if model is None or _file_model(p) == model:
+            found[p.stem] = p
+    return found
+
+
+def _file_model(path: Path) -> str | None:
+    try:
+        return tomllib.loads(path.read_text()).get("model")
+    except (OSError, tomllib.TOMLDecodeError):
+        return None
+
+
+def find_sweep_file(text: str, model: str | None = None) -> Path:
+    """``--file``: a path, or the name of a sweep file shipped with the catalogue."""
+    p = Path(text)
+    if p.exists():
+        return p
+    shipped = shipped_sweeps()
+    if text in shipped:
+        return shipped[text]
+    mine = ", ".join(shipped_sweeps(model)) if model else ""
+    raise ParameterError(f"no sweep file {text!r}: give a path or a shipped sweep"
+                         f"{f' of {model} ({mine})' if mine else ''}; `safegen show MODEL` lists them")
 
 
 def design_from_file(path: Path, model: str | None = None) -> tuple[Design, dict]:
     """A sweep file (TOML): ``model``, ``[grid]`` NAME = [values], ``[random]`` NAME = "uniform(a,b)",
-    ``samples``, ``seeds = "A..B"``, ``[set]`` NAME = value, ``backend``, ``timeout``.  Returns the design
-    and the file's execution options."""
+    ``samples``, ``seeds = "A..B"``, ``[set]`` NAME = value, ``[cases.NAME]`` NAME = value (overrides that
+    go together, a run each), ``criteria = ["METRIC OP VALUE", ...]`` (pass rates beyond the model's
+    claims), ``table = [COLUMN, ...]`` (the Markdown table the sweep prints: :func:`markdown_table`),
+    ``backend``, ``timeout``, ``description``.  Returns the design and the file's options."""
     try:
         data = tomllib.loads(Path(path).read_text())
     except (OSError, tomllib.TOMLDecodeError) as exc:
         raise ParameterError(f"sweep file {path}: {exc}") from None
+    unknown = sorted(set(data) - {"model", "grid", "random", "samples", "seeds", "seed_param", "design_seed", "set",
+                                  "cases", "criteria", "table", "backend", "timeout", "workers", "description"})
+    if unknown:
+        raise ParameterError(f"sweep file {path}: unknown key(s) {', '.join(unknown)}")
     name = data.get("model", model)
     if name is None:
         raise ParameterError(f"sweep file {path}: no model (give `model = \"...\"` or the MODEL argument)")
@@ -215,8 +261,17 @@ def design_from_file(path: Path, model: str | None = None) -> tuple[Design, dict
         seeds=parse_seeds(str(data["seeds"])) if "seeds" in data else (),
         seed_param=data.get("seed_param", "seed"),
         design_seed=int(data.get("design_seed", 0)),
-        fixed=tuple(data.get("set", {}).items()))
-    opts = {k: data[k] for k in ("backend", "timeout", "workers") if k in data}
+        fixed=tuple(data.get("set", {}).items()),
+        cases=tuple((c, tuple(ov.items())) for c, ov in data.get("cases", {}).items()))
+    opts = {k: data[k] for k in ("backend", "timeout", "workers", "description") if k in data}
+    crit = data.get("criteria", [])
+    if not (isinstance(crit, list) and all(isinstance(c, str) for c in crit)):
+        raise ParameterError(f"sweep file {path}: criteria must be a list of \"METRIC OP VALUE\" strings")
+    opts["criteria"] = tuple(parse_criterion(c).name for c in crit)
+    table = data.get("table", [])
+    if not (isinstance(table, list) and all(isinstance(c, str) for c in table)):
+        raise ParameterError(f"sweep file {path}: table must be a list of column names (parameters, metrics, status)")
+    opts["table"] = tuple(table)
     return design, opts
 
 
@@ -411,6 +466,42 @@ def write_table(camp: Campaign, batch: int = 1000) -> tuple[Path, Path]:
     return pq_path, csv_path
 
 
+def markdown_table(camp: "Campaign", columns: tuple[str, ...]) -> str:
+    """A Markdown table of the campaign's runs (in id order), one column per name: ``status``,
+    ``outcome``, a swept parameter (as its ``--set`` text), or a metric (flattened: ``name[i]``; a
+    vector metric by name alone lists its entries).  Numbers with 4 significant digits."""
+    def cell(rec: dict, col: str) -> str:
+        if col in ("status", "outcome", "id"):
+            return str(rec.get(col, ""))
+        if col in rec.get("params", {}):
+            return str(rec["params"][col])
+        met = rec.get("metrics", {})
+        if col in met:
+            v = met[col]
+        else:
+            entries = [met[k] for k in sorted(met, key=_entry_order) if k.startswith(col + "[") and k.endswith("]")]
+            if not entries:
+                return "-"
+            v = entries
+        return fmt(v)
+
+    def fmt(v) -> str:
+        if isinstance(v, list):
+            return "[" + ", ".join(fmt(x) for x in v) + "]"
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            return str(v)
+        return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(cell(r, c) for c in columns) + " |" for r in camp.records()]
+    return "\n".join(lines) + "\n"
+
+
+def _entry_order(key: str):
+    head, _, idx = key.rpartition("[")
+    return (head, int(idx[:-1])) if idx[:-1].isdigit() else (key, 0)
+
+
 def _num(v):
     if isinstance(v, bool):
         return float(v)
@@ -433,15 +524,41 @@ class Criterion:
             return False
         if self.metric is None:
             return rec.get("status") == "ok"
-        v = _num(rec.get("metrics", {}).get(self.metric))
+        v = metric_value(rec.get("metrics", {}), self.metric)
         return v is not None and compare(v, self.op, self.value)
 
 
-def default_criteria(model) -> list[Criterion]:
-    """The run finished with status ok, and no monitored set was left (each monitor's count is 0)."""
+def metric_value(metrics: Mapping, name: str) -> float | None:
+    """A flattened record's metric: the number, or for a vector metric (``name[i]`` columns) the largest
+    magnitude of its entries (as ``spec.Claim.measured`` reads a vector)."""
+    v = _num(metrics.get(name))
+    if v is not None:
+        return v
+    entries = [_num(x) for k, x in metrics.items() if k.startswith(name + "[") and k.endswith("]")]
+    entries = [x for x in entries if x is not None]
+    return max(abs(x) for x in entries) if entries else None
+
+
+def parse_criterion(text: str) -> Criterion:
+    """``METRIC OP VALUE``, e.g. ``final_state_norm <= 0.05`` (op one of ==, <=, >=, <, >)."""
+    from .results import COMPARISONS
+
+    parts = text.split()
+    if len(parts) != 3 or parts[1] not in COMPARISONS:
+        raise ParameterError(f"criterion {text!r}: expected METRIC OP VALUE with OP one of {', '.join(COMPARISONS)}")
+    value = parse_value(parts[2])
+    if not isinstance(value, float):
+        raise ParameterError(f"criterion {text!r}: the value must be a number")
+    return Criterion(text, parts[0], parts[1], value)
+
+
+def default_criteria(model, extra: tuple[str, ...] = ()) -> list[Criterion]:
+    """The run finished with status ok; every claim of the model holds (``Model.all_claims``: each
+    monitored set never left, and what the dissertation states about the scenario); then ``extra``
+    criteria (``METRIC OP VALUE``, e.g. from a sweep file)."""
     out = [Criterion("status ok", None)]
-    out += [Criterion(f"{m.name} == 0", m.name) for m in model.scenario.monitors]
-    return out + list(getattr(model, "acceptance", ()) or ())
+    out += [Criterion(f"{c.metric} {c.op} {c.value:g}", c.metric, c.op, c.value) for c in model.all_claims()]
+    return out + [parse_criterion(t) for t in extra]
 
 
 def summarise(camp: Campaign, criteria: list[Criterion], worst: int = 3) -> dict:

@@ -84,6 +84,17 @@ def cmd_show(args) -> int:
         print(f"  claim:       {c.text} ({c.metric} {c.op} {c.value:g}; {c.source})")
     for d in m.departures:
         print(f"  departure:   {d.text}; the print: `safegen run {m.name} {d.restore}`")
+    from .campaign import shipped_sweeps
+
+    for name, path in shipped_sweeps(m.name).items():
+        print(f"  sweep:       `safegen sweep {m.name} --file {name}` ({path.name})")
+    if m.falsification is not None:
+        f = m.falsification
+        fixed = " ".join(f"--set {k}={v}" for k, v in f.fixed)
+        print(f"  falsify:     minimise {f.objective} (guarantee >= {f.threshold:g}){'; ' + fixed if fixed else ''}; "
+              f"{f.doc}")
+        for r in f.ranges:
+            print(f"    {r.param:<22} [{r.lo:g}, {r.hi:g}]  {r.doc}")
     if m.notes:
         print("  notes:       " + m.notes)
     print("\nparameters (override with --set NAME=VALUE; vectors as [a,b,...]):")
@@ -493,7 +504,7 @@ def _design(args, m):
 
     fixed = tuple(_parse_sets(args.set).items())
     if args.file:
-        design, opts = campaign.design_from_file(Path(args.file), m.name)
+        design, opts = campaign.design_from_file(campaign.find_sweep_file(args.file, m.name), m.name)
         if fixed:
             design = campaign.Design(**{**design.__dict__, "fixed": design.fixed + fixed})
         return design, opts
@@ -532,13 +543,15 @@ def cmd_sweep(args) -> int:
     if backend == "c" and not args.scheduler:
         build.ensure_built(m)   # once, before the parallel runs
     camp = campaign.Campaign(out, m.name, backend, timeout)
+    if opts.get("description"):
+        _say(f"{m.name}: {opts['description']}")
     _say(f"{m.name}: {len(specs)} runs ({len(camp.done())} already recorded), backend {backend}, "
          f"{'scheduler ' + args.scheduler if args.scheduler else str(args.workers) + ' local worker(s)'}")
     t0 = time.perf_counter()
     campaign.execute(camp, specs, workers=args.workers, scheduler=args.scheduler,
                      progress=_campaign_progress("sweep"))
     pq, csv_ = campaign.write_table(camp)
-    summary = campaign.summarise(camp, campaign.default_criteria(m))
+    summary = campaign.summarise(camp, campaign.default_criteria(m, opts.get("criteria", ())))
     summary["wall_time_s"] = round(time.perf_counter() - t0, 3)
     from .results import write_summary
 
@@ -549,6 +562,13 @@ def cmd_sweep(args) -> int:
     for f in summary["not_finished"][:5]:
         print(f"  {f['id']}: {f['outcome']}: {f['error']}")
     print(f"  table: {pq} and {csv_}; summary: {out / 'summary.json'}")
+    columns = tuple(c.strip() for c in args.table.split(",") if c.strip()) if args.table else opts.get("table", ())
+    if columns:
+        from .results import atomic_write
+
+        text = campaign.markdown_table(camp, columns)
+        atomic_write(out / "table.md", text)
+        print(f"\n{text}", end="")
     return 0
 
 
@@ -556,14 +576,24 @@ def cmd_falsify(args) -> int:
     from . import build, campaign
 
     m = _load(args.model)
-    variables = [campaign.parse_vary(v, m) for v in args.vary]
-    if not variables:
-        raise ParameterError("falsify needs at least one --vary NAME=[lo,hi]")
-    fixed = _parse_sets(args.set)
+    decl = m.falsification
+    if not args.vary and decl is None:
+        raise ParameterError(f"{m.name} declares no falsification ranges: give --vary NAME=[lo,hi] (and --objective)")
+    vary = args.vary or [r.vary for r in decl.ranges]
+    args.vary = vary
+    if args.objective is None:
+        if decl is None:
+            raise ParameterError(f"{m.name} declares no margin metric: give --objective METRIC")
+        args.objective = decl.objective
+    if args.threshold is None:
+        args.threshold = decl.threshold if decl is not None and args.objective == decl.objective else 0.0
+    variables = [campaign.parse_vary(v, m) for v in vary]
+    fixed = {**(dict(decl.fixed) if decl is not None and not args.no_declared_set else {}), **_parse_sets(args.set)}
     m.resolve(fixed)
     out = Path(args.out) if args.out else Path("campaigns") / f"{m.name}-falsify-{args.method}"
-    design = {"falsify": m.name, "vary": args.vary, "objective": args.objective, "budget": args.budget,
-              "method": args.method, "seed": args.seed, "set": args.set or [], "backend": args.backend}
+    design = {"falsify": m.name, "vary": vary, "objective": args.objective, "budget": args.budget,
+              "method": args.method, "seed": args.seed,
+              "set": [f"{k}={campaign.format_override(v)}" for k, v in fixed.items()], "backend": args.backend}
     campaign.prepare(out, design, args.resume)
     if args.backend == "c" and not args.scheduler:
         build.ensure_built(m)
@@ -821,12 +851,18 @@ def parser() -> argparse.ArgumentParser:
     sp = sub.add_parser(
         "sweep", help="a campaign of runs over a grid, random samples and seeds (local pool or Dask)",
         description="Run MODEL many times, each run exactly `safegen run MODEL --set ...` in its own process. "
-                    "Runs = grid x random samples x seeds. Records stream to OUT/records (atomic; --resume skips "
-                    "finished runs); the table goes to OUT/results.parquet and OUT/results.csv, pass rates and "
-                    "extremes to OUT/summary.json.")
+                    "Runs = cases x grid x random samples x seeds. Records stream to OUT/records (atomic; --resume "
+                    "skips finished runs); the table goes to OUT/results.parquet and OUT/results.csv, the pass rate "
+                    "of every claim of the model (and of the sweep file's criteria) and the extremes of every metric "
+                    "to OUT/summary.json.")
     sp.add_argument("model")
-    sp.add_argument("--file", metavar="SWEEP.toml", help="a sweep file (keys: model, grid, random, samples, seeds, set, "
-                    "backend, timeout)")
+    sp.add_argument("--file", metavar="SWEEP",
+                    help="a sweep file (TOML; keys: model, grid, random, samples, seeds, set, cases, criteria, table, "
+                         "backend, timeout, description), or the name of one shipped with the model "
+                         "(`safegen show MODEL`)")
+    sp.add_argument("--table", metavar="COL,COL,...",
+                    help="print (and write OUT/table.md) a Markdown table of the runs with these columns: status, "
+                         "swept parameters, metrics (default: the sweep file's `table`)")
     sp.add_argument("--grid", action="append", default=[], metavar="NAME=v1,v2,...", help="cartesian grid (repeatable)")
     sp.add_argument("--random", action="append", default=[], metavar="NAME=uniform(a,b)|normal(m,s)|choice(...)",
                     help="random design variable (repeatable; needs --samples)")
@@ -845,12 +881,17 @@ def parser() -> argparse.ArgumentParser:
                     "the worst case as a ready `safegen run` line; exit 1 when it is below --threshold.")
     sp.add_argument("model")
     sp.add_argument("--vary", action="append", default=[], metavar="NAME=[lo,hi]",
-                    help="searched parameter or entry NAME[i] (repeatable)")
-    sp.add_argument("--objective", required=True, metavar="METRIC", help="metric to minimise, e.g. min_barrier")
-    sp.add_argument("--threshold", type=float, default=0.0, help="the guarantee: objective >= threshold (default 0)")
+                    help="searched parameter or entry NAME[i] (repeatable; default: the ranges the model declares, "
+                         "listed by `safegen show MODEL`)")
+    sp.add_argument("--objective", metavar="METRIC",
+                    help="metric to minimise, e.g. min_barrier or safety_margin (default: the model's declared one)")
+    sp.add_argument("--threshold", type=float,
+                    help="the guarantee: objective >= threshold (default: the model's declared one, else 0)")
     sp.add_argument("--budget", type=int, default=200, help="runs (default 200)")
     sp.add_argument("--method", choices=("cmaes", "random"), default="cmaes")
     sp.add_argument("--seed", type=int, default=0, help="seed of the search (default 0)")
+    sp.add_argument("--no-declared-set", action="store_true",
+                    help="do not apply the --set values the model's falsification declares (e.g. its duration)")
     add_set(sp)
     add_campaign_options(sp, "campaigns/MODEL-falsify-METHOD")
     sp.set_defaults(fn=cmd_falsify)

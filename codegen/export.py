@@ -134,9 +134,12 @@ def casadi_source(functions: list[ca.Function], basename: str, prefix: str,
 
 # --------------------------------------------------------------------- Jinja2
 def environment() -> jinja2.Environment:
+    """The templates' Jinja2 environment.  Compiled templates are cached in Jinja's per-user temporary
+    folder (keyed by each template's source, written atomically): every ``safegen run`` renders the model
+    to check the committed sources are current, and compiling the templates dominated that check."""
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)), undefined=jinja2.StrictUndefined,
                              keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True,
-                             autoescape=False)
+                             autoescape=False, bytecode_cache=jinja2.FileSystemBytecodeCache())
     env.filters["cfloat"] = cfloat
     return env
 

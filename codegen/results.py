@@ -10,6 +10,7 @@ import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Mapping
 
 import numpy as np
 
@@ -161,9 +162,40 @@ def timing_summary(ns: np.ndarray | None) -> dict:
             "samples": int(ns.size)}
 
 
+def margin_metric(monitor) -> str:
+    """The metric name of a monitor's set margin: ``safety_violations`` -> ``safety_margin``."""
+    base = monitor.name[: -len("_violations")] if monitor.name.endswith("_violations") else monitor.name
+    return f"{base}_margin"
+
+
+def set_margin(monitor, values: Mapping[str, np.ndarray], record: Mapping) -> float | None:
+    """How close the monitored signal came to leaving its box ``lower < s < upper`` over the run:
+    ``min_i min(min_t s_i - lower_i, upper_i - max_t s_i)``, in the signal's unit (negative: it left).
+
+    Computed from the monitor's recorded extremes (control samples, and the RK4 sub-steps of a ``fine``
+    monitor), so it is the margin falsification minimises.  None when the run recorded no sample."""
+    smin = np.asarray(record.get("min", ()), float).reshape(-1)
+    smax = np.asarray(record.get("max", ()), float).reshape(-1)
+    if smin.size == 0 or smax.size != smin.size:
+        return None
+    lo = monitor.lower_sign * np.broadcast_to(np.asarray(values[monitor.lower], float).reshape(-1), smin.shape)
+    hi = monitor.upper_sign * np.broadcast_to(np.asarray(values[monitor.upper], float).reshape(-1), smax.shape)
+    m = np.minimum(smin - lo, hi - smax)
+    m = m[np.isfinite(m)]
+    return float(m.min()) if m.size else None
+
+
 def build_summary(model, values, result: RunResult) -> dict:
-    """summary.json: model, backend, precision, control_period, duration, steps, status, params, metrics."""
+    """summary.json: model, backend, precision, control_period, duration, steps, status, params, metrics.
+
+    Besides each monitor's violation count, ``<monitor>_margin`` (:func:`set_margin`): the distance the
+    run kept from each monitored set's boundary."""
     metrics = {name: mon["violations"] + mon.get("fine_violations", 0) for name, mon in result.monitors.items()}
+    for mon in model.scenario.monitors:
+        if mon.name in result.monitors:
+            margin = set_margin(mon, values, result.monitors[mon.name])
+            if margin is not None:
+                metrics[margin_metric(mon)] = margin
     metrics["monitors"] = result.monitors
     inc = result.extra.get("command_increments") or {}
     if inc:

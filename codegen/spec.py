@@ -14,6 +14,7 @@ lives in a separate, mutable object (Python) or struct (C).
 from __future__ import annotations
 
 import abc
+import math
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Mapping, Sequence
@@ -21,7 +22,7 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from .errors import DeclarationError
+from .errors import DeclarationError, ParameterError
 from .params import Param, ParamSet
 
 
@@ -230,6 +231,15 @@ class Scenario:
 
     def reference_function(self, fname: str) -> ca.Function:
         return ca.Function(fname, [self.t, self.ref_p_vec], [self.reference_stack()], ["t", "rp"], ["ref"])
+
+    @cached_property
+    def _reference_numeric(self) -> ca.Function:
+        """The reference stack's Function, built once (numeric evaluation: ``Model.reference_at``)."""
+        return self.reference_function("ref")
+
+    @cached_property
+    def _signals_numeric(self) -> ca.Function:
+        return self.signals_function("sig")
 
     def signal_layout(self) -> list[tuple[str, int]]:
         return [(n, e.shape[0]) for n, e in self.signals]
@@ -550,6 +560,43 @@ class Departure:
             raise DeclarationError(f"departure {self.text!r}: restore must be a --set line")
 
 
+@dataclass(frozen=True)
+class SearchRange:
+    """A parameter (or one entry ``NAME[i]`` of a vector parameter) falsification may vary, over the range
+    ``[lo, hi]`` that is physically meaningful for the scenario (``doc`` says why)."""
+
+    param: str
+    lo: float
+    hi: float
+    doc: str = ""
+
+    @property
+    def vary(self) -> str:
+        """The ``--vary`` text of this range."""
+        return f"{self.param}=[{self.lo!r},{self.hi!r}]"
+
+
+@dataclass(frozen=True)
+class Falsification:
+    """What ``safegen falsify MODEL`` searches when given no ``--vary``: the ``ranges`` to vary, the margin
+    ``objective`` to minimise (a run metric, e.g. ``barrier_margin`` or ``min_barrier``) and the guarantee
+    ``objective >= threshold``.  ``fixed``: ``--set`` values of every search run (e.g. a duration that
+    still holds the critical part of the scenario)."""
+
+    objective: str
+    ranges: tuple[SearchRange, ...]
+    threshold: float = 0.0
+    fixed: tuple[tuple[str, object], ...] = ()
+    doc: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.ranges:
+            raise DeclarationError(f"falsification of {self.objective}: no range to search")
+        for r in self.ranges:
+            if not (math.isfinite(r.lo) and math.isfinite(r.hi) and r.lo < r.hi):
+                raise DeclarationError(f"falsification range {r.param}: needs finite lo < hi, got [{r.lo}, {r.hi}]")
+
+
 #: what a plant parameter of the declaration is in the MuJoCo model of the same robot
 MUJOCO_PARAM_ROLES = {
     "payload_mass": "the mass [kg] of a point payload at the MuJoCo body ``payload_link``",
@@ -641,6 +688,8 @@ class Model:
     claims: tuple[Claim, ...] = ()
     #: where the defaults depart from the print, each with the --set that restores it
     departures: tuple[Departure, ...] = ()
+    #: the default search of ``safegen falsify MODEL``: margin metric and physically meaningful ranges
+    falsification: Falsification | None = None
 
     def __post_init__(self) -> None:
         if not self.name.isidentifier() or self.name.lower() != self.name:
@@ -691,9 +740,33 @@ class Model:
                 raise DeclarationError(f"{self.name}: command limits need {c.nu} bounds each")
         if self.mujoco is not None:
             self.mujoco.check_against(p)
+        if self.falsification is not None:
+            self._check_falsification()
         x0 = sum(self.param_set[n].size for n in s.initial_state)
         if x0 != p.nx:
             raise DeclarationError(f"{self.name}: initial_state parameters give {x0} values for {p.nx} states")
+
+    def _check_falsification(self) -> None:
+        """Every searched parameter exists (an entry index within its size) and its range is in its domain."""
+        for r in self.falsification.ranges:
+            name, index = r.param, None
+            if name.endswith("]") and "[" in name:
+                name, idx = name[:-1].split("[", 1)
+                index = int(idx)
+            if name not in self.param_set:
+                raise DeclarationError(f"{self.name}: falsification varies unknown parameter {name!r}")
+            prm = self.param_set[name]
+            if (index is None) != (prm.size == 1) or (index is not None and not 0 <= index < prm.size):
+                raise DeclarationError(f"{self.name}: falsification range {r.param}: {name} has {prm.size} "
+                                       "entries (vary a vector parameter one entry at a time, NAME[i])")
+            for bound in (r.lo, r.hi):
+                vec = prm.default_array().copy()
+                vec[index or 0] = bound
+                try:
+                    prm.coerce(vec)
+                except ParameterError as exc:
+                    raise DeclarationError(f"{self.name}: falsification range {r.param} = [{r.lo}, {r.hi}] leaves "
+                                           f"the parameter's domain: {exc}") from None
 
     def all_claims(self) -> tuple[Claim, ...]:
         """The scenario's monitors as claims (no violation of each monitored set), then the declared ones; a
@@ -771,13 +844,22 @@ class Model:
         s = self.scenario
         rp = np.concatenate([np.asarray(values[n], float).reshape(-1) for n in s.ref_p_names]) \
             if s.ref_p_names else np.zeros(0)
-        return np.asarray(s.reference_function("ref")(t, rp), float).reshape(-1)
+        return np.asarray(s._reference_numeric(t, rp), float).reshape(-1)
+
+    def reference_over(self, values: Mapping[str, np.ndarray], ts) -> np.ndarray:
+        """The reference stack at each time of ``ts``: one row per time (one mapped CasADi call)."""
+        s = self.scenario
+        ts = np.asarray(ts, float).reshape(-1)
+        rp = np.concatenate([np.asarray(values[n], float).reshape(-1) for n in s.ref_p_names]) \
+            if s.ref_p_names else np.zeros(0)
+        out = s._reference_numeric.map(ts.size)(ts.reshape(1, -1), np.tile(rp.reshape(-1, 1), (1, ts.size)))
+        return np.asarray(out, float).T
 
     def signals_at(self, values: Mapping[str, np.ndarray], t: float, x: np.ndarray) -> np.ndarray:
         """The stacked scenario signals at (t, x, reference(t)) (numeric)."""
         s = self.scenario
         args = [t, x, self.reference_at(values, t)] + ([s.signal_param_vector(values)] if s.signal_param_names else [])
-        return np.asarray(s.signals_function("sig")(*args), float).reshape(-1)
+        return np.asarray(s._signals_numeric(*args), float).reshape(-1)
 
     def signal_at(self, values: Mapping[str, np.ndarray], name: str, t: float, x: np.ndarray) -> np.ndarray:
         """One named scenario signal at (t, x)."""

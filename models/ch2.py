@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 
 from safegen.errors import DeclarationError
-from safegen.methods.cl_blf import ClBlfController, model_reference
+from safegen.methods.cl_blf import ClBlfController
 from safegen.params import Param
 from safegen.spec import Event, InputRanges, Model, Monitor, Scenario, standard_scenario_params
 
@@ -60,7 +60,7 @@ class Ch2Model(Model):
         super().validate(values)
         n = self.controller.n
         ts = np.linspace(0.0, float(values["duration"][0]), 2001)
-        yd = np.array([model_reference(self, values, t)[:n] for t in ts])
+        yd = self.reference_over(values, ts)[:, :n]
         lo = yd.min(axis=0) - values["ka"]
         hi = yd.max(axis=0) + values["kb"]
         tol = 1e-9

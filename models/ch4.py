@@ -15,7 +15,8 @@ import numpy as np
 
 from safegen.methods.cbf_qp import Barrier, CbfQpController
 from safegen.params import Param
-from safegen.spec import Claim, InputRanges, Model, Monitor, Plant, Scenario, standard_scenario_params
+from safegen.spec import (Claim, Falsification, InputRanges, Model, Monitor, Plant, Scenario, SearchRange,
+                          standard_scenario_params)
 
 #: safety factor of the declared input ranges over the reachable set they are derived from
 RANGE_MARGIN = 1.25
@@ -44,12 +45,22 @@ def reachable_ranges(p0, v0, p_d, a_max: float, duration: float) -> InputRanges:
 
 
 def mobile_robot() -> Plant:
-    """(4.1): double integrator in the plane, x = [p_x, p_y, v_x, v_y], u = [u_x, u_y]."""
+    """(4.1): double integrator in the plane, x = [p_x, p_y, v_x, v_y], u = [u_x, u_y], with a constant
+    acceleration disturbance d the controllers do not know (plant parameter ``u_dist``, default 0):
+    pdot = v, vdot = u + d.  The controllers are derived from :func:`known_dynamics` (d = 0)."""
     x = ca.SX.sym("x", 4)
     u = ca.SX.sym("u", 2)
-    xdot = ca.vertcat(x[2], x[3], u[0], u[1])
-    return Plant("mobile_robot", x, u, xdot, (), (), state_names=("px", "py", "vx", "vy"),
-                 input_names=("ux", "uy"), description="mobile robot (4.1): pdot = v, vdot = u")
+    d = ca.SX.sym("u_dist", 2)
+    xdot = ca.vertcat(x[2], x[3], u[0] + d[0], u[1] + d[1])
+    dist = Param("u_dist", (0.0, 0.0), "m/s^2", "constant input disturbance d: vdot = u + d (unknown to the "
+                 "controller; falsification searches it)", "(4.1)", role="plant", size=2)
+    return Plant("mobile_robot", x, u, xdot, (dist,), (d,), state_names=("px", "py", "vx", "vy"),
+                 input_names=("ux", "uy"), description="mobile robot (4.1): pdot = v, vdot = u + d")
+
+
+def known_dynamics(plant: Plant) -> ca.SX:
+    """The dynamics the controllers know: (4.1) without the disturbance (every plant parameter 0)."""
+    return ca.substitute(plant.xdot, ca.vertcat(*plant.p_syms), ca.SX.zeros(plant.np_))
 
 
 def goal_scenario(name: str, *, duration: float, p0, v0, p_d, goal_tol: float, extra=(), signals=(),
@@ -85,6 +96,17 @@ def barrier_monitor_params(section: str) -> list[Param]:
     ]
 
 
+#: ``safegen falsify cbf_reach_avoid``: the start and the unmodelled input disturbance that bring the robot
+#: closest to the obstacle (the barrier's guarantee assumes the model (4.1) exactly)
+REACH_AVOID_FALSIFICATION = Falsification(
+    "min_barrier",
+    (SearchRange("p0[0]", -0.5, 0.1, "start within 0.3 m of the printed p0 = [-0.2, 0.1] (outside the obstacle)"),
+     SearchRange("p0[1]", -0.2, 0.4, "start within 0.3 m of the printed p0"),
+     SearchRange("u_dist[0]", -0.01, 0.01, "a constant acceleration up to 3.3 % of the input bound u_max = 0.3"),
+     SearchRange("u_dist[1]", -0.01, 0.01, "a constant acceleration up to 3.3 % of the input bound u_max = 0.3")),
+    doc="the true barrier h = |p - c|^2 - r^2 must stay positive on every RK4 sub-step (min_barrier > 0)")
+
+
 def cbf_reach_avoid() -> Model:
     plant = mobile_robot()
     oc = ca.SX.sym("obstacle_c", 2)
@@ -113,7 +135,7 @@ def cbf_reach_avoid() -> Model:
                       ((Param("cbf_c", (1.0, 1.0), "m", "centre of the known CBF's circle", "Table 4.1", size=2), c),
                        (Param("cbf_r", 1.0, "m", "radius of the known CBF's circle", "Table 4.1", positive=True), r)))
     ctrl = CbfQpController(
-        x=x, u=u, xdot=plant.xdot, ref=ref, nominal=nominal,
+        x=x, u=u, xdot=known_dynamics(plant), ref=ref, nominal=nominal,
         nominal_params=((Param("Kp", 0.2, "1/s^2", "nominal PD position gain", "Table 4.1"), kp),
                         (Param("Kd", 0.9, "1/s", "nominal PD velocity gain", "Table 4.1"), kd)),
         barriers=(barrier,), u_max=(u_max, u_max), alpha=(4.0, 1.0), alpha0=(5.0, 6.0), alpha_bar=7.0, alpha_mode=1)
@@ -123,6 +145,7 @@ def cbf_reach_avoid() -> Model:
                  section="Sec. 4.6.1", plant=plant, controller=ctrl, scenario=scen,
                  input_ranges=reachable_ranges(p0, v0, p_d, u_max, duration),
                  notes="alpha_mode=0 with alpha=[4,1] / [4,2] gives the fixed-alpha comparisons of Fig. 4.5",
+                 falsification=REACH_AVOID_FALSIFICATION,
                  claims=(Claim("the robot reaches the goal", "goal_reached", "==", 1.0, "Sec. 4.6.1 (Fig. 4.5)"),
                          Claim("no collision with the obstacle", "collisions", "==", 0.0, "Sec. 4.6.1 (Fig. 4.5)")))
 

@@ -20,9 +20,9 @@ import casadi as ca
 from safegen import lidar
 from safegen.methods.ilcbf import IlcbfController
 from safegen.params import Param
-from safegen.spec import Claim, Departure, Model, Monitor, Sensor
+from safegen.spec import Claim, Departure, Falsification, Model, Monitor, SearchRange, Sensor
 
-from .ch4 import RANGE_MARGIN, barrier_monitor_params, goal_scenario, mobile_robot, robot_ranges
+from .ch4 import RANGE_MARGIN, barrier_monitor_params, goal_scenario, known_dynamics, mobile_robot, robot_ranges
 
 N_BEAMS = 72
 K_MAX = 4
@@ -77,7 +77,7 @@ def _sensor(plant, scene_of, extra_syms) -> Sensor:
 
 
 def _controller(plant) -> IlcbfController:
-    return IlcbfController(x=plant.x, u=plant.u, xdot=plant.xdot, n_beams=N_BEAMS, k_max=K_MAX)
+    return IlcbfController(x=plant.x, u=plant.u, xdot=known_dynamics(plant), n_beams=N_BEAMS, k_max=K_MAX)
 
 
 def _ranges(world_lo, world_hi, margin: float, why: str):
@@ -91,7 +91,8 @@ def _ranges(world_lo, world_hi, margin: float, why: str):
                             f"lidar ranges in [0, {LIDAR_RANGE:g} m], the sensor's range")
 
 
-def _model(name, title, section, scene_of, scene_syms, *, duration, p0, v0, p_d, notes, ranges, departures=()) -> Model:
+def _model(name, title, section, scene_of, scene_syms, *, duration, p0, v0, p_d, notes, ranges, departures=(),
+           falsification=None) -> Model:
     plant = mobile_robot()
     sig_syms = {n: ca.SX.sym(n, s.numel()) for n, s in scene_syms.items()}
     sig_seed = ca.SX.sym("seed")
@@ -111,6 +112,7 @@ def _model(name, title, section, scene_of, scene_syms, *, duration, p0, v0, p_d,
     sensor = _sensor(plant, scene_of, scene_syms)
     return Model(name=name, title=title, section=section, plant=plant, controller=_controller(plant), scenario=scen,
                  sensor=sensor, notes=notes, input_ranges=ranges, departures=tuple(departures),
+                 falsification=falsification,
                  claims=(Claim("the robot reaches the goal", "goal_reached", "==", 1.0, section),
                          Claim("no collision", "collisions", "==", 0.0, section)))
 
@@ -128,7 +130,17 @@ def ilcbf_outdoor() -> Model:
                   "Sec. 4.6.2", _outdoor_scene, {"p0": ca.SX(2, 1), "p_d": ca.SX(2, 1)}, duration=40.0,
                   p0=(2.0, 4.0), v0=(1.0, 1.0), p_d=(10.0, 10.0),
                   notes=f"obstacle field from `seed` (lidar.outdoor_field, min gap {OUTDOOR_FIELD.min_gap:.2f} m)",
-                  ranges=_outdoor_ranges(40.0))
+                  ranges=_outdoor_ranges(40.0), falsification=OUTDOOR_FALSIFICATION)
+
+
+#: ``safegen falsify ilcbf_outdoor``: the obstacle field and the start that bring the robot closest to an
+#: obstacle (the field keeps OUTDOOR_FIELD.clearance free around p0 and p_d whatever they are)
+OUTDOOR_FALSIFICATION = Falsification(
+    "min_barrier",
+    (SearchRange("seed", 1, 100000, "the obstacle field (and the sensor noise)"),
+     SearchRange("p0[0]", 0.5, 5.0, "a start in the field's lower-left 4.5 m x 4.5 m, as the printed [2, 4]"),
+     SearchRange("p0[1]", 0.5, 5.0, "a start in the field's lower-left 4.5 m x 4.5 m")),
+    doc="the signed distance to the nearest obstacle must stay positive on every RK4 sub-step (min_barrier > 0)")
 
 
 def _outdoor_ranges(duration: float):

@@ -38,7 +38,8 @@ from safegen.params import Param
 from safegen.rigidbody.ik import clik
 from safegen.rigidbody.robots import PROJECT_URDF_DIR, load_urdf
 from safegen.rigidbody.symbolic import SymbolicTree
-from safegen.spec import Departure, Event, Monitor, Plant, Scenario, standard_scenario_params
+from safegen.spec import (Departure, Event, Falsification, Monitor, Plant, Scenario, SearchRange,
+                          standard_scenario_params)
 
 from . import ch3, lsr3dof
 
@@ -141,6 +142,20 @@ def scenario(ee: ca.SX, x: ca.SX, duration: float = 30.0) -> Scenario:
     )
 
 
+#: ``safegen falsify issblf_3dof``: the payload, the torque pulse (the stick of Fig. 3.5b) and the
+#: measurement noise that bring e1 closest to the bound of its performance set (3.15)
+FALSIFICATION = Falsification(
+    "performance_margin",
+    (SearchRange("payload", 0.0, 1.0, "the payloads of Sec. 3.5 (0 to 1 kg)"),
+     *(SearchRange(f"disturbance_torque[{i}]", -5.0, 5.0, "a push of up to 5 N m per joint for 0.5 s: an order "
+                   "of magnitude above the commands of the undisturbed run (<= 0.6 N m)") for i in range(3)),
+     SearchRange("noise_std", 0.0, 2e-4, "position noise up to 2 % of the bound epsilon = 0.01 m"),
+     SearchRange("seed", 0, 10000, "the noise realisation")),
+    fixed=(("duration", 18.0),),
+    doc="e1 must stay inside -eps_lo < e1 < eps_hi (performance_margin > 0); 18 s hold the ramp, the pulse at "
+        "15-15.5 s and 2.5 s of recovery")
+
+
 def issblf_3dof():
     pl, ee = plant()
     x = ca.SX.sym("x", pl.nx)
@@ -150,7 +165,7 @@ def issblf_3dof():
     return ch3.Ch3Model(name="issblf_3dof", title="ISS-PS-BLF task-space circle on the 3-DoF LSR arm",
                         section=SECTION, plant=pl, controller=ctrl, scenario=sc, sensor=sensor,
                         input_ranges=RANGES, notes=__doc__,
-                        mujoco=lsr3dof.mujoco(("tau_ext", "joint_torque")),
+                        mujoco=lsr3dof.mujoco(("tau_ext", "joint_torque")), falsification=FALSIFICATION,
                         departures=(Departure("g_bar is derived from this arm's inertia at the circle's centre; the "
                                               "printed matrix is in the real arm's drive units and ends this run "
                                               "with outside_set at 4.1 s", "--set gbar=[120,0,0,0,120,80]"),))

@@ -50,10 +50,10 @@ from .ch5 import ARM_ANGLE_RANGE, ARM_VELOCITY_RANGE, regulation_ranges, regulat
 THETA_NOMINAL = arm2dof.THETA_STAR[:3] + (0.0, 0.0)
 PAIRS = [(0, 0), (1, 1), (2, 2), (3, 3), (0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
 Q_DEFAULT, R_DEFAULT, RHO_DEFAULT, BETA = (1.0, 1.0, 1.0, 1.0), (1.0, 1.0), 10.0, 3.0
-#: initial positions of the sweep (velocities 0): 8 directions on the ring of radius 0.8
+#: initial positions of the sweep ``sweeps/rsrl_crsp_2dof_starts.toml`` (velocities 0): 8 directions on the
+#: ring of radius 0.8; the scenario starts at the first
 SWEEP_POSITIONS = tuple((round(0.8 * np.cos(a), 12), round(0.8 * np.sin(a), 12))
                         for a in np.arange(8) * np.pi / 4)
-SWEEP_DELTAS = ((-1.0, -1.0), (0.5, -0.5), (1.0, 1.0))
 
 
 def arm_terms(manip, theta):
@@ -72,10 +72,23 @@ def disturbance(x, delta):
     return ca.vertcat(delta[0] * x[0] * ca.sin(x[1]), delta[1] * x[1] * ca.cos(x[0]))
 
 
-def lqr_weights(Q, R, rho, theta=THETA_NOMINAL, dM_velocities=False):
-    """W0: Riccati solution of the auxiliary system (5.5) linearised at 0 (python-control ``lqr``)."""
-    import control
+def care(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """The stabilising solution P of A' P + P A - P B R^-1 B' P + Q = 0: P = X2 X1^-1 from the stable
+    invariant subspace [X1; X2] of the Hamiltonian [[A, -B R^-1 B'], [-Q, -A']] (its n eigenvalues with
+    negative real part).  Refuses a pair without one (an eigenvalue on the imaginary axis)."""
+    n = A.shape[0]
+    H = np.block([[A, -B @ np.linalg.solve(R, B.T)], [-Q, -A.T]])
+    lam, vec = np.linalg.eig(H)
+    stable = vec[:, lam.real < 0]
+    if stable.shape[1] != n:
+        raise ValueError("the Hamiltonian has eigenvalues on the imaginary axis: (A, B) is not stabilisable "
+                         "or (A, Q) has an unobservable mode on it")
+    P = np.real(stable[n:] @ np.linalg.inv(stable[:n]))
+    return 0.5 * (P + P.T)
 
+
+def lqr_weights(Q, R, rho, theta=THETA_NOMINAL, dM_velocities=False):
+    """W0: Riccati solution of the auxiliary system (5.5) linearised at 0 (:func:`care`)."""
     manip = arm2dof.manipulator()
     x = ca.vertcat(manip.q, manip.qd)
     u, v = ca.SX.sym("u", 2), ca.SX.sym("v", 2)
@@ -89,8 +102,8 @@ def lqr_weights(Q, R, rho, theta=THETA_NOMINAL, dM_velocities=False):
     Qe = np.diag(Q) + rho * np.diag([1.0, 1.0, 1.0 if dM_velocities else 0.0, 1.0 if dM_velocities else 0.0]) \
         + k0 * np.diag([1.0, 1.0, 0.0, 0.0])
     Re = np.diag(list(R) + [rho, rho])
-    K, P, _ = control.lqr(A, B, Qe, Re)
-    return quadratic_weights(P, PAIRS), A, B, np.asarray(P)
+    P = care(A, B, Qe, Re)
+    return quadratic_weights(P, PAIRS), A, B, P
 
 
 def closed_loop_linear_margin(W, R, delta, theta=THETA_NOMINAL) -> float:
@@ -193,57 +206,4 @@ def rsrl_crsp_2dof() -> Model:
                  departures=(Departure("a safeguard (pd_guard) keeps the re-evaluated Algorithm-4 policy inside the "
                                        "state constraint; as printed 12 of the 24 sweep cases leave it",
                                        "--set pd_guard=0"),),
-                 notes="sweep: python -m safegen.models.rsrl_crsp_2dof (8 positions x 3 deltas, C backend)")
-
-
-def sweep(positions=SWEEP_POSITIONS, deltas=SWEEP_DELTAS, overrides=None, duration=None):
-    """Run the C backend for every (initial position, delta); returns rows of metrics."""
-    from safegen import build, export
-    from safegen.results import build_summary
-
-    m = rsrl_crsp_2dof()
-    if export.stale_files(m):
-        export.write(m)
-    rows = []
-    for dl in deltas:
-        for pos in positions:
-            ov = dict(overrides or {})
-            ov.update({"x0": list(pos) + [0.0, 0.0], "delta": list(dl)})
-            if duration is not None:
-                ov["duration"] = duration
-            vals = m.resolve(ov)
-            res = build.run_c(m, vals)
-            met = build_summary(m, vals, res)["metrics"]
-            rows.append(dict(q0=pos, delta=dl, status=res.status, steps=res.steps,
-                             final_norm=met.get("final_state_norm"), state_violations=met.get("state_violations"),
-                             input_violations=met.get("input_violations"),
-                             max_radius_sq=res.monitors["state_violations"]["max_abs"][0],
-                             margin_min=met.get("condition_514_min_margin"),
-                             margin_fail=met.get("condition_514_fail_fraction"),
-                             pd_guarded=float(np.mean(res.col("pd_scale") < 1.0)),
-                             buffer_rank_max=int(res.col("buffer_rank").max()),
-                             ok=res.status == "ok" and met.get("state_violations") == 0
-                             and met.get("input_violations") == 0 and met.get("final_state_norm", 1) <= 0.05))
-    return rows
-
-
-def print_table(rows) -> None:
-    print(f"{'delta':<12} {'q0':<18} {'status':<16} {'|x(T)|':>10} {'st.viol':>7} {'in.viol':>7} "
-          f"{'max r^2':>8} {'min (5.14)':>11} {'(5.14)<=0':>9} {'guarded':>7} {'rank':>4}  pass")
-    for r in rows:
-        print(f"{str(list(r['delta'])):<12} {str([round(float(v), 3) for v in r['q0']]):<18} {r['status']:<16} "
-              f"{r['final_norm']:10.2e} {r['state_violations']:7d} {r['input_violations']:7d} "
-              f"{r['max_radius_sq']:8.4f} {r['margin_min']:11.3e} {r['margin_fail']:9.3f} {r['pd_guarded']:7.3f} "
-              f"{r['buffer_rank_max']:4d}  {'yes' if r['ok'] else 'NO'}")
-    print(f"passed {sum(r['ok'] for r in rows)} of {len(rows)}")
-
-
-if __name__ == "__main__":
-    import argparse
-
-    ap = argparse.ArgumentParser(description="rsrl_crsp_2dof sweep over initial positions and delta (C backend)")
-    ap.add_argument("--set", action="append", default=[], help="NAME=VALUE overrides, as for safegen run")
-    a = ap.parse_args()
-    from safegen.params import parse_assignments
-
-    print_table(sweep(overrides=parse_assignments(a.set)))
+                 notes="sweep: safegen sweep rsrl_crsp_2dof --file rsrl_crsp_2dof_starts (8 positions x 3 deltas)")

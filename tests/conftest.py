@@ -5,6 +5,7 @@ tool's path; when the tool is missing the test is skipped, except under ``CI=tru
 installs every tool with ``.ci/install-os-packages``, so a missing one there is a broken setup, not a
 reason to pass quietly).
 """
+import json
 import os
 import shutil
 
@@ -36,6 +37,16 @@ def require_tool(name: str) -> str:
             pytest.fail(f"CI=true and {msg}", pytrace=False)
         pytest.skip(msg)
     return path
+
+
+def run_sweep(model: str, sweep: str, out, *extra: str) -> tuple[list[dict], dict]:
+    """A sweep file shipped with ``model`` through ``safegen sweep`` (two local workers): its records (one per
+    run, parameters under "params", flattened metrics under "metrics") and its summary."""
+    from safegen.cli import main
+
+    assert main(["sweep", model, "--file", sweep, "--workers", "2", "--out", str(out), *extra]) == 0
+    records = [json.loads(p.read_text()) for p in sorted((out / "records").glob("*.json"))]
+    return records, json.loads((out / "summary.json").read_text())
 
 
 @pytest.fixture(scope="session")

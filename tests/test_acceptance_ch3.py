@@ -5,7 +5,7 @@ import pytest
 
 import safegen.models as catalogue
 from safegen import build
-from safegen.benchmarks.sampling_rates import blf_bandwidth
+from safegen.methods.iss_blf import bandwidth, error_dynamics
 from safegen.results import build_summary
 
 
@@ -41,7 +41,13 @@ def test_blf_bandwidth_matches_the_hand_linearisation():
     m = catalogue.load("issblf_tool_2dof")
     values = m.resolve()
     want = control.bandwidth(control.tf([1.0], [1.0, 3.0, 3.0]))
-    assert blf_bandwidth(m, values) == pytest.approx(want, rel=1e-9)
+    A, B, C = error_dynamics(m.controller, values)
+    assert bandwidth(A, B, C) == pytest.approx(want, rel=1e-9)
+    # safegen's own bandwidth against python-control's on the same state-space model, other gains too
+    for L1, L2 in ((0.1, 20.0), (2.0, 5.0)):
+        v = m.resolve({"L1": [L1, L1], "L2": [L2, L2]})
+        A, B, C = error_dynamics(m.controller, v)
+        assert bandwidth(A, B, C) == pytest.approx(control.bandwidth(control.ss(A, B, C, 0)), rel=1e-9)
 
 
 @pytest.mark.parametrize("pulse", [False, True])

@@ -7,6 +7,8 @@ import safegen.models as catalogue
 from safegen import build, export
 from safegen.results import build_summary
 
+from conftest import run_sweep
+
 
 def _run(name, overrides):
     m = catalogue.load(name)
@@ -84,36 +86,35 @@ def test_orp_alg4_frozen_data_is_biased_under_probing(probed):
 
 
 @pytest.fixture(scope="module")
-def crsp_sweeps():
-    from safegen.models.rsrl_crsp_2dof import sweep
-
-    return {"default": sweep()}
+def crsp_sweep(tmp_path_factory):
+    return run_sweep("rsrl_crsp_2dof", "rsrl_crsp_2dof_starts", tmp_path_factory.mktemp("crsp"))
 
 
-def test_crsp_sweep_meets_the_acceptance(crsp_sweeps):
-    """8 initial positions x delta in {[-1,-1], [0.5,-0.5], [1,1]}: zero state and input violations,
-    final ||x|| <= 0.05 at the printed gains (Gamma = I) with the documented pd_guard safeguard."""
-    rows = crsp_sweeps["default"]
-    assert len(rows) == 24 and len({r["q0"] for r in rows}) == 8
-    bad = [(r["delta"], r["q0"], r["status"], r["final_norm"]) for r in rows if not r["ok"]]
-    assert not bad, bad
+def test_crsp_sweep_meets_the_acceptance(crsp_sweep):
+    """8 initial positions x delta in {[-1,-1], [0.5,-0.5], [1,1]} (``models/sweeps/rsrl_crsp_2dof_starts``):
+    zero state and input violations, final ||x|| <= 0.05 at the printed gains (Gamma = I) with the
+    documented pd_guard safeguard -- every criterion of the sweep holds in every run."""
+    records, summary = crsp_sweep
+    assert len(records) == 24 and len({r["params"]["x0"] for r in records}) == 8
+    assert {"final_state_norm <= 0.05", "state_violations == 0", "input_violations == 0"} <= set(summary["pass_rate"])
+    assert all(rate == 1.0 for rate in summary["pass_rate"].values()), summary["pass_rate"]
 
 
 @pytest.mark.slow
-def test_crsp_sweep_without_guard_reports_its_failures():
+def test_crsp_sweep_without_guard_reports_its_failures(tmp_path):
     """The method as printed (pd_guard = 0, Gamma = I): some cases leave the state constraint (the controller
     refuses the state, status outside_set, counted as a state violation; measured 12 of 24 pass); each
     failure is such a run, and the passing ones meet the acceptance.  (Why: models/rsrl_crsp_2dof.py.)"""
-    from safegen.models.rsrl_crsp_2dof import sweep
-
-    rows = sweep(overrides={"pd_guard": 0})
-    assert 0 < sum(r["ok"] for r in rows) < len(rows)
-    for r in rows:
-        if r["ok"]:
-            assert r["final_norm"] <= 0.05 and r["state_violations"] == 0
-        else:
-            assert r["status"] == "outside_set" and r["state_violations"] >= 1 and r["max_radius_sq"] > 0.95
-    assert all(r["input_violations"] == 0 for r in rows)
+    records, summary = run_sweep("rsrl_crsp_2dof", "rsrl_crsp_2dof_starts", tmp_path, "--set", "pd_guard=0")
+    ok = [r for r in records if r["status"] == "ok"]
+    assert 0 < len(ok) < len(records)
+    for r in ok:
+        assert r["metrics"]["final_state_norm"] <= 0.05 and r["metrics"]["state_violations"] == 0
+    for r in records:
+        if r["status"] != "ok":
+            assert r["status"] == "outside_set" and r["metrics"]["state_violations"] >= 1
+            assert r["metrics"]["state_margin"] < 0.05      # max x1^2 + x2^2 > 0.95 of the bound 1
+    assert summary["pass_rate"]["input_violations == 0"] == 1.0
 
 
 #: the default suite runs the first 21 s of the 40-s PP-OTCP scenario (every claim below is decided by then:

@@ -5,8 +5,9 @@ import pytest
 
 import safegen.models as catalogue
 from safegen import build, export
-from safegen.models import iadp_pendulum as ip
 from safegen.results import build_summary
+
+from conftest import run_sweep
 
 
 def _run(name, overrides=None):
@@ -56,12 +57,15 @@ def test_pendulum_safety_filter(pendulum_runs):
     assert pendulum_runs["open_loop"][1]["min_barrier"] < 0
 
 
-def test_pendulum_rates():
-    """Sec. 6.4.2 at 1000/500/200/100/50 Hz: bounded, |u| <= beta, the filter holds at every rate."""
-    for rate, (st, met) in ip.rate_sweep().items():
-        assert st == "ok", rate
-        assert met["max_state_norm"] < 4.5 and met["max_state_norm_after_change"] < 1.0, rate
-        assert met["max_abs_command"][0] <= 1.0 and met["min_barrier"] > 0, (rate, met["min_barrier"])
+def test_pendulum_rates(tmp_path):
+    """Sec. 6.4.2 at 1000/500/200/100/50 Hz (``models/sweeps/iadp_pendulum_rates``): bounded, |u| <= beta,
+    the filter holds at every rate."""
+    records, summary = run_sweep("iadp_pendulum", "iadp_pendulum_rates", tmp_path)
+    assert sorted(float(r["params"]["control_period"]) for r in records) == [0.001, 0.002, 0.005, 0.01, 0.02]
+    assert all(rate == 1.0 for rate in summary["pass_rate"].values()), summary["pass_rate"]
+    assert "min_barrier > 0" in summary["pass_rate"]
+    for r in records:
+        assert r["metrics"]["max_abs_command[0]"] <= 1.0, r["params"]
 
 
 @pytest.fixture(scope="module")

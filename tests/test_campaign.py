@@ -1,4 +1,5 @@
 """Campaigns: designs, records, resume after a kill, failures recorded, Dask, falsification."""
+import dataclasses
 import json
 import os
 import signal
@@ -14,7 +15,9 @@ import pytest
 import safegen.models as catalogue
 from safegen import campaign
 from safegen.cli import main
-from safegen.errors import ParameterError
+from safegen.errors import DeclarationError, ParameterError
+from safegen.results import margin_metric, set_margin
+from safegen.spec import Falsification, Monitor, SearchRange
 
 SHORT = ["--set", "duration=0.2"]
 
@@ -144,3 +147,106 @@ def test_vary_refuses_unknown_and_vector_parameters():
         campaign.parse_vary("x2_0=[0,1]", m)
     with pytest.raises(ParameterError, match="lo < hi"):
         campaign.parse_vary("kt=[2,1]", m)
+
+
+def test_set_margin_is_the_distance_to_the_nearest_bound_and_negative_outside():
+    mon = Monitor("performance_violations", "e1", "ka", "kb", lower_sign=-1.0)
+    values = {"ka": np.array([0.1, 0.2]), "kb": np.array([0.3, 0.3])}
+    inside = {"min": [-0.05, -0.15], "max": [0.25, 0.0]}        # margins 0.05, 0.05 / 0.05, 0.3
+    assert margin_metric(mon) == "performance_margin"
+    assert set_margin(mon, values, inside) == pytest.approx(0.05)
+    left = {"min": [-0.12, 0.0], "max": [0.0, 0.0]}             # 0.02 below -ka[0]
+    assert set_margin(mon, values, left) == pytest.approx(-0.02)
+    assert set_margin(mon, values, {"min": [], "max": []}) is None
+
+
+def test_declared_falsifications_are_checked_against_the_parameters():
+    m = catalogue.load("cbf_reach_avoid")
+    for ranges, err in [((SearchRange("nope", 0, 1),), "unknown parameter"),
+                        ((SearchRange("p0", 0, 1),), "one entry at a time"),
+                        ((SearchRange("p0[2]", 0, 1),), "2 entries"),
+                        ((SearchRange("goal_tol", -1, 1),), "domain")]:
+        with pytest.raises(DeclarationError, match=err):
+            dataclasses.replace(m, falsification=Falsification("min_barrier", ranges))
+    with pytest.raises(DeclarationError, match="lo < hi"):
+        Falsification("min_barrier", (SearchRange("goal_tol", 1.0, 0.5),))
+
+
+@pytest.mark.parametrize("name", ["cbf_reach_avoid", "issblf_3dof", "ilcbf_outdoor"])
+def test_a_declared_search_corner_runs_and_reports_its_objective(tmp_path, name):
+    """The box corner of every declared range (all low ends) is a valid run that reports the objective."""
+    m = catalogue.load(name)
+    f = m.falsification
+    variables = [campaign.parse_vary(r.vary, m) for r in f.ranges]
+    ov = dict(campaign.overrides_for(m.resolve(dict(f.fixed)), variables, np.zeros(len(variables)), dict(f.fixed)))
+    ov["duration"] = 1.0
+    sets = [a for k, v in ov.items() for a in ("--set", f"{k}={campaign.format_override(v)}")]
+    assert main(["run", name, *sets, "--out", str(tmp_path)]) in (0, 1)
+    metrics = json.loads((tmp_path / "summary.json").read_text())["metrics"]
+    assert np.isfinite(metrics[f.objective])
+
+
+def test_falsify_without_vary_searches_the_declared_ranges(tmp_path, monkeypatch, capsys):
+    """``safegen falsify MODEL`` takes the model's ranges, objective and fixed --set values."""
+    seen = []
+
+    def fake_task(model, spec_id, set_args, backend, run_dir, timeout):
+        seen.append(set_args)
+        payload = float([a for a in set_args if a.startswith("payload=")][0].split("=")[1])
+        return {"id": spec_id, "outcome": "finished", "status": "ok", "code": "",
+                "metrics": {"performance_margin": 0.01 - 0.02 * payload}}
+
+    monkeypatch.setattr(campaign, "run_task", fake_task)
+    rc = main(["falsify", "issblf_3dof", "--budget", "6", "--workers", "2", "--out", str(tmp_path / "f")])
+    out = capsys.readouterr().out
+    assert rc == 1 and "guarantee VIOLATED: performance_margin < 0" in out     # payloads above 0.5 kg "fail"
+    assert len(seen) == 6 and all("duration=18" in a for a in seen)
+    names = {a.split("=")[0] for a in seen[0]}
+    assert {"payload", "disturbance_torque", "noise_std", "seed"} <= names
+    res = json.loads((tmp_path / "f" / "falsification.json").read_text())
+    assert [v["name"] for v in res["variables"]][:2] == ["payload", "disturbance_torque[0]"]
+
+
+def test_cases_go_together_and_sweep_files_are_checked(tmp_path):
+    d = campaign.Design("m", grid=(("a", (1.0, 2.0)),),
+                        cases=(("fast", (("h", 0.001), ("n", 2))), ("slow", (("h", 0.01), ("n", 20)))))
+    runs = [dict(r.overrides) for r in d.runs()]
+    assert len(runs) == 4 and {(r["h"], r["n"]) for r in runs} == {(0.001, 2), (0.01, 20)}
+    with pytest.raises(ParameterError, match="varied twice"):
+        campaign.Design("m", grid=(("h", (1.0,)),), cases=(("x", (("h", 2.0),)),))
+    bad = tmp_path / "bad.toml"
+    bad.write_text('model = "blf_cl_2dof"\ngird = {kt = [1, 2]}\n')
+    with pytest.raises(ParameterError, match="unknown key.*gird"):
+        campaign.design_from_file(bad)
+    bad.write_text('model = "blf_cl_2dof"\ncriteria = ["theta_rel_error about 0.01"]\n')
+    with pytest.raises(ParameterError, match="METRIC OP VALUE"):
+        campaign.design_from_file(bad)
+    with pytest.raises(ParameterError, match="no sweep file 'nope'"):
+        campaign.find_sweep_file("nope", "issblf_3dof")
+
+
+def test_every_shipped_sweep_file_names_its_model_and_valid_runs():
+    """The sweep files next to the models (``models/sweeps``): each names a catalogue model, expands to runs
+    whose parameters that model accepts, and its criteria parse."""
+    shipped = campaign.shipped_sweeps()
+    assert {"issblf_3dof_payload_torque_noise", "rsrl_crsp_2dof_starts", "iadp_pendulum_rates",
+            "issblf_tool_2dof_rates", "ilcbf_maze_seeds"} <= set(shipped)
+    for name, path in shipped.items():
+        design, opts = campaign.design_from_file(path)
+        m = catalogue.load(design.model)
+        runs = design.runs()
+        assert runs, name
+        for spec in runs:
+            m.resolve(dict(spec.overrides))
+        assert name in campaign.shipped_sweeps(design.model)
+    design, _ = campaign.design_from_file(shipped["issblf_3dof_payload_torque_noise"])
+    assert len(design.runs()) == 100
+
+
+def test_criteria_read_vector_metrics_as_their_largest_magnitude():
+    rec = {"outcome": "finished", "status": "ok", "metrics": {"e[0]": 0.01, "e[1]": -0.03, "n": 2}}
+    assert campaign.parse_criterion("e <= 0.02").holds(rec) is False
+    assert campaign.parse_criterion("e <= 0.05").holds(rec) is True
+    assert campaign.parse_criterion("n == 2").holds(rec) is True
+    crit = [c.name for c in campaign.default_criteria(catalogue.load("cbf_reach_avoid"))]
+    assert crit[0] == "status ok" and "goal_reached == 1" in crit and "collisions == 0" in crit

@@ -252,3 +252,24 @@ def test_generated_c_brakes_on_infeasible_qp(ra, tmp_path):
     st, u0, u1, flag, count = out["brake"]
     assert int(st) == status.BRAKING and float(u0) == -0.3 and float(u1) == 0.0
     assert int(flag) in (1, 2) and int(count) == 1
+
+
+def test_nominal_trajectory_is_the_sampled_nominal_loop():
+    """Fig. 4.5's nominal trajectory (one accumulated CasADi call) equals the nominal loop stepped sample by
+    sample: u = u_nom(x_k, ref(t_k)) held, ``substeps`` RK4 steps of the plant with its parameters."""
+    from safegen.plants.generated import GeneratedPlant, rk4_step
+
+    m = catalogue.load("cbf_reach_avoid")
+    v = m.resolve({"u_dist": [0.01, -0.02]})
+    c = m.controller
+    steps, h, nsub = 60, float(v["control_period"][0]), int(v["substeps"][0])
+    got = c.nominal_trajectory(m, v, steps)
+    f_nom = c.nominal_function("nd_")
+    nargs = [np.asarray(v[p.name], float) for p, _ in c.nominal_params]
+    plant = GeneratedPlant(m, v)
+    x = m.initial_state(v).astype(float)
+    for k in range(steps):
+        assert np.allclose(got[k], x[:2], rtol=0, atol=1e-13), k
+        u = np.asarray(f_nom(x, m.reference_at(v, k * h), *nargs), float).reshape(-1)
+        for _ in range(nsub):
+            x = rk4_step(plant.deriv, x, u, plant.p(), h / nsub)

@@ -229,8 +229,6 @@ def test_crsp_printed_disturbance_bound_is_not_robust():
     """With r_d = rho ||x||^2 (the print's d_M = ||x||) the LQR weights of the linearisation give an
     unstable linearised closed loop for delta2 = 1 for every tried Q = qI, R = rI, rho; with d_M = ||q||
     (also a valid bound) both delta2 = +-1 are stable."""
-    import control
-
     from safegen.models.rsrl_crsp_2dof import closed_loop_linear_margin, lqr_weights
 
     worst = []
@@ -246,7 +244,26 @@ def test_crsp_printed_disturbance_bound_is_not_robust():
     W0 = np.asarray(catalogue.load("rsrl_crsp_2dof").param_set["W0"].default_array())
     assert closed_loop_linear_margin(W0, (1.0, 1.0), (1, 1)) < -0.3
     assert closed_loop_linear_margin(W0, (1.0, 1.0), (-1, -1)) < -0.3
-    assert control is not None
+
+
+def test_riccati_solution_against_python_control(rng):
+    """models.rsrl_crsp_2dof.care (Hamiltonian stable subspace) against python-control's lqr, on the model's
+    linearisation and on random stabilisable pairs: the same P and a vanishing Riccati residual."""
+    import control
+
+    from safegen.models.rsrl_crsp_2dof import care, lqr_weights
+
+    _, A, B, P = lqr_weights((1.0,) * 4, (1.0, 1.0), 10.0)
+    cases = [(A, B, np.diag([11.5, 11.5, 1.0, 1.0]), np.diag([1.0, 1.0, 10.0, 10.0]))]
+    for _ in range(5):
+        n, m = 4, 2
+        cases.append((rng.normal(size=(n, n)), rng.normal(size=(n, m)), np.eye(n), np.eye(m)))
+    for A, B, Q, R in cases:
+        P = care(A, B, Q, R)
+        _, Pc, _ = control.lqr(A, B, Q, R)
+        assert np.allclose(P, Pc, rtol=1e-9, atol=1e-10)
+        res = A.T @ P + P @ A - P @ B @ np.linalg.solve(R, B.T) @ P + Q
+        assert np.abs(res).max() < 1e-9 * max(1.0, np.abs(P).max())
 
 
 @pytest.mark.parametrize("name", ["rsrl_orp", "rsrl_crsp_2dof", "rsrl_pp_otcp_2dof"])

@@ -201,16 +201,24 @@ class CbfQpController(ControllerMethod):
         h = float(values["control_period"][0])
         nsub = int(values["substeps"][0])
         f_nom = self.nominal_function("nd_")
-        nargs = [np.asarray(values[p.name], float) for p, _ in self.nominal_params]
+        nargs = [ca.DM(np.asarray(values[p.name], float)) for p, _ in self.nominal_params]
         plant = GeneratedPlant(model, values)
-        p = plant.p()
-        x = model.initial_state(values).astype(float)
+        p = ca.DM(plant.p())
+        # one control period of the nominal loop as one SX Function, accumulated over the run in one call
+        xs, rs = ca.SX.sym("x", model.plant.nx), ca.SX.sym("ref", model.scenario.nref)
+        u = f_nom(xs, rs, *nargs)
+        x = xs
+        for _ in range(nsub):
+            x = rk4_step(plant.fn, x, u, p, h / nsub)
+        period = ca.Function("nominal_period", [xs, rs], [x])
+        x0 = model.initial_state(values).astype(float)
         out = np.zeros((steps, 2))
-        for k in range(steps):
-            out[k] = x[:2]
-            u = np.asarray(f_nom(x, model.reference_at(values, k * h), *nargs), float).reshape(-1)
-            for _ in range(nsub):
-                x = rk4_step(plant.deriv, x, u, p, h / nsub)
+        if steps == 0:
+            return out
+        refs = model.reference_over(values, h * np.arange(steps))
+        xk = np.asarray(period.mapaccum(steps)(x0, refs.T), float)      # x_1 ... x_steps
+        out[0] = x0[:2]
+        out[1:] = xk[:2, :-1].T
         return out
 
     def python_runtime(self, values: Mapping[str, np.ndarray]):

@@ -176,7 +176,8 @@ class IssBlfController(ControllerMethod):
 
     # ------------------------------------------------------------ metrics
     def metrics(self, model, values, result) -> dict:
-        """Issue-6 metrics: violations, tracking error, TDE condition (Lemma 3.1), xi, command size."""
+        """Chapter-3 metrics: tracking error, TDE condition (Lemma 3.1), xi, and the bandwidths of the
+        sampling-rate rule (:func:`rate_figures`)."""
         out: dict = {}
         mons = result.monitors
         if "performance_violations" in mons:   # control samples with e1 outside the set (3.15)
@@ -191,10 +192,80 @@ class IssBlfController(ControllerMethod):
                 out["max_abs_tracking_error_second_half"] = np.abs(e1[late]).max(axis=0).tolist()
             out["tde_error_max"] = float(result.final("xi_max", 1)[0])
             out.update(tde_condition(model, values, result, self.m, self.nu))
+        out.update(rate_figures(self, values, out.get("tde_gain_min")))
         return out
 
     def python_runtime(self, values: Mapping[str, np.ndarray]):
         return IssBlfRuntime(self, values)
+
+
+#: Remark 6.3: the sampling frequency 2 pi / h should be at least this many times the loop's bandwidth
+SAMPLING_RULE_FACTOR = 30.0
+
+
+def error_dynamics(ctrl: IssBlfController, values) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C) of the error loop (3.17)-(3.21) linearised at e = 0 with xi = 0: x1' = x2,
+    x2' = v(x1, x2) + d, from an acceleration disturbance d on the first axis to e1 on it.  A is
+    derived by CasADi from the controller's own law."""
+    m = ctrl.m
+    ex = ctrl.law_expressions()
+    s = ex["sym"]
+    x = ca.vertcat(s["x1"], s["x2"])
+    f = ca.vertcat(s["x2"], ex["v"])
+    A_fn = ca.Function("A", [x, s["ref"], s["eps_lo"], s["eps_hi"], s["L1"], s["L2"]], [ca.jacobian(f, x)])
+    A = np.asarray(A_fn(np.zeros(2 * m), np.zeros(3 * m), values["eps_lo"], values["eps_hi"], values["L1"],
+                        values["L2"]), float)
+    B = np.vstack([np.zeros((m, 1)), np.eye(m)[:, :1]])
+    C = np.hstack([np.eye(m)[:1], np.zeros((1, m))])
+    return A, B, C
+
+
+def bandwidth(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> float:
+    """-3 dB bandwidth [rad/s] of the stable SISO system G(s) = C (sI - A)^-1 B: the smallest w with
+    |G(jw)| = 10^(-3/20) |G(0)| (python-control's ``bandwidth``; a log-spaced scan for the first crossing,
+    then bisection to 1e-12 relative); inf if |G| never falls that low, nan if G(0) = 0 or A is not
+    Hurwitz."""
+    if np.any(np.linalg.eigvals(A).real >= 0):
+        return float("nan")
+    eye = np.eye(A.shape[0])
+
+    def mag(w: float) -> float:
+        return float(abs((C @ np.linalg.solve(1j * w * eye - A, B))[0, 0]))
+
+    level = mag(0.0) * 10.0 ** (-3.0 / 20.0)
+    if level == 0.0:
+        return float("nan")
+    scale = float(np.max(np.abs(np.linalg.eigvals(A))))
+    grid = scale * np.logspace(-8, 8, 1601)
+    below = [w for w in grid if mag(w) < level]
+    if not below:
+        return float("inf")
+    hi = below[0]
+    i = int(np.searchsorted(grid, hi))
+    lo = grid[i - 1] if i > 0 else 0.0
+    while hi - lo > 1e-12 * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if mag(mid) >= level else (lo, mid)
+    return float(0.5 * (lo + hi))
+
+
+def rate_figures(ctrl: IssBlfController, values, tde_gain_min: float | None) -> dict:
+    """The sampling-rate rule of Remark 6.3 for the cascade at period h:
+
+    * ``blf_bandwidth`` w_blf: :func:`bandwidth` of :func:`error_dynamics` [rad/s];
+    * ``sampling_to_blf_bandwidth``: (2 pi / h) / w_blf, to be >= SAMPLING_RULE_FACTOR;
+    * ``tde_bandwidth`` w_tde = -ln(1 - mu) / h with mu = ``tde_gain_min`` (the smallest real part of
+      eig(g g_bar^+) on the run): the fraction of the acceleration error the incremental loop removes
+      per sample, as a rate [rad/s];
+    * ``tde_to_blf_bandwidth``: w_tde / w_blf, the time-scale separation (the incremental loop must be
+      faster than the BLF loop it serves)."""
+    h = float(values["control_period"][0])
+    w_blf = bandwidth(*error_dynamics(ctrl, values))
+    out = {"blf_bandwidth": w_blf, "sampling_to_blf_bandwidth": 2.0 * np.pi / h / w_blf}
+    if tde_gain_min is not None and 0.0 < tde_gain_min < 1.0:
+        w_tde = -np.log(1.0 - tde_gain_min) / h
+        out.update(tde_bandwidth=float(w_tde), tde_to_blf_bandwidth=float(w_tde / w_blf))
+    return out
 
 
 def initial_error(model, values, m: int) -> np.ndarray:

@@ -8,10 +8,9 @@
 #include "cbf_reach_avoid_plant.h"
 #include "cbf_reach_avoid_plant_kernels.h"
 
-void cbf_reach_avoid_plant_pack(const cbf_reach_avoid_plant_params_t *p, double out[1])
+void cbf_reach_avoid_plant_pack(const cbf_reach_avoid_plant_params_t *p, double out[CBF_REACH_AVOID_PLANT_NP])
 {
-    (void)p;
-    (void)out;
+    (void)memcpy(&out[0], p->u_dist, sizeof(double) * 2u);
 }
 
 int cbf_reach_avoid_plant_deriv(const cbf_reach_avoid_plant_params_t *p, cbf_reach_avoid_plant_work_t *w,

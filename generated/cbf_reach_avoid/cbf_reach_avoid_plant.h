@@ -7,23 +7,23 @@
 
 #define CBF_REACH_AVOID_PLANT_NX 4 /* state: px, py, vx, vy */
 #define CBF_REACH_AVOID_PLANT_NU 2 /* input: ux, uy */
-#define CBF_REACH_AVOID_PLANT_NP 0 /* parameters, concatenated in declaration order */
+#define CBF_REACH_AVOID_PLANT_NP 2 /* parameters, concatenated in declaration order */
 
 /* Plant parameters (true values used by the simulation, unknown to the controller). */
 typedef struct {
-    int unused; /* the plant has no parameters (C99 forbids an empty struct) */
+    double u_dist[2]; /* constant input disturbance d: vdot = u + d (unknown to the controller; falsification searches it) [m/s^2] (4.1) */
 } cbf_reach_avoid_plant_params_t;
 
 typedef struct {
 const double *arg[3];
     double *res[1];
     long long int iw[1]; /* casadi_int */
-    double w[1];
-    double p[1];
+    double w[2];
+    double p[CBF_REACH_AVOID_PLANT_NP];
 } cbf_reach_avoid_plant_work_t;
 
 /* The parameter vector p of the plant kernels: the struct's fields concatenated in order. */
-void cbf_reach_avoid_plant_pack(const cbf_reach_avoid_plant_params_t *p, double out[1]);
+void cbf_reach_avoid_plant_pack(const cbf_reach_avoid_plant_params_t *p, double out[CBF_REACH_AVOID_PLANT_NP]);
 
 /* xdot = f(x, u, p). Returns 0, or non-zero if the kernel failed or xdot is not finite. */
 int cbf_reach_avoid_plant_deriv(const cbf_reach_avoid_plant_params_t *p, cbf_reach_avoid_plant_work_t *w,

@@ -63,7 +63,7 @@ const double *arg[4];
     double w[7];
     double rp[2];
     double sp[1]; /* sensor parameters */
-    double pp[1]; /* plant parameter vector (for the sensor) */
+    double pp[2]; /* plant parameter vector (for the sensor) */
     double sigp[3]; /* signal parameters (loaded once by sg_signal_params_load) */
 } sg_scen_work_t;
 
@@ -110,10 +110,11 @@ static const sg_param_entry_t sg_param_table[] = {
     {"ref_min", offsetof(sg_params_t, ctrl.ref_min), 4, 0},
     {"sampled_row", offsetof(sg_params_t, ctrl.sampled_row), 1, 1},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
+    {"u_dist", offsetof(sg_params_t, plant.u_dist), 2, 0},
     {"u_max", offsetof(sg_params_t, ctrl.u_max), 2, 0},
     {"v0", offsetof(sg_params_t, scen.v0), 2, 0},
 };
-#define SG_NPARAM_ENTRIES 31
+#define SG_NPARAM_ENTRIES 32
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",

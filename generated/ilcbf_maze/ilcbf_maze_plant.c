@@ -8,10 +8,9 @@
 #include "ilcbf_maze_plant.h"
 #include "ilcbf_maze_plant_kernels.h"
 
-void ilcbf_maze_plant_pack(const ilcbf_maze_plant_params_t *p, double out[1])
+void ilcbf_maze_plant_pack(const ilcbf_maze_plant_params_t *p, double out[ILCBF_MAZE_PLANT_NP])
 {
-    (void)p;
-    (void)out;
+    (void)memcpy(&out[0], p->u_dist, sizeof(double) * 2u);
 }
 
 int ilcbf_maze_plant_deriv(const ilcbf_maze_plant_params_t *p, ilcbf_maze_plant_work_t *w,

@@ -32,7 +32,6 @@ extern "C" {
 #define casadi_f0 CASADI_PREFIX(f0)
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
-#define casadi_s2 CASADI_PREFIX(s2)
 
 /* Configuration this file was compiled with */
 void ilcbf_maze_pk__casadi_version(int* major, int* minor, int* patch) {
@@ -45,19 +44,22 @@ int ilcbf_maze_pk__casadi_real_size(void) { return (int) sizeof(casadi_real); }
 
 static const casadi_int casadi_s0[3] = {4, 1, 1};
 static const casadi_int casadi_s1[3] = {2, 1, 1};
-static const casadi_int casadi_s2[3] = {0, 1, 1};
 
-/* ilcbf_maze_plant_xdot:(x[4],u[2],p[0])->(xdot[4]) */
+/* ilcbf_maze_plant_xdot:(x[4],u[2],p[2])->(xdot[4]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
-  casadi_real a0;
+  casadi_real a0, a1;
   a0=arg[0]? arg[0][2] : 0;
   if (res[0]!=0) res[0][0]=a0;
   a0=arg[0]? arg[0][3] : 0;
   if (res[0]!=0) res[0][1]=a0;
   a0=arg[1]? arg[1][0] : 0;
+  a1=arg[2]? arg[2][0] : 0;
+  a0=(a0+a1);
   if (res[0]!=0) res[0][2]=a0;
   a0=arg[1]? arg[1][1] : 0;
+  a1=arg[2]? arg[2][1] : 0;
+  a0=(a0+a1);
   if (res[0]!=0) res[0][3]=a0;
   return 0;
 }
@@ -110,7 +112,7 @@ const casadi_int* ilcbf_maze_plant_xdot_sparsity_in(casadi_int i) {
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s1;
-    case 2: return casadi_s2;
+    case 2: return casadi_s1;
     default: return 0;
   }
 }

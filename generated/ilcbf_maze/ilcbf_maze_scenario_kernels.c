@@ -48,7 +48,6 @@ extern "C" {
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s10 CASADI_PREFIX(s10)
-#define casadi_s11 CASADI_PREFIX(s11)
 #define casadi_s2 CASADI_PREFIX(s2)
 #define casadi_s3 CASADI_PREFIX(s3)
 #define casadi_s4 CASADI_PREFIX(s4)
@@ -178,10 +177,9 @@ static const casadi_int casadi_s7[72] =
   4, 4, 4, 4, 4, 4, 4, 4,
   4, 4, 4, 4, 4, 4, 4, 4,
   4, 4, 4, 4, 4, 4, 4, 4};
-static const casadi_int casadi_s8[3] = {0, 1, 1};
-static const casadi_int casadi_s9[3] = {5, 1, 1};
-static const casadi_int casadi_s10[3] = {216, 1, 1};
-static const casadi_int casadi_s11[3] = {76, 1, 1};
+static const casadi_int casadi_s8[3] = {5, 1, 1};
+static const casadi_int casadi_s9[3] = {216, 1, 1};
+static const casadi_int casadi_s10[3] = {76, 1, 1};
 
 static const casadi_real casadi_c0[144] = 
   {-1., -1.2246467991473532e-16, -9.9619469809174555e-01, -8.7155742747658194e-02, -9.8480775301220802e-01, -1.7364817766693028e-01, -9.6592582628906820e-01, -2.5881904510252102e-01,
@@ -747,7 +745,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* lidar_sensor:(i0,i1[4],i2[2],i3[0],i4[5],i5[216])->(o0[76]) */
+/* lidar_sensor:(i0,i1[4],i2[2],i3[2],i4[5],i5[216])->(o0[76]) */
 static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_int i, j;
@@ -792,20 +790,21 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* ilcbf_maze_sensor:(t,x[4],u[2],p[0],sp[5],w[216])->(y[76]) */
+/* ilcbf_maze_sensor:(t,x[4],u[2],p[2],sp[5],w[216])->(y[76]) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
-  casadi_real **res1=res+1, w0, *w1=w+4722, *w2=w+4726, *w4=w+4728, *w6=w+4733;
+  casadi_real **res1=res+1, w0, *w1=w+4722, *w2=w+4726, *w3=w+4728, *w4=w+4730, *w6=w+4735;
   const casadi_real **arg1=arg+6, *wr5;
   w0 = arg[0] ? arg[0][0] : 0;
   casadi_copy(arg[1], 4, w1);
   casadi_copy(arg[2], 2, w2);
+  casadi_copy(arg[3], 2, w3);
   casadi_copy(arg[4], 5, w4);
   wr5 = arg[5] ? arg[5] : casadi_zeros;
   arg1[0]=(&w0);
   arg1[1]=w1;
   arg1[2]=w2;
-  arg1[3]=0;
+  arg1[3]=w3;
   arg1[4]=w4;
   arg1[5]=wr5;
   res1[0]=w6;
@@ -866,16 +865,16 @@ const casadi_int* ilcbf_maze_sensor_sparsity_in(casadi_int i) {
     case 0: return casadi_s0;
     case 1: return casadi_s2;
     case 2: return casadi_s1;
-    case 3: return casadi_s8;
-    case 4: return casadi_s9;
-    case 5: return casadi_s10;
+    case 3: return casadi_s1;
+    case 4: return casadi_s8;
+    case 5: return casadi_s9;
     default: return 0;
   }
 }
 
 const casadi_int* ilcbf_maze_sensor_sparsity_out(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s11;
+    case 0: return casadi_s10;
     default: return 0;
   }
 }
@@ -884,7 +883,7 @@ int ilcbf_maze_sensor_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *s
   if (sz_arg) *sz_arg = 38;
   if (sz_res) *sz_res = 6;
   if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 4809;
+  if (sz_w) *sz_w = 4811;
   return 0;
 }
 
@@ -892,7 +891,7 @@ int ilcbf_maze_sensor_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_
   if (sz_arg) *sz_arg = 38*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 6*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 4809*sizeof(casadi_real);
+  if (sz_w) *sz_w = 4811*sizeof(casadi_real);
   return 0;
 }
 

@@ -70,7 +70,7 @@ int ilcbf_maze_sensor_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_
 #define ilcbf_maze_sensor_SZ_ARG 38
 #define ilcbf_maze_sensor_SZ_RES 6
 #define ilcbf_maze_sensor_SZ_IW 0
-#define ilcbf_maze_sensor_SZ_W 4809
+#define ilcbf_maze_sensor_SZ_W 4811
 void ilcbf_maze_sk__casadi_version(int* major, int* minor, int* patch);
 int ilcbf_maze_sk__casadi_int_size(void);
 int ilcbf_maze_sk__casadi_real_size(void);

@@ -63,10 +63,10 @@ typedef struct {
 const double *arg[38];
     double *res[6];
     long long int iw[1]; /* casadi_int */
-    double w[5026];
+    double w[5028];
     double rp[2];
     double sp[5]; /* sensor parameters */
-    double pp[1]; /* plant parameter vector (for the sensor) */
+    double pp[2]; /* plant parameter vector (for the sensor) */
     double sigp[1]; /* signal parameters (loaded once by sg_signal_params_load) */
 } sg_scen_work_t;
 
@@ -134,6 +134,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"subgoal_timeout", offsetof(sg_params_t, ctrl.subgoal_timeout), 1, 0},
     {"subgoal_tol", offsetof(sg_params_t, ctrl.subgoal_tol), 1, 0},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
+    {"u_dist", offsetof(sg_params_t, plant.u_dist), 2, 0},
     {"u_max", offsetof(sg_params_t, ctrl.u_max), 2, 0},
     {"v0", offsetof(sg_params_t, scen.v0), 2, 0},
     {"v_eps", offsetof(sg_params_t, ctrl.v_eps), 1, 0},
@@ -141,7 +142,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"v_ref", offsetof(sg_params_t, ctrl.v_ref), 1, 0},
     {"zeta_max", offsetof(sg_params_t, ctrl.zeta_max), 3, 0},
 };
-#define SG_NPARAM_ENTRIES 56
+#define SG_NPARAM_ENTRIES 57
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",

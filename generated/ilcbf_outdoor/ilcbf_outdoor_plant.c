@@ -8,10 +8,9 @@
 #include "ilcbf_outdoor_plant.h"
 #include "ilcbf_outdoor_plant_kernels.h"
 
-void ilcbf_outdoor_plant_pack(const ilcbf_outdoor_plant_params_t *p, double out[1])
+void ilcbf_outdoor_plant_pack(const ilcbf_outdoor_plant_params_t *p, double out[ILCBF_OUTDOOR_PLANT_NP])
 {
-    (void)p;
-    (void)out;
+    (void)memcpy(&out[0], p->u_dist, sizeof(double) * 2u);
 }
 
 int ilcbf_outdoor_plant_deriv(const ilcbf_outdoor_plant_params_t *p, ilcbf_outdoor_plant_work_t *w,

@@ -49,7 +49,6 @@ extern "C" {
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s10 CASADI_PREFIX(s10)
 #define casadi_s11 CASADI_PREFIX(s11)
-#define casadi_s12 CASADI_PREFIX(s12)
 #define casadi_s2 CASADI_PREFIX(s2)
 #define casadi_s3 CASADI_PREFIX(s3)
 #define casadi_s4 CASADI_PREFIX(s4)
@@ -180,10 +179,9 @@ static const casadi_int casadi_s8[72] =
   4, 4, 4, 4, 4, 4, 4, 4,
   4, 4, 4, 4, 4, 4, 4, 4,
   4, 4, 4, 4, 4, 4, 4, 4};
-static const casadi_int casadi_s9[3] = {0, 1, 1};
-static const casadi_int casadi_s10[3] = {9, 1, 1};
-static const casadi_int casadi_s11[3] = {216, 1, 1};
-static const casadi_int casadi_s12[3] = {76, 1, 1};
+static const casadi_int casadi_s9[3] = {9, 1, 1};
+static const casadi_int casadi_s10[3] = {216, 1, 1};
+static const casadi_int casadi_s11[3] = {76, 1, 1};
 
 static const casadi_real casadi_c0[144] = 
   {-1., -1.2246467991473532e-16, -9.9619469809174555e-01, -8.7155742747658194e-02, -9.8480775301220802e-01, -1.7364817766693028e-01, -9.6592582628906820e-01, -2.5881904510252102e-01,
@@ -14893,7 +14891,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* lidar_sensor:(i0,i1[4],i2[2],i3[0],i4[9],i5[216])->(o0[76]) */
+/* lidar_sensor:(i0,i1[4],i2[2],i3[2],i4[9],i5[216])->(o0[76]) */
 static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_int i, j;
@@ -14940,20 +14938,21 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* ilcbf_outdoor_sensor:(t,x[4],u[2],p[0],sp[9],w[216])->(y[76]) */
+/* ilcbf_outdoor_sensor:(t,x[4],u[2],p[2],sp[9],w[216])->(y[76]) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
-  casadi_real **res1=res+1, w0, *w1=w+20731, *w2=w+20735, *w6=w+20737;
+  casadi_real **res1=res+1, w0, *w1=w+20731, *w2=w+20735, *w3=w+20737, *w6=w+20739;
   const casadi_real **arg1=arg+6, *wr4, *wr5;
   w0 = arg[0] ? arg[0][0] : 0;
   casadi_copy(arg[1], 4, w1);
   casadi_copy(arg[2], 2, w2);
+  casadi_copy(arg[3], 2, w3);
   wr4 = arg[4] ? arg[4] : casadi_zeros;
   wr5 = arg[5] ? arg[5] : casadi_zeros;
   arg1[0]=(&w0);
   arg1[1]=w1;
   arg1[2]=w2;
-  arg1[3]=0;
+  arg1[3]=w3;
   arg1[4]=wr4;
   arg1[5]=wr5;
   res1[0]=w6;
@@ -15014,16 +15013,16 @@ const casadi_int* ilcbf_outdoor_sensor_sparsity_in(casadi_int i) {
     case 0: return casadi_s0;
     case 1: return casadi_s2;
     case 2: return casadi_s1;
-    case 3: return casadi_s9;
-    case 4: return casadi_s10;
-    case 5: return casadi_s11;
+    case 3: return casadi_s1;
+    case 4: return casadi_s9;
+    case 5: return casadi_s10;
     default: return 0;
   }
 }
 
 const casadi_int* ilcbf_outdoor_sensor_sparsity_out(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s12;
+    case 0: return casadi_s11;
     default: return 0;
   }
 }
@@ -15032,7 +15031,7 @@ int ilcbf_outdoor_sensor_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int
   if (sz_arg) *sz_arg = 38;
   if (sz_res) *sz_res = 6;
   if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 20813;
+  if (sz_w) *sz_w = 20815;
   return 0;
 }
 
@@ -15040,7 +15039,7 @@ int ilcbf_outdoor_sensor_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casa
   if (sz_arg) *sz_arg = 38*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 6*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 20813*sizeof(casadi_real);
+  if (sz_w) *sz_w = 20815*sizeof(casadi_real);
   return 0;
 }
 

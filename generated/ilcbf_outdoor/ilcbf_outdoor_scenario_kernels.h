@@ -70,7 +70,7 @@ int ilcbf_outdoor_sensor_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casa
 #define ilcbf_outdoor_sensor_SZ_ARG 38
 #define ilcbf_outdoor_sensor_SZ_RES 6
 #define ilcbf_outdoor_sensor_SZ_IW 0
-#define ilcbf_outdoor_sensor_SZ_W 20813
+#define ilcbf_outdoor_sensor_SZ_W 20815
 void ilcbf_outdoor_sk__casadi_version(int* major, int* minor, int* patch);
 int ilcbf_outdoor_sk__casadi_int_size(void);
 int ilcbf_outdoor_sk__casadi_real_size(void);
