@@ -569,6 +569,12 @@ def cmd_sweep(args) -> int:
         text = campaign.markdown_table(camp, columns)
         atomic_write(out / "table.md", text)
         print(f"\n{text}", end="")
+    if not args.no_figures:
+        from .plots.campaigns import sweep_figures
+
+        figs = sweep_figures(camp)
+        if figs:
+            print(f"  figures: {len(figs)} in {out / 'figures'} (margins against the swept parameters, histograms)")
     return 0
 
 
@@ -605,6 +611,10 @@ def cmd_falsify(args) -> int:
     from .results import write_summary
 
     write_summary(out / "falsification.json", res)
+    if not args.no_figures:
+        from .plots.campaigns import falsification_figure
+
+        falsification_figure(res, out / "figures")
     w = res["worst"]
     if w is None:
         print(f"{m.name}: no run produced the metric {args.objective!r}; see {out}/records")
@@ -705,6 +715,7 @@ def add_campaign_options(sp, default_out: str) -> None:
                     help=f"seconds a run may take (default {DEFAULT_TIMEOUT:g})")
     sp.add_argument("--out", metavar="DIR", help=f"campaign folder (default {default_out})")
     sp.add_argument("--resume", action="store_true", help="continue the campaign in --out, skipping finished runs")
+    sp.add_argument("--no-figures", action="store_true", help="do not draw the campaign's figures (OUT/figures)")
 
 
 def add_target(sp, what: str) -> None:

@@ -54,8 +54,13 @@ def test_sweep_records_table_summary_and_a_failing_run(tmp_path, capsys):
     campaign completes, and the table and pass rates say so."""
     out = tmp_path / "c"
     rc = main(["sweep", "blf_cl_2dof", "--grid", "x2_0=[0.5,0],[200,200]", *SHORT,
-               "--workers", "2", "--out", str(out)])
+               "--workers", "2", "--out", str(out), "--table", "x2_0,status,performance_margin,max_abs_tracking_error"])
     assert rc == 0
+    table = (out / "table.md").read_text().splitlines()
+    assert table[0] == "| x2_0 | status | performance_margin | max_abs_tracking_error |" and len(table) == 4
+    assert table[2].startswith("| [0.5,0] | ok | 0.") and "implausible_input" in table[3]
+    figs = sorted(p.name for p in (out / "figures").glob("*.png"))
+    assert "margin_performance_margin_histogram.png" in figs and "margin_safety_margin_vs_x2_00.png" in figs
     recs = [json.loads(p.read_text()) for p in sorted((out / "records").glob("*.json"))]
     assert len(recs) == 2 and all(r["outcome"] == "finished" for r in recs)
     statuses = [r["status"] for r in recs]
@@ -135,6 +140,10 @@ def test_falsification_beats_random_sampling_on_a_known_landscape(tmp_path, monk
     assert results["cmaes"]["worst"]["value"] < 2e-3
     best = results["cmaes"]["best_so_far"]
     assert all(b2 <= b1 for b1, b2 in zip(best, best[1:]))
+    from safegen.plots.campaigns import falsification_figure
+
+    fig = falsification_figure(results["cmaes"], tmp_path / "fig", results["random"])
+    assert fig[0].name == "falsification_history.png" and fig[0].stat().st_size > 1000
     line = campaign.run_line(m.name, results["cmaes"]["worst"]["params"])
     assert line.startswith("safegen run blf_cl_2dof --set x2_0=[")
 
