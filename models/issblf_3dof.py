@@ -143,17 +143,18 @@ def scenario(ee: ca.SX, x: ca.SX, duration: float = 30.0) -> Scenario:
 
 
 #: ``safegen falsify issblf_3dof``: the payload, the torque pulse (the stick of Fig. 3.5b) and the
-#: measurement noise that bring e1 closest to the bound of its performance set (3.15)
+#: measurement noise that bring the end effector closest to the boundary of the safe set C = p_d +- buffer,
+#: checked on every RK4 sub-step (the performance set (3.15) is the same box checked at the samples only)
 FALSIFICATION = Falsification(
-    "performance_margin",
+    "safety_margin",
     (SearchRange("payload", 0.0, 1.0, "the payloads of Sec. 3.5 (0 to 1 kg)"),
      *(SearchRange(f"disturbance_torque[{i}]", -5.0, 5.0, "a push of up to 5 N m per joint for 0.5 s: an order "
                    "of magnitude above the commands of the undisturbed run (<= 0.6 N m)") for i in range(3)),
      SearchRange("noise_std", 0.0, 2e-4, "position noise up to 2 % of the bound epsilon = 0.01 m"),
      SearchRange("seed", 0, 10000, "the noise realisation")),
     fixed=(("duration", 18.0),),
-    doc="e1 must stay inside -eps_lo < e1 < eps_hi (performance_margin > 0); 18 s hold the ramp, the pulse at "
-        "15-15.5 s and 2.5 s of recovery")
+    doc="the end effector must stay inside C = p_d +- buffer on every RK4 sub-step (safety_margin > 0); 18 s "
+        "hold the ramp, the pulse at 15-15.5 s and 2.5 s of recovery")
 
 
 def issblf_3dof():

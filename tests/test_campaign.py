@@ -203,12 +203,12 @@ def test_falsify_without_vary_searches_the_declared_ranges(tmp_path, monkeypatch
         seen.append(set_args)
         payload = float([a for a in set_args if a.startswith("payload=")][0].split("=")[1])
         return {"id": spec_id, "outcome": "finished", "status": "ok", "code": "",
-                "metrics": {"performance_margin": 0.01 - 0.02 * payload}}
+                "metrics": {"safety_margin": 0.01 - 0.02 * payload}}
 
     monkeypatch.setattr(campaign, "run_task", fake_task)
     rc = main(["falsify", "issblf_3dof", "--budget", "6", "--workers", "2", "--out", str(tmp_path / "f")])
     out = capsys.readouterr().out
-    assert rc == 1 and "guarantee VIOLATED: performance_margin < 0" in out     # payloads above 0.5 kg "fail"
+    assert rc == 1 and "guarantee VIOLATED: safety_margin < 0" in out     # payloads above 0.5 kg "fail"
     assert len(seen) == 6 and all("duration=18" in a for a in seen)
     names = {a.split("=")[0] for a in seen[0]}
     assert {"payload", "disturbance_torque", "noise_std", "seed"} <= names
