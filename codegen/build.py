@@ -19,7 +19,7 @@ from .results import RunResult, atomic_write, columns, read_csv
 
 
 def model_dir(model, root: Path | None = None) -> Path:
-    return Path(root or export.GENERATED) / model.name
+    return Path(root or export.root_for("double", model)) / model.name
 
 
 @contextlib.contextmanager
@@ -81,7 +81,7 @@ def build_for_target(model, target: targets.Target | str, root: Path | None = No
         raise BuildError("build_for_target is for cross targets; the host build is `make` (build.make)")
     targets.require_precision(precision)
     t.require_toolchain()
-    root = export.root_for(precision) if root is None else root
+    root = export.root_for(precision, model) if root is None else root
     out = target_build_dir(model, t, root)
     with model_lock(model, root):
         objs = footprint.compile_controller(model, out, t, root, precision)
@@ -112,9 +112,9 @@ def require_current(model, root: Path | None = None, precision: str = "double", 
     ``error`` naming the command that regenerates it (compiling or measuring stale sources would report
     on old code).  ``generate``: write a non-double precision's sources instead of refusing (they are a
     build product, not committed)."""
-    root = export.root_for(precision) if root is None else Path(root)
+    root = export.root_for(precision, model) if root is None else Path(root)
     stale = export.stale_files(model, root, precision)
-    if stale and generate and precision != "double" and root == export.root_for(precision):
+    if stale and generate and precision != "double" and root == export.root_for(precision, model):
         with model_lock(model, root):
             if export.stale_files(model, root, precision):
                 export.write(model, root, precision)
@@ -129,7 +129,7 @@ def require_current(model, root: Path | None = None, precision: str = "double", 
 def ensure_built(model, root: Path | None = None, precision: str = "double") -> Path:
     """The harness binary, built if missing; refuses stale double sources (it would run old code) and
     generates another precision's when they are missing or stale."""
-    root = export.root_for(precision) if root is None else Path(root)
+    root = export.root_for(precision, model) if root is None else Path(root)
     require_current(model, root, precision, generate=True)
     exe = harness_path(model, root)
     make(model, "all", root)

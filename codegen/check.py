@@ -256,7 +256,7 @@ def check_functions_single(model, samples: int = 200, seed: int = 0) -> list[Sin
     from . import export, precision as precision_mod
 
     eps = precision_mod.real("single").eps
-    root = export.root_for("single")
+    root = export.root_for("single", model)
     build.ensure_built(model, root, "single")        # generates generated/single/MODEL/ when needed
     build.make(model, "kernels", root)
     lib = ctypes.CDLL(str(build.model_dir(model, root) / "build" / f"{model.name}_controller_kernels.so"))

@@ -193,8 +193,8 @@ def cmd_build(args) -> int:
                 print("  " + line)
         elif not args.no_compile:
             _say("  compiling controller, plant and harness (-std=c99 -Wall -Wextra -Wpedantic -Werror) ...")
-            build.make(m, root=export.root_for(args.precision))
-            _say(f"  built {build.harness_path(m, export.root_for(args.precision)).name} "
+            build.make(m, root=export.root_for(args.precision, m))
+            _say(f"  built {build.harness_path(m, export.root_for(args.precision, m)).name} "
                  f"({time.perf_counter() - t1:.1f} s)")
     return 1 if stale_any else 0
 
@@ -254,7 +254,7 @@ def cmd_run(args) -> int:
     if args.plant == "generated" and args.backend == "c":
         from .export import manifest_digest, root_for
 
-        summary["code"] = manifest_digest(m.name, root_for(args.precision))   # lets `safegen report` reuse the run
+        summary["code"] = manifest_digest(m.name, root_for(args.precision, m))   # lets `safegen report` reuse the run
     summary["wall_time_s"] = round(time.perf_counter() - t0, 3)
     write_summary(out / "summary.json", summary)
     if args.json:
@@ -629,6 +629,19 @@ def cmd_falsify(args) -> int:
         print(f"  {len(res['unscored'])} run(s) without the metric (crash, timeout, invalid input): see {out}/records")
     print(f"  history: {out / 'falsification.json'} (best_so_far per run)")
     return 1 if violated else 0
+def cmd_new(args) -> int:
+    from . import new_model
+
+    _say(f"checking {args.urdf} and deriving {args.method} for it (the symbolic dynamics take a moment) ...")
+    path, m = new_model.write_declaration(args.method, args.urdf, name=args.name, ee=args.ee, lock=args.lock,
+                                          out=Path(args.out), rate=args.rate, duration=args.duration,
+                                          force=args.force)
+    print(f"wrote {path}: model {m.name}, {m.title}")
+    print(f"  {m.plant.nu} controlled joints; every choice is commented in the file")
+    print(f"  next: safegen --models {path} build {m.name}    (then run, check, show)")
+    return 0
+
+
 def cmd_fuzz(args) -> int:
     from . import fuzz
 
@@ -638,7 +651,7 @@ def cmd_fuzz(args) -> int:
 
         if root is not None:
             raise ParameterError("--precision and --generated both choose the sources: use one of them")
-        root = export.root_for(args.precision)
+        root = export.root_for(args.precision, args.models[0] if len(args.models) == 1 else None)
         from . import build
 
         for name in (args.models or _models().names()):
@@ -744,10 +757,43 @@ def parser() -> argparse.ArgumentParser:
                     "generated to embedded C99, run in a fixed-step C harness and cross-checked "
                     "against a Python reference.")
     ap.add_argument("--version", action="version", version=f"safegen {__version__}")
+    ap.add_argument("--models", dest="model_paths", action="append", default=[], metavar="PATH",
+                    help="also find models in PATH: a Python file defining MODELS = {name: factory} or a folder of "
+                         "them, e.g. what `safegen new` writes (repeatable; also $SAFEGEN_MODELS, os.pathsep-separated, "
+                         "and the entry points `safegen.models` of installed packages)")
+    ap.add_argument("--generated", dest="generated_root", metavar="DIR",
+                    help="where your models' generated code goes (default $SAFEGEN_GENERATED, else ./generated); the "
+                         "catalogue's is the package's generated/")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    sp = sub.add_parser("list", help="the model catalogue, one line each")
+    sp = sub.add_parser("list", help="the model catalogue and your models, one line each")
     sp.set_defaults(fn=cmd_list)
+
+    from .new_model import METHODS, NOT_YET
+
+    sp = sub.add_parser(
+        "new", help="write a declaration of a method on your own robot (from its URDF) to edit and use",
+        description="Check the URDF (floating base, closed chains, mimic joints, masses and inertias, limits), load "
+                    "it through Pinocchio and write OUT/NAME.py: the method on this robot with a persistently "
+                    "exciting reference inside the joint limits, sets derived from the limits and gains derived "
+                    "for the sampling rate, every choice commented. The file is written only once its model "
+                    "builds and validates. Then: safegen --models OUT/NAME.py build|run|check NAME. Methods: "
+                    + "; ".join(f"{k}: {v}" for k, v in METHODS.items())
+                    + " (not yet: " + ", ".join(NOT_YET) + ").")
+    sp.add_argument("method", choices=sorted(METHODS) + sorted(NOT_YET), metavar="METHOD",
+                    help=f"one of {', '.join(METHODS)}")
+    sp.add_argument("--urdf", required=True, metavar="FILE",
+                    help="the robot's URDF (or the name of an example-robot-data robot, e.g. xarm7)")
+    sp.add_argument("--name", help="model name (default METHOD_ROBOT)")
+    sp.add_argument("--ee", metavar="FRAME", help="end-effector frame (checked to exist)")
+    sp.add_argument("--lock", action="append", default=[], metavar="JOINT",
+                    help="hold a joint fixed (repeatable): grippers, mimic joints")
+    sp.add_argument("--out", default="models", metavar="DIR", help="folder of the declaration (default models/)")
+    sp.add_argument("--rate", type=float, default=1000.0, help="controller rate [Hz] the gains are derived for "
+                                                                 "(default 1000)")
+    sp.add_argument("--duration", type=float, default=60.0, help="scenario length [s] (default 60)")
+    sp.add_argument("--force", action="store_true", help="replace an existing file")
+    sp.set_defaults(fn=cmd_new)
 
     sp = sub.add_parser("show", help="a model's parameters (default, unit, meaning, equation)")
     sp.add_argument("model")
@@ -983,9 +1029,26 @@ def parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _user_models(args) -> None:
+    """Apply --models and --generated, and pass them on to child processes (campaign runs)."""
+    from . import export
+
+    cat = _models()
+    for p in args.model_paths:
+        cat.add_path(p)
+    if args.model_paths:
+        old = [x for x in os.environ.get(cat.MODELS_ENV, "").split(os.pathsep) if x]
+        os.environ[cat.MODELS_ENV] = os.pathsep.join(dict.fromkeys(
+            [str(Path(p).expanduser().resolve()) for p in args.model_paths] + old))
+    if args.generated_root:
+        export.set_user_root(args.generated_root)
+        os.environ[export.GENERATED_ENV] = str(export.user_root())
+
+
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
     try:
+        _user_models(args)
         return args.fn(args)
     except SafegenError as exc:
         print(f"safegen: error: {exc}", file=sys.stderr)

@@ -37,7 +37,7 @@ def _binding_source() -> Path:
 
 def library_path(model, root: Path | None = None, precision: str = "double") -> Path:
     """Where the model's binding library is built (in the precision's generated tree)."""
-    root = export.root_for(precision) if root is None else root
+    root = export.root_for(precision, model) if root is None else root
     return build.model_dir(model, root) / "build" / f"lib{model.name}_binding.so"
 
 
@@ -46,7 +46,7 @@ def build_library(model, root: Path | None = None, precision: str = "double") ->
     (rebuilt when the binding source or an object is newer).  ``precision``: the controller's real
     type; the binding's interface is double either way (a single controller converts at its boundary,
     saturating, as the C harness does)."""
-    root = export.root_for(precision) if root is None else root
+    root = export.root_for(precision, model) if root is None else root
     build.ensure_built(model, root, precision)  # sources current, controller objects compiled
     d = build.model_dir(model, root)
     objs = [d / "build" / f"{model.name}_controller.o", d / "build" / f"{model.name}_controller_kernels.o",

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 import tempfile
 from dataclasses import dataclass
@@ -34,15 +35,38 @@ from .results import atomic_write
 
 TEMPLATES = Path(__file__).with_name("templates")
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
+#: the catalogue's generated code (double committed; other precisions in ``generated/<precision>/``)
 GENERATED = PROJECT_ROOT / "generated"
 HARNESS = PROJECT_ROOT / "harness"
-#: where non-default precisions are generated (not committed: ``generated/single/<model>/``)
-GENERATED_BY_PRECISION = {"double": GENERATED, "single": GENERATED / "single"}
+#: environment variable naming the folder of the user models' generated code
+GENERATED_ENV = "SAFEGEN_GENERATED"
+_user_root: Path | None = None
 
 
-def root_for(precision: str = "double") -> Path:
-    """The folder that holds the model folders generated in ``precision``."""
-    return GENERATED_BY_PRECISION[precision_mod.real(precision).name]
+def set_user_root(path) -> None:
+    """Generate user models into ``path`` (``safegen --generated DIR``)."""
+    global _user_root
+    _user_root = Path(path).expanduser().resolve()
+
+
+def user_root() -> Path:
+    """Where user models are generated: ``--generated``, else ``$SAFEGEN_GENERATED``, else ``./generated``."""
+    if _user_root is not None:
+        return _user_root
+    env = os.environ.get(GENERATED_ENV, "").strip()
+    return Path(env).expanduser().resolve() if env else Path.cwd().resolve() / "generated"
+
+
+def root_for(precision: str = "double", model=None) -> Path:
+    """The folder that holds the model folders generated in ``precision``: the catalogue's
+    ``generated/`` for a catalogue model (or no model), :func:`user_root` for a user model (``model``: a
+    Model or its name); other precisions than double in a sub-folder named after the precision."""
+    from . import models as catalogue
+
+    name = getattr(model, "name", model)
+    base = user_root() if name is not None and catalogue.is_user_model(name) else GENERATED
+    real = precision_mod.real(precision).name
+    return base if real == "double" else base / real
 CFLAGS = " ".join(targets.COMMON_CFLAGS)
 
 
@@ -50,7 +74,7 @@ def manifest_digest(model_name: str, root: Path | None = None) -> str:
     """The identity of a model's generated code: SHA-256 (16 hex digits) of its ``manifest.json``, which
     hashes every generated file; "" when the model has not been generated under ``root``.  Runs record
     it, so that campaigns and ``safegen report`` know whether a run used the current code."""
-    path = Path(root or GENERATED) / model_name / "manifest.json"
+    path = Path(root or root_for("double", model_name)) / model_name / "manifest.json"
     try:
         return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
     except OSError:
@@ -314,7 +338,7 @@ def write(model, root: Path | None = None, precision: str = "double") -> Path:
     """Render and write ``root/<model>/`` (default root: :func:`root_for` the precision); remove files a
     previous build left that are no longer generated."""
     files = generate(model, precision)
-    root = root_for(precision) if root is None else root
+    root = root_for(precision, model) if root is None else root
     out = Path(root) / model.name
     out.mkdir(parents=True, exist_ok=True)
     for fn, text in sorted(files.items()):
@@ -330,7 +354,7 @@ def write(model, root: Path | None = None, precision: str = "double") -> Path:
 def stale_files(model, root: Path | None = None, precision: str = "double") -> list[str]:
     """Names of files in ``root/<model>/`` that differ from what would be generated now."""
     files = generate(model, precision)
-    root = root_for(precision) if root is None else root
+    root = root_for(precision, model) if root is None else root
     out = Path(root) / model.name
     bad = [fn for fn, text in sorted(files.items()) if not (out / fn).exists() or (out / fn).read_text() != text]
     if out.exists():

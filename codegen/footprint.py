@@ -229,7 +229,7 @@ def compile_controller(model, out_dir: Path, target: targets.Target | str = targ
     t = targets.get(target) if isinstance(target, str) else target
     flags = list(t.cflags(precision))
     t.require_toolchain()
-    src, units = controller_units(model, export.root_for(precision) if root is None else root)
+    src, units = controller_units(model, export.root_for(precision, model) if root is None else root)
     analysis = ANALYSIS_FLAGS if supports_callgraph_info(t.cc) else ANALYSIS_FLAGS[:1]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -243,7 +243,7 @@ def compile_controller(model, out_dir: Path, target: targets.Target | str = targ
 
 def struct_sizes(model, target: targets.Target, root: Path | None = None, precision: str = "double") -> dict:
     """{"params", "state", "work"}: ``sizeof`` of the model's structs on ``target`` (probe object + nm)."""
-    src, _ = controller_units(model, export.root_for(precision) if root is None else root)
+    src, _ = controller_units(model, export.root_for(precision, model) if root is None else root)
     name = model.name
     structs = {"params": f"{name}_params_t", "state": f"{name}_state_t", "work": f"{name}_work_t"}
     with tempfile.TemporaryDirectory() as tmp:

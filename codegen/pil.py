@@ -108,7 +108,7 @@ def require_qemu() -> str:
 
 def firmware_dir(model, target: str, precision: str = "double") -> Path:
     """``generated/[single/]<model>/build-pil-<target>/`` (ignored by git like every ``build-*``)."""
-    return build.model_dir(model, export.root_for(precision)) / f"build-pil-{target}"
+    return build.model_dir(model, export.root_for(precision, model)) / f"build-pil-{target}"
 
 
 def _run(cmd, cwd) -> str:
@@ -137,7 +137,7 @@ def build_firmware(model, target: str = "cortex-m7", precision: str = "double",
     t = targets.get(target)
     machine = machine_for(target)
     t.require_toolchain()
-    root = export.root_for(precision)
+    root = export.root_for(precision, model)
     build.ensure_built(model, precision=precision)       # sources current (single: generated on demand)
     layout = check_layout(model, t, precision)
     src = build.model_dir(model, root)

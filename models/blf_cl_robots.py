@@ -13,6 +13,8 @@ Choices (the dissertation has no such experiment; all documented here and in ``s
   the joint limits (checked at declaration).
 * gains: k1 = 20; k2 chosen for the discrete velocity loop, h k2 = 0.9 min lambda_min(M(q)) over the
   reference range (the ZOH loop e2+ = (1 - h k2 / lambda) e2 is stable for h k2 < 2 lambda);
+* plant sub-steps: enough RK4 steps per period for the fastest friction pole of M(q)^-1 D (at least 2;
+  2 for UR5 and Panda, more for a light wrist behind a damped joint);
   Gamma = 1, kt = 1, kh = 1, P = m, eps = 0.1.
 * initial estimate: 0.8 theta_b* (a CAD model 20 % off), since with theta_hat = 0 no controller with
   these gains can hold the arm against gravity at t = 0.
@@ -91,10 +93,37 @@ def _k2_for(manip, theta_b, q_mid, amp, h: float) -> np.ndarray:
     return np.full(len(q_mid), round(0.9 * lmin / h, 3))
 
 
+#: the plant's RK4 step resolves its fastest damping pole: h_sub max |eig(M^-1 D)| <= RK4_STEP_SCALE (RK4 is
+#: stable up to 2.78 on the negative real axis; 1 keeps it accurate too)
+RK4_STEP_SCALE = 1.0
+#: never fewer RK4 sub-steps than the catalogue's
+MIN_SUBSTEPS = 2
+
+
+def _substeps_for(model, q_mid, amp, h: float) -> int:
+    """RK4 sub-steps per control period for the plant's viscous friction D = diag(damping): the fastest
+    pole b / m of M(q)^-1 D over the reference range (a light wrist behind a damped joint is stiff; the
+    explicit RK4 plant would diverge with a step beyond its stability interval)."""
+    import pinocchio as pin
+
+    data = model.createData()
+    rng = np.random.default_rng(0)
+    D = np.diag(np.asarray(model.damping, float))
+    fastest = 0.0
+    for _ in range(200):
+        q = q_mid + amp * rng.uniform(-1, 1, len(q_mid))
+        M = pin.crba(model, data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        fastest = max(fastest, float(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, D))))))
+    return max(MIN_SUBSTEPS, int(np.ceil(h * fastest / RK4_STEP_SCALE)))
+
+
 def chapter2_model(name: str, robot: str, q_mid, amp, omega, duration: float, pin_model=None,
-                   capacity: int | None = None) -> Model:
+                   capacity: int | None = None, control_period: float = 1e-3, title: str | None = None,
+                   notes: str | None = None) -> Model:
     """The chapter-2 scenario on any serial robot (``pin_model``, or the catalogue's ur5/panda);
-    ``capacity``: the history stack's compile-time size (default 2 max(P, m), see ``ClBlfController``)."""
+    ``capacity``: the history stack's compile-time size (default 2 max(P, m), see ``ClBlfController``);
+    ``control_period``: the sampling period the gain k2 is derived for (:func:`_k2_for`)."""
     model, manip, base, theta_b = _robot(robot, pin_model)
     n = manip.n
     q_mid, amp, omega = (np.asarray(v, float) for v in (q_mid, amp, omega))
@@ -111,21 +140,22 @@ def chapter2_model(name: str, robot: str, q_mid, amp, omega, duration: float, pi
     def reference(t, s):
         return s["q_mid"] + s["q_amp"] * ca.sin(s["q_omega"] * t)
 
+    h = float(control_period)
     scen = ch2.scenario(name, n, reference, duration=duration, x1_0=tuple(q_mid), x2_0=tuple(amp * omega),
-                        kc=tuple(kc), kd=tuple(kd), ref_params=ref_params)
-    h = 1e-3
+                        kc=tuple(kc), kd=tuple(kd), ref_params=ref_params, control_period=h,
+                        substeps=_substeps_for(model, q_mid, amp, h))
     ctrl = ch2.controller(manip, Gamma=1.0, kt=1.0, kh=1.0, P=manip.m, eps=0.1, k=0.001, k1=20.0, stack_evals=4, cross_term=1,
                           k2=tuple(_k2_for(manip, theta_b, q_mid, amp, h)), ka=kab, kb=kab,
                           theta_hat0=tuple((0.8 * theta_b).tolist()), capacity=capacity)
     ranges = ch2.joint_ranges(lo - 0.1, hi + 0.1, 2 * model.velocityLimit,
                               "URDF joint limits plus 0.1 rad; speeds: twice the URDF velocity limits")
-    return ch2.Ch2Model(name=name, title=f"TF-CL + asymmetric BLF on {robot} (base parameters, gravity)",
+    return ch2.Ch2Model(name=name, title=title or f"TF-CL + asymmetric BLF on {robot} (base parameters, gravity)",
                         section="Sec. 2.4", plant=_plant(manip, theta_b), controller=ctrl, scenario=scen,
                         input_ranges=ranges, mujoco=_mujoco(robot, model) if pin_model is None else None,
                         departures=(Departure("the cross term is the smooth gradient form; the printed Moore-Penrose "
                                               "form switches with e2 and makes the light wrist joints' torque "
                                               "chatter by ~1 N m per step", "--set cross_term=0"),),
-                        notes=f"{manip.m} base parameters; see models/blf_cl_robots.py for every choice")
+                        notes=notes or f"{manip.m} base parameters; see models/blf_cl_robots.py for every choice")
 
 
 def blf_cl_ur5() -> Model:

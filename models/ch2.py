@@ -25,14 +25,15 @@ REF_ACC_MAX = 100.0
 def scenario(name: str, n: int, reference: Callable[[ca.SX, dict], ca.SX], *, duration: float,
              x1_0: Sequence[float], x2_0: Sequence[float], kc: Sequence[float], kd: Sequence[float],
              ref_params: Sequence[Param] = (), extra: Sequence[Param] = (), events: Sequence[Event] = (),
-             control_period: float = 1e-3, section: str = "") -> Scenario:
-    """A chapter-2 scenario; ``reference(t, syms)`` builds y_d from ``t`` and the ref-param symbols."""
+             control_period: float = 1e-3, substeps: int = 2, section: str = "") -> Scenario:
+    """A chapter-2 scenario; ``reference(t, syms)`` builds y_d from ``t`` and the ref-param symbols;
+    ``substeps`` RK4 steps of the plant per control period."""
     t = ca.SX.sym("t")
     syms = {p.name: ca.SX.sym(p.name, p.size) for p in ref_params}
     yd = reference(t, syms)
     x = ca.SX.sym("x", 2 * n)
     ref = ca.SX.sym("ref", 3 * n)
-    params = standard_scenario_params(duration, control_period, substeps=2, log_every=10) + list(ref_params) + [
+    params = standard_scenario_params(duration, control_period, substeps=substeps, log_every=10) + list(ref_params) + [
         Param("x1_0", tuple(x1_0), "rad", "initial joint angles x1(0)", section, role="scenario", size=n),
         Param("x2_0", tuple(x2_0), "rad/s", "initial joint velocities x2(0)", section, role="scenario", size=n),
         Param("kc", tuple(kc), "rad", "lower bound of the safety set: q > kc", "(2.7)", role="scenario", size=n),

@@ -149,7 +149,7 @@ def load_urdf(
     return model
 
 
-def _lock_value(model: pin.Model, jid: int) -> np.ndarray:
+def lock_value(model: pin.Model, jid: int) -> np.ndarray:
     """Default locked configuration of joint ``jid``: 0, or mid-limits when 0 is outside."""
     joint = model.joints[jid]
     lo = model.lowerPositionLimit[joint.idx_q : joint.idx_q + joint.nq]
@@ -173,7 +173,7 @@ def lock_joints(model: pin.Model, lock: Sequence[str] | Mapping[str, float]) -> 
         jid = model.getJointId(name)
         joint = model.joints[jid]
         if value is None:
-            q_ref[joint.idx_q : joint.idx_q + joint.nq] = _lock_value(model, jid)
+            q_ref[joint.idx_q : joint.idx_q + joint.nq] = lock_value(model, jid)
         elif joint.shortname() in _UNBOUNDED:
             q_ref[joint.idx_q : joint.idx_q + 2] = [np.cos(value), np.sin(value)]
         elif joint.nq == 1:

@@ -1,0 +1,181 @@
+"""Bring your own robot: URDF validation, ``safegen new``, user models found by every command, their
+generated code outside the package."""
+import json
+import textwrap
+from pathlib import Path
+
+import pytest
+
+import safegen.models as catalogue
+from safegen import export
+from safegen.cli import main
+from safegen.errors import DeclarationError
+from safegen.rigidbody import urdf_check
+
+#: a two-link arm about parallel z axes under gravity along -y, with limits, inertias and friction
+ARM = """<?xml version="1.0"?>
+<robot name="test_arm">
+  <link name="base"/>
+  <link name="upper">
+    <inertial><origin xyz="0.15 0 0"/><mass value="1.5"/>
+      <inertia ixx="0.002" ixy="0" ixz="0" iyy="0.012" iyz="0" izz="0.012"/></inertial>
+  </link>
+  <link name="fore">
+    <inertial><origin xyz="0.12 0 0"/><mass value="0.8"/>
+      <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.005" iyz="0" izz="0.005"/></inertial>
+  </link>
+  <link name="tool"/>
+  <joint name="shoulder" type="revolute"><parent link="base"/><child link="upper"/>
+    <axis xyz="0 0 1"/><limit lower="-1.5" upper="1.5" velocity="3" effort="20"/>
+    <dynamics damping="0.1"/></joint>
+  <joint name="elbow" type="revolute"><parent link="upper"/><child link="fore"/>
+    <origin xyz="0.3 0 0"/><axis xyz="0 0 1"/><limit lower="-2" upper="2" velocity="3" effort="10"/>
+    <dynamics damping="0.1"/></joint>
+  <joint name="flange" type="fixed"><parent link="fore"/><child link="tool"/><origin xyz="0.25 0 0"/></joint>
+</robot>
+"""
+
+
+@pytest.fixture
+def isolated(monkeypatch, tmp_path):
+    """No user model paths, environment or generated root from another test; the folder to work in."""
+    monkeypatch.delenv(catalogue.MODELS_ENV, raising=False)
+    monkeypatch.delenv(export.GENERATED_ENV, raising=False)
+    monkeypatch.setattr(catalogue, "_paths", [])
+    monkeypatch.setattr(catalogue, "_user", None)
+    monkeypatch.setattr(export, "_user_root", None)
+    monkeypatch.chdir(tmp_path)
+    yield tmp_path
+    for name in [n for n in catalogue._cache if n not in catalogue.CATALOGUE]:
+        del catalogue._cache[name]
+
+
+def _urdf(tmp_path: Path, text: str, name: str = "arm.urdf") -> Path:
+    p = tmp_path / name
+    p.write_text(textwrap.dedent(text))
+    return p
+
+
+def test_new_build_run_check_on_a_urdf_written_here(isolated, capsys):
+    """`safegen new cl_blf` on a URDF of this test, then build, run and check with no edit: no violation,
+    check passing; the generated code goes to ./generated, not into the package."""
+    urdf = _urdf(isolated, ARM)
+    assert main(["new", "cl_blf", "--urdf", str(urdf), "--name", "my_arm", "--out", "mine"]) == 0
+    decl = isolated / "mine" / "my_arm.py"
+    text = decl.read_text()
+    assert "MODELS = {NAME: model}" in text and "Q_AMP" in text and "#: frequencies" in text
+    assert main(["--models", "mine", "build", "my_arm"]) == 0
+    assert (isolated / "generated" / "my_arm" / "manifest.json").exists()
+    assert not (export.GENERATED / "my_arm").exists()
+    assert main(["--models", "mine", "run", "my_arm", "--set", "duration=4", "--out", "run"]) == 0
+    summary = json.loads((isolated / "run" / "summary.json").read_text())
+    assert summary["status"] == "ok"
+    assert summary["metrics"]["performance_violations"] == 0 and summary["metrics"]["safety_violations"] == 0
+    assert main(["--models", "mine", "check", "my_arm", "--set", "duration=1"]) == 0
+    capsys.readouterr()
+    assert main(["--models", "mine", "list"]) == 0
+    assert "my_arm" in capsys.readouterr().out
+
+
+def test_user_models_from_the_environment_and_an_entry_point(isolated, monkeypatch, capsys):
+    """SAFEGEN_MODELS finds a file; the entry-point group finds a package's models; clashes are refused."""
+    f = isolated / "extra.py"
+    f.write_text(textwrap.dedent("""
+        import dataclasses
+        import safegen.models as catalogue
+
+        def small():
+            return dataclasses.replace(catalogue.load("blf_cl_2dof"), name="blf_small_copy")
+
+        MODELS = {"blf_small_copy": small}
+    """))
+    monkeypatch.setenv(catalogue.MODELS_ENV, str(f))
+    assert "blf_small_copy" in catalogue.names() and catalogue.is_user_model("blf_small_copy")
+    assert catalogue.load("blf_small_copy").name == "blf_small_copy"
+    assert export.root_for("single", "blf_small_copy") == isolated / "generated" / "single"
+    assert export.root_for("double", "blf_cl_2dof") == export.GENERATED
+    # an installed package's entry point (a dist-info on sys.path)
+    pkg = isolated / "site"
+    (pkg / "thirdparty_models").mkdir(parents=True)
+    (pkg / "thirdparty_models" / "__init__.py").write_text(f.read_text().replace("blf_small_copy", "blf_pkg_copy"))
+    dist = pkg / "thirdparty_models-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: thirdparty-models\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text("[safegen.models]\nthirdparty = thirdparty_models\n")
+    monkeypatch.syspath_prepend(str(pkg))
+    monkeypatch.setattr(catalogue, "_user", None)
+    assert {"blf_small_copy", "blf_pkg_copy"} <= set(catalogue.names())
+    # a model with a catalogue name is refused by name
+    f.write_text("MODELS = {'blf_cl_2dof': lambda: None}\n")
+    monkeypatch.setattr(catalogue, "_user", None)
+    with pytest.raises(Exception, match="name of a catalogue model"):
+        catalogue.names()
+    f.write_text("X = 1\n")
+    monkeypatch.setattr(catalogue, "_user", None)
+    assert main(["list"]) == 2
+    assert "defines no MODELS" in capsys.readouterr().err
+
+
+BROKEN = {
+    "not xml": ("<robot name='x'><link name='a'>", "not well-formed XML"),
+    "floating base": (ARM.replace('type="revolute"><parent link="base"/>', 'type="floating"><parent link="base"/>', 1),
+                      "floating or planar base"),
+    "closed chain": (ARM.replace('<joint name="flange" type="fixed"><parent link="fore"/>',
+                                 '<joint name="loop" type="fixed"><parent link="base"/><child link="fore"/></joint>'
+                                 '<joint name="flange" type="fixed"><parent link="fore"/>'), "closed kinematic chain"),
+    "mimic": (ARM.replace('<dynamics damping="0.1"/></joint>\n  <joint name="flange"',
+                          '<mimic joint="shoulder"/><dynamics damping="0.1"/></joint>\n  <joint name="flange"'),
+              "mimic joints are not supported"),
+    "massless moving link": (ARM.replace('<mass value="0.8"/>\n      <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.005" '
+                                         'iyz="0" izz="0.005"/>', '<mass value="0"/>'), "mass matrix would be singular"),
+    "negative mass": (ARM.replace('<mass value="0.8"/>', '<mass value="-0.8"/>'), "mass must be positive"),
+    "non-PSD inertia": (ARM.replace('ixx="0.001" ixy="0"', 'ixx="-0.001" ixy="0"'), "not positive semi-definite"),
+    "triangle inequality": (ARM.replace('ixx="0.002" ixy="0" ixz="0" iyy="0.012" iyz="0" izz="0.012"',
+                                        'ixx="0.002" ixy="0" ixz="0" iyy="0.002" iyz="0" izz="0.012"'),
+                            "triangle inequality"),
+    "no limits": (ARM.replace('<limit lower="-2" upper="2" velocity="3" effort="10"/>', ''), "no finite position limits"),
+    "no velocity limit": (ARM.replace('velocity="3" effort="10"', 'effort="10"'), "no positive velocity limit"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BROKEN))
+def test_a_urdf_the_methods_cannot_use_gives_one_clear_error_and_writes_nothing(isolated, capsys, case):
+    text, message = BROKEN[case]
+    urdf = _urdf(isolated, text)
+    with pytest.raises(DeclarationError, match=message):
+        urdf_check.check_urdf(urdf)
+    assert main(["new", "cl_blf", "--urdf", str(urdf), "--out", "mine"]) == 2
+    errors = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("safegen: error:")]
+    assert len(errors) == 1 and message in errors[0]
+    assert not (isolated / "mine").exists() or not any((isolated / "mine").iterdir())
+
+
+def test_new_refuses_what_it_cannot_write(isolated, capsys):
+    urdf = _urdf(isolated, ARM)
+    assert main(["new", "iss_blf", "--urdf", str(urdf)]) == 2
+    assert "not available yet" in capsys.readouterr().err
+    assert main(["new", "cl_blf", "--urdf", str(urdf), "--name", "blf_cl_2dof"]) == 2
+    assert "catalogue model" in capsys.readouterr().err
+    assert main(["new", "cl_blf", "--urdf", str(urdf), "--ee", "nope"]) == 2
+    assert "no such frame" in capsys.readouterr().err
+    assert main(["new", "cl_blf", "--urdf", "no_such_robot"]) == 2
+    assert "no such file" in capsys.readouterr().err
+    assert main(["--models", "missing_dir", "list"]) == 2
+    assert not (isolated / "models").exists()
+
+
+def test_every_example_robot_data_arm_passes_or_is_refused_by_name():
+    """The checker on the robots safegen ships access to: the arms the catalogue uses pass; what fails
+    names the rule (mimic fingers, continuous-joint-free pendulums without limits, a base without joints)."""
+    from safegen.rigidbody import robots
+
+    ok, refused = [], {}
+    for name, path in sorted(robots.available_robots().items()):
+        try:
+            urdf_check.check_urdf(path)
+            urdf_check.check_mass_matrix(robots.load_robot(name), name)
+            ok.append(name)
+        except DeclarationError as exc:
+            refused[name] = str(exc)
+    assert {"ur5", "xarm7", "kinova", "lsr_3dof", "z1"} <= set(ok)
+    assert "mimic" in refused["panda"] and "no joint moves" in refused["hector"]
