@@ -35,9 +35,12 @@ from .results import atomic_write
 
 TEMPLATES = Path(__file__).with_name("templates")
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
+#: a source checkout (editable install): the catalogue's generated code is committed in it
+CHECKOUT = (PROJECT_ROOT / "pyproject.toml").is_file() and (PROJECT_ROOT / "harness" / "sg_harness.c").is_file()
 #: the catalogue's generated code (double committed; other precisions in ``generated/<precision>/``)
 GENERATED = PROJECT_ROOT / "generated"
-HARNESS = PROJECT_ROOT / "harness"
+#: the C harness sources: the checkout's ``harness/``, or the installed package's ``safegen/harness/``
+HARNESS = PROJECT_ROOT / "harness" if CHECKOUT else Path(__file__).resolve().parent / "harness"
 #: environment variable naming the folder of the user models' generated code
 GENERATED_ENV = "SAFEGEN_GENERATED"
 _user_root: Path | None = None
@@ -58,13 +61,15 @@ def user_root() -> Path:
 
 
 def root_for(precision: str = "double", model=None) -> Path:
-    """The folder that holds the model folders generated in ``precision``: the catalogue's
-    ``generated/`` for a catalogue model (or no model), :func:`user_root` for a user model (``model``: a
-    Model or its name); other precisions than double in a sub-folder named after the precision."""
+    """The folder that holds the model folders generated in ``precision``: in a source checkout the
+    catalogue's ``generated/`` for a catalogue model (or no model), else -- a user model (``model``: a
+    Model or its name), or any model of an installed package -- :func:`user_root`; other precisions than
+    double in a sub-folder named after the precision."""
     from . import models as catalogue
 
     name = getattr(model, "name", model)
-    base = user_root() if name is not None and catalogue.is_user_model(name) else GENERATED
+    user = not CHECKOUT or (name is not None and catalogue.is_user_model(name))
+    base = user_root() if user else GENERATED
     real = precision_mod.real(precision).name
     return base if real == "double" else base / real
 CFLAGS = " ".join(targets.COMMON_CFLAGS)

@@ -459,7 +459,7 @@ class RsrlRuntime:
 
     def init(self) -> int:
         M, v = self.method, self.v
-        N, n, m, r, Pm = M.N, M.n, M.m_in, M.r, M.P_max
+        N, m, r, Pm = M.N, M.m_in, M.r, M.P_max
         # every declared domain (Python twin of <model>_param_check over the method's parameters; the
         # guards' meas_min ... cmd_max are checked by Model.resolve), incl. 1 <= P <= P_MAX, replay in {4, 5}
         if not scalar(v, "control_period") > 0 or first_violation(M.params, v) >= 0:

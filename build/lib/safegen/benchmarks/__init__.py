@@ -1,0 +1,1 @@
+"""Benchmark scripts, run by hand (`python -m safegen.benchmarks.NAME`); never timed in tests."""

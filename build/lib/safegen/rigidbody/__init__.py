@@ -1,0 +1,1 @@
+"""Rigid-body layer: Pinocchio models -> symbolic CasADi dynamics, regressors, kinematics."""
