@@ -1,6 +1,5 @@
 """Chapter-3 acceptance on the C backend, full length (a 60 s tool run takes ~1.5 s in C)."""
 import control
-import numpy as np
 import pytest
 
 import safegen.models as catalogue

@@ -106,7 +106,6 @@ def test_orp_reference_weights_solve_the_hjb(orp, rng):
     """W* = [0.5, 0, 1] (Sec. 5.3.1): the HJB (5.11) residual is zero with the unsaturated policy, and the
     replay kernel's Bellman residual Theta + W*'Y vanishes at every state (so W* is the law's fixed point)."""
     ctrl = orp.controller
-    c = ctrl.critic
     Wst = np.array([0.5, 0.0, 1.0])
     _, mt, rp, _ = ctrl.kernels("t_")
     for _ in range(50):

@@ -201,7 +201,6 @@ def test_mdot_equals_c_plus_ct(bundle):
     model = with_random_inertias(bundle.model, np.random.default_rng(8))
     theta = true_parameters(model, "viscous")
     data = model.createData()
-    n = model.nv
     for q, qd, qdd, tau, _ in _states(model, 9):
         out = _man(bundle, q, qd, qdd, qd, qdd, tau, theta)
         assert_close(out["Mdot"], out["C"] + out["C"].T, what="Mdot = C + C^T")

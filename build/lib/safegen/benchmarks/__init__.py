@@ -1,1 +1,0 @@
-"""Benchmark scripts, run by hand (`python -m safegen.benchmarks.NAME`); never timed in tests."""

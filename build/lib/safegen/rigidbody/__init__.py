@@ -1,1 +1,0 @@
-"""Rigid-body layer: Pinocchio models -> symbolic CasADi dynamics, regressors, kinematics."""
