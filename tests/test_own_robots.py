@@ -179,3 +179,36 @@ def test_every_example_robot_data_arm_passes_or_is_refused_by_name():
             refused[name] = str(exc)
     assert {"ur5", "xarm7", "kinova", "lsr_3dof", "z1"} <= set(ok)
     assert "mimic" in refused["panda"] and "no joint moves" in refused["hector"]
+
+
+@pytest.mark.slow
+def test_new_build_run_check_from_a_non_editable_install(tmp_path):
+    """The same from `pip install .` (not editable) into a fresh virtual environment: the harness ships in
+    the package, every model is generated into ./generated, nothing is written into site-packages."""
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parent.parent
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    py = venv / "bin" / "python"
+    subprocess.run([str(py), "-m", "pip", "install", "-q", str(root)], check=True, capture_output=True)
+    work = tmp_path / "work"
+    work.mkdir()
+    urdf = _urdf(work, ARM)
+    safegen = [str(venv / "bin" / "safegen")]
+
+    def sg(*args):
+        res = subprocess.run(safegen + list(args), cwd=work, capture_output=True, text=True)
+        assert res.returncode == 0, res.stderr
+        return res.stdout
+
+    sg("new", "cl_blf", "--urdf", str(urdf), "--name", "my_arm", "--out", "mine")
+    sg("--models", "mine", "build", "my_arm")
+    sg("--models", "mine", "run", "my_arm", "--set", "duration=4", "--out", "run")
+    summary = json.loads((work / "run" / "summary.json").read_text())
+    assert summary["status"] == "ok" and summary["metrics"]["safety_violations"] == 0
+    sg("--models", "mine", "check", "my_arm", "--set", "duration=1")
+    site = subprocess.run([str(py), "-c", "import safegen, pathlib; print(pathlib.Path(safegen.__file__).parent)"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    assert (work / "generated" / "my_arm").is_dir() and not (Path(site) / "generated").exists()
