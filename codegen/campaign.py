@@ -558,7 +558,11 @@ def default_criteria(model, extra: tuple[str, ...] = ()) -> list[Criterion]:
     criteria (``METRIC OP VALUE``, e.g. from a sweep file)."""
     out = [Criterion("status ok", None)]
     out += [Criterion(f"{c.metric} {c.op} {c.value:g}", c.metric, c.op, c.value) for c in model.all_claims()]
-    return out + [parse_criterion(t) for t in extra]
+    out += [parse_criterion(t) for t in extra]
+    unique: dict[str, Criterion] = {}
+    for c in out:                       # a criterion stated twice (a claim and the sweep file) counts once
+        unique.setdefault(c.name, c)
+    return list(unique.values())
 
 
 def summarise(camp: Campaign, criteria: list[Criterion], worst: int = 3) -> dict:

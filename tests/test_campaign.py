@@ -256,5 +256,5 @@ def test_criteria_read_vector_metrics_as_their_largest_magnitude():
     assert campaign.parse_criterion("e <= 0.02").holds(rec) is False
     assert campaign.parse_criterion("e <= 0.05").holds(rec) is True
     assert campaign.parse_criterion("n == 2").holds(rec) is True
-    crit = [c.name for c in campaign.default_criteria(catalogue.load("cbf_reach_avoid"))]
-    assert crit[0] == "status ok" and "goal_reached == 1" in crit and "collisions == 0" in crit
+    crit = [c.name for c in campaign.default_criteria(catalogue.load("cbf_reach_avoid"), ("collisions == 0",))]
+    assert crit[0] == "status ok" and "goal_reached == 1" in crit and crit.count("collisions == 0") == 1
