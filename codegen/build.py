@@ -110,11 +110,13 @@ def require_current(model, root: Path | None = None, precision: str = "double", 
                     error: type = RunError) -> Path:
     """``root/<model>/`` (default root: the precision's), checked to be what would be generated now; else
     ``error`` naming the command that regenerates it (compiling or measuring stale sources would report
-    on old code).  ``generate``: write a non-double precision's sources instead of refusing (they are a
-    build product, not committed)."""
+    on old code).  ``generate``: write the sources instead of refusing where they are a build product, not
+    committed -- another precision than double, and every precision of a user model or of an installed
+    safegen (only the catalogue's double sources in a checkout are committed, and kept as they are)."""
     root = export.root_for(precision, model) if root is None else Path(root)
     stale = export.stale_files(model, root, precision)
-    if stale and generate and precision != "double" and root == export.root_for(precision, model):
+    committed = precision == "double" and export.root_for(precision, model) == export.GENERATED
+    if stale and generate and not committed and root == export.root_for(precision, model):
         with model_lock(model, root):
             if export.stale_files(model, root, precision):
                 export.write(model, root, precision)
@@ -127,8 +129,8 @@ def require_current(model, root: Path | None = None, precision: str = "double", 
 
 
 def ensure_built(model, root: Path | None = None, precision: str = "double") -> Path:
-    """The harness binary, built if missing; refuses stale double sources (it would run old code) and
-    generates another precision's when they are missing or stale."""
+    """The harness binary, built if missing; refuses stale committed sources (it would run old code) and
+    generates the others when they are missing or stale (:func:`require_current`)."""
     root = export.root_for(precision, model) if root is None else Path(root)
     require_current(model, root, precision, generate=True)
     exe = harness_path(model, root)

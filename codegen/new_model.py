@@ -26,12 +26,14 @@ from .errors import DeclarationError, ParameterError
 #: methods `safegen new` writes, with what they are
 METHODS = {
     "cl_blf": "chapter 2: concurrent learning with torque filtering + asymmetric BLF backstepping (joint space)",
+    "iss_blf": "chapter 3: ISS-PS-BLF on the time-delay incremental system, a task-space circle (needs --ee)",
 }
 #: methods that take a URDF but `safegen new` does not write yet
 NOT_YET = {
-    "iss_blf": "chapter 3 in task space",
     "iadp_track": "chapter 7 incremental tracking",
 }
+#: the circle radius of iss_blf [m]
+ISS_RADIUS = 0.05
 #: largest reference amplitude [rad]
 AMP_MAX = 0.5
 #: the performance bound ka = kb and the safety margin of the chapter-2 recipe [rad] (blf_cl_robots)
@@ -103,14 +105,38 @@ def reference_choices(robot) -> Choices:
 
 
 def render(method: str, name: str, urdf_text: str, robot_label: str, lock: dict, choices: Choices,
-           control_period: float, duration: float, file_name: str) -> str:
+           control_period: float, duration: float, file_name: str, ee: str | None = None) -> str:
     env = export.environment()
     return env.get_template(f"new/{method}.py.j2").render(
-        name=name, urdf=urdf_text, robot_label=robot_label, lock=lock, joints=list(choices.joints),
+        name=name, urdf=urdf_text, robot_label=robot_label, lock=lock, joints=list(choices.joints), ee=ee,
+        radius=repr(ISS_RADIUS),
         lower=list(choices.lower), upper=list(choices.upper), unlimited=list(choices.unlimited),
         q_mid=list(choices.q_mid), amp=list(choices.amp), omega=list(choices.omega), amp_max=AMP_MAX,
         control_period=repr(float(control_period)), rate_hz=f"{1.0 / control_period:g}",
         duration=repr(float(duration)), version=__version__, file_name=file_name)
+
+
+def _check_square_task(robot, ee: str, where: str) -> None:
+    """iss_blf commands the task space only: as many controlled joints as task axes.
+
+    Measured with this recipe on xarm7 (end effector link_eef, 3 axes): 7 joints leave the 1 cm set after
+    3.4 s, 4 joints too; with 3 joints (joint3, joint5-7 locked) 0 violations over 60 s.  Gravity drags
+    the uncontrolled null space, and the constant g_bar no longer fits the configuration it reaches."""
+    from safegen.models.iss_blf_robots import CENTRE_SPREAD, task_axes
+
+    n = robot.nv
+    lo, hi = np.asarray(robot.lowerPositionLimit), np.asarray(robot.upperPositionLimit)
+    finite = np.isfinite(lo) & np.isfinite(hi)
+    q = np.where(finite, 0.5 * (np.where(finite, lo, 0) + np.where(finite, hi, 0)), 0.0)
+    q = q + CENTRE_SPREAD * np.where(finite, 0.5 * (np.where(finite, hi, 0) - np.where(finite, lo, 0)), 1.0) \
+        * np.random.default_rng(0).uniform(-1, 1, n)
+    m = len(task_axes(robot, ee, q))
+    if n != m:
+        joints = list(robot.names[1:])
+        raise ParameterError(f"{where}: {n} joints move {ee} along {m} world axes; ISS-PS-BLF commands the task "
+                             f"space only, and the {n - m}-dimensional null space it leaves uncontrolled sags under "
+                             f"gravity out of the g_bar it was derived at. Lock {n - m} joint(s) with --lock (of "
+                             f"{', '.join(joints)}), e.g. the wrist")
 
 
 def _build_from(path: Path, name: str):
@@ -150,14 +176,20 @@ def write_declaration(method: str, urdf: str, *, name: str | None = None, ee: st
     urdf_check.check_urdf(path, lock=lock)
     robot = robots.load_robot(str(path), lock=list(lock))
     urdf_check.check_mass_matrix(robot, path.name)
+    if method == "iss_blf" and ee is None:
+        frames = [f.name for f in robot.frames if f.type == pin.FrameType.BODY]
+        raise ParameterError(f"safegen new iss_blf tracks a point of the robot: give --ee FRAME (bodies of "
+                             f"{path.name}: {', '.join(frames)})")
     if ee is not None and not robot.existFrame(ee):
         frames = [f.name for f in robot.frames if f.type == pin.FrameType.BODY]
         raise ParameterError(f"--ee {ee}: {path.name} has no such frame; bodies: {', '.join(frames)}")
+    if method == "iss_blf":
+        _check_square_task(robot, ee, path.name)
     full = robots.load_robot(str(path))
     lock_values = {j: float(robots.lock_value(full, full.getJointId(j))[0]) for j in lock}
     choices = reference_choices(robot)
     text = render(method, name, urdf_text, urdf if urdf_text == urdf else path.name, lock_values, choices,
-                  1.0 / rate, duration, str(target))
+                  1.0 / rate, duration, str(target), ee=ee)
     Path(out).mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{name}-", suffix=".py", dir=out)
     try:

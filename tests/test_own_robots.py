@@ -77,6 +77,19 @@ def test_new_build_run_check_on_a_urdf_written_here(isolated, capsys):
     assert "my_arm" in capsys.readouterr().out
 
 
+def test_new_iss_blf_tracks_its_circle_on_a_urdf_written_here(isolated):
+    """`safegen new iss_blf` on the same arm (planar: 2 joints, task x-y): the circle in the safe set with
+    no edit, C against Python passing."""
+    urdf = _urdf(isolated, ARM)
+    assert main(["new", "iss_blf", "--urdf", str(urdf), "--ee", "tool", "--name", "my_iss", "--out", "mine",
+                 "--duration", "5"]) == 0
+    assert main(["--models", "mine", "run", "my_iss", "--out", "run"]) == 0
+    summary = json.loads((isolated / "run" / "summary.json").read_text())
+    assert summary["status"] == "ok" and summary["steps"] == 5000
+    assert summary["metrics"]["safety_violations"] == 0 and summary["metrics"]["safety_margin"] > 0.009
+    assert main(["--models", "mine", "check", "my_iss", "--set", "duration=1"]) == 0
+
+
 def test_user_models_from_the_environment_and_an_entry_point(isolated, monkeypatch, capsys):
     """SAFEGEN_MODELS finds a file; the entry-point group finds a package's models; clashes are refused."""
     f = isolated / "extra.py"
@@ -152,8 +165,12 @@ def test_a_urdf_the_methods_cannot_use_gives_one_clear_error_and_writes_nothing(
 
 def test_new_refuses_what_it_cannot_write(isolated, capsys):
     urdf = _urdf(isolated, ARM)
-    assert main(["new", "iss_blf", "--urdf", str(urdf)]) == 2
+    assert main(["new", "iadp_track", "--urdf", str(urdf)]) == 2
     assert "not available yet" in capsys.readouterr().err
+    assert main(["new", "iss_blf", "--urdf", str(urdf)]) == 2
+    assert "give --ee FRAME" in capsys.readouterr().err
+    assert main(["new", "iss_blf", "--urdf", "xarm7", "--ee", "link_eef"]) == 2     # 7 joints, 3 task axes
+    assert "Lock 4 joint(s)" in capsys.readouterr().err
     assert main(["new", "cl_blf", "--urdf", str(urdf), "--name", "blf_cl_2dof"]) == 2
     assert "catalogue model" in capsys.readouterr().err
     assert main(["new", "cl_blf", "--urdf", str(urdf), "--ee", "nope"]) == 2
