@@ -47,6 +47,8 @@ from .results import atomic_write, compare
 DEFAULT_TIMEOUT = 600.0
 #: what CMA-ES is told for a run without the objective (crash, timeout): worse than any real margin
 UNSCORED = 1e300
+#: CMA-ES step size in the unit box: from the best explored point, and at a restart
+CMA_SIGMA0, CMA_SIGMA_RESTART = 0.2, 0.1
 
 
 # ==================================================================== design
@@ -660,7 +662,7 @@ def overrides_for(values: Mapping[str, np.ndarray], variables: list[Variable], u
 
 def falsify(camp: Campaign, model, variables: list[Variable], objective: str, budget: int, *,
             fixed: Mapping[str, object] | None = None, method: str = "cmaes", seed: int = 0, workers: int = 1,
-            scheduler: str | None = None, popsize: int | None = None,
+            scheduler: str | None = None, popsize: int | None = None, explore: float = 0.25,
             progress: Callable[[int, int, dict], None] | None = None) -> dict:
     """Search the box of ``variables`` for the run minimising metric ``objective`` within ``budget`` runs.
 
@@ -668,6 +670,12 @@ def falsify(camp: Campaign, model, variables: list[Variable], objective: str, bu
     CMA-ES is used because it needs no gradients, adapts its search distribution to the problem's
     scaling and couplings, works with budgets of a few hundred runs, and evaluates a whole population
     at once (parallel runs); differential evolution needs larger budgets for the same dimension.
+
+    The search first spends ``explore`` of the budget on uniform samples (the same points the random
+    baseline draws first), then runs CMA-ES from the best of them, restarting from the best point so
+    far when it converges.  A margin is often flat where the guarantee holds comfortably and falls
+    only in a small region (e.g. one push direction): started blind, CMA-ES settles in the nearest
+    shallow minimum; the exploration gives it the region to refine.
     A run that ends without the metric (crash, timeout, invalid input) scores +inf and is listed.
     """
     fixed = dict(fixed or {})
@@ -705,16 +713,33 @@ def falsify(camp: Campaign, model, variables: list[Variable], objective: str, bu
     elif method == "cmaes":
         import cma
 
-        opts = {"bounds": [0.0, 1.0], "seed": int(seed) + 1, "verbose": -9, "maxfevals": budget,
-                "popsize": popsize or max(4, 4 + int(3 * math.log(max(d, 1))))}
-        es = cma.CMAEvolutionStrategy(0.5 * np.ones(d), 0.3, opts)
-        while spent < budget and not es.stop():
-            pts = es.ask()
-            if spent + len(pts) > budget:      # the budget ends inside a generation: evaluate what is left
-                evaluate([np.asarray(p) for p in pts[: budget - spent]])
-                break
-            vals = evaluate([np.asarray(p) for p in pts])
-            es.tell(pts, [v if math.isfinite(v) else UNSCORED for v in vals])
+        lam = popsize or max(4, 4 + int(3 * math.log(max(d, 1))))
+        n_explore = min(budget, max(lam, int(round(explore * budget))))
+        points: list[np.ndarray] = []
+        while spent < n_explore:
+            n = min(max(1, workers), n_explore - spent)
+            batch = [rng.uniform(0.0, 1.0, d) for _ in range(n)]
+            points += batch
+            evaluate(batch)
+        restart = 0
+        while spent < budget:
+            best = min(range(len(history)), key=lambda i: history[i]["value"]) if history else None
+            x0 = points[best] if best is not None and math.isfinite(history[best]["value"]) else 0.5 * np.ones(d)
+            opts = {"bounds": [0.0, 1.0], "seed": int(seed) + 1 + restart, "verbose": -9,
+                    "maxfevals": budget - spent, "popsize": lam}
+            es = cma.CMAEvolutionStrategy(np.clip(x0, 0.0, 1.0), CMA_SIGMA0 if restart == 0 else CMA_SIGMA_RESTART,
+                                          opts)
+            while spent < budget and not es.stop():
+                pts = es.ask()
+                if spent + len(pts) > budget:      # the budget ends inside a generation: evaluate what is left
+                    pts = pts[: budget - spent]
+                    points += [np.asarray(p) for p in pts]
+                    evaluate([np.asarray(p) for p in pts])
+                    break
+                points += [np.asarray(p) for p in pts]
+                vals = evaluate([np.asarray(p) for p in pts])
+                es.tell(pts, [v if math.isfinite(v) else UNSCORED for v in vals])
+            restart += 1
     else:
         raise ParameterError(f"unknown search method {method!r}: cmaes or random")
     finite = [h for h in history if math.isfinite(h["value"])]

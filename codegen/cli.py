@@ -597,8 +597,10 @@ def cmd_falsify(args) -> int:
     fixed = {**(dict(decl.fixed) if decl is not None and not args.no_declared_set else {}), **_parse_sets(args.set)}
     m.resolve(fixed)
     out = Path(args.out) if args.out else Path("campaigns") / f"{m.name}-falsify-{args.method}"
+    if not 0.0 <= args.explore < 1.0:
+        raise ParameterError(f"--explore {args.explore}: a fraction of the budget in [0, 1)")
     design = {"falsify": m.name, "vary": vary, "objective": args.objective, "budget": args.budget,
-              "method": args.method, "seed": args.seed,
+              "method": args.method, "seed": args.seed, **({"explore": args.explore} if args.method == "cmaes" else {}),
               "set": [f"{k}={campaign.format_override(v)}" for k, v in fixed.items()], "backend": args.backend}
     campaign.prepare(out, design, args.resume)
     if args.backend == "c" and not args.scheduler:
@@ -606,7 +608,7 @@ def cmd_falsify(args) -> int:
     camp = campaign.Campaign(out, m.name, args.backend, args.timeout)
     _say(f"{m.name}: falsification of {args.objective} by {args.method}, budget {args.budget} runs")
     res = campaign.falsify(camp, m, variables, args.objective, args.budget, fixed=fixed, method=args.method,
-                           seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+                           seed=args.seed, explore=args.explore, workers=args.workers, scheduler=args.scheduler,
                            progress=_campaign_progress(args.method))
     from .results import write_summary
 
@@ -945,7 +947,11 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--threshold", type=float,
                     help="the guarantee: objective >= threshold (default: the model's declared one, else 0)")
     sp.add_argument("--budget", type=int, default=200, help="runs (default 200)")
-    sp.add_argument("--method", choices=("cmaes", "random"), default="cmaes")
+    sp.add_argument("--method", choices=("cmaes", "random"), default="cmaes",
+                    help="cmaes (default): uniform exploration, then CMA-ES from its best point; random: uniform "
+                         "sampling, the baseline")
+    sp.add_argument("--explore", type=float, default=0.25,
+                    help="fraction of the budget cmaes spends on uniform exploration first (default 0.25)")
     sp.add_argument("--seed", type=int, default=0, help="seed of the search (default 0)")
     sp.add_argument("--no-declared-set", action="store_true",
                     help="do not apply the --set values the model's falsification declares (e.g. its duration)")

@@ -149,9 +149,7 @@ FALSIFICATION = Falsification(
     "safety_margin",
     (SearchRange("payload", 0.0, 1.0, "the payloads of Sec. 3.5 (0 to 1 kg)"),
      *(SearchRange(f"disturbance_torque[{i}]", -1.5, 1.5, "a push of up to 1.5 N m per joint for 0.5 s, 2.5 times "
-                   "the largest command of the undisturbed run (0.6 N m); from about 2 N m on joint 2 random pushes "
-                   "already leave the 1 cm set (measured: 4 of 26 random runs with pushes <= 2 N m)")
-       for i in range(3)),
+                   "the largest command of the undisturbed run (0.6 N m)") for i in range(3)),
      SearchRange("noise_std", 0.0, 2e-4, "position noise up to 2 % of the bound epsilon = 0.01 m"),
      SearchRange("seed", 0, 10000, "the noise realisation")),
     fixed=(("duration", 18.0),),
