@@ -672,9 +672,10 @@ def falsify(camp: Campaign, model, variables: list[Variable], objective: str, bu
     at once (parallel runs); differential evolution needs larger budgets for the same dimension.
 
     The search first spends ``explore`` of the budget on uniform samples (the same points the random
-    baseline draws first), then runs CMA-ES from the best of them, restarting from the best point so
-    far when it converges.  A margin is often flat where the guarantee holds comfortably and falls
-    only in a small region (e.g. one push direction): started blind, CMA-ES settles in the nearest
+    baseline draws first), then runs CMA-ES from the best of them over the continuous variables, the
+    integer ones (seeds: no neighbourhood) kept at the best point's values, restarting from the best
+    point so far when it converges.  A margin is often flat where the guarantee holds comfortably and
+    falls only in a small region (e.g. one push direction): started blind, CMA-ES settles in the nearest
     shallow minimum; the exploration gives it the region to refine.
     A run that ends without the metric (crash, timeout, invalid input) scores +inf and is listed.
     """
@@ -721,23 +722,43 @@ def falsify(camp: Campaign, model, variables: list[Variable], objective: str, bu
             batch = [rng.uniform(0.0, 1.0, d) for _ in range(n)]
             points += batch
             evaluate(batch)
+        # integer variables (noise or field seeds) have no neighbourhood: the local phase keeps them at the
+        # best point's values and searches the continuous ones
+        cont = [i for i, v in enumerate(variables) if not v.integer]
         restart = 0
         while spent < budget:
             best = min(range(len(history)), key=lambda i: history[i]["value"]) if history else None
             x0 = points[best] if best is not None and math.isfinite(history[best]["value"]) else 0.5 * np.ones(d)
+            if not cont:                           # nothing continuous to refine: keep sampling uniformly
+                batch = [rng.uniform(0.0, 1.0, d) for _ in range(min(max(1, workers), budget - spent))]
+                points += batch
+                evaluate(batch)
+                continue
+
+            def full(z, x0=x0):
+                x = np.array(x0, float)
+                x[cont] = z
+                return x
+
             opts = {"bounds": [0.0, 1.0], "seed": int(seed) + 1 + restart, "verbose": -9,
                     "maxfevals": budget - spent, "popsize": lam}
-            es = cma.CMAEvolutionStrategy(np.clip(x0, 0.0, 1.0), CMA_SIGMA0 if restart == 0 else CMA_SIGMA_RESTART,
-                                          opts)
+            sigma = CMA_SIGMA0 if restart == 0 else CMA_SIGMA_RESTART
+            if len(cont) == 1:                     # the cma package needs two coordinates: pad with a dummy
+                es = cma.CMAEvolutionStrategy(np.r_[np.clip(x0[cont], 0, 1), 0.5], sigma, opts)
+                take = lambda p: np.asarray(p)[:1]   # noqa: E731
+            else:
+                es = cma.CMAEvolutionStrategy(np.clip(x0[cont], 0.0, 1.0), sigma, opts)
+                take = np.asarray
             while spent < budget and not es.stop():
                 pts = es.ask()
                 if spent + len(pts) > budget:      # the budget ends inside a generation: evaluate what is left
-                    pts = pts[: budget - spent]
-                    points += [np.asarray(p) for p in pts]
-                    evaluate([np.asarray(p) for p in pts])
+                    batch = [full(take(p)) for p in pts[: budget - spent]]
+                    points += batch
+                    evaluate(batch)
                     break
-                points += [np.asarray(p) for p in pts]
-                vals = evaluate([np.asarray(p) for p in pts])
+                batch = [full(take(p)) for p in pts]
+                points += batch
+                vals = evaluate(batch)
                 es.tell(pts, [v if math.isfinite(v) else UNSCORED for v in vals])
             restart += 1
     else:
