@@ -640,6 +640,9 @@ def cmd_new(args) -> int:
                                           force=args.force)
     print(f"wrote {path}: model {m.name}, {m.title}")
     print(f"  {m.plant.nu} controlled joints; every choice is commented in the file")
+    for part in (m.notes or "").split("; "):
+        if part.startswith("the slowest incremental direction"):
+            print(f"  {part}")
     print(f"  next: safegen --models {path} build {m.name}    (then run, check, show)")
     return 0
 
@@ -781,7 +784,7 @@ def parser() -> argparse.ArgumentParser:
                     "for the sampling rate, every choice commented. The file is written only once its model "
                     "builds and validates. Then: safegen --models OUT/NAME.py build|run|check NAME. Methods: "
                     + "; ".join(f"{k}: {v}" for k, v in METHODS.items())
-                    + " (not yet: " + ", ".join(NOT_YET) + ").")
+                    + (" (not yet: " + ", ".join(NOT_YET) + ")." if NOT_YET else "."))
     sp.add_argument("method", choices=sorted(METHODS) + sorted(NOT_YET), metavar="METHOD",
                     help=f"one of {', '.join(METHODS)}")
     sp.add_argument("--urdf", required=True, metavar="FILE",

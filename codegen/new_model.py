@@ -27,11 +27,10 @@ from .errors import DeclarationError, ParameterError
 METHODS = {
     "cl_blf": "chapter 2: concurrent learning with torque filtering + asymmetric BLF backstepping (joint space)",
     "iss_blf": "chapter 3: ISS-PS-BLF on the time-delay incremental system, a task-space circle (needs --ee)",
+    "iadp_track": "chapter 7: decoupled incremental tracking with parallel critics (joint space)",
 }
 #: methods that take a URDF but `safegen new` does not write yet
-NOT_YET = {
-    "iadp_track": "chapter 7 incremental tracking",
-}
+NOT_YET: dict[str, str] = {}
 #: the circle radius of iss_blf [m]
 ISS_RADIUS = 0.05
 #: largest reference amplitude [rad]

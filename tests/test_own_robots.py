@@ -90,6 +90,20 @@ def test_new_iss_blf_tracks_its_circle_on_a_urdf_written_here(isolated):
     assert main(["--models", "mine", "check", "my_iss", "--set", "duration=1"]) == 0
 
 
+def test_new_iadp_track_on_a_urdf_written_here(isolated):
+    """`safegen new iadp_track` on the same arm: tracks its reference inside the joint limits with no edit,
+    C against Python passing."""
+    urdf = _urdf(isolated, ARM)
+    assert main(["new", "iadp_track", "--urdf", str(urdf), "--name", "my_iadp", "--out", "mine",
+                 "--duration", "5"]) == 0
+    assert main(["--models", "mine", "run", "my_iadp", "--out", "run"]) == 0
+    summary = json.loads((isolated / "run" / "summary.json").read_text())
+    assert summary["status"] == "ok" and summary["steps"] == 5000
+    assert summary["metrics"]["safety_violations"] == 0
+    assert max(summary["metrics"]["max_abs_tracking_error"]) < 0.01
+    assert main(["--models", "mine", "check", "my_iadp", "--set", "duration=1"]) == 0
+
+
 def test_user_models_from_the_environment_and_an_entry_point(isolated, monkeypatch, capsys):
     """SAFEGEN_MODELS finds a file; the entry-point group finds a package's models; clashes are refused."""
     f = isolated / "extra.py"
@@ -165,8 +179,6 @@ def test_a_urdf_the_methods_cannot_use_gives_one_clear_error_and_writes_nothing(
 
 def test_new_refuses_what_it_cannot_write(isolated, capsys):
     urdf = _urdf(isolated, ARM)
-    assert main(["new", "iadp_track", "--urdf", str(urdf)]) == 2
-    assert "not available yet" in capsys.readouterr().err
     assert main(["new", "iss_blf", "--urdf", str(urdf)]) == 2
     assert "give --ee FRAME" in capsys.readouterr().err
     assert main(["new", "iss_blf", "--urdf", "xarm7", "--ee", "link_eef"]) == 2     # 7 joints, 3 task axes

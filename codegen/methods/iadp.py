@@ -553,7 +553,7 @@ class IadpTrackController(ControllerMethod):
     def __init__(self, n: int, *, gbar, k1, k2, Q, cbar, beta, Gamma, kt, ke, P, record_every, W0=0.0,
                  policy: int = 0, tde_source: int = 1, diff_filter: float = 0.0, tde_sync: int = 0,
                  P_max: int | None = None, joint_names: Sequence[str] | None = None, origin_notes: Sequence[str] = (),
-                 W_max: float = W_MAX):
+                 W_max: float = W_MAX, u_init=0.0):
         self.name = "iadp_track"
         self.basis = si.tracking_basis()
         self.n, self.N, self.m_in = n, self.basis.N, 1
@@ -584,7 +584,7 @@ class IadpTrackController(ControllerMethod):
             Param("diff_filter", diff_filter, "s", "time constant of the differentiation filter (0: none)",
                   "(7.5)", low=0.0),
             tde.sync_param(tde_sync, "u_i,0", "(7.5), (7.46)"),
-            Param("u_init", _vec(0.0, n), "N m", "command before the first step (u_i,0)", "(7.46)", size=n),
+            Param("u_init", _vec(u_init, n), "N m", "command before the first step (u_i,0)", "(7.46)", size=n),
         )
         self.log_signals = (
             LogSignal("W", n * self.N, "critic weights, joint after joint"),
