@@ -103,11 +103,20 @@ def reference_choices(robot) -> Choices:
     return Choices(names, r(lo), r(hi), unlimited, r(mid), r(np.floor(amp * 1000) / 1000), r(omega))
 
 
+def last_moving_body(robot) -> str:
+    """The body the last controlled joint moves (where an unmodelled payload would hang)."""
+    last = robot.njoints - 1
+    bodies = [f.name for f in robot.frames if f.parentJoint == last and f.type.name == "BODY"]
+    return bodies[0] if bodies else robot.names[last]
+
+
 def render(method: str, name: str, urdf_text: str, robot_label: str, lock: dict, choices: Choices,
-           control_period: float, duration: float, file_name: str, ee: str | None = None) -> str:
+           control_period: float, duration: float, file_name: str, ee: str | None = None,
+           ee_link: str | None = None) -> str:
     env = export.environment()
     return env.get_template(f"new/{method}.py.j2").render(
         name=name, urdf=urdf_text, robot_label=robot_label, lock=lock, joints=list(choices.joints), ee=ee,
+        ee_link=ee_link,
         radius=repr(ISS_RADIUS),
         lower=list(choices.lower), upper=list(choices.upper), unlimited=list(choices.unlimited),
         q_mid=list(choices.q_mid), amp=list(choices.amp), omega=list(choices.omega), amp_max=AMP_MAX,
@@ -188,7 +197,7 @@ def write_declaration(method: str, urdf: str, *, name: str | None = None, ee: st
     lock_values = {j: float(robots.lock_value(full, full.getJointId(j))[0]) for j in lock}
     choices = reference_choices(robot)
     text = render(method, name, urdf_text, urdf if urdf_text == urdf else path.name, lock_values, choices,
-                  1.0 / rate, duration, str(target), ee=ee)
+                  1.0 / rate, duration, str(target), ee=ee, ee_link=ee or last_moving_body(robot))
     Path(out).mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{name}-", suffix=".py", dir=out)
     try:

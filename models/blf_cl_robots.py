@@ -120,10 +120,11 @@ def _substeps_for(model, q_mid, amp, h: float) -> int:
 
 def chapter2_model(name: str, robot: str, q_mid, amp, omega, duration: float, pin_model=None,
                    capacity: int | None = None, control_period: float = 1e-3, title: str | None = None,
-                   notes: str | None = None) -> Model:
+                   notes: str | None = None, mujoco: MujocoArm | None = None) -> Model:
     """The chapter-2 scenario on any serial robot (``pin_model``, or the catalogue's ur5/panda);
     ``capacity``: the history stack's compile-time size (default 2 max(P, m), see ``ClBlfController``);
-    ``control_period``: the sampling period the gain k2 is derived for (:func:`_k2_for`)."""
+    ``control_period``: the sampling period the gain k2 is derived for (:func:`_k2_for`); ``mujoco``: the
+    robot as a MuJoCo plant for a ``pin_model`` (the catalogue robots declare theirs)."""
     model, manip, base, theta_b = _robot(robot, pin_model)
     n = manip.n
     q_mid, amp, omega = (np.asarray(v, float) for v in (q_mid, amp, omega))
@@ -151,7 +152,7 @@ def chapter2_model(name: str, robot: str, q_mid, amp, omega, duration: float, pi
                               "URDF joint limits plus 0.1 rad; speeds: twice the URDF velocity limits")
     return ch2.Ch2Model(name=name, title=title or f"TF-CL + asymmetric BLF on {robot} (base parameters, gravity)",
                         section="Sec. 2.4", plant=_plant(manip, theta_b), controller=ctrl, scenario=scen,
-                        input_ranges=ranges, mujoco=_mujoco(robot, model) if pin_model is None else None,
+                        input_ranges=ranges, mujoco=_mujoco(robot, model) if pin_model is None else mujoco,
                         departures=(Departure("the cross term is the smooth gradient form; the printed Moore-Penrose "
                                               "form switches with e2 and makes the light wrist joints' torque "
                                               "chatter by ~1 N m per step", "--set cross_term=0"),),

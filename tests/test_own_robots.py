@@ -72,6 +72,8 @@ def test_new_build_run_check_on_a_urdf_written_here(isolated, capsys):
     assert summary["status"] == "ok"
     assert summary["metrics"]["performance_violations"] == 0 and summary["metrics"]["safety_violations"] == 0
     assert main(["--models", "mine", "check", "my_arm", "--set", "duration=1"]) == 0
+    # the same URDF as a MuJoCo plant: its dynamics equal the declared plant's, the loop the harness's
+    assert main(["--models", "mine", "check", "my_arm", "--plant", "mujoco"]) == 0
     capsys.readouterr()
     assert main(["--models", "mine", "list"]) == 0
     assert "my_arm" in capsys.readouterr().out

@@ -111,6 +111,17 @@ def load_robot(
     return load_urdf(robots[text], lock=lock, unbounded=unbounded)
 
 
+def urdf_path(name: str | Path) -> Path:
+    """The URDF file of a robot name (see :func:`available_robots`) or a path, as :func:`load_robot` reads it."""
+    text = str(name)
+    if text.endswith(".urdf") or "/" in text or Path(text).is_file():
+        return Path(text)
+    robots = available_robots()
+    if text not in robots:
+        raise DeclarationError(f"unknown robot '{text}'; available: {', '.join(sorted(robots))}")
+    return Path(robots[text])
+
+
 def load_urdf(
     path: str | Path,
     *,
