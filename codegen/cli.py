@@ -1035,6 +1035,10 @@ def parser() -> argparse.ArgumentParser:
     add_precision(sp, "the controller fuzzed (single: generated/single/MODEL/, which must be current)")
     add_set(sp)
     sp.set_defaults(fn=cmd_fuzz)
+    for name, command in sub.choices.items():   # `safegen COMMAND ... --models PATH` works too
+        if name != "new":
+            command.add_argument("--models", dest="model_paths", action="append", default=argparse.SUPPRESS,
+                                 metavar="PATH", help="also find models in PATH (as `safegen --models PATH`)")
     return ap
 
 

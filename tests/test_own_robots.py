@@ -67,7 +67,7 @@ def test_new_build_run_check_on_a_urdf_written_here(isolated, capsys):
     assert main(["--models", "mine", "build", "my_arm"]) == 0
     assert (isolated / "generated" / "my_arm" / "manifest.json").exists()
     assert not (export.GENERATED / "my_arm").exists()
-    assert main(["--models", "mine", "run", "my_arm", "--set", "duration=4", "--out", "run"]) == 0
+    assert main(["run", "my_arm", "--models", "mine", "--set", "duration=4", "--out", "run"]) == 0   # after the command
     summary = json.loads((isolated / "run" / "summary.json").read_text())
     assert summary["status"] == "ok"
     assert summary["metrics"]["performance_violations"] == 0 and summary["metrics"]["safety_violations"] == 0
