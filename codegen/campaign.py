@@ -40,7 +40,7 @@ from typing import Callable, Iterator, Mapping
 import numpy as np
 
 from .errors import ParameterError, SafegenError
-from .params import parse_value
+from .params import parse_value, split_entry
 from .results import atomic_write, compare
 
 #: default time limit of one run [s]
@@ -624,14 +624,10 @@ def parse_vary(item: str, model) -> Variable:
     if "=" not in item:
         raise ParameterError(f"--vary expects NAME=[lo,hi], got {item!r}")
     lhs, rhs = item.split("=", 1)
-    lhs = lhs.strip()
-    index = None
-    if lhs.endswith("]") and "[" in lhs:
-        lhs, idx = lhs[:-1].split("[", 1)
-        try:
-            index = int(idx)
-        except ValueError:
-            raise ParameterError(f"--vary {item!r}: the entry index must be an integer") from None
+    try:
+        lhs, index = split_entry(lhs)
+    except ParameterError as exc:
+        raise ParameterError(f"--vary {exc}") from None
     if lhs not in model.param_set:
         raise ParameterError(f"--vary: {model.name} has no parameter {lhs!r} (`safegen show {model.name}`)")
     p = model.param_set[lhs]

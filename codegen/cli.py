@@ -586,7 +586,6 @@ def cmd_falsify(args) -> int:
     if not args.vary and decl is None:
         raise ParameterError(f"{m.name} declares no falsification ranges: give --vary NAME=[lo,hi] (and --objective)")
     vary = args.vary or [r.vary for r in decl.ranges]
-    args.vary = vary
     if args.objective is None:
         if decl is None:
             raise ParameterError(f"{m.name} declares no margin metric: give --objective METRIC")
@@ -631,6 +630,8 @@ def cmd_falsify(args) -> int:
         print(f"  {len(res['unscored'])} run(s) without the metric (crash, timeout, invalid input): see {out}/records")
     print(f"  history: {out / 'falsification.json'} (best_so_far per run)")
     return 1 if violated else 0
+
+
 def cmd_new(args) -> int:
     from . import new_model
 
@@ -640,9 +641,7 @@ def cmd_new(args) -> int:
                                           force=args.force)
     print(f"wrote {path}: model {m.name}, {m.title}")
     print(f"  {m.plant.nu} controlled joints; every choice is commented in the file")
-    for part in (m.notes or "").split("; "):
-        if part.startswith("the slowest incremental direction"):
-            print(f"  {part}")
+    print(f"  notes: {m.notes}")
     print(f"  next: safegen --models {path} build {m.name}    (then run, check, show)")
     return 0
 

@@ -83,13 +83,12 @@ def resolve_urdf(urdf: str) -> tuple[str, Path]:
 def reference_choices(robot) -> Choices:
     """Limits (a continuous joint: +-CONTINUOUS_RANGE), the middle of each range, amplitudes that keep
     reference +- bounds inside the limits, distinct frequencies."""
-    lo = np.array(robot.lowerPositionLimit, float)
-    hi = np.array(robot.upperPositionLimit, float)
+    from .rigidbody import robots
+
     names = tuple(robot.names[1:])
-    unlimited = tuple(n for n, a, b in zip(names, lo, hi) if not (np.isfinite(a) and np.isfinite(b)))
-    for i, n in enumerate(names):
-        if n in unlimited:
-            lo[i], hi[i] = -CONTINUOUS_RANGE, CONTINUOUS_RANGE
+    finite = np.isfinite(robot.lowerPositionLimit) & np.isfinite(robot.upperPositionLimit)
+    unlimited = tuple(n for n, f in zip(names, finite) if not f)
+    lo, hi = robots.sampling_limits(robot, CONTINUOUS_RANGE)
     mid = 0.5 * (lo + hi)
     room = 0.5 * (hi - lo) - PERFORMANCE_BOUND - SAFETY_MARGIN
     amp = np.minimum(AMP_MAX, 0.8 * room)
@@ -130,15 +129,10 @@ def _check_square_task(robot, ee: str, where: str) -> None:
     Measured with this recipe on xarm7 (end effector link_eef, 3 axes): 7 joints leave the 1 cm set after
     3.4 s, 4 joints too; with 3 joints (joint3, joint5-7 locked) 0 violations over 60 s.  Gravity drags
     the uncontrolled null space, and the constant g_bar no longer fits the configuration it reaches."""
-    from safegen.models.iss_blf_robots import CENTRE_SPREAD, task_axes
+    from safegen.models.iss_blf_robots import generic_task_axes
 
     n = robot.nv
-    lo, hi = np.asarray(robot.lowerPositionLimit), np.asarray(robot.upperPositionLimit)
-    finite = np.isfinite(lo) & np.isfinite(hi)
-    q = np.where(finite, 0.5 * (np.where(finite, lo, 0) + np.where(finite, hi, 0)), 0.0)
-    q = q + CENTRE_SPREAD * np.where(finite, 0.5 * (np.where(finite, hi, 0) - np.where(finite, lo, 0)), 1.0) \
-        * np.random.default_rng(0).uniform(-1, 1, n)
-    m = len(task_axes(robot, ee, q))
+    m = len(generic_task_axes(robot, ee, np.random.default_rng(0)))
     if n != m:
         joints = list(robot.names[1:])
         raise ParameterError(f"{where}: {n} joints move {ee} along {m} world axes; ISS-PS-BLF commands the task "

@@ -356,6 +356,18 @@ def _eval_node(node):
     raise ValueError("unsupported")
 
 
+def split_entry(text: str) -> tuple[str, int | None]:
+    """``NAME`` -> (NAME, None); ``NAME[i]`` (one entry of a vector parameter) -> (NAME, i)."""
+    text = text.strip()
+    if not (text.endswith("]") and "[" in text):
+        return text, None
+    name, idx = text[:-1].split("[", 1)
+    try:
+        return name.strip(), int(idx)
+    except ValueError:
+        raise ParameterError(f"{text!r}: the entry index must be an integer") from None
+
+
 def parse_value(text: str):
     """Parse a ``--set`` value: a number, an arithmetic expression (``pi/6``) or a list ``[a,b]``.
 

@@ -748,11 +748,13 @@ class Model:
 
     def _check_falsification(self) -> None:
         """Every searched parameter exists (an entry index within its size) and its range is in its domain."""
+        from .params import split_entry
+
         for r in self.falsification.ranges:
-            name, index = r.param, None
-            if name.endswith("]") and "[" in name:
-                name, idx = name[:-1].split("[", 1)
-                index = int(idx)
+            try:
+                name, index = split_entry(r.param)
+            except ParameterError as exc:
+                raise DeclarationError(f"{self.name}: falsification range {exc}") from None
             if name not in self.param_set:
                 raise DeclarationError(f"{self.name}: falsification varies unknown parameter {name!r}")
             prm = self.param_set[name]
@@ -839,19 +841,21 @@ class Model:
                     f"{np.round(hi, 6).tolist()}) in entries {bad.tolist()}; change the initial state, the "
                     "reference start or the bounds")
 
+    def _reference_parameters(self, values: Mapping[str, np.ndarray]) -> np.ndarray:
+        s = self.scenario
+        return np.concatenate([np.asarray(values[n], float).reshape(-1) for n in s.ref_p_names]) \
+            if s.ref_p_names else np.zeros(0)
+
     def reference_at(self, values: Mapping[str, np.ndarray], t: float) -> np.ndarray:
         """The reference stack [y_d, y_d', ...] at time t (numeric)."""
-        s = self.scenario
-        rp = np.concatenate([np.asarray(values[n], float).reshape(-1) for n in s.ref_p_names]) \
-            if s.ref_p_names else np.zeros(0)
-        return np.asarray(s._reference_numeric(t, rp), float).reshape(-1)
+        return np.asarray(self.scenario._reference_numeric(t, self._reference_parameters(values)),
+                          float).reshape(-1)
 
     def reference_over(self, values: Mapping[str, np.ndarray], ts) -> np.ndarray:
         """The reference stack at each time of ``ts``: one row per time (one mapped CasADi call)."""
         s = self.scenario
         ts = np.asarray(ts, float).reshape(-1)
-        rp = np.concatenate([np.asarray(values[n], float).reshape(-1) for n in s.ref_p_names]) \
-            if s.ref_p_names else np.zeros(0)
+        rp = self._reference_parameters(values)
         out = s._reference_numeric.map(ts.size)(ts.reshape(1, -1), np.tile(rp.reshape(-1, 1), (1, ts.size)))
         return np.asarray(out, float).T
 

@@ -114,8 +114,10 @@ def _entry_point_tables() -> list[tuple[dict, str]]:
         except Exception as exc:
             raise SafegenError(f"entry point {ep.name} = {ep.value} ({ENTRY_POINT_GROUP}) failed to load: "
                                f"{type(exc).__name__}: {exc}") from exc
-        if not isinstance(obj, dict):
-            obj = getattr(obj, "MODELS", None) if not callable(obj) or hasattr(obj, "MODELS") else obj()
+        if hasattr(obj, "MODELS"):          # a module (or object) holding the dict
+            obj = obj.MODELS
+        elif callable(obj):                 # a function returning it
+            obj = obj()
         if not isinstance(obj, dict):
             raise SafegenError(f"entry point {ep.name} = {ep.value} ({ENTRY_POINT_GROUP}) gives no dict of models")
         out.append((obj, f"entry point {ep.value}"))

@@ -49,14 +49,17 @@ def _pin_model(name: str):
 
 
 @lru_cache(maxsize=None)
-def _robot(name: str, model=None):
+def robot_dynamics(name: str, model=None):
+    """(Pinocchio model, symbolic manipulator in base parameters, the base-parameter map, true theta_b) of a
+    catalogue robot by name, or of ``model``."""
     model = _pin_model(name) if model is None else model
     manip, base = base_params.base_manipulator_from_pinocchio(model, name, friction="viscous", gravity=True)
     theta_b = base.to_base(true_parameters(model, "viscous"))
     return model, manip, base, theta_b
 
 
-def _plant(manip, theta_b) -> Plant:
+def rigid_body_plant(manip, theta_b) -> Plant:
+    """x = [q, q'], u = tau: the forward dynamics of ``manip`` at the true base parameters ``theta_b``."""
     tau = ca.SX.sym("tau", manip.n)
     x = ca.vertcat(manip.q, manip.qd)
     xdot = ca.vertcat(manip.qd, manip.forward_dynamics(tau))
@@ -100,20 +103,16 @@ RK4_STEP_SCALE = 1.0
 MIN_SUBSTEPS = 2
 
 
-def _substeps_for(model, q_mid, amp, h: float) -> int:
+def plant_substeps(model, q_mid, amp, h: float) -> int:
     """RK4 sub-steps per control period for the plant's viscous friction D = diag(damping): the fastest
     pole b / m of M(q)^-1 D over the reference range (a light wrist behind a damped joint is stiff; the
     explicit RK4 plant would diverge with a step beyond its stability interval)."""
-    import pinocchio as pin
-
     data = model.createData()
     rng = np.random.default_rng(0)
     D = np.diag(np.asarray(model.damping, float))
     fastest = 0.0
     for _ in range(200):
-        q = q_mid + amp * rng.uniform(-1, 1, len(q_mid))
-        M = pin.crba(model, data, q)
-        M = np.triu(M) + np.triu(M, 1).T
+        M = robots.mass_matrix(model, data, q_mid + amp * rng.uniform(-1, 1, len(q_mid)))
         fastest = max(fastest, float(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, D))))))
     return max(MIN_SUBSTEPS, int(np.ceil(h * fastest / RK4_STEP_SCALE)))
 
@@ -125,7 +124,7 @@ def chapter2_model(name: str, robot: str, q_mid, amp, omega, duration: float, pi
     ``capacity``: the history stack's compile-time size (default 2 max(P, m), see ``ClBlfController``);
     ``control_period``: the sampling period the gain k2 is derived for (:func:`_k2_for`); ``mujoco``: the
     robot as a MuJoCo plant for a ``pin_model`` (the catalogue robots declare theirs)."""
-    model, manip, base, theta_b = _robot(robot, pin_model)
+    model, manip, base, theta_b = robot_dynamics(robot, pin_model)
     n = manip.n
     q_mid, amp, omega = (np.asarray(v, float) for v in (q_mid, amp, omega))
     lo, hi = model.lowerPositionLimit, model.upperPositionLimit
@@ -144,14 +143,14 @@ def chapter2_model(name: str, robot: str, q_mid, amp, omega, duration: float, pi
     h = float(control_period)
     scen = ch2.scenario(name, n, reference, duration=duration, x1_0=tuple(q_mid), x2_0=tuple(amp * omega),
                         kc=tuple(kc), kd=tuple(kd), ref_params=ref_params, control_period=h,
-                        substeps=_substeps_for(model, q_mid, amp, h))
+                        substeps=plant_substeps(model, q_mid, amp, h))
     ctrl = ch2.controller(manip, Gamma=1.0, kt=1.0, kh=1.0, P=manip.m, eps=0.1, k=0.001, k1=20.0, stack_evals=4, cross_term=1,
                           k2=tuple(_k2_for(manip, theta_b, q_mid, amp, h)), ka=kab, kb=kab,
                           theta_hat0=tuple((0.8 * theta_b).tolist()), capacity=capacity)
     ranges = ch2.joint_ranges(lo - 0.1, hi + 0.1, 2 * model.velocityLimit,
                               "URDF joint limits plus 0.1 rad; speeds: twice the URDF velocity limits")
     return ch2.Ch2Model(name=name, title=title or f"TF-CL + asymmetric BLF on {robot} (base parameters, gravity)",
-                        section="Sec. 2.4", plant=_plant(manip, theta_b), controller=ctrl, scenario=scen,
+                        section="Sec. 2.4", plant=rigid_body_plant(manip, theta_b), controller=ctrl, scenario=scen,
                         input_ranges=ranges, mujoco=_mujoco(robot, model) if pin_model is None else mujoco,
                         departures=(Departure("the cross term is the smooth gradient form; the printed Moore-Penrose "
                                               "form switches with e2 and makes the light wrist joints' torque "

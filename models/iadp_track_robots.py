@@ -24,10 +24,11 @@ import numpy as np
 
 from safegen.methods.iadp import IadpTrackController
 from safegen.params import Param
+from safegen.rigidbody import robots
 from safegen.spec import CommandLimits, InputRanges, Model, Monitor, Scenario, standard_scenario_params
 
 from . import ch3
-from .blf_cl_robots import _plant, _robot, _substeps_for
+from .blf_cl_robots import plant_substeps, rigid_body_plant, robot_dynamics
 
 SECTION = "Sec. 7.5"
 #: configurations sampled for g_bar
@@ -42,7 +43,7 @@ def chapter7_model(name: str, pin_model, q_mid, amp, omega, *, duration: float =
     spans q_mid +- k)."""
     import pinocchio as pin
 
-    model, manip, _, theta_b = _robot(name, pin_model)
+    model, manip, _, theta_b = robot_dynamics(name, pin_model)
     n = manip.n
     q_mid, k, w = (np.asarray(v, float).reshape(-1) for v in (q_mid, amp, omega))
     q_start = q_mid - k
@@ -51,19 +52,17 @@ def chapter7_model(name: str, pin_model, q_mid, amp, omega, *, duration: float =
     gmax = np.zeros(n)
     inverses = []
     for _ in range(SAMPLES):
-        q = q_mid + k * rng.uniform(-1, 1, n)
-        M = pin.crba(model, data, q)
-        inverses.append(np.linalg.inv(np.triu(M) + np.triu(M, 1).T))
+        inverses.append(np.linalg.inv(robots.mass_matrix(model, data, q_mid + k * rng.uniform(-1, 1, n))))
         gmax = np.maximum(gmax, np.abs(inverses[-1]).sum(axis=1))
     # the slowest direction of the incremental loop: the fraction of its error one sample removes
     slowest = min(float(np.linalg.eigvals(Mi / gmax[None, :]).real.min()) for Mi in inverses)
     u_hold = np.asarray(pin.computeGeneralizedGravity(model, model.createData(), q_start), float)
-    plant = _plant(manip, theta_b)
+    plant = rigid_body_plant(manip, theta_b)
     lo, hi = np.asarray(model.lowerPositionLimit, float), np.asarray(model.upperPositionLimit, float)
     x = ca.SX.sym("x", plant.nx)
     names = tuple(f"q{i + 1}" for i in range(n))
     scen = _scenario(name, x, n, q_start, k, w, lo, hi, duration, control_period,
-                     _substeps_for(model, q_mid, k, control_period))
+                     plant_substeps(model, q_mid, k, control_period))
     ctrl = IadpTrackController(n, joint_names=names, gbar=tuple(np.round(gmax, 6).tolist()), k1=8.0, k2=8.0,
                                Q=(300.0, 40000.0), cbar=200.0, beta=0.1, Gamma=(100.0, 4.0, 0.1, 16.0) * n, kt=0.2,
                                ke=0.01, P=10, record_every=10, tde_source=1, P_max=20,

@@ -33,7 +33,7 @@ from safegen.rigidbody.symbolic import SymbolicTree
 from safegen.spec import Monitor, Scenario, standard_scenario_params
 
 from . import ch3
-from .blf_cl_robots import _plant, _robot, _substeps_for
+from .blf_cl_robots import plant_substeps, rigid_body_plant, robot_dynamics
 
 SECTION = "Sec. 3.5"
 #: the task uses a world axis when its Jacobian row has at least this norm at the start [m/rad]
@@ -61,6 +61,19 @@ def task_axes(model, frame: str, q: np.ndarray) -> tuple[int, ...]:
     return tuple(i for i in range(3) if np.linalg.norm(J[i]) > AXIS_TOL)
 
 
+def mid_range(model) -> tuple[np.ndarray, np.ndarray]:
+    """The middle and half width of each joint's range (a joint without limits: 0 +- pi)."""
+    lo, hi = robots.sampling_limits(model)
+    return 0.5 * (lo + hi), 0.5 * (hi - lo)
+
+
+def generic_task_axes(model, frame: str, rng: np.random.Generator) -> tuple[int, ...]:
+    """:func:`task_axes` at a random configuration near the middle of the ranges (a stretched arm at
+    mid-range is singular and would hide an axis)."""
+    q_mid, half = mid_range(model)
+    return task_axes(model, frame, q_mid + CENTRE_SPREAD * half * rng.uniform(-1, 1, model.nv))
+
+
 def chapter3_model(name: str, pin_model, ee: str, *, radius: float = 0.05, omega: float = 0.5,
                    ramp_time: float = 1.0, duration: float = 30.0, control_period: float = 1e-3,
                    title: str | None = None, notes: str | None = None):
@@ -69,14 +82,11 @@ def chapter3_model(name: str, pin_model, ee: str, *, radius: float = 0.05, omega
 
     if not pin_model.existFrame(ee):
         raise ValueError(f"{name}: the robot has no frame {ee!r}")
-    model, manip, _, theta_b = _robot(name, pin_model)
+    model, manip, _, theta_b = robot_dynamics(name, pin_model)
     n = manip.n
-    lo, hi = np.asarray(model.lowerPositionLimit, float), np.asarray(model.upperPositionLimit, float)
-    finite = np.isfinite(lo) & np.isfinite(hi)
-    q_mid = np.where(finite, 0.5 * (np.where(finite, lo, 0.0) + np.where(finite, hi, 0.0)), 0.0)
-    half = np.where(finite, 0.5 * (np.where(finite, hi, 0.0) - np.where(finite, lo, 0.0)), np.pi)
+    q_mid, half = mid_range(model)
     rng = np.random.default_rng(0)
-    axes = task_axes(model, ee, q_mid + CENTRE_SPREAD * half * rng.uniform(-1, 1, n))   # a generic configuration
+    axes = generic_task_axes(model, ee, rng)
     m = len(axes)
     if m < 2 or m > n:
         raise ValueError(f"{name}: the frame {ee!r} moves along {m} world axes; the circle needs 2 to {n}")
@@ -111,12 +121,12 @@ def chapter3_model(name: str, pin_model, ee: str, *, radius: float = 0.05, omega
     ranges = ch3.task_ranges(m, -(reach + 0.1), reach + 0.1, 2.0 * speed, ACC_MAX,
                              f"reach {reach:.3g} m + 0.1 m; speeds 2 x {speed:.3g} m/s (URDF velocity limits); "
                              f"{ACC_MAX:g} m/s^2")
-    plant = _plant(manip, theta_b)
+    plant = rigid_body_plant(manip, theta_b)
     x = ca.SX.sym("x", plant.nx)
     ee_of_x = ca.substitute(p_task, manip.q, x[:n])
     names = tuple("xyz"[i] for i in axes)
     scen = _scenario(name, ee_of_x, x, m, centre[list(axes)], radius, omega, ramp_time, q0, duration,
-                     control_period, _substeps_for(model, q_centre, np.full(n, SUBSTEP_SPREAD), control_period))
+                     control_period, plant_substeps(model, q_centre, np.full(n, SUBSTEP_SPREAD), control_period))
     sensor = ch3.task_sensor(plant, ca.substitute(p_task, manip.q, plant.x[:n]), names)
     # the drives hold the arm at rest before the controller takes over: its first increment starts from the
     # holding torque (gravity at q0, what the drives report), not from 0 (an arm under gravity would fall)

@@ -99,16 +99,7 @@ def load_robot(
     "panda_finger_joint2"])``, ``load_robot("lsr_3dof")`` (``models/urdf/lsr_3dof.urdf``),
     ``load_robot("path/to/arm.urdf")``.  See :func:`load_urdf` for ``lock`` and ``unbounded``.
     """
-    text = str(name)
-    if text.endswith(".urdf") or "/" in text or Path(text).is_file():
-        return load_urdf(text, lock=lock, unbounded=unbounded)
-    robots = available_robots()
-    if text not in robots:
-        raise DeclarationError(
-            f"unknown robot '{text}'; available: {', '.join(sorted(robots))} "
-            "(or pass the path of a .urdf file)"
-        )
-    return load_urdf(robots[text], lock=lock, unbounded=unbounded)
+    return load_urdf(urdf_path(name), lock=lock, unbounded=unbounded)
 
 
 def urdf_path(name: str | Path) -> Path:
@@ -118,7 +109,10 @@ def urdf_path(name: str | Path) -> Path:
         return Path(text)
     robots = available_robots()
     if text not in robots:
-        raise DeclarationError(f"unknown robot '{text}'; available: {', '.join(sorted(robots))}")
+        raise DeclarationError(
+            f"unknown robot '{text}'; available: {', '.join(sorted(robots))} "
+            "(or pass the path of a .urdf file)"
+        )
     return Path(robots[text])
 
 
@@ -252,6 +246,12 @@ def sampling_limits(model: pin.Model, default: float = np.pi) -> tuple[np.ndarra
     hi = np.array(model.upperPositionLimit, dtype=float)
     proper = np.isfinite(lo) & np.isfinite(hi) & (lo < hi)
     return np.where(proper, lo, -default), np.where(proper, hi, default)
+
+
+def mass_matrix(model: pin.Model, data: pin.Data, q: np.ndarray) -> np.ndarray:
+    """The joint-space mass matrix M(q) by ``pin.crba``, symmetric (CRBA fills the upper triangle)."""
+    M = pin.crba(model, data, q)
+    return np.triu(M) + np.triu(M, 1).T
 
 
 def random_configuration(model: pin.Model, rng: np.random.Generator, size: int | None = None) -> np.ndarray:

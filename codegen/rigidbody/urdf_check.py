@@ -161,17 +161,13 @@ def check_mass_matrix(model, name: str = "the robot", samples: int = MASS_MATRIX
     """The joint-space mass matrix M(q) of a Pinocchio ``model`` is positive definite at ``samples`` random
     configurations within the limits; returns the smallest eigenvalue seen, or refuses naming the joint
     whose direction has (almost) no inertia."""
-    import pinocchio as pin
-
     from . import robots
 
     data = model.createData()
     rng = np.random.default_rng(seed)
     worst = math.inf
     for q in robots.random_configuration(model, rng, samples):
-        M = pin.crba(model, data, q)
-        M = np.triu(M) + np.triu(M, 1).T
-        lam, vec = np.linalg.eigh(M)
+        lam, vec = np.linalg.eigh(robots.mass_matrix(model, data, q))
         if lam[0] <= MASS_MATRIX_RCOND * max(lam[-1], 1e-300):
             joint = model.names[1 + int(np.argmax(np.abs(vec[:, 0])))]
             raise DeclarationError(f"{name}: the mass matrix is singular (smallest eigenvalue {lam[0]:.3g}) at q = "
