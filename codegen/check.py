@@ -349,30 +349,11 @@ class DynamicsCheck:
 
 def check_mujoco_dynamics(model, values: Mapping[str, np.ndarray], mj: Mapping[str, np.ndarray],
                           samples: int = 200, seed: int = 0) -> DynamicsCheck:
-    """MuJoCo's state derivative against the generated plant's at random states and torques: positions
-    within 1 rad of x(0), speeds within +-2 rad/s, torques within the command limits (+-10 N m if none)."""
-    from .plants.generated import GeneratedPlant
-    from .plants.mujoco_arm import MujocoArmPlant
+    """MuJoCo's dynamics against the generated plant's at ``samples`` random states and inputs (what is
+    sampled, and within which ranges, is the backend's: ``check_dynamics`` of :func:`plants.mujoco_backend`)."""
+    from .plants import mujoco_backend
 
-    mjp, gp = MujocoArmPlant(model, values, mj), GeneratedPlant(model, values)
-    n, rng = mjp.n, np.random.default_rng(seed)
-    lim = model.command_limits
-    u_lo, u_hi = (np.array(lim.cmd_min), np.array(lim.cmd_max)) if lim is not None else (-10.0, 10.0)
-    x0 = model.initial_state(values)
-    worst_abs = worst_rel = 0.0
-    for _ in range(samples):
-        x = x0.copy()
-        x[:n] += rng.uniform(-1.0, 1.0, n)
-        x[n:2 * n] = rng.uniform(-2.0, 2.0, n)
-        u = rng.uniform(u_lo, u_hi, n)
-        mjp.reset(x)
-        mjp.hold(u)
-        gp.reset(x)
-        a, b = mjp.xdot(), gp.deriv(x, u, gp.p())
-        dev = float(np.max(np.abs(a - b)))
-        worst_abs = max(worst_abs, dev)
-        worst_rel = max(worst_rel, dev / max(float(np.max(np.abs(b))), np.finfo(float).tiny))
-    return DynamicsCheck(samples, worst_abs, worst_rel)
+    return mujoco_backend(model).check_dynamics(model, values, mj, samples=samples, seed=seed)
 
 
 def check_mujoco_loop(model, values: Mapping[str, np.ndarray], mj: Mapping[str, np.ndarray],
@@ -380,13 +361,13 @@ def check_mujoco_loop(model, values: Mapping[str, np.ndarray], mj: Mapping[str, 
                       root: Path | None = None) -> tuple[LoopCheck, RunResult, RunResult]:
     """The generated C controller on MuJoCo against the C harness over the first ``window`` seconds (with the
     C harness's sensitivity floor, as :func:`check_loop`)."""
-    from .plants.mujoco_arm import MujocoArmPlant
+    from .plants import mujoco_backend
     from .simulate import CompiledController, run_loop
 
     v = dict(values)
     v["duration"] = np.array([min(window, float(values["duration"][0]))])
     rc = build.run_c(model, v, root=root)
-    rm = run_loop(model, v, CompiledController(model, v), MujocoArmPlant(model, v, mj), "c+mujoco")
+    rm = run_loop(model, v, CompiledController(model, v), mujoco_backend(model).Plant(model, v, mj), "c+mujoco")
     scales = signal_scales(model)
     lc = compare_runs(rm, rc, rtol, atol, scales)
     _apply_sensitivity_floor(lc, model, v, rc, PERTURBATION, rtol, atol, scales, root=root)

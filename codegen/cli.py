@@ -115,10 +115,10 @@ def cmd_show(args) -> int:
     if any(r[1].endswith(")") and ", ...]" in r[1] for r in rows):
         print("  (long vectors shortened; `safegen show MODEL --full` prints every value)")
     if m.mujoco is not None:
-        from .plants.mujoco_arm import mismatch_params
+        from .plants import mujoco_backend
 
-        mj = mismatch_params(m.mujoco)
-        print(f"\nMuJoCo plant (--plant mujoco: {Path(m.mujoco.urdf).name}; model mismatch the controller does not "
+        mj = mujoco_backend(m).mismatch_params(m.mujoco)
+        print(f"\nMuJoCo plant (--plant mujoco: {m.mujoco.source}; model mismatch the controller does not "
               "know, --set NAME=VALUE):")
         rows = [(pr.name, shown(pr), pr.unit, pr.domain_text(), pr.doc) for pr in mj]
         head = ("name", "default", "unit", "domain")
@@ -365,18 +365,19 @@ def _check_mujoco(m, args) -> int:
     then the generated C controller on MuJoCo against the C harness over a short window."""
     from . import check
     from .params import parse_assignments
-    from .plants import mujoco_arm
+    from .plants import mujoco_backend
 
     if args.precision != "double":
         raise ParameterError("--plant mujoco is checked with the double controller")
-    rest, mine = mujoco_arm.split_overrides(m, parse_assignments(args.set or []))
+    backend = mujoco_backend(m)
+    rest, mine = backend.split_overrides(m, parse_assignments(args.set or []))
     if mine:
         raise ParameterError(f"{', '.join(sorted(mine))}: the MuJoCo check compares the plants without mismatch; "
                              "run a mismatched plant with `safegen run --plant mujoco`")
     values = m.resolve(rest)
-    mj = mujoco_arm.resolve(m, values, {})
-    _say(f"{m.name}: MuJoCo ({Path(m.mujoco.urdf).name}) vs the generated plant's dynamics, {args.samples} random "
-         "states and torques")
+    mj = backend.resolve(m, values, {})
+    _say(f"{m.name}: MuJoCo ({m.mujoco.source}) vs the generated plant's dynamics, {args.samples} random "
+         "states and inputs")
     dc = check.check_mujoco_dynamics(m, values, mj, samples=args.samples)
     print(f"  {'ok ' if dc.ok else 'BAD'} xdot  worst abs {dc.worst_abs:.3e}  rel {dc.worst_rel:.3e}  "
           f"(tolerance {check.MUJOCO_DYNAMICS_RTOL:g} relative)")
@@ -821,7 +822,9 @@ def parser() -> argparse.ArgumentParser:
     sp.set_defaults(fn=cmd_build)
 
     def add_plant(p):
-        from .plants.mujoco_arm import PRESETS
+        from .plants import mujoco_presets
+
+        PRESETS = mujoco_presets()
 
         p.add_argument("--plant", choices=("generated", "mujoco"), default="generated",
                        help="generated: the declaration's own dynamics (default; with --backend c the compiled "

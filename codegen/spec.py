@@ -17,7 +17,8 @@ import abc
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Mapping, Sequence
+from pathlib import Path
+from typing import ClassVar, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -607,8 +608,33 @@ MUJOCO_PARAM_ROLES = {
 }
 
 
+class MujocoPlant:
+    """What every MuJoCo plant declaration offers (``Model.mujoco``; ``safegen run/check --plant mujoco``).
+
+    A declaration says how the model's plant is built as an independent MuJoCo model; its ``backend`` names
+    the module of ``safegen.plants`` that builds and runs it (:func:`safegen.plants.mujoco_backend`), which
+    provides ``mismatch_params(decl)``, ``PRESETS``, ``split_overrides``, ``resolve``, ``describe``,
+    ``check_dynamics`` and the loop plant ``Plant``.  ``param_roles`` gives every plant parameter of the
+    declaration its role on MuJoCo; ``source`` names what the MuJoCo model is built from (for messages).
+    """
+
+    #: the module of ``safegen.plants`` that implements this kind of MuJoCo plant
+    backend: ClassVar[str] = ""
+    param_roles: tuple[tuple[str, str], ...]
+
+    @property
+    def source(self) -> str:
+        raise NotImplementedError
+
+    def role(self, param: str) -> str:
+        return dict(self.param_roles)[param]
+
+    def check_against(self, plant: "Plant") -> None:
+        raise NotImplementedError
+
+
 @dataclass(frozen=True)
-class MujocoArm:
+class MujocoArm(MujocoPlant):
     """How the plant of a model is built as a MuJoCo model of the same serial robot.
 
     The plant's state must be ``[q, q', extra]``: ``q`` the positions of ``joints`` (MuJoCo joint names,
@@ -647,8 +673,11 @@ class MujocoArm:
         if any(r == "payload_mass" for _, r in self.param_roles) and self.payload_link is None:
             raise DeclarationError("MuJoCo plant: a payload_mass parameter needs payload_link")
 
-    def role(self, param: str) -> str:
-        return dict(self.param_roles)[param]
+    backend: ClassVar[str] = "mujoco_arm"
+
+    @property
+    def source(self) -> str:
+        return Path(self.urdf).name
 
     def check_against(self, plant: "Plant") -> None:
         """The declared plant fits: state ``[q, q', extra]`` with ``d q / dt = q'`` exactly, torque inputs,
@@ -683,7 +712,7 @@ class Model:
     #: actuator limits; none: the command is not saturated
     command_limits: CommandLimits | None = None
     #: the same robot as a MuJoCo model (``safegen run --plant mujoco``); none: no MuJoCo plant
-    mujoco: MujocoArm | None = None
+    mujoco: MujocoPlant | None = None
     #: what the dissertation states about this scenario, beyond its monitors (``all_claims``)
     claims: tuple[Claim, ...] = ()
     #: where the defaults depart from the print, each with the --set that restores it

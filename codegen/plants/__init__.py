@@ -4,8 +4,9 @@ The simulator (``safegen.simulate``) owns time; a plant is one interchangeable s
 
 * :class:`~safegen.plants.generated.GeneratedPlant` -- the declaration's own dynamics ``xdot = f(x, u, p)``
   (CasADi), integrated by RK4; what ``safegen run`` uses by default and what the C harness implements;
-* :class:`~safegen.plants.mujoco_arm.MujocoArmPlant` -- a MuJoCo model of the same robot built from its
-  URDF (``--plant mujoco``), with model mismatch the controller does not know.
+* a MuJoCo model of the same system (``--plant mujoco``), with model mismatch the controller does not
+  know, built by the backend module the declaration names (:func:`mujoco_backend`):
+  :class:`~safegen.plants.mujoco_arm.MujocoArmPlant` for a serial arm from its URDF.
 
 Every plant offers the same five operations, in the declared state layout::
 
@@ -17,10 +18,48 @@ Every plant offers the same five operations, in the declared state layout::
     plant.set_param(name, value)      # a scenario event changes a plant parameter
 """
 
+import importlib
+from types import ModuleType
 from typing import Mapping
 
 #: the plants ``safegen run/check --plant`` accepts
 KINDS = ("generated", "mujoco")
+
+
+def mujoco_backend(model) -> ModuleType:
+    """The module of ``safegen.plants`` that builds ``model``'s MuJoCo plant (``spec.MujocoPlant.backend``).
+
+    Every backend module offers the same names: ``mismatch_params(decl)`` (its ``mj_*`` parameters),
+    ``PRESETS`` (named mismatch presets), ``split_overrides(model, overrides)``, ``resolve(model, values,
+    overrides, preset)``, ``describe(model, mj)`` (for summary.json), ``check_dynamics(model, values, mj,
+    samples, seed)`` (``safegen check --plant mujoco``) and the loop plant class ``Plant(model, values, mj)``.
+    """
+    from ..errors import ParameterError
+
+    if model.mujoco is None:
+        with_one = ", ".join(mujoco_models()) or "none"
+        raise ParameterError(f"{model.name} has no MuJoCo plant (models with one: {with_one})")
+    return importlib.import_module(f".{model.mujoco.backend}", __name__)
+
+
+def mujoco_models() -> list[str]:
+    """The catalogue's models that declare a MuJoCo plant."""
+    from .. import models as catalogue
+
+    return [n for n in catalogue.names() if catalogue.load(n).mujoco is not None]
+
+
+def mujoco_presets() -> dict[str, str]:
+    """Every backend's named mismatch presets (``--mismatch NAME``) with what each applies."""
+    out: dict[str, str] = {}
+    for backend in MUJOCO_BACKENDS:
+        for name, text in importlib.import_module(f".{backend}", __name__).PRESETS.items():
+            out[name] = text if name not in out else f"{out[name]}; {text}"
+    return out
+
+
+#: the modules implementing a kind of MuJoCo plant (``spec.MujocoPlant.backend``)
+MUJOCO_BACKENDS = ("mujoco_arm",)
 
 
 def make(model, kind: str, overrides: Mapping[str, object], precision: str = "double",
@@ -28,8 +67,8 @@ def make(model, kind: str, overrides: Mapping[str, object], precision: str = "do
     """``(values, plant, info)`` for a run of ``model`` on the plant ``kind``.
 
     ``overrides`` are ``--set`` values: the model's parameters and, for ``mujoco``, the MuJoCo plant's
-    ``mj_*`` mismatch parameters (``preset`` first applies a named mismatch preset:
-    :data:`safegen.plants.mujoco_arm.PRESETS`); ``info`` is the summary's ``plant`` section.
+    ``mj_*`` mismatch parameters (``preset`` first applies a named mismatch preset of the model's MuJoCo
+    backend); ``info`` is the summary's ``plant`` section.
     """
     from ..errors import ParameterError
     from .generated import GeneratedPlant
@@ -42,12 +81,13 @@ def make(model, kind: str, overrides: Mapping[str, object], precision: str = "do
             raise ParameterError(f"{', '.join(mj) or '--mismatch'}: MuJoCo plant settings need --plant mujoco")
         values = model.resolve(overrides, precision)
         return values, GeneratedPlant(model, values), {"kind": "generated"}
-    from . import mujoco_arm
-
-    rest, mine = mujoco_arm.split_overrides(model, overrides)
+    backend = mujoco_backend(model)
+    rest, mine = backend.split_overrides(model, overrides)
     values = model.resolve(rest, precision)
-    mj = mujoco_arm.resolve(model, values, mine, preset)
-    plant = mujoco_arm.MujocoArmPlant(model, values, mj)
-    info = {"kind": "mujoco", "urdf": str(model.mujoco.urdf), "preset": preset,
-            "mismatch": mujoco_arm.describe(model, mj)}
+    mj = backend.resolve(model, values, mine, preset)
+    plant = backend.Plant(model, values, mj)
+    info = {"kind": "mujoco", "source": model.mujoco.source, "preset": preset,
+            "mismatch": backend.describe(model, mj)}
+    if hasattr(model.mujoco, "urdf"):
+        info["urdf"] = str(model.mujoco.urdf)
     return values, plant, info

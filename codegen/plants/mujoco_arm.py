@@ -71,8 +71,9 @@ def mismatch_params(decl) -> tuple[Param, ...]:
 
 
 def mismatch_param_set(model) -> ParamSet:
-    if model.mujoco is None:
-        raise ParameterError(f"{model.name} has no MuJoCo plant (the arm models have one: `safegen list`)")
+    from . import mujoco_backend
+
+    mujoco_backend(model)          # refuses a model without a MuJoCo plant, naming those with one
     return ParamSet(mismatch_params(model.mujoco))
 
 
@@ -431,3 +432,43 @@ class MujocoArmPlant:
     def constraint_torque(self) -> np.ndarray:
         """The joint torque of MuJoCo's constraints at the current state (the Coulomb friction)."""
         return self.d.qfrc_constraint[self.vadr].copy()
+
+
+#: the loop plant of this backend (``safegen.plants.mujoco_backend``)
+Plant = MujocoArmPlant
+
+#: ``check_dynamics`` samples joint positions within this of x(0) [rad], speeds within +-this [rad/s] and,
+#: for a model without command limits, torques within +-this [N m]
+CHECK_POSITION_SPAN = 1.0
+CHECK_SPEED_SPAN = 2.0
+CHECK_TORQUE_SPAN = 10.0
+
+
+def check_dynamics(model, values: Mapping[str, np.ndarray], mj: Mapping[str, np.ndarray],
+                   samples: int = 200, seed: int = 0):
+    """MuJoCo's state derivative against the generated plant's at random states and torques: positions
+    within :data:`CHECK_POSITION_SPAN` of x(0), speeds within +-:data:`CHECK_SPEED_SPAN`, torques within
+    the command limits (+-:data:`CHECK_TORQUE_SPAN` if none)."""
+    from ..check import DynamicsCheck
+    from .generated import GeneratedPlant
+
+    mjp, gp = MujocoArmPlant(model, values, mj), GeneratedPlant(model, values)
+    n, rng = mjp.n, np.random.default_rng(seed)
+    lim = model.command_limits
+    u_lo, u_hi = ((np.array(lim.cmd_min), np.array(lim.cmd_max)) if lim is not None
+                  else (-CHECK_TORQUE_SPAN, CHECK_TORQUE_SPAN))
+    x0 = model.initial_state(values)
+    worst_abs = worst_rel = 0.0
+    for _ in range(samples):
+        x = x0.copy()
+        x[:n] += rng.uniform(-CHECK_POSITION_SPAN, CHECK_POSITION_SPAN, n)
+        x[n:2 * n] = rng.uniform(-CHECK_SPEED_SPAN, CHECK_SPEED_SPAN, n)
+        u = rng.uniform(u_lo, u_hi, n)
+        mjp.reset(x)
+        mjp.hold(u)
+        gp.reset(x)
+        a, b = mjp.xdot(), gp.deriv(x, u, gp.p())
+        dev = float(np.max(np.abs(a - b)))
+        worst_abs = max(worst_abs, dev)
+        worst_rel = max(worst_rel, dev / max(float(np.max(np.abs(b))), np.finfo(float).tiny))
+    return DynamicsCheck(samples, worst_abs, worst_rel)
