@@ -326,6 +326,36 @@ def check_loop_single(model, values: Mapping[str, np.ndarray], values_single: Ma
     return lc, rs, rd
 
 
+# ------------------------------------------------------------------ processor in the loop
+def pil_perturbation(precision: str) -> float:
+    """The relative x(0) perturbation that measures the loop's sensitivity floor for a PIL check: the
+    double check's :data:`PERTURBATION`, or the real type's epsilon in single precision (as
+    :func:`check_loop_single`): a one-ulp difference of a libm result on the target (newlib against glibc)
+    is of that size, and the floor is what the closed loop makes of it."""
+    from . import precision as precision_mod
+
+    return PERTURBATION if precision == "double" else float(precision_mod.real(precision).eps)
+
+
+def check_pil(model, values: Mapping[str, np.ndarray], target: str, precision: str = "double",
+              rtol: float = LOOP_RTOL, atol: float = LOOP_ATOL, out_dir: Path | None = None,
+              reply_timeout_s: float | None = None) -> tuple[LoopCheck, RunResult, RunResult]:
+    """The controller on the emulated ``target`` (``safegen pil``) against the host C harness, the same
+    scenario, precision and parameters: per signal the worst deviation against max(atol, rtol * max|host|,
+    the loop's sensitivity floor), FLOOR_FACTOR x the deviation of host runs from x(0) scaled by
+    1 +- :func:`pil_perturbation` (the same rule as :func:`check_loop`).  Returns (check, pil run, host run)."""
+    from . import pil
+
+    kw = {} if reply_timeout_s is None else {"reply_timeout_s": reply_timeout_s}
+    rt = pil.run_pil(model, values, target, precision, out_dir=out_dir, **kw)
+    rh = build.run_c(model, values, precision=precision)
+    scales = signal_scales(model)
+    lc = compare_runs(rt, rh, rtol, atol, scales)
+    _apply_sensitivity_floor(lc, model, values, rh, pil_perturbation(precision), rtol, atol, scales,
+                             precision=precision)
+    return lc, rt, rh
+
+
 # ------------------------------------------------------------------ MuJoCo plant
 #: MuJoCo's and the declaration's dynamics of the same URDF may differ by this much, relative to the state
 #: derivative's largest entry (two recursive algorithms round differently; measured <= 3e-14 on the arms)

@@ -333,6 +333,11 @@ def cmd_check(args) -> int:
     from . import check
 
     m = _load(args.model)
+    if args.pil and args.plant != "generated":
+        raise ParameterError("--pil checks the controller on the target against the host harness on the generated "
+                             "plant: drop --plant")
+    if args.pil:
+        return _check_pil(m, args)
     if args.plant == "mujoco":
         return _check_mujoco(m, args)
     values = _values(m, args.set)
@@ -358,6 +363,30 @@ def cmd_check(args) -> int:
     ok &= lc.ok
     print("check: " + ("passed" if ok else "FAILED"))
     return 0 if ok else 1
+
+
+def _check_pil(m, args) -> int:
+    """`safegen check MODEL --pil TARGET`: the PIL run against the host C run of the same scenario."""
+    from . import check, pil, targets
+
+    values = _values(m, args.set, args.precision)
+    warning = targets.emulation_warning(args.pil, args.precision)
+    if warning:
+        _say(f"safegen: warning: {warning}")
+    machine = pil.machine_for(args.pil)
+    _say(f"{m.name}: closed loop, controller on {args.pil} (QEMU {machine.name}, {args.precision}) vs the host C "
+         f"harness ({m.scenario.steps(values)} steps; then host runs from a perturbed x(0) for the floor)")
+    lc, rt, _ = check.check_pil(m, values, args.pil, args.precision, rtol=args.rtol, atol=args.atol)
+    print(f"  status pil={lc.status_c} host={lc.status_py}; steps pil={lc.steps_c} host={lc.steps_py}; "
+          f"monitor counts equal: {lc.monitors_equal}")
+    print(f"  tolerance per signal: max({args.atol:g}, {args.rtol:g} * max|host|, floor); floor = "
+          f"{check.FLOOR_FACTOR:g} x the deviation of host runs from x(0) scaled by 1 +- "
+          f"{check.pil_perturbation(args.precision):g} (the loop's own sensitivity)")
+    _print_loop_table(lc, "worst |pil - host|", "max|host|", "  <-- exceeds")
+    ips = rt.extra["target"]["instructions_per_step"]
+    print(f"  instructions per step on {args.pil}: median {ips.get('median', '-')}, max {ips.get('max', '-')}")
+    print("check: " + ("passed" if lc.ok else "FAILED"))
+    return 0 if lc.ok else 1
 
 
 def _check_mujoco(m, args) -> int:
@@ -988,7 +1017,13 @@ def parser() -> argparse.ArgumentParser:
                                     "first second.")
     sp.add_argument("model")
     sp.add_argument("--plant", choices=("generated", "mujoco"), default="generated",
-                    help="mujoco: check the MuJoCo plant of an arm model (no mismatch) instead")
+                    help="mujoco: check the model's MuJoCo plant (no mismatch) instead")
+    sp.add_argument("--pil", choices=sorted(MACHINES), metavar="TARGET",
+                    help="instead: the controller on the emulated TARGET (" + ", ".join(sorted(MACHINES)) +
+                         "; `safegen pil`) against the host C harness over the same scenario, per signal against "
+                         "the loop's sensitivity floor (host runs from a perturbed x(0), as the C-vs-Python check; "
+                         "perturbed by float's epsilon with --precision single); shorten long scenarios with "
+                         "--set duration=S")
     add_set(sp)
     sp.add_argument("--rtol", type=float, default=1e-9, help="closed-loop relative tolerance (default 1e-9)")
     sp.add_argument("--atol", type=float, default=1e-12, help="closed-loop absolute tolerance (default 1e-12)")

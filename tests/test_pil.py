@@ -67,8 +67,14 @@ def _rel_dev(a: np.ndarray, b: np.ndarray) -> float:
     return float((np.abs(a - b).max(axis=0) / scale).max())
 
 
-@pytest.mark.parametrize("name, window", [("blf_cl_2dof", WINDOW), ("issblf_3dof", WINDOW),
-                                          ("cbf_reach_avoid", "duration=3")])   # cbf: 0.1 s period, 30 steps
+#: a short window of one model of every method family (chapters 2-7)
+FAMILY_WINDOWS = [("blf_cl_2dof", WINDOW), ("issblf_3dof", WINDOW),
+                  ("cbf_reach_avoid", "duration=3"),      # 0.1 s period: 30 steps
+                  ("ilcbf_outdoor", "duration=2"), ("rsrl_orp", "duration=0.2"), ("iadp_pendulum", "duration=0.2"),
+                  ("iadp_track_3dof", "duration=0.2")]
+
+
+@pytest.mark.parametrize("name, window", FAMILY_WINDOWS)
 def test_m7_double_matches_host(name, window, tmp_path):
     m = catalogue.load(name)
     values = _values(m, window)
@@ -111,6 +117,25 @@ def test_cli_pil_writes_target_section(tmp_path, capsys):
     assert tgt["image"]["flash_bytes"] > 0 and tgt["image"]["ram_bytes"] > 0
     out = capsys.readouterr().out
     assert "instructions per step" in out and "480 MHz" in out
+
+
+def test_check_pil_compares_with_the_host_run(capsys):
+    rc = cli.main(["check", "issblf_3dof", "--pil", "cortex-m7", "--set", "duration=0.1"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "check: passed" in out and "status pil=ok host=ok; steps pil=100 host=100" in out
+    assert "instructions per step on cortex-m7" in out
+
+
+def test_check_pil_floor_is_the_precisions_own():
+    from safegen import check, precision
+
+    assert check.pil_perturbation("double") == check.PERTURBATION
+    assert check.pil_perturbation("single") == precision.real("single").eps
+
+
+def test_check_pil_refuses_another_plant(capsys):
+    assert cli.main(["check", "issblf_3dof", "--pil", "cortex-m7", "--plant", "mujoco"]) == 2
+    assert "--pil" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------ faults
