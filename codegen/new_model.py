@@ -9,6 +9,7 @@ URDF or a choice the method cannot use leaves nothing behind.  ``safegen --model
 """
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import math
 import os
@@ -206,4 +207,5 @@ def write_declaration(method: str, urdf: str, *, name: str | None = None, ee: st
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-    return target, model
+    # the model was built from the temporary file: its notes name the file it now is
+    return target, dataclasses.replace(model, notes=model.notes.replace(tmp, str(target)))

@@ -11,6 +11,10 @@ Choices (the gains are those printed for Sec. 7.5; the rest is derived for the r
   through M^-1, and the incremental loop contracts when the eigenvalues of M^-1 G_bar^-1 lie in (0, 2)
   (Remark 7.1 for one joint: |1 - g_i / g_bar_i| < 1); they are real and positive (similar to the
   symmetric G_bar^-1/2 M^-1 G_bar^-1/2) and, by Gershgorin's theorem on G_bar^-1 M^-1, at most 1;
+* learned-increment bound: beta_i = BETA_ACCELERATION / g_bar_i per joint.  The printed beta = 0.1 N m
+  goes with the printed g_bar of 40-54 rad/(s^2 N m): the learned increment may change a joint's
+  acceleration by at most 0.1 x 54 = 5.4 rad/s^2 per sample.  One beta for every joint of a real arm gives
+  its light wrist (g_bar ~ 7600 on xarm7) 760 rad/s^2 per sample, and the run diverges within 2 s;
 * start: at rest at q_start, the first increment from the holding torque (gravity at q_start, as the drives
   report it; from u = 0 an arm under gravity falls);
 * sets: the tracking-error monitor records max |e1|; the safety monitor counts samples outside the URDF's
@@ -35,6 +39,10 @@ SECTION = "Sec. 7.5"
 SAMPLES = 200
 #: plausible joint acceleration [rad/s^2] (as iadp_track_3dof)
 ACC_MAX = 5e3
+#: the printed learned-increment bound beta [N m] and the largest printed g_bar [rad/(s^2 N m)] (Sec. 7.5)
+PRINTED_BETA, PRINTED_GBAR_MAX = 0.1, 54.0
+#: the acceleration change per sample the learned increment may make, beta_i g_bar_i [rad/s^2]
+BETA_ACCELERATION = PRINTED_BETA * PRINTED_GBAR_MAX
 
 
 def chapter7_model(name: str, pin_model, q_mid, amp, omega, *, duration: float = 20.0,
@@ -64,7 +72,7 @@ def chapter7_model(name: str, pin_model, q_mid, amp, omega, *, duration: float =
     scen = _scenario(name, x, n, q_start, k, w, lo, hi, duration, control_period,
                      plant_substeps(model, q_mid, k, control_period))
     ctrl = IadpTrackController(n, joint_names=names, gbar=tuple(np.round(gmax, 6).tolist()), k1=8.0, k2=8.0,
-                               Q=(300.0, 40000.0), cbar=200.0, beta=0.1, Gamma=(100.0, 4.0, 0.1, 16.0) * n, kt=0.2,
+                               Q=(300.0, 40000.0), cbar=200.0, beta=tuple(np.round(BETA_ACCELERATION / gmax, 9).tolist()), Gamma=(100.0, 4.0, 0.1, 16.0) * n, kt=0.2,
                                ke=0.01, P=10, record_every=10, tde_source=1, P_max=20,
                                u_init=tuple(np.round(u_hold, 9).tolist()))
     vmax = 3.0 * np.asarray(model.velocityLimit, float)

@@ -4,6 +4,7 @@ import json
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import safegen.models as catalogue
@@ -104,6 +105,34 @@ def test_new_iadp_track_on_a_urdf_written_here(isolated):
     assert summary["metrics"]["safety_violations"] == 0
     assert max(summary["metrics"]["max_abs_tracking_error"]) < 0.01
     assert main(["--models", "mine", "check", "my_iadp", "--set", "duration=1"]) == 0
+
+
+def test_iadp_track_bounds_each_joints_learned_acceleration_as_printed(isolated, capsys):
+    """The recipe's beta_i g_bar_i is the printed beta times the printed g_bar for every joint (a single beta
+    lets a light wrist's learned increment accelerate it hundreds of times more than the printed arm's);
+    the notes `safegen new` prints name the declaration it wrote, not a temporary file."""
+    from safegen.models import iadp_track_robots as rec
+
+    urdf = _urdf(isolated, ARM)
+    assert main(["new", "iadp_track", "--urdf", str(urdf), "--name", "my_beta", "--out", "mine"]) == 0
+    out = capsys.readouterr().out
+    notes = next(line for line in out.splitlines() if "notes:" in line)
+    assert "user model from mine/my_beta.py" in notes and ".my_beta-" not in out
+    assert main(["--models", "mine", "show", "my_beta", "--full"]) == 0     # registers the folder
+    capsys.readouterr()
+    model = catalogue.load("my_beta")
+    values = model.resolve({})
+    assert np.allclose(values["beta"] * values["gbar"], rec.PRINTED_BETA * rec.PRINTED_GBAR_MAX, rtol=1e-6)
+    assert np.all(model.resolve({"beta": 0.1})["beta"] == 0.1)     # a scalar sets every joint's
+
+
+@pytest.mark.slow
+def test_new_iadp_track_on_a_seven_joint_arm(isolated):
+    """xarm7 with all 7 joints: `safegen new iadp_track` runs with no edit and no violation (20 s)."""
+    assert main(["new", "iadp_track", "--urdf", "xarm7", "--out", "mine", "--duration", "20"]) == 0
+    assert main(["--models", "mine", "run", "iadp_track_xarm7", "--out", "run"]) == 0
+    summary = json.loads((isolated / "run" / "summary.json").read_text())
+    assert summary["status"] == "ok" and summary["metrics"]["safety_violations"] == 0
 
 
 def test_user_models_from_the_environment_and_an_entry_point(isolated, monkeypatch, capsys):

@@ -572,7 +572,8 @@ class IadpTrackController(ControllerMethod):
                   size=2 * n, low=0.0),
             Param("cbar", _vec(cbar, n), "-", "TDE-error weight: xi_oi = cbar_i |Delta_u_ib|", "(7.14)", size=n,
                   low=0.0),
-            Param("beta", beta, "N m", "bound |Delta_u_ib| <= beta", "(7.15), (7.45)", positive=True),
+            Param("beta", _vec(beta, n), "N m", "bound |Delta_u_ib| <= beta_i per joint (a scalar sets every "
+                  "joint's)", "(7.15), (7.45)", size=n, positive=True),
             *learning_params(self.N, Gamma=Gamma, kc=kt, ke=ke, P=P, record_every=record_every, W0=W0,
                              P_max=self.P_max, eq="(7.44)", ncrit=n, names=self.basis.names, W_max=W_max,
                              assumption="Assumption 7.2"),
@@ -733,18 +734,19 @@ class IadpTrackRuntime:
             vel, acc = tde.differentiate(q, s0.q_prev, s0.vel, s0.acc, h, s0.fc, s0.k == 0)
         qd, qdd, qddd = ref[:n], ref[n:2 * n], ref[2 * n:3 * n]
         e1, e2 = q - qd, vel - qdd
-        beta, pol = np.array([scalar(v, "beta")]), scalar(v, "policy")
+        pol = scalar(v, "policy")
         rec = s0.rec_phase == 0
         P = int(scalar(v, "P"))
         s = s0.copy()
         du_f, du_b, resid, lmin = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+        violated = False
         for i in range(n):
             k1, k2, gb = v["k1"][i], v["k2"][i], v["gbar"][i]
             du_f[i] = (qddd[i] - acc[i] - k1 * e1[i] - k2 * e2[i]) / gb            # (7.10)
             F, G, K = (np.asarray(o, float) for o in self.f_terms(np.array([e1[i], e2[i]]), k1, k2, gb,
                                                                    v["Q"][2 * i:2 * i + 2]))
             F, K = F.reshape(-1), float(K.reshape(-1)[0])
-            cbar = v["cbar"][i]
+            cbar, beta = v["cbar"][i], v["beta"][i:i + 1]
             mem = s0.mems[i]
             Y, Th, d, z, r = self.learner.eval(F, G, K, np.zeros(1), mem.W, beta, cbar, pol)
             res = self.learner.learn(mem, Y, Th, (F, G, K, np.zeros(1)), rec, P, v["kc"][i], v["ke"][i],
@@ -753,6 +755,8 @@ class IadpTrackRuntime:
                 return status.NUMERIC, s0.u_last.copy()
             s.mems[i], lmin[i] = res[0], res[1]
             du_b[i], resid[i] = d[0], r[0]
+            if abs(du_b[i]) > beta[0]:
+                violated = True
         on = 1.0 if int(scalar(v, "critic")) == 1 else 0.0
         if tde.sync_enabled(v):
             s.sy1, s.sy2 = tde.synchronise(s0.u_last, s0.u_prev2, s0.sy1, s0.sy2, s0.fc)
@@ -763,7 +767,7 @@ class IadpTrackRuntime:
         if not (np.all(np.isfinite(u)) and all(np.all(np.isfinite(mm.W)) for mm in s.mems)):
             return status.NONFINITE_OUTPUT, s0.u_last.copy()
         u, limited = guards.limit_command(v, u)    # u_i,0 of the next step is the applied torque
-        if np.any(np.abs(du_b) > beta[0]):
+        if violated:
             s.input_violations += 1
         s.q_prev, s.vel, s.acc = q.copy(), vel, acc
         s.e1, s.e2, s.du_f, s.du_b, s.resid, s.buffer_lmin = e1, e2, du_f, du_b, resid, lmin

@@ -94,7 +94,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"Q", offsetof(sg_params_t, ctrl.Q), 6, 0},
     {"W0", offsetof(sg_params_t, ctrl.W0), 12, 0},
     {"W_max", offsetof(sg_params_t, ctrl.W_max), 1, 0},
-    {"beta", offsetof(sg_params_t, ctrl.beta), 1, 0},
+    {"beta", offsetof(sg_params_t, ctrl.beta), 3, 0},
     {"cbar", offsetof(sg_params_t, ctrl.cbar), 3, 0},
     {"circle_centres", offsetof(sg_params_t, scen.circle_centres), 6, 0},
     {"circle_period", offsetof(sg_params_t, scen.circle_period), 1, 0},

@@ -158,8 +158,10 @@ int iadp_track_3dof_param_check(const iadp_track_3dof_params_t *p)
         }
     }
     /* beta: finite, > 0 */
-    if (!(sg_isfinite(p->beta) && p->beta > 0.0)) {
-        return 5;
+    for (i = 0; i < 3; ++i) {
+        if (!(sg_isfinite(p->beta[i]) && p->beta[i] > 0.0)) {
+            return 5;
+        }
     }
     /* Gamma: finite, > 0 */
     for (i = 0; i < 12; ++i) {
@@ -674,7 +676,7 @@ int iadp_track_3dof_step(const iadp_track_3dof_params_t *p, iadp_track_3dof_stat
         w->arg[2] = &w->K;
         w->arg[3] = &w->off;
         w->arg[4] = s->crit[i].W;
-        w->arg[5] = &p->beta;
+        w->arg[5] = &p->beta[i];
         w->arg[6] = &p->cbar[i];
         w->arg[7] = &pol;
         w->res[0] = w->Y;
@@ -686,7 +688,7 @@ int iadp_track_3dof_step(const iadp_track_3dof_params_t *p, iadp_track_3dof_stat
             return IADP_TRACK_3DOF_STATUS_NUMERIC_FAILURE;
         }
         rc = sg_learn(&s->crit[i], &w->crit[i], w->Y, w->Theta, w->F, w->G, w->K, &w->off, record, p->P, p->kc[i],
-                      p->ke[i], p->Gamma + i * NB, h, p->W_max, &p->beta, p->cbar[i], pol, w, &w->lmin[i], &lmax,
+                      p->ke[i], p->Gamma + i * NB, h, p->W_max, &p->beta[i], p->cbar[i], pol, w, &w->lmin[i], &lmax,
                       &rank);
         if (rc != IADP_TRACK_3DOF_STATUS_OK) {
             return rc;
@@ -704,7 +706,7 @@ int iadp_track_3dof_step(const iadp_track_3dof_params_t *p, iadp_track_3dof_stat
     }
     for (i = 0; i < NJ; ++i) {
         w->u[i] = (sync ? w->sy2[i] : s->u_last[i]) + w->du_f[i] + on * w->du_b[i];         /* (7.46) */
-        if (fabs(w->du_b[i]) > p->beta) {
+        if (fabs(w->du_b[i]) > p->beta[i]) {
             viol = 1;
         }
     }

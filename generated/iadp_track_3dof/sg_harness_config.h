@@ -85,7 +85,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"Q", offsetof(sg_params_t, ctrl.Q), 6, 0},
     {"W0", offsetof(sg_params_t, ctrl.W0), 12, 0},
     {"W_max", offsetof(sg_params_t, ctrl.W_max), 1, 0},
-    {"beta", offsetof(sg_params_t, ctrl.beta), 1, 0},
+    {"beta", offsetof(sg_params_t, ctrl.beta), 3, 0},
     {"cbar", offsetof(sg_params_t, ctrl.cbar), 3, 0},
     {"cmd_max", offsetof(sg_params_t, ctrl.cmd_max), 3, 0},
     {"cmd_min", offsetof(sg_params_t, ctrl.cmd_min), 3, 0},
