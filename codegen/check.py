@@ -98,6 +98,7 @@ def check_functions(model, samples: int = 200, seed: int = 0, root: Path | None 
     so singular points of a barrier are avoided only by chance; relative errors are measured
     against max(1, |reference|).
     """
+    build.require_current(model, root, generate=True)     # a user model's sources are generated on demand
     build.make(model, "kernels", root)
     libdir = build.model_dir(model, root) / "build"
     rng = np.random.default_rng(seed)

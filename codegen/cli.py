@@ -668,7 +668,7 @@ def cmd_new(args) -> int:
     _say(f"checking {args.urdf} and deriving {args.method} for it (the symbolic dynamics take a moment) ...")
     path, m = new_model.write_declaration(args.method, args.urdf, name=args.name, ee=args.ee, lock=args.lock,
                                           out=Path(args.out), rate=args.rate, duration=args.duration,
-                                          force=args.force)
+                                          force=args.force, friction=args.friction)
     print(f"wrote {path}: model {m.name}, {m.title}")
     print(f"  {m.plant.nu} controlled joints; every choice is commented in the file")
     print(f"  notes: {m.notes}")
@@ -827,6 +827,10 @@ def parser() -> argparse.ArgumentParser:
                                                                  "(default 1000)")
     sp.add_argument("--duration", type=float, default=60.0, help="scenario length [s] (default 60)")
     sp.add_argument("--force", action="store_true", help="replace an existing file")
+    sp.add_argument("--friction", choices=("viscous", "viscous+coulomb"), default="viscous",
+                    help="cl_blf: the friction the regressor learns; viscous (default) or viscous+coulomb, which "
+                         "adds a smoothed Coulomb column fc tanh(q'/v) per joint (real drives have dry friction: "
+                         "without the column it biases the other estimates)")
     sp.set_defaults(fn=cmd_new)
 
     sp = sub.add_parser("show", help="a model's parameters (default, unit, meaning, equation)")

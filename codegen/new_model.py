@@ -112,7 +112,9 @@ def last_moving_body(robot) -> str:
 
 def render(method: str, name: str, urdf_text: str, robot_label: str, lock: dict, choices: Choices,
            control_period: float, duration: float, file_name: str, ee: str | None = None,
-           ee_link: str | None = None) -> str:
+           ee_link: str | None = None, friction: str = "viscous") -> str:
+    from safegen.models.blf_cl_robots import COULOMB_SMOOTHING
+
     env = export.environment()
     return env.get_template(f"new/{method}.py.j2").render(
         name=name, urdf=urdf_text, robot_label=robot_label, lock=lock, joints=list(choices.joints), ee=ee,
@@ -121,7 +123,8 @@ def render(method: str, name: str, urdf_text: str, robot_label: str, lock: dict,
         lower=list(choices.lower), upper=list(choices.upper), unlimited=list(choices.unlimited),
         q_mid=list(choices.q_mid), amp=list(choices.amp), omega=list(choices.omega), amp_max=AMP_MAX,
         control_period=repr(float(control_period)), rate_hz=f"{1.0 / control_period:g}",
-        duration=repr(float(duration)), version=__version__, file_name=file_name)
+        duration=repr(float(duration)), version=__version__, file_name=file_name, friction=friction,
+        coulomb_smoothing=repr(COULOMB_SMOOTHING))
 
 
 def _check_square_task(robot, ee: str, where: str) -> None:
@@ -153,7 +156,7 @@ def _build_from(path: Path, name: str):
 
 def write_declaration(method: str, urdf: str, *, name: str | None = None, ee: str | None = None,
                       lock: Sequence[str] = (), out: Path = Path("models"), rate: float = 1000.0,
-                      duration: float = 60.0, force: bool = False) -> tuple[Path, object]:
+                      duration: float = 60.0, force: bool = False, friction: str = "viscous") -> tuple[Path, object]:
     """Check, choose, render, build and validate; then write ``out/<name>.py``.  Returns (path, model)."""
     import pinocchio as pin
 
@@ -167,6 +170,13 @@ def write_declaration(method: str, urdf: str, *, name: str | None = None, ee: st
         raise ParameterError(f"unknown method {method!r}; methods: {', '.join(METHODS)}")
     if not (rate > 0 and math.isfinite(rate)) or not (duration > 0 and math.isfinite(duration)):
         raise ParameterError("--rate and --duration must be positive numbers")
+    from safegen.models.blf_cl_robots import FRICTION_MODELS
+
+    if friction not in FRICTION_MODELS:
+        raise ParameterError(f"--friction {friction}: expected one of {', '.join(FRICTION_MODELS)}")
+    if friction != "viscous" and method != "cl_blf":
+        raise ParameterError(f"--friction {friction}: only cl_blf learns its friction (a regressor column per "
+                             f"coefficient); {method} takes its plant's friction from the URDF as it is")
     urdf_text, path = resolve_urdf(urdf)
     name = name or default_name(urdf, method)
     if not (name.isidentifier() and name.lower() == name):
@@ -192,7 +202,7 @@ def write_declaration(method: str, urdf: str, *, name: str | None = None, ee: st
     lock_values = {j: float(robots.lock_value(full, full.getJointId(j))[0]) for j in lock}
     choices = reference_choices(robot)
     text = render(method, name, urdf_text, urdf if urdf_text == urdf else path.name, lock_values, choices,
-                  1.0 / rate, duration, str(target), ee=ee, ee_link=ee or last_moving_body(robot))
+                  1.0 / rate, duration, str(target), ee=ee, ee_link=ee or last_moving_body(robot), friction=friction)
     Path(out).mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{name}-", suffix=".py", dir=out)
     try:

@@ -48,13 +48,29 @@ def _pin_model(name: str):
     return model
 
 
+#: the friction models a chapter-2 regressor can carry: viscous per joint, or viscous plus Coulomb
+#: friction smoothed as fc tanh(q' / coulomb_smoothing) (``safegen.rigidbody.symbolic.friction_torque``)
+FRICTION_MODELS = ("viscous", "viscous+coulomb")
+#: the joint speed [rad/s] over which the smoothed Coulomb term tanh(q' / v) turns from -fc to +fc: below
+#: the reference speeds of the generated scenarios (>= 0.1 rad/s away from the reversals), above the
+#: speeds a 1 kHz loop resolves (the term's slope fc / v enters the plant's stiffness)
+COULOMB_SMOOTHING = 0.05
+
+
 @lru_cache(maxsize=None)
-def robot_dynamics(name: str, model=None):
+def robot_dynamics(name: str, model=None, friction: str = "viscous", coulomb_smoothing: float = COULOMB_SMOOTHING):
     """(Pinocchio model, symbolic manipulator in base parameters, the base-parameter map, true theta_b) of a
-    catalogue robot by name, or of ``model``."""
+    catalogue robot by name, or of ``model``; ``friction``: one of :data:`FRICTION_MODELS` (the Coulomb
+    coefficients' true values are the URDF's ``<dynamics friction>``)."""
+    from safegen.errors import DeclarationError
+
+    if friction not in FRICTION_MODELS:
+        raise DeclarationError(f"friction {friction!r}: expected one of {', '.join(FRICTION_MODELS)}")
     model = _pin_model(name) if model is None else model
-    manip, base = base_params.base_manipulator_from_pinocchio(model, name, friction="viscous", gravity=True)
-    theta_b = base.to_base(true_parameters(model, "viscous"))
+    smoothing = {"coulomb_smoothing": float(coulomb_smoothing)} if friction == "viscous+coulomb" else {}
+    manip, base = base_params.base_manipulator_from_pinocchio(model, name, friction=friction, gravity=True,
+                                                              **smoothing)
+    theta_b = base.to_base(true_parameters(model, friction))
     return model, manip, base, theta_b
 
 
@@ -64,7 +80,7 @@ def rigid_body_plant(manip, theta_b) -> Plant:
     x = ca.vertcat(manip.q, manip.qd)
     xdot = ca.vertcat(manip.qd, manip.forward_dynamics(tau))
     prm = Param("theta_true", tuple(theta_b.tolist()), "mixed", "true base parameters theta_b* = K theta* of "
-                "the URDF (inertial + viscous friction)", "Sec. 2.1", role="plant", size=manip.m)
+                "the URDF (inertial + friction)", "Sec. 2.1", role="plant", size=manip.m)
     n = manip.n
     return Plant(manip.name, x, tau, xdot, (prm,), (manip.theta,),
                  state_names=tuple(f"q{i + 1}" for i in range(n)) + tuple(f"qd{i + 1}" for i in range(n)),
@@ -119,12 +135,14 @@ def plant_substeps(model, q_mid, amp, h: float) -> int:
 
 def chapter2_model(name: str, robot: str, q_mid, amp, omega, duration: float, pin_model=None,
                    capacity: int | None = None, control_period: float = 1e-3, title: str | None = None,
-                   notes: str | None = None, mujoco: MujocoArm | None = None) -> Model:
+                   notes: str | None = None, mujoco: MujocoArm | None = None, friction: str = "viscous",
+                   coulomb_smoothing: float = COULOMB_SMOOTHING) -> Model:
     """The chapter-2 scenario on any serial robot (``pin_model``, or the catalogue's ur5/panda);
+    ``friction``: the regressor's (and the plant's) friction model, :data:`FRICTION_MODELS`;
     ``capacity``: the history stack's compile-time size (default 2 max(P, m), see ``ClBlfController``);
     ``control_period``: the sampling period the gain k2 is derived for (:func:`_k2_for`); ``mujoco``: the
     robot as a MuJoCo plant for a ``pin_model`` (the catalogue robots declare theirs)."""
-    model, manip, base, theta_b = robot_dynamics(robot, pin_model)
+    model, manip, base, theta_b = robot_dynamics(robot, pin_model, friction, coulomb_smoothing)
     n = manip.n
     q_mid, amp, omega = (np.asarray(v, float) for v in (q_mid, amp, omega))
     lo, hi = model.lowerPositionLimit, model.upperPositionLimit

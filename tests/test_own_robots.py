@@ -4,6 +4,7 @@ import json
 import textwrap
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -124,6 +125,39 @@ def test_iadp_track_bounds_each_joints_learned_acceleration_as_printed(isolated,
     values = model.resolve({})
     assert np.allclose(values["beta"] * values["gbar"], rec.PRINTED_BETA * rec.PRINTED_GBAR_MAX, rtol=1e-6)
     assert np.all(model.resolve({"beta": 0.1})["beta"] == 0.1)     # a scalar sets every joint's
+
+
+def test_new_cl_blf_with_coulomb_friction_learns_a_column_per_joint(isolated, capsys):
+    """`safegen new cl_blf --friction viscous+coulomb`: the regressor gains a smoothed Coulomb column per
+    joint, Y(q, q', q'') theta_b equals Pinocchio's RNEA plus fv q' + fc tanh(q' / v) at random points,
+    and the generated C passes `safegen check` (per function and in closed loop)."""
+    import pinocchio as pin
+
+    from safegen.models import blf_cl_robots as rec
+
+    urdf = _urdf(isolated, ARM.replace('<dynamics damping="0.1"/>', '<dynamics damping="0.1" friction="0.3"/>'))
+    assert main(["new", "cl_blf", "--urdf", str(urdf), "--name", "my_dry", "--out", "mine",
+                 "--friction", "viscous+coulomb", "--duration", "2"]) == 0
+    assert main(["--models", "mine", "show", "my_dry"]) == 0
+    capsys.readouterr()
+    model = catalogue.load("my_dry")
+    robot = pin.buildModelFromUrdf(str(urdf))
+    _, manip, base, theta_b = rec.robot_dynamics("my_dry", robot, "viscous+coulomb")
+    n = robot.nv
+    assert [nm for nm in base.names if nm.startswith("fc")] == ["fc1", "fc2"]
+    assert model.plant.params[0].size == manip.m == len(base.names)
+    qdd = ca.SX.sym("qdd", n)
+    f = ca.Function("Ytheta", [manip.q, manip.qd, qdd, manip.theta], [manip.Y(qdd) @ manip.theta])
+    rng = np.random.default_rng(3)
+    data = robot.createData()
+    for _ in range(5):
+        q, qd, a = (rng.uniform(-1, 1, n) for _ in range(3))
+        expected = pin.rnea(robot, data, q, qd, a) + 0.1 * qd + 0.3 * np.tanh(qd / rec.COULOMB_SMOOTHING)
+        assert np.allclose(np.asarray(f(q, qd, a, theta_b)).ravel(), expected, rtol=1e-10, atol=1e-12)
+    assert main(["--models", "mine", "check", "my_dry", "--set", "duration=0.5", "--samples", "20"]) == 0
+    assert main(["new", "iss_blf", "--urdf", str(urdf), "--ee", "tool", "--name", "x", "--out", "mine",
+                 "--friction", "viscous+coulomb"]) == 2
+    assert "only cl_blf learns its friction" in capsys.readouterr().err
 
 
 @pytest.mark.slow
