@@ -634,6 +634,25 @@ class MujocoPlant:
 
 
 @dataclass(frozen=True)
+class MujocoTool:
+    """A massless tool the arm holds, as MuJoCo bodies: on the body ``parent`` a hinge about ``axis`` (the
+    grasp angle, plant state ``angle_state``) carries a slide along the hinge's x axis (the tool length,
+    plant state ``length_state``) with a site at the tip.  Both are states MuJoCo does not integrate: their
+    joints follow the declared states and rates every sub-step (kinematically: the tool has no mass).
+
+    With a tool the task measurement comes from MuJoCo: the sensor's position, velocity and acceleration
+    rows (``ch3.task_sensor``: ``[p + noise, p', p'']`` of ``len(axes)`` world axes) are the tip site's
+    position, velocity and acceleration in MuJoCo, plus the declared sensor's noise."""
+
+    parent: str
+    angle_state: str
+    length_state: str
+    axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    #: the world axes the task position is measured along (x, y for a planar arm)
+    axes: tuple[int, ...] = (0, 1)
+
+
+@dataclass(frozen=True)
 class MujocoArm(MujocoPlant):
     """How the plant of a model is built as a MuJoCo model of the same serial robot.
 
@@ -662,6 +681,8 @@ class MujocoArm(MujocoPlant):
     realistic_armature: float = -0.1
     realistic_payload: float = 0.2
     notes: str = ""
+    #: a massless tool held at ``tool.parent`` (its states are plant states MuJoCo does not have)
+    tool: MujocoTool | None = None
 
     def __post_init__(self) -> None:
         for name, role in self.param_roles:
@@ -692,6 +713,12 @@ class MujocoArm(MujocoPlant):
         missing = sorted({p.name for p in plant.params} - {nm for nm, _ in self.param_roles})
         if missing:
             raise DeclarationError(f"MuJoCo plant: no role for plant parameter(s) {missing}")
+        if self.tool is not None:
+            extra = list(plant.state_names[2 * n:])
+            for st in (self.tool.angle_state, self.tool.length_state):
+                if st not in extra:
+                    raise DeclarationError(f"MuJoCo plant: tool state {st!r} is not one of the states MuJoCo does "
+                                           f"not have ({', '.join(extra) or 'none'})")
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,8 @@ import numpy as np
 from safegen.params import Param
 from safegen.rigidbody.robots import PROJECT_URDF_DIR, load_urdf
 from safegen.rigidbody.symbolic import SymbolicTree, manipulator_from_pinocchio, true_parameters
-from safegen.spec import Claim, CommandLimits, Monitor, MujocoArm, Plant, Scenario, standard_scenario_params
+from safegen.spec import (Claim, CommandLimits, Monitor, MujocoArm, MujocoTool, Plant, Scenario,
+                          standard_scenario_params)
 
 from . import ch3
 
@@ -143,6 +144,8 @@ def issblf_tool_2dof():
                                           param_roles=(("tool_length_rate", "extra_state_rate"),
                                                        ("tool_angle_rate", "extra_state_rate")),
                                           ee_link="wrist", gravity=(0.0, -9.81, 0.0),
-                                          notes="the tool is massless: its length and angle are integrated beside "
-                                                "MuJoCo"))
+                                          tool=MujocoTool(parent="wrist", angle_state="qt", length_state="lt"),
+                                          notes="the tool is a massless MuJoCo body on the wrist (a hinge for its "
+                                                "grasp angle, a slide for its length, following the drifting "
+                                                "tool states); the measured tip is MuJoCo's"))
     return ch3.with_tasks(model, TASKS)

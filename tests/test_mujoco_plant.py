@@ -138,3 +138,33 @@ def test_realistic_preset_is_derived_from_the_model_and_its_nominal_run():
     assert np.all(mj["mj_damping"] == 0.0) and mj["mj_payload_mass"][0] == m.mujoco.realistic_payload
     with pytest.raises(ParameterError, match="--mismatch"):
         mujoco_arm.resolve(m, values, {}, preset="optimistic")
+
+
+def test_the_tool_is_a_mujoco_body_that_follows_the_tool_states():
+    """issblf_tool_2dof's massless tool: MuJoCo bodies on the wrist whose joints follow the drifting tool
+    states every sub-step, and the measured tip is MuJoCo's tip site (equal to the declared kinematics)."""
+    m, values, plant = _plant("issblf_tool_2dof")
+    x0 = m.initial_state(values)
+    plant.reset(x0)
+    plant.hold(np.array([1.0, -0.5]))
+    for _ in range(20):
+        plant.substep(1e-3)
+    tl = plant._tool
+    lt, qt = plant.x[m.plant.state_names.index("lt")], plant.x[m.plant.state_names.index("qt")]
+    assert plant.d.qpos[tl["qadr"]] == pytest.approx([qt, lt], abs=0.0)
+    assert lt == pytest.approx(x0[4] - 20e-3 * float(values["tool_length_rate"][0]), rel=1e-12)
+    pos, _, _ = plant.tool_tip()
+    wrist = plant.d.xpos[plant.m.body("wrist").id][:2]
+    phi = plant.x[0] + plant.x[1] + qt
+    assert pos == pytest.approx(wrist + lt * np.array([np.cos(phi), np.sin(phi)]), abs=1e-12)
+
+
+def test_a_tool_on_a_state_mujoco_integrates_is_refused():
+    import dataclasses
+
+    from safegen.spec import MujocoTool
+
+    m = catalogue.load("issblf_tool_2dof")
+    with pytest.raises(DeclarationError, match="tool state 'q1'"):
+        dataclasses.replace(m.mujoco, tool=MujocoTool(parent="wrist", angle_state="q1", length_state="lt")
+                            ).check_against(m.plant)

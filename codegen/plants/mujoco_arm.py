@@ -44,6 +44,15 @@ SECTION = "MuJoCo plant"
 #: the body names safegen adds to the robot
 PAYLOAD_BODY = "sg_payload"
 UNMODELLED_BODY = "sg_unmodelled_payload"
+#: the bodies, joints and tip site of a declared massless tool (``spec.MujocoTool``)
+TOOL_BODY, TOOL_TIP_BODY = "sg_tool", "sg_tool_tip"
+TOOL_ANGLE_JOINT, TOOL_LENGTH_JOINT, TOOL_TIP_SITE = "sg_tool_angle", "sg_tool_length", "sg_tool_tip"
+#: MuJoCo needs a mass on a body with joints: the tool's is so small that its weight changes the arm's
+#: accelerations by about 1e-13 of their size (measured; the dynamics check's tolerance is 1e-9); its
+#: joints follow the declared states every sub-step, and an armature (rotor inertia on the joint's own
+#: diagonal, which couples nothing) keeps MuJoCo from accelerating them in between
+TOOL_MASS = 1e-14
+TOOL_ARMATURE = 1.0
 
 
 def mismatch_params(decl) -> tuple[Param, ...]:
@@ -146,7 +155,8 @@ def realistic_preset(model, values: Mapping[str, np.ndarray]) -> dict[str, objec
         q0 = model.initial_state(values)[:n]
         d.qpos[[m.jnt_qposadr[m.joint(j).id] for j in decl.joints]] = q0
         mujoco.mj_forward(m, d)
-        arm = -arm * float(np.min(np.diag(mass_matrix(m, d))))
+        dofs = [m.jnt_dofadr[m.joint(j).id] for j in decl.joints]      # the arm's (not a tool's) joints
+        arm = -arm * float(np.min(np.diag(mass_matrix(m, d))[dofs]))
     return {"mj_armature": [arm] * n, "mj_frictionloss": (COULOMB_FRACTION * peak).tolist(),
             "mj_damping": [0.0] * n, "mj_payload_mass": decl.realistic_payload}
 
@@ -281,6 +291,8 @@ def build_mjmodel(decl, mj: Mapping[str, np.ndarray], timestep: float, payload_m
     if decl.payload_link is not None:
         b = spec.body(decl.payload_link).add_body(name=PAYLOAD_BODY)
         b.explicitinertial, b.mass, b.inertia = True, float(payload_mass), [0.0, 0.0, 0.0]
+    if decl.tool is not None:
+        _add_tool(spec, decl.tool, bodies)
     b = spec.body(decl.ee_link).add_body(name=UNMODELLED_BODY)
     b.explicitinertial, b.mass = True, float(mj["mj_payload_mass"][0])
     b.inertia = [float(mj["mj_payload_inertia"][0])] * 3
@@ -296,6 +308,24 @@ def build_mjmodel(decl, mj: Mapping[str, np.ndarray], timestep: float, payload_m
         return spec.compile()
     except Exception as exc:  # MuJoCo's compiler error names the element
         raise DeclarationError(f"MuJoCo plant: {Path(decl.urdf).name} does not compile: {exc}") from None
+
+
+def _add_tool(spec, tool, bodies) -> None:
+    """The tool of ``spec.MujocoTool``: a hinge body on ``tool.parent``, a slide body on it along the
+    hinge's x axis, a site at the slide body's origin (the tip)."""
+    import mujoco
+
+    if tool.parent not in bodies:
+        raise DeclarationError(f"MuJoCo plant: the tool's parent {tool.parent} is not a body of the robot")
+    hinge = spec.body(tool.parent).add_body(name=TOOL_BODY)
+    hinge.add_joint(name=TOOL_ANGLE_JOINT, type=mujoco.mjtJoint.mjJNT_HINGE, axis=list(tool.axis),
+                    armature=TOOL_ARMATURE)
+    tip = hinge.add_body(name=TOOL_TIP_BODY)
+    tip.add_joint(name=TOOL_LENGTH_JOINT, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[1.0, 0.0, 0.0],
+                  armature=TOOL_ARMATURE)
+    tip.add_site(name=TOOL_TIP_SITE)
+    for b in (hinge, tip):
+        b.explicitinertial, b.mass, b.inertia = True, TOOL_MASS, [TOOL_MASS] * 3
 
 
 class MujocoArmPlant:
@@ -334,6 +364,51 @@ class MujocoArmPlant:
         self.u = np.zeros(n)             # the command of the current period
         self._pending = np.zeros(n)      # the command of the last period (mj_delay = 1)
         self.extra = np.zeros(self.nextra)
+        self._tool = self._tool_layout(decl.tool, pl) if decl.tool is not None else None
+
+    # ------------------------------------------------------------ tool
+    def _tool_layout(self, tool, pl) -> dict:
+        """Where the tool's states sit in ``extra`` and its joints in MuJoCo's qpos/qvel."""
+        if self._sensor is None or self._sensor.size1_out(0) != 3 * len(tool.axes):
+            raise DeclarationError("MuJoCo plant: a tool needs the task sensor [p, p', p''] of its tip "
+                                   f"({3 * len(tool.axes)} rows)")
+        extra = list(pl.state_names[2 * self.n:])
+        joints = [self.m.joint(j).id for j in (TOOL_ANGLE_JOINT, TOOL_LENGTH_JOINT)]
+        return {"extra": [extra.index(tool.angle_state), extra.index(tool.length_state)],
+                "qadr": [int(self.m.jnt_qposadr[j]) for j in joints],
+                "vadr": [int(self.m.jnt_dofadr[j]) for j in joints],
+                "site": self.m.site(TOOL_TIP_SITE).id, "axes": list(tool.axes)}
+
+    def _sync_tool(self) -> None:
+        """The tool joints at the declared tool states and rates (the tool is kinematic)."""
+        if self._tool is None:
+            return
+        rates = np.asarray(self._extra_fn(self._x_declared(), self.u, self.p()), float).reshape(-1)
+        for e, qa, va in zip(self._tool["extra"], self._tool["qadr"], self._tool["vadr"]):
+            self.d.qpos[qa] = self.extra[e]
+            self.d.qvel[va] = rates[e]
+
+    def _x_declared(self) -> np.ndarray:
+        return np.concatenate([self.d.qpos[self.qadr], self.d.qvel[self.vadr], self.extra])
+
+    def tool_tip(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """MuJoCo's tool-tip position, velocity and acceleration along the task axes at the current state
+        under the applied torque (the tool's own rates are constant: its joints do not accelerate)."""
+        self.xdot()                                  # mj_forward at the current state
+        return self._tip_after_forward()
+
+    def _tip_after_forward(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        mj, tl = self._mujoco, self._tool
+        for va in tl["vadr"]:
+            self.d.qacc[va] = 0.0
+        mj.mj_rnePostConstraint(self.m, self.d)
+        vel, acc = np.zeros(6), np.zeros(6)
+        mj.mj_objectVelocity(self.m, self.d, mj.mjtObj.mjOBJ_SITE, tl["site"], vel, 0)
+        mj.mj_objectAcceleration(self.m, self.d, mj.mjtObj.mjOBJ_SITE, tl["site"], acc, 0)
+        ax = tl["axes"]
+        # MuJoCo's accelerations carry gravity as the base's acceleration (the RNE convention): remove it
+        acc_lin = acc[3:] + np.asarray(self.m.opt.gravity, float)
+        return self.d.site_xpos[tl["site"]][ax].copy(), vel[3:][ax], acc_lin[ax]
 
     # ------------------------------------------------------------ parameters
     def _payload(self) -> float:
@@ -372,6 +447,7 @@ class MujocoArmPlant:
         self.u = np.zeros(self.n)
         self._pending = np.zeros(self.n)
         self._apply()
+        self._sync_tool()
         mj.mj_forward(self.m, self.d)
 
     @property
@@ -401,6 +477,7 @@ class MujocoArmPlant:
         if self.nextra:
             self.extra = self._rk4_extra(hs)
         self._mujoco.mj_step(self.m, self.d)
+        self._sync_tool()
 
     def _rk4_extra(self, hs: float) -> np.ndarray:
         """RK4 on the extra states with the joint states frozen at the sub-step's start (exact for
@@ -427,7 +504,13 @@ class MujocoArmPlant:
     def measure(self, t: float, sp: np.ndarray, w: np.ndarray) -> np.ndarray | None:
         if self._sensor is None:
             return None
-        return np.asarray(self._sensor(t, self.x, self.xdot(), self.p(), sp, w), float).reshape(-1)
+        x, xd, p = self.x, self.xdot(), self.p()
+        y = np.asarray(self._sensor(t, x, xd, p, sp, w), float).reshape(-1)
+        if self._tool is None:
+            return y
+        # the tip from MuJoCo's bodies; the declared sensor's noise (its output with w minus without) on top
+        noise = y - np.asarray(self._sensor(t, x, xd, p, sp, np.zeros_like(w)), float).reshape(-1)
+        return np.concatenate(self._tip_after_forward()) + noise
 
     def constraint_torque(self) -> np.ndarray:
         """The joint torque of MuJoCo's constraints at the current state (the Coulomb friction)."""
@@ -448,11 +531,15 @@ def check_dynamics(model, values: Mapping[str, np.ndarray], mj: Mapping[str, np.
                    samples: int = 200, seed: int = 0):
     """MuJoCo's state derivative against the generated plant's at random states and torques: positions
     within :data:`CHECK_POSITION_SPAN` of x(0), speeds within +-:data:`CHECK_SPEED_SPAN`, torques within
-    the command limits (+-:data:`CHECK_TORQUE_SPAN` if none)."""
+    the command limits (+-:data:`CHECK_TORQUE_SPAN` if none).  With a tool (``spec.MujocoTool``) also the
+    measurement, MuJoCo's tool tip against the declared sensor (noise-free), in the same worst figures."""
     from ..check import DynamicsCheck
     from .generated import GeneratedPlant
 
     mjp, gp = MujocoArmPlant(model, values, mj), GeneratedPlant(model, values)
+    sensor = model.sensor
+    sp = np.concatenate([np.asarray(values[nm], float).reshape(-1) for nm in sensor.param_names]) \
+        if sensor is not None and sensor.param_names else np.zeros(0)
     n, rng = mjp.n, np.random.default_rng(seed)
     lim = model.command_limits
     u_lo, u_hi = ((np.array(lim.cmd_min), np.array(lim.cmd_max)) if lim is not None
@@ -467,8 +554,13 @@ def check_dynamics(model, values: Mapping[str, np.ndarray], mj: Mapping[str, np.
         mjp.reset(x)
         mjp.hold(u)
         gp.reset(x)
-        a, b = mjp.xdot(), gp.deriv(x, u, gp.p())
-        dev = float(np.max(np.abs(a - b)))
-        worst_abs = max(worst_abs, dev)
-        worst_rel = max(worst_rel, dev / max(float(np.max(np.abs(b))), np.finfo(float).tiny))
+        pairs = [(mjp.xdot(), gp.deriv(x, u, gp.p()))]
+        if mjp._tool is not None:
+            w = np.zeros(sensor.noise.shape[0])
+            gp.hold(u)
+            pairs.append((mjp.measure(0.0, sp, w), gp.measure(0.0, sp, w)))
+        for a, b in pairs:
+            dev = float(np.max(np.abs(a - b)))
+            worst_abs = max(worst_abs, dev)
+            worst_rel = max(worst_rel, dev / max(float(np.max(np.abs(b))), np.finfo(float).tiny))
     return DynamicsCheck(samples, worst_abs, worst_rel)
