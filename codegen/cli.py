@@ -251,6 +251,8 @@ def cmd_run(args) -> int:
         write_csv(out / "trajectory.csv", res.columns, res.data)
     summary = build_summary(m, values, res)
     summary["plant"] = plant_info
+    if hasattr(plant, "metrics"):       # a plant's own monitors (MuJoCo's distance to the obstacles)
+        summary["metrics"].update(plant.metrics())
     if args.plant == "generated" and args.backend == "c":
         from .export import manifest_digest, root_for
 
@@ -381,13 +383,19 @@ def _check_mujoco(m, args) -> int:
     dc = check.check_mujoco_dynamics(m, values, mj, samples=args.samples)
     print(f"  {'ok ' if dc.ok else 'BAD'} xdot  worst abs {dc.worst_abs:.3e}  rel {dc.worst_rel:.3e}  "
           f"(tolerance {check.MUJOCO_DYNAMICS_RTOL:g} relative)")
+    ok = dc.ok
+    if hasattr(backend, "check_sensor"):     # a MuJoCo model that also measures: distances, ray-cast lidar
+        _say(f"{m.name}: MuJoCo's geometry vs the declared scene and sensor, {args.samples} random positions")
+        sc = backend.check_sensor(m, values, mj, samples=args.samples)
+        print("\n".join("  " + line for line in sc.lines()))
+        ok &= sc.ok
     window = min(check.MUJOCO_WINDOW_S, float(values["duration"][0]))
     _say(f"{m.name}: closed loop over the first {window:g} s, generated C controller on MuJoCo vs the C harness")
     lc, _, _ = check.check_mujoco_loop(m, values, mj, rtol=args.rtol, atol=args.atol)
     print(f"  status mujoco={lc.status_c} harness={lc.status_py}; steps mujoco={lc.steps_c} harness={lc.steps_py}; "
           f"monitor counts equal: {lc.monitors_equal}")
     _print_loop_table(lc, "|mujoco - c|", "max|c|", "  <-- exceeds")
-    ok = dc.ok and lc.ok
+    ok &= lc.ok
     print("check: " + ("passed" if ok else "FAILED"))
     return 0 if ok else 1
 

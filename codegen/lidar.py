@@ -214,6 +214,25 @@ def _noisy(r, R, w, sigma, outlier_z, outlier_range):
     return ca.if_else(w[1] > outlier_z, outlier_range * ca.exp(-0.5 * w[2] * w[2]), noisy)
 
 
+def noise_columns(w, n_beams: int):
+    """The 3 N noise draws of one scan as a 3 x N matrix: column i = (w[i], w[N + i], w[2N + i]), the range
+    noise, outlier draw and outlier range of beam i (:meth:`Scene.scan`)."""
+    return ca.reshape(w, n_beams, 3).T
+
+
+def noise_function(n_beams: int) -> ca.Function:
+    """``(r[N], R, w[3N], sigma, outlier_z, outlier_range) -> measured ranges [N]``: the sensor's noise and
+    outliers (module docstring, (4.7)) applied to true ranges ``r`` computed elsewhere (by MuJoCo's ray
+    casting: ``plants.mujoco_planar``), with the same draws in the same layout as :func:`sensor_function`."""
+    r1, R, w3 = ca.SX.sym("r"), ca.SX.sym("R"), ca.SX.sym("w", 3)
+    sig, z, orng = ca.SX.sym("sigma"), ca.SX.sym("z"), ca.SX.sym("orng")
+    one = ca.Function("lidar_noise_beam", [r1, R, w3, sig, z, orng], [_noisy(r1, R, w3, sig, z, orng)])
+    r, w = ca.MX.sym("r", n_beams), ca.MX.sym("w", 3 * n_beams)
+    Rm, sm, zm, om = ca.MX.sym("R"), ca.MX.sym("sigma"), ca.MX.sym("z"), ca.MX.sym("orng")
+    out = one.map(n_beams, "serial")(r.T, Rm, noise_columns(w, n_beams), sm, zm, om)
+    return ca.Function("lidar_noise", [r, Rm, w, sm, zm, om], [out.T])
+
+
 def beam_function(n_circles: int, n_boxes: int) -> ca.Function:
     """One beam: (p, d, circles 4 x nc, boxes 4 x nb, R, w 3, sigma, z, orng) -> measured range.
 
@@ -246,6 +265,6 @@ def sensor_function(n_beams: int, nx: int, nu: int, np_: int, n_sp: int, circles
     B = ca.DM(np.array(boxes, float).T) if boxes else ca.DM.zeros(4, 1)
     beam = beam_function(n_circles, len(boxes))
     D = ca.DM(beam_dirs(n_beams).T)
-    W = ca.reshape(w, n_beams, 3).T
+    W = noise_columns(w, n_beams)
     r = beam.map(n_beams, "serial")(x[0:2], D, C, B, sp[1], W, sp[2], sp[3], sp[4])
     return ca.Function("lidar_sensor", [t, x, u, pp, sp, w], [ca.vertcat(x, r.T)])

@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import ClassVar, Mapping, Sequence
+from typing import Callable, ClassVar, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -605,6 +605,8 @@ MUJOCO_PARAM_ROLES = {
     "extra_state_rate": "enters only the derivatives of the states MuJoCo does not have (integrated beside it)",
     "robot": "the robot itself (e.g. its true inertial parameters): MuJoCo takes it from the URDF, so it "
              "cannot be changed with the MuJoCo plant",
+    "input_disturbance": "an acceleration [m/s^2] added to the command (the mobile robot's constant disturbance "
+                         "d of vdot = u + d), applied as the force mass * d",
 }
 
 
@@ -692,6 +694,64 @@ class MujocoArm(MujocoPlant):
         missing = sorted({p.name for p in plant.params} - {nm for nm, _ in self.param_roles})
         if missing:
             raise DeclarationError(f"MuJoCo plant: no role for plant parameter(s) {missing}")
+
+
+@dataclass(frozen=True)
+class MujocoPlanar(MujocoPlant):
+    """How the plant of a model is built as a MuJoCo model of a planar mobile robot among obstacles.
+
+    The plant must be the double integrator (4.1) ``x = [p_x, p_y, v_x, v_y]``, ``pdot = v``,
+    ``vdot = u + d`` with ``d`` the sum of the plant parameters of role ``input_disturbance``: MuJoCo
+    gets a body of ``mass`` [kg] on two slide joints (x, y) driven by the force ``mass (u + d)``, so
+    the command is an acceleration, as in (4.1).
+
+    ``scene``: the obstacles, a function of a dict ``{name: SX symbol}`` of the scenario parameters
+    ``scene_params`` returning a ``lidar.Scene`` (circles become MuJoCo cylinders, boxes MuJoCo boxes);
+    ``n_beams``: the beams of the model's lidar sensor ``[x; r_0 .. r_{N-1}]`` (``lidar.sensor_function``;
+    0: the model has no lidar), whose ranges MuJoCo then casts itself; ``lidar_params``: the names of
+    the scenario parameters of its range, noise sigma, outlier threshold and outlier range.
+    """
+
+    scene: Callable[[Mapping[str, ca.SX]], object]
+    scene_params: tuple[str, ...]
+    param_roles: tuple[tuple[str, str], ...]
+    n_beams: int = 0
+    mass: float = 1.0
+    lidar_params: tuple[str, str, str, str] = ("lidar_range", "range_sigma", "outlier_z", "outlier_range")
+    notes: str = ""
+
+    backend: ClassVar[str] = "mujoco_planar"
+
+    def __post_init__(self) -> None:
+        for name, role in self.param_roles:
+            if role not in ("input_disturbance",):
+                raise DeclarationError(f"MuJoCo planar plant: parameter {name}: role {role!r} is not "
+                                       "'input_disturbance'")
+        if not self.mass > 0:
+            raise DeclarationError(f"MuJoCo planar plant: mass {self.mass} must be > 0")
+
+    @property
+    def source(self) -> str:
+        return "planar robot among the scenario's obstacles"
+
+    def check_against(self, plant: "Plant") -> None:
+        """The declared plant is (4.1): state ``[p, v]``, ``pdot = v``, ``vdot = u + d`` with ``d`` the
+        parameters of role ``input_disturbance``."""
+        if plant.nx != 4 or plant.nu != 2:
+            raise DeclarationError(f"MuJoCo planar plant: needs the state [p_x, p_y, v_x, v_y] and 2 inputs; the "
+                                   f"plant has {plant.nx} states and {plant.nu} inputs")
+        missing = sorted({p.name for p in plant.params} - {nm for nm, _ in self.param_roles})
+        if missing:
+            raise DeclarationError(f"MuJoCo planar plant: no role for plant parameter(s) {missing}")
+        d = ca.SX.zeros(2)
+        for p, sym in zip(plant.params, plant.p_syms):
+            if p.size != 2:
+                raise DeclarationError(f"MuJoCo planar plant: {p.name} must have 2 entries (an acceleration)")
+            d = d + sym
+        gap = ca.simplify(plant.xdot - ca.vertcat(plant.x[2:4], plant.u + d))
+        if not all(gap[i].is_zero() for i in range(4)):
+            raise DeclarationError("MuJoCo planar plant: the plant is not the double integrator pdot = v, "
+                                   "vdot = u + d of (4.1)")
 
 
 @dataclass(frozen=True)

@@ -15,8 +15,8 @@ import numpy as np
 
 from safegen.methods.cbf_qp import Barrier, CbfQpController
 from safegen.params import Param
-from safegen.spec import (Claim, Falsification, InputRanges, Model, Monitor, Plant, Scenario, SearchRange,
-                          standard_scenario_params)
+from safegen.spec import (Claim, Falsification, InputRanges, Model, Monitor, MujocoPlanar, Plant, Scenario,
+                          SearchRange, standard_scenario_params)
 
 #: safety factor of the declared input ranges over the reachable set they are derived from
 RANGE_MARGIN = 1.25
@@ -107,6 +107,21 @@ REACH_AVOID_FALSIFICATION = Falsification(
     doc="the true barrier h = |p - c|^2 - r^2 must stay positive on every RK4 sub-step (min_barrier > 0)")
 
 
+def reach_avoid_scene(syms):
+    """The true obstacle of Table 4.1 as a ``lidar.Scene`` (the MuJoCo plant's world)."""
+    from safegen import lidar
+
+    c, r = syms["obstacle_c"], syms["obstacle_r"]
+    return lidar.Scene(circles=((c[0], c[1], r, 1.0),))
+
+
+def planar_mujoco(scene, scene_params, n_beams: int = 0) -> MujocoPlanar:
+    """The robot (4.1) as a MuJoCo body among the obstacles of ``scene`` (``safegen run MODEL --plant mujoco``);
+    ``n_beams``: the model's lidar, cast by MuJoCo (0: none)."""
+    return MujocoPlanar(scene=scene, scene_params=tuple(scene_params), n_beams=n_beams,
+                        param_roles=(("u_dist", "input_disturbance"),))
+
+
 def cbf_reach_avoid() -> Model:
     plant = mobile_robot()
     oc = ca.SX.sym("obstacle_c", 2)
@@ -146,6 +161,7 @@ def cbf_reach_avoid() -> Model:
                  input_ranges=reachable_ranges(p0, v0, p_d, u_max, duration),
                  notes="alpha_mode=0 with alpha=[4,1] / [4,2] gives the fixed-alpha comparisons of Fig. 4.5",
                  falsification=REACH_AVOID_FALSIFICATION,
+                 mujoco=planar_mujoco(reach_avoid_scene, ("obstacle_c", "obstacle_r")),
                  claims=(Claim("the robot reaches the goal", "goal_reached", "==", 1.0, "Sec. 4.6.1 (Fig. 4.5)"),
                          Claim("no collision with the obstacle", "collisions", "==", 0.0, "Sec. 4.6.1 (Fig. 4.5)")))
 

@@ -22,7 +22,8 @@ from safegen.methods.ilcbf import IlcbfController
 from safegen.params import Param
 from safegen.spec import Claim, Departure, Falsification, Model, Monitor, SearchRange, Sensor
 
-from .ch4 import RANGE_MARGIN, barrier_monitor_params, goal_scenario, known_dynamics, mobile_robot, robot_ranges
+from .ch4 import (RANGE_MARGIN, barrier_monitor_params, goal_scenario, known_dynamics, mobile_robot, planar_mujoco,
+                  robot_ranges)
 
 N_BEAMS = 72
 K_MAX = 4
@@ -64,7 +65,7 @@ def _sensor(plant, scene_of, extra_syms) -> Sensor:
     syms = {n: ca.SX.sym(n) for n in base}
     syms.update({n: ca.SX.sym(n, s.numel()) for n, s in extra_syms.items()})
     sp = ca.vertcat(*syms.values())
-    scene = scene_of(syms["seed"], syms)
+    scene = scene_of(syms)
     circles_fn = None
     if scene.circles:
         circles_fn = ca.Function("lidar_circles", [sp], [ca.horzcat(*[ca.vertcat(*c) for c in scene.circles])])
@@ -96,7 +97,7 @@ def _model(name, title, section, scene_of, scene_syms, *, duration, p0, v0, p_d,
     plant = mobile_robot()
     sig_syms = {n: ca.SX.sym(n, s.numel()) for n, s in scene_syms.items()}
     sig_seed = ca.SX.sym("seed")
-    sig_scene = scene_of(sig_seed, sig_syms)
+    sig_scene = scene_of({"seed": sig_seed, **sig_syms})
 
     def barrier(x, r):
         return ("barrier", sig_scene.signed_distance(x[:2]))
@@ -113,15 +114,16 @@ def _model(name, title, section, scene_of, scene_syms, *, duration, p0, v0, p_d,
     return Model(name=name, title=title, section=section, plant=plant, controller=_controller(plant), scenario=scen,
                  sensor=sensor, notes=notes, input_ranges=ranges, departures=tuple(departures),
                  falsification=falsification,
+                 mujoco=planar_mujoco(scene_of, ("seed", *scene_syms), N_BEAMS),
                  claims=(Claim("the robot reaches the goal", "goal_reached", "==", 1.0, section),
                          Claim("no collision", "collisions", "==", 0.0, section)))
 
 
-def _outdoor_scene(seed, syms):
-    return lidar.outdoor_field(OUTDOOR_FIELD, seed, syms["p0"], syms["p_d"])
+def _outdoor_scene(syms):
+    return lidar.outdoor_field(OUTDOOR_FIELD, syms["seed"], syms["p0"], syms["p_d"])
 
 
-def _maze_scene(seed, syms):
+def _maze_scene(syms):
     return lidar.Scene(boxes=lidar.boxes_from_walls(MAZE_WALLS))
 
 

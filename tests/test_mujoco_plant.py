@@ -105,7 +105,7 @@ def test_bad_mujoco_settings_are_refused():
     with pytest.raises(ParameterError, match="mj_armature"):
         plants.make(m, "mujoco", {"mj_armature": [-1.0] * 6})
     with pytest.raises(ParameterError, match="no MuJoCo plant"):
-        plants.make(catalogue.load("cbf_reach_avoid"), "mujoco", {})
+        plants.make(catalogue.load("rsrl_orp"), "mujoco", {})
 
 
 def test_urdf_features_mujoco_cannot_take_are_refused(tmp_path):

@@ -6,7 +6,9 @@ The simulator (``safegen.simulate``) owns time; a plant is one interchangeable s
   (CasADi), integrated by RK4; what ``safegen run`` uses by default and what the C harness implements;
 * a MuJoCo model of the same system (``--plant mujoco``), with model mismatch the controller does not
   know, built by the backend module the declaration names (:func:`mujoco_backend`):
-  :class:`~safegen.plants.mujoco_arm.MujocoArmPlant` for a serial arm from its URDF.
+  :class:`~safegen.plants.mujoco_arm.MujocoArmPlant` for a serial arm from its URDF,
+  :class:`~safegen.plants.mujoco_planar.MujocoPlanarPlant` for the planar mobile robot among the
+  scenario's obstacles (with MuJoCo's own ray-cast lidar and distance monitor).
 
 Every plant offers the same five operations, in the declared state layout::
 
@@ -59,7 +61,24 @@ def mujoco_presets() -> dict[str, str]:
 
 
 #: the modules implementing a kind of MuJoCo plant (``spec.MujocoPlant.backend``)
-MUJOCO_BACKENDS = ("mujoco_arm",)
+MUJOCO_BACKENDS = ("mujoco_arm", "mujoco_planar")
+
+
+def mismatch_values(params, mj: Mapping[str, object]) -> dict:
+    """The ``mj_*`` values of ``params`` for summary.json: scalars as numbers, vectors as lists, choices by
+    name (every backend's ``describe``)."""
+    import numpy as np
+
+    out = {}
+    for prm in params:
+        v = np.asarray(mj[prm.name]).reshape(-1)
+        if prm.choices:
+            out[prm.name] = dict((c, n) for n, c in prm.choices)[int(v[0])]
+        elif prm.integer:
+            out[prm.name] = int(v[0]) if v.size == 1 else [int(x) for x in v]
+        else:
+            out[prm.name] = float(v[0]) if prm.size == 1 else [float(x) for x in v]
+    return out
 
 
 def make(model, kind: str, overrides: Mapping[str, object], precision: str = "double",

@@ -79,16 +79,9 @@ def mismatch_param_set(model) -> ParamSet:
 
 def describe(model, mj: Mapping[str, np.ndarray]) -> dict:
     """The ``mj_*`` values for summary.json: scalars as numbers, vectors as lists, choices by name."""
-    out = {}
-    for prm in mismatch_params(model.mujoco):
-        v = np.asarray(mj[prm.name]).reshape(-1)
-        if prm.choices:
-            out[prm.name] = dict((c, n) for n, c in prm.choices)[int(v[0])]
-        elif prm.integer:
-            out[prm.name] = int(v[0]) if v.size == 1 else [int(x) for x in v]
-        else:
-            out[prm.name] = float(v[0]) if prm.size == 1 else [float(x) for x in v]
-    return out
+    from . import mismatch_values
+
+    return mismatch_values(mismatch_params(model.mujoco), mj)
 
 
 def split_overrides(model, overrides: Mapping[str, object]) -> tuple[dict, dict]:
