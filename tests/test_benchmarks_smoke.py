@@ -75,4 +75,4 @@ def test_mujoco_table_has_the_three_plants_per_model(tmp_path):
     assert "--set duration=0.3 blf_cl_2dof" in text and "do not edit" in text
     rows = [line for line in text.splitlines() if line.startswith("| C harness") or line.startswith("| MuJoCo")]
     assert len(rows) == 3 and all("| ok | 300 |" in r for r in rows)
-    assert mujoco_table.main(["cbf_reach_avoid"]) == 2 and not (tmp_path / "other.md").exists()
+    assert mujoco_table.main(["rsrl_orp"]) == 2 and not (tmp_path / "other.md").exists()

@@ -49,7 +49,7 @@ def table(names, sets: dict) -> list[str]:
         keys = [(k, label, unit) for k, label, unit in KEY_METRICS.get(m.controller.name, ())
                 if k != "command_limited_steps"]
         monitors = [mo.name for mo in m.scenario.monitors]
-        lines += [f"## `{name}`", "", f"{m.title}; MuJoCo model of `{Path(m.mujoco.urdf).name}`.", "",
+        lines += [f"## `{name}`", "", f"{m.title}; MuJoCo model of `{m.mujoco.source}`.", "",
                   "| plant | status | steps | " + " | ".join(monitors) + " | " +
                   " | ".join((f"{label} [{unit}]" if unit else label).replace("|", "\\|") for _, label, unit in keys) +
                   " | wall s |",
@@ -73,7 +73,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", metavar="FILE", help="write the page here (default: stdout)")
     args = ap.parse_args(argv)
     try:
-        names = args.models or [n for n in catalogue.names() if catalogue.load(n).mujoco is not None]
+        names = args.models or [n for n in catalogue.names()          # the mobile robot: mujoco_mobile_table
+                                if getattr(catalogue.load(n).mujoco, "backend", None) == "mujoco_arm"]
         for n in names:
             if catalogue.load(n).mujoco is None:
                 raise SafegenError(f"{n} has no MuJoCo plant")
