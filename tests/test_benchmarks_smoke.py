@@ -76,3 +76,29 @@ def test_mujoco_table_has_the_three_plants_per_model(tmp_path):
     rows = [line for line in text.splitlines() if line.startswith("| C harness") or line.startswith("| MuJoCo")]
     assert len(rows) == 3 and all("| ok | 300 |" in r for r in rows)
     assert mujoco_table.main(["rsrl_orp"]) == 2 and not (tmp_path / "other.md").exists()
+
+
+def test_mujoco_mobile_table_runs_both_plants_per_seed_and_resumes_from_its_log(tmp_path, capsys):
+    import json
+
+    from safegen.benchmarks import mujoco_mobile_table as mmt
+
+    log, out = tmp_path / "runs.jsonl", tmp_path / "table.md"
+    args = ["--seeds", "2", "--set", "duration=0.3", "--log", str(log), "--out", str(out), "ilcbf_maze"]
+    assert mmt.main(args) == 0
+    recs = [json.loads(line) for line in log.read_text().splitlines()]
+    assert sorted((r["seed"], r["plant"]) for r in recs) == [(2, "C harness"), (2, "MuJoCo")]
+    by = {r["plant"]: r for r in recs}
+    assert all(r["status"] == "ok" and r["steps"] == 3 for r in recs)
+    assert by["MuJoCo"]["mj_collisions"] == 0 and by["C harness"]["mj_collisions"] is None
+    assert by["MuJoCo"]["mj_min_distance"] == pytest.approx(by["MuJoCo"]["min_barrier"], abs=1e-12)
+    assert "--set seed=2" in by["MuJoCo"]["command"] and "--plant mujoco" in by["MuJoCo"]["command"]
+    text = out.read_text()
+    assert "| 2 | MuJoCo | ok | 3 |" in text and "do not edit" in text
+    capsys.readouterr()
+    assert mmt.main(args) == 0                           # everything is in the log: nothing runs again
+    assert "..." not in capsys.readouterr().err and len(log.read_text().splitlines()) == 2
+    assert mmt.main(["--seeds", "1-3", "--page-only", "--log", str(log), "ilcbf_maze"]) == 0
+    assert capsys.readouterr().out.count("not run") == 4
+    assert mmt.main(["blf_cl_2dof"]) == 2 and mmt.main(["--seeds", "0"]) == 2
+    assert mmt.parse_seeds("1,4,7-9") == [1, 4, 7, 8, 9]

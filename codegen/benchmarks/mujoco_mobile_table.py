@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import tempfile
@@ -30,6 +29,7 @@ from pathlib import Path
 
 from ..errors import SafegenError
 from ..params import parse_assignments
+from .mujoco_table import write_page
 
 #: the models of the page by default
 MODELS = ("ilcbf_outdoor", "ilcbf_maze", "cbf_reach_avoid")
@@ -93,18 +93,9 @@ def read_log(path: Path | None) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def cell(v, fmt: str = "{:.3f}") -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return fmt.format(v)
-    return str(v)
-
-
 def page(names, seeds, records: list[dict], cmd: str, total_wall: float | None, jobs: int) -> list[str]:
     import safegen.models as catalogue
+    from ..report import value_text as cell
 
     by = {key(r): r for r in records}
     lines = ["# The mobile robot on MuJoCo", "",
@@ -136,7 +127,7 @@ def page(names, seeds, records: list[dict], cmd: str, total_wall: float | None, 
                 done[label].append(r)
                 lines.append(f"| {cell(seed)} | {label} | {r['status']} | {r['steps']} | {cell(r['collisions'])} | "
                              f"{cell(r['min_barrier'])} | {cell(r['mj_collisions'])} | {cell(r['mj_min_distance'])} "
-                             f"| {cell(r['goal_reached'])} | {cell(r['time_to_goal'], '{:.1f}')} | "
+                             f"| {cell(r['goal_reached'])} | {cell(r['time_to_goal'])} | "
                              f"{r['wall_s']:.1f} |")
         lines.append("")
         for label, rs in done.items():
@@ -207,12 +198,7 @@ def main(argv=None) -> int:
     except SafegenError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    if args.out:
-        tmp = Path(args.out).with_suffix(".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, args.out)
-    else:
-        sys.stdout.write(text)
+    write_page(text, args.out)
     return 0
 
 

@@ -63,6 +63,16 @@ def table(names, sets: dict) -> list[str]:
     return lines
 
 
+def write_page(text: str, out: str | None) -> None:
+    """The page to ``out`` (replaced whole, never half-written), or to stdout."""
+    if out:
+        tmp = Path(out).with_suffix(".tmp")
+        tmp.write_text(text)
+        tmp.replace(out)
+    else:
+        sys.stdout.write(text)
+
+
 def main(argv=None) -> int:
     import safegen.models as catalogue
     from ..plants.mujoco_arm import PRESETS
@@ -89,13 +99,7 @@ def main(argv=None) -> int:
     except SafegenError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    text = "\n".join(page) + "\n"
-    if args.out:
-        tmp = Path(args.out).with_suffix(".tmp")
-        tmp.write_text(text)
-        tmp.replace(args.out)
-    else:
-        sys.stdout.write(text)
+    write_page("\n".join(page) + "\n", args.out)
     return 0
 
 
