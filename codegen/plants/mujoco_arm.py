@@ -112,12 +112,18 @@ COULOMB_FRACTION = 0.05
 def resolve(model, values: Mapping[str, np.ndarray], overrides: Mapping[str, object],
             preset: str | None = None) -> dict[str, np.ndarray]:
     """The ``mj_*`` values: defaults, then the preset's, then ``overrides`` (validated)."""
-    pset = mismatch_param_set(model)
+    return resolve_mismatch(mismatch_param_set(model), PRESETS, realistic_preset, model, values, overrides, preset)
+
+
+def resolve_mismatch(pset: ParamSet, presets: Mapping[str, str], realistic, model, values, overrides,
+                     preset: str | None) -> dict[str, np.ndarray]:
+    """A backend's ``resolve``: the defaults of ``pset``, then the values ``realistic(model, values)`` of the
+    preset (the one of ``presets``), then ``overrides``, validated by ``pset``."""
     base: dict[str, object] = {}
     if preset is not None:
-        if preset not in PRESETS:
-            raise ParameterError(f"--mismatch {preset}: expected one of {', '.join(PRESETS)}")
-        base = realistic_preset(model, values)
+        if preset not in presets:
+            raise ParameterError(f"--mismatch {preset}: expected one of {', '.join(presets)}")
+        base = realistic(model, values)
     return pset.resolve({**base, **dict(overrides)})
 
 
@@ -277,18 +283,28 @@ def build_mjmodel(decl, mj: Mapping[str, np.ndarray], timestep: float, payload_m
     b = spec.body(decl.ee_link).add_body(name=UNMODELLED_BODY)
     b.explicitinertial, b.mass = True, float(mj["mj_payload_mass"][0])
     b.inertia = [float(mj["mj_payload_inertia"][0])] * 3
+    return compile_spec(spec, decl.gravity, timestep, mj, constraints=bool(np.any(friction > 0)),
+                        what=Path(decl.urdf).name)
+
+
+def compile_spec(spec, gravity, timestep: float, mj: Mapping[str, np.ndarray], constraints: bool, what: str):
+    """``spec`` compiled with the plant's options: ``gravity``, the sub-step ``timestep``, the integrator
+    ``mj_integrator``, contacts off and the constraint solver off unless ``constraints``; a compiler error
+    becomes a DeclarationError naming ``what`` (every MuJoCo backend)."""
+    import mujoco
+
     opt = spec.option
-    opt.gravity = list(decl.gravity)
+    opt.gravity = [float(g) for g in gravity]
     opt.timestep = float(timestep)
     opt.integrator = int(mj["mj_integrator"][0])
     flags = mujoco.mjtDisableBit
     opt.disableflags |= int(flags.mjDSBL_CONTACT)
-    if not np.any(friction > 0):
+    if not constraints:
         opt.disableflags |= int(flags.mjDSBL_CONSTRAINT)
     try:
         return spec.compile()
     except Exception as exc:  # MuJoCo's compiler error names the element
-        raise DeclarationError(f"MuJoCo plant: {Path(decl.urdf).name} does not compile: {exc}") from None
+        raise DeclarationError(f"MuJoCo plant: {what} does not compile: {exc}") from None
 
 
 class MujocoArmPlant:

@@ -37,7 +37,7 @@ import numpy as np
 from .. import lidar
 from ..errors import DeclarationError, ParameterError
 from ..params import Param, ParamSet
-from .mujoco_arm import INTEGRATORS
+from .mujoco_arm import INTEGRATORS, compile_spec, resolve_mismatch
 
 SECTION = "MuJoCo plant"
 #: half height [m] of every obstacle geom about the robot's plane z = 0 (the scene is planar)
@@ -102,15 +102,14 @@ PRESETS = {
 def resolve(model, values: Mapping[str, np.ndarray], overrides: Mapping[str, object],
             preset: str | None = None) -> dict[str, np.ndarray]:
     """The ``mj_*`` values: defaults, then the preset's, then ``overrides`` (validated)."""
-    pset = mismatch_param_set(model)
-    base: dict[str, object] = {}
-    if preset is not None:
-        if preset not in PRESETS:
-            raise ParameterError(f"--mismatch {preset}: expected one of {', '.join(PRESETS)}")
-        m0 = model.mujoco.mass
-        base = {"mj_mass": m0 * (1.0 + REALISTIC_MASS_ERROR), "mj_damping": [REALISTIC_DAMPING * m0] * 2,
-                "mj_lidar_offset": math.radians(REALISTIC_LIDAR_OFFSET_DEG)}
-    return pset.resolve({**base, **dict(overrides)})
+    return resolve_mismatch(mismatch_param_set(model), PRESETS, realistic_preset, model, values, overrides, preset)
+
+
+def realistic_preset(model, values: Mapping[str, np.ndarray]) -> dict[str, object]:
+    """The ``mj_*`` values of ``--mismatch realistic`` (:data:`PRESETS`)."""
+    m0 = model.mujoco.mass
+    return {"mj_mass": m0 * (1.0 + REALISTIC_MASS_ERROR), "mj_damping": [REALISTIC_DAMPING * m0] * 2,
+            "mj_lidar_offset": math.radians(REALISTIC_LIDAR_OFFSET_DEG)}
 
 
 # ----------------------------------------------------------------------------- the scene
@@ -173,15 +172,7 @@ def build_mjmodel(circles: np.ndarray, boxes: np.ndarray, mj: Mapping[str, np.nd
     for name, axis, c in zip(JOINTS, ([1.0, 0.0, 0.0], [0.0, 1.0, 0.0]), mj["mj_damping"]):
         body.add_joint(name=name, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis, damping=float(c))
     body.add_geom(name=PROBE_GEOM, type=G.mjGEOM_SPHERE, size=[PROBE_RADIUS, 0.0, 0.0], contype=0, conaffinity=0)
-    opt = spec.option
-    opt.gravity = [0.0, 0.0, 0.0]
-    opt.timestep = float(timestep)
-    opt.integrator = int(mj["mj_integrator"][0])
-    opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT) | int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
-    try:
-        return spec.compile()
-    except Exception as exc:  # MuJoCo's compiler error names the element
-        raise DeclarationError(f"MuJoCo plant: the scene does not compile: {exc}") from None
+    return compile_spec(spec, (0.0, 0.0, 0.0), timestep, mj, constraints=False, what="the scene")
 
 
 class MujocoPlanarPlant:
