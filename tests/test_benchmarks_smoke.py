@@ -102,3 +102,6 @@ def test_mujoco_mobile_table_runs_both_plants_per_seed_and_resumes_from_its_log(
     assert capsys.readouterr().out.count("not run") == 4
     assert mmt.main(["blf_cl_2dof"]) == 2 and mmt.main(["--seeds", "0"]) == 2
     assert mmt.parse_seeds("1,4,7-9") == [1, 4, 7, 8, 9]
+    assert mmt.main(["--mismatch", "optimistic", "ilcbf_maze"]) == 2
+    assert mmt.plants_of("realistic")[-1] == ("MuJoCo, realistic mismatch",
+                                              ("--plant", "mujoco", "--mismatch", "realistic"))

@@ -1,13 +1,14 @@
 """The chapter-4 mobile robot on MuJoCo, seed by seed, next to the C harness: a Markdown page.
 
     python -m safegen.benchmarks.mujoco_mobile_table [--seeds 1-10] [--jobs 2] [--log FILE] [--out FILE]
-                                                     [--set NAME=VALUE ...] [MODEL ...]
+                                                     [--mismatch realistic] [--set NAME=VALUE ...] [MODEL ...]
 
 Per run one ``safegen run MODEL --set seed=K`` on each of two plants: the compiled C harness on the
 declared plant with the built-in lidar (``lidar.sensor_function``), and the generated C controller on
 MuJoCo (``--plant mujoco``, no mismatch) whose lidar is MuJoCo's ray casting with the scenario's noise
-(``plants.mujoco_planar``).  The seeded models (a ``seed`` parameter: the obstacle field and the sensor
-noise) run every seed of ``--seeds``; the others (``cbf_reach_avoid``) their default scenario once.
+(``plants.mujoco_planar``); with ``--mismatch PRESET`` also on MuJoCo with that mismatch preset.  The
+seeded models (a ``seed`` parameter: the obstacle field and the sensor noise) run every seed of
+``--seeds``; the others (``cbf_reach_avoid``) their default scenario once.
 
 Each row: status, the built-in collision monitor (``collisions``, ``min_barrier``: the scene's signed
 distance on every sub-step of the run's own trajectory), on MuJoCo also MuJoCo's own distance monitor
@@ -35,6 +36,17 @@ from .mujoco_table import write_page
 MODELS = ("ilcbf_outdoor", "ilcbf_maze", "cbf_reach_avoid")
 #: (label, extra ``safegen run`` arguments) of the two plants of every seed
 PLANTS = (("C harness", ()), ("MuJoCo", ("--plant", "mujoco")))
+
+
+def plants_of(mismatch: str | None) -> tuple:
+    """:data:`PLANTS`, plus MuJoCo with the named mismatch preset (``--mismatch``)."""
+    from ..plants.mujoco_planar import PRESETS
+
+    if mismatch is None:
+        return PLANTS
+    if mismatch not in PRESETS:
+        raise SafegenError(f"--mismatch {mismatch}: expected one of {', '.join(PRESETS)}")
+    return PLANTS + ((f"MuJoCo, {mismatch} mismatch", ("--plant", "mujoco", "--mismatch", mismatch)),)
 #: the summary metrics a row shows (``None``: not measured on that plant)
 FIELDS = ("collisions", "min_barrier", "mj_collisions", "mj_min_distance", "goal_reached", "time_to_goal")
 
@@ -93,7 +105,8 @@ def read_log(path: Path | None) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def page(names, seeds, records: list[dict], cmd: str, total_wall: float | None, jobs: int) -> list[str]:
+def page(names, seeds, records: list[dict], cmd: str, total_wall: float | None, jobs: int,
+         plant_runs=PLANTS) -> list[str]:
     import safegen.models as catalogue
     from ..report import value_text as cell
 
@@ -106,6 +119,10 @@ def page(names, seeds, records: list[dict], cmd: str, total_wall: float | None, 
              "the built-in monitor (the scene's signed distance on every sub-step of that run); `mj_collisions`"
              " / `mj_min_distance`: MuJoCo's `mj_geomDistance` on every sub-step of the MuJoCo run. Wall "
              f"times per run on a shared, loaded 2-core machine, {jobs} run(s) in parallel.", ""]
+    for label, pa in plant_runs[len(PLANTS):]:
+        from ..plants.mujoco_planar import PRESETS
+
+        lines += [f"{label}: {PRESETS[pa[-1]]}.", ""]
     for name in names:
         m = catalogue.load(name)
         model_seeds = seeds if is_seeded(m) else [None]
@@ -117,9 +134,9 @@ def page(names, seeds, records: list[dict], cmd: str, total_wall: float | None, 
                   "| seed | plant | status | steps | collisions | min_barrier | mj_collisions | "
                   "mj_min_distance [m] | goal reached | time to goal [s] | wall s |",
                   "|---|---|---|---|---|---|---|---|---|---|---|"]
-        done = {label: [] for label, _ in PLANTS}
+        done = {label: [] for label, _ in plant_runs}
         for seed in model_seeds:
-            for label, _ in PLANTS:
+            for label, _ in plant_runs:
                 r = by.get((name, seed, label))
                 if r is None:
                     lines.append(f"| {cell(seed)} | {label} | not run | | | | | | | | |")
@@ -139,7 +156,7 @@ def page(names, seeds, records: list[dict], cmd: str, total_wall: float | None, 
                          f"{sum(bool(r['goal_reached']) for r in rs)}; runs with built-in collisions: "
                          f"{sum((r['collisions'] or 0) > 0 for r in rs)}"
                          + (f"; runs with MuJoCo collisions: {sum(c > 0 for c in mjc)}; smallest MuJoCo distance "
-                            f"{min(r['mj_min_distance'] for r in rs):.3f} m" if mjc else "")
+                            f"{cell(min(r['mj_min_distance'] for r in rs))} m" if mjc else "")
                          + f"; wall {sum(r['wall_s'] for r in rs):.0f} s in all")
         lines.append("")
     if total_wall is not None:
@@ -158,6 +175,7 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="applies to every run")
     ap.add_argument("--log", metavar="FILE", help="one JSON line per finished run; runs already in it are skipped")
     ap.add_argument("--out", metavar="FILE", help="write the page here (default: stdout)")
+    ap.add_argument("--mismatch", metavar="PRESET", help="also run MuJoCo with this mismatch preset (realistic)")
     ap.add_argument("--page-only", action="store_true", help="write the page from --log without running anything")
     args = ap.parse_args(argv)
     try:
@@ -166,6 +184,7 @@ def main(argv=None) -> int:
             if getattr(catalogue.load(n).mujoco, "backend", None) != "mujoco_planar":
                 raise SafegenError(f"{n} has no planar MuJoCo plant (the arm models: mujoco_table)")
         seeds = parse_seeds(args.seeds)
+        plant_runs = plants_of(args.mismatch)
         parse_assignments(args.set)                      # refuse a bad --set before the first run
         if args.jobs < 1:
             raise SafegenError(f"--jobs {args.jobs}: expected >= 1")
@@ -175,7 +194,7 @@ def main(argv=None) -> int:
         records = read_log(log)
         have = {key(r) for r in records}
         todo = [(n, s, label, pa) for n in names for s in (seeds if is_seeded(catalogue.load(n)) else [None])
-                for label, pa in PLANTS if (n, s, label) not in have]
+                for label, pa in plant_runs if (n, s, label) not in have]
         t0 = time.perf_counter()
         if not args.page_only:
             def job(item):
@@ -192,9 +211,10 @@ def main(argv=None) -> int:
             with ThreadPoolExecutor(max_workers=args.jobs) as pool:
                 records += list(pool.map(job, todo))
         cmd = ("python -m safegen.benchmarks.mujoco_mobile_table --seeds " + args.seeds + f" --jobs {args.jobs}"
+               + (f" --mismatch {args.mismatch}" if args.mismatch else "")
                + "".join(f" --set {s}" for s in args.set) + ("" if not args.models else " " + " ".join(args.models)))
         text = "\n".join(page(names, seeds, records, cmd, None if args.page_only else time.perf_counter() - t0,
-                              args.jobs)) + "\n"
+                              args.jobs, plant_runs)) + "\n"
     except SafegenError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
