@@ -49,7 +49,7 @@ def table(names, sets: dict) -> list[str]:
         keys = [(k, label, unit) for k, label, unit in KEY_METRICS.get(m.controller.name, ())
                 if k != "command_limited_steps"]
         monitors = [mo.name for mo in m.scenario.monitors]
-        lines += [f"## `{name}`", "", f"{m.title}; MuJoCo model of `{Path(m.mujoco.urdf).name}`.", "",
+        lines += [f"## `{name}`", "", f"{m.title}; MuJoCo model of `{m.mujoco.source}`.", "",
                   "| plant | status | steps | " + " | ".join(monitors) + " | " +
                   " | ".join((f"{label} [{unit}]" if unit else label).replace("|", "\\|") for _, label, unit in keys) +
                   " | wall s |",
@@ -63,6 +63,16 @@ def table(names, sets: dict) -> list[str]:
     return lines
 
 
+def write_page(text: str, out: str | None) -> None:
+    """The page to ``out`` (replaced whole, never half-written), or to stdout."""
+    if out:
+        tmp = Path(out).with_suffix(".tmp")
+        tmp.write_text(text)
+        tmp.replace(out)
+    else:
+        sys.stdout.write(text)
+
+
 def main(argv=None) -> int:
     import safegen.models as catalogue
     from ..plants.mujoco_arm import PRESETS
@@ -73,7 +83,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", metavar="FILE", help="write the page here (default: stdout)")
     args = ap.parse_args(argv)
     try:
-        names = args.models or [n for n in catalogue.names() if catalogue.load(n).mujoco is not None]
+        names = args.models or [n for n in catalogue.names()          # the mobile robot: mujoco_mobile_table
+                                if getattr(catalogue.load(n).mujoco, "backend", None) == "mujoco_arm"]
         for n in names:
             if catalogue.load(n).mujoco is None:
                 raise SafegenError(f"{n} has no MuJoCo plant")
@@ -88,13 +99,7 @@ def main(argv=None) -> int:
     except SafegenError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    text = "\n".join(page) + "\n"
-    if args.out:
-        tmp = Path(args.out).with_suffix(".tmp")
-        tmp.write_text(text)
-        tmp.replace(args.out)
-    else:
-        sys.stdout.write(text)
+    write_page("\n".join(page) + "\n", args.out)
     return 0
 
 
