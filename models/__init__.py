@@ -29,6 +29,7 @@ CATALOGUE = {
     "blf_cl_panda": "blf_cl_robots:blf_cl_panda",
     "issblf_tool_2dof": "issblf_tool_2dof:issblf_tool_2dof",
     "issblf_3dof": "issblf_3dof:issblf_3dof",
+    "issblf_3dof_posture": "issblf_3dof:issblf_3dof_posture",
     "issblf_quadrotor": "issblf_quadrotor:issblf_quadrotor",
     "cbf_reach_avoid": "ch4:cbf_reach_avoid",
     "ilcbf_outdoor": "ch4_ilcbf:ilcbf_outdoor",

@@ -22,8 +22,11 @@ from safegen.params import Param
 from safegen.spec import InputRanges, Model, Sensor
 
 
-def task_sensor(plant, p_expr: ca.SX, names: Sequence[str], noise_param: str = "noise_std") -> Sensor:
-    """[p + sigma w, p', p''] with p' = dp/dx xdot, p'' = dp'/dx xdot (exact, derived by CasADi)."""
+def task_sensor(plant, p_expr: ca.SX, names: Sequence[str], noise_param: str = "noise_std",
+                joints: int = 0) -> Sensor:
+    """[p + sigma w, p', p''] with p' = dp/dx xdot, p'' = dp'/dx xdot (exact, derived by CasADi); with
+    ``joints = n`` > 0 followed by the joint positions and speeds [q, q'] = x[:2n] (the posture task of
+    ``IssBlfController``; a rigid-body plant's state is [q, q'])."""
     m = p_expr.shape[0]
     t = ca.SX.sym("t")
     w = ca.SX.sym("w", m)
@@ -32,11 +35,13 @@ def task_sensor(plant, p_expr: ca.SX, names: Sequence[str], noise_param: str = "
     pd = dp_dx @ plant.xdot                      # a function of x (and of rates in p), not of the command
     dpd_dx = ca.jacobian(pd, plant.x)
     pdd = dpd_dx @ plant.xdot
-    expr = ca.vertcat(p_expr + sigma * w, pd, pdd)
+    qq = plant.x[:2 * joints]
+    expr = ca.vertcat(p_expr + sigma * w, pd, pdd, qq)
     # the same along any plant's state derivative xdot (an external plant, e.g. MuJoCo: same kinematics)
     xdot = ca.SX.sym("xdot", plant.nx)
-    expr_of_xdot = ca.vertcat(p_expr + sigma * w, dp_dx @ xdot, dpd_dx @ xdot)
-    labels = tuple(names) + tuple(f"{n}_d" for n in names) + tuple(f"{n}_dd" for n in names)
+    expr_of_xdot = ca.vertcat(p_expr + sigma * w, dp_dx @ xdot, dpd_dx @ xdot, qq)
+    labels = tuple(names) + tuple(f"{n}_d" for n in names) + tuple(f"{n}_dd" for n in names) \
+        + tuple(plant.state_names[:2 * joints])
     return Sensor(expr=expr, t=t, names=labels, noise=w, param_names=(noise_param,), param_syms=(sigma,),
                   xdot=xdot, expr_of_xdot=expr_of_xdot,
                   description="task-space position (with Gaussian noise), velocity and acceleration of the true plant")
@@ -56,6 +61,49 @@ def task_ranges(m: int, p_lo, p_hi, v_max, a_max, doc: str) -> InputRanges:
     lo, hi, v, a = (np.broadcast_to(np.asarray(x, float), (m,)) for x in (p_lo, p_hi, v_max, a_max))
     low, high = (*lo, *-v, *-a), (*hi, *v, *a)
     return InputRanges(low, high, low, high, doc)
+
+
+def with_joint_ranges(ranges: InputRanges, q_lo, q_hi, qd_max, doc: str) -> InputRanges:
+    """``ranges`` of [p, p', p''] extended by the joint measurement [q, q'] of the posture task: q in
+    [q_lo, q_hi], |q'| <= qd_max (per joint)."""
+    q_lo, q_hi, qd = (np.asarray(x, float).reshape(-1) for x in (q_lo, q_hi, qd_max))
+    return InputRanges((*ranges.meas_min, *q_lo, *-qd), (*ranges.meas_max, *q_hi, *qd), ranges.ref_min,
+                       ranges.ref_max, f"{ranges.doc}; {doc}")
+
+
+#: natural frequency of the null-space posture loop [rad/s]: below the task loop's L2 = 20 1/s (the posture must
+#: not fight the task where g_bar N = 0 holds only approximately, g != g_bar), fast enough to hold the null space
+#: against gravity
+POSTURE_BANDWIDTH = 10.0
+#: the posture loop's natural frequency times the period stays below this (ZOH: far inside stability)
+POSTURE_STEP_MAX = 0.1
+#: damping ratio of the posture loop (critically damped: no overshoot of the null-space motion)
+POSTURE_DAMPING_RATIO = 1.0
+
+
+def posture_gains(M: np.ndarray, h: float, bandwidth: float = POSTURE_BANDWIDTH) -> tuple[np.ndarray, np.ndarray]:
+    """Gains of the null-space posture task from the joint-space inertia M = M(q_rest) at period h.
+
+    Per joint, M_ii q_i'' = -K_p,i q_i - K_d,i q_i' with natural frequency w = min(bandwidth, POSTURE_STEP_MAX / h)
+    and damping ratio zeta = POSTURE_DAMPING_RATIO: K_p = M_ii w^2, K_d = 2 zeta M_ii w.  Discrete-time
+    stability is checked on the full inertia: the zero-order-hold loop x+ = (A_d - B_d [K_p K_d]) x of
+    M q'' = tau, tau = -K_p q - K_d q' (A_d = [[I, h I], [0, I]], B_d = [[h^2/2 M^-1], [h M^-1]], exact for the
+    double integrator) must have spectral radius < 1; a DeclarationError otherwise."""
+    from safegen.errors import DeclarationError
+
+    M = np.asarray(M, float)
+    n = M.shape[0]
+    w = min(float(bandwidth), POSTURE_STEP_MAX / h)
+    d = np.diag(M)
+    kp, kd = d * w ** 2, 2.0 * POSTURE_DAMPING_RATIO * d * w
+    Minv = np.linalg.inv(M)
+    Ad = np.block([[np.eye(n), h * np.eye(n)], [np.zeros((n, n)), np.eye(n)]])
+    Bd = np.vstack([0.5 * h * h * Minv, h * Minv])
+    rho = float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ np.hstack([np.diag(kp), np.diag(kd)])))))
+    if not rho < 1.0:
+        raise DeclarationError(f"posture gains K_p = {kp.tolist()}, K_d = {kd.tolist()}: the sampled joint-space "
+                               f"loop at h = {h} s has spectral radius {rho:.6g} >= 1; lower the posture bandwidth")
+    return kp, kd
 
 
 def controller(m: int, nu: int, **kw) -> IssBlfController:

@@ -26,9 +26,17 @@ g_bar = [[120, 0, 0], [0, 120, 80]].  Chosen here, and why:
   from rest: the arm starts at rest, as x2(0) = 0 is printed); c = (0.6, 0.1), r = 0.12, omega = 0.5,
   T = 1 s.  The safe set is C = p_d +- buffer with buffer = epsilon = 0.01 (obstacles inflated by
   epsilon, Sec. 3.5).
+
+``issblf_3dof_posture`` is the same scenario with the null-space posture task (not in the dissertation;
+``safegen.methods.iss_blf``): the arm has 3 joints for a 2-D task, so one direction of joint motion gets no
+feedback from (3.21).  The sensor then also measures [q, q'] (joint-position ranges: the URDF limits +-2.8
+rad plus ``JOINT_MARGIN``; speeds: twice the URDF's 3 rad/s), the rest posture is the start q0, and the
+gains follow from the joint-space inertia M(q0) (``ch3.posture_gains``: critically damped at 10 rad/s per
+joint, the sampled loop checked for stability at 1 kHz).
 """
 from __future__ import annotations
 
+import dataclasses
 from functools import lru_cache
 
 import casadi as ca
@@ -50,6 +58,10 @@ PRINTED_GBAR = (120.0, 0.0, 0.0, 0.0, 120.0, 80.0)
 #: tip by <= (0.88 + 0.58 + 0.34) 3 = 5.4 m/s (10 declared); accelerations: 1e5 m/s^2, above what the
 #: unfiltered differenced-noise variant (torque chatter of ~200 N m per step, README) produces
 RANGES = ch3.task_ranges(2, -1.0, 1.0, 10.0, 1e5, "reach 0.88 m; 10 m/s; 1e5 m/s^2 (URDF limits, see source)")
+#: the joint-position measurement of the posture variant is plausible within the URDF limits plus this [rad]
+JOINT_MARGIN = 0.2
+#: ... and its speed within this multiple of the URDF velocity limit
+JOINT_SPEED_FACTOR = 2.0
 
 
 @lru_cache(maxsize=None)
@@ -157,16 +169,48 @@ FALSIFICATION = Falsification(
         "hold the ramp, the pulse at 15-15.5 s and 2.5 s of recovery")
 
 
-def issblf_3dof():
+def posture_defaults(h: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """(K_p, K_d) of the posture variant from the joint-space inertia at the start q0 (``ch3.posture_gains``)."""
+    manip, _, _ = _arm()
+    Mf = ca.Function("M", [manip.q, manip.theta], [manip.M])
+    M0 = np.asarray(Mf(start_configuration(), lsr3dof.theta_true(0.0)), float)
+    return ch3.posture_gains(M0, h)
+
+
+def joint_ranges(ranges):
+    """``ranges`` extended by the plausible [q, q'] of the posture variant (URDF limits, see the module doc)."""
+    _, urdf, _ = _arm()
+    lo, hi = np.asarray(urdf.lowerPositionLimit, float), np.asarray(urdf.upperPositionLimit, float)
+    return ch3.with_joint_ranges(ranges, lo - JOINT_MARGIN, hi + JOINT_MARGIN,
+                                 JOINT_SPEED_FACTOR * np.asarray(urdf.velocityLimit, float),
+                                 f"joints: URDF limits + {JOINT_MARGIN} rad, {JOINT_SPEED_FACTOR:g} x URDF speeds")
+
+
+def issblf_3dof(posture: bool = False, name: str = "issblf_3dof"):
+    """The scenario of the module doc; ``posture``: with the null-space posture task (``issblf_3dof_posture``)."""
     pl, ee = plant()
     x = ca.SX.sym("x", pl.nx)
     sc = scenario(ca.substitute(ee, pl.x, x), x)
-    sensor = ch3.task_sensor(pl, ee, ("px", "py"))
-    ctrl = ch3.controller(2, 3, gbar=default_gbar(), L1=0.1, L2=20.0, eps=0.01, tde_source=0)
-    return ch3.Ch3Model(name="issblf_3dof", title="ISS-PS-BLF task-space circle on the 3-DoF LSR arm",
+    sc = dataclasses.replace(sc, name=name) if name != sc.name else sc
+    n = pl.nu
+    sensor = ch3.task_sensor(pl, ee, ("px", "py"), joints=n if posture else 0)
+    extra = {}
+    if posture:
+        kp, kd = posture_defaults()
+        extra = dict(posture=True, posture_kp=tuple(np.round(kp, 6).tolist()),
+                     posture_kd=tuple(np.round(kd, 6).tolist()), q_rest=tuple(np.round(start_configuration(), 12)))
+    ctrl = ch3.controller(2, n, gbar=default_gbar(), L1=0.1, L2=20.0, eps=0.01, tde_source=0, **extra)
+    title = "ISS-PS-BLF task-space circle on the 3-DoF LSR arm" + (" with a null-space posture task" if posture
+                                                                    else "")
+    return ch3.Ch3Model(name=name, title=title,
                         section=SECTION, plant=pl, controller=ctrl, scenario=sc, sensor=sensor,
-                        input_ranges=RANGES, notes=__doc__,
+                        input_ranges=joint_ranges(RANGES) if posture else RANGES, notes=__doc__,
                         mujoco=lsr3dof.mujoco(("tau_ext", "joint_torque")), falsification=FALSIFICATION,
                         departures=(Departure("g_bar is derived from this arm's inertia at the circle's centre; the "
                                               "printed matrix is in the real arm's drive units and ends this run "
                                               "with outside_set at 4.1 s", "--set gbar=[120,0,0,0,120,80]"),))
+
+
+def issblf_3dof_posture():
+    """``issblf_3dof`` with the null-space posture task (module doc)."""
+    return issblf_3dof(posture=True, name="issblf_3dof_posture")

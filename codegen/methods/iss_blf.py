@@ -25,9 +25,34 @@ while it was produced): u_0 = u_(k-1), and x2'_0 is, selectable by ``tde_source`
 **Control** (3.15)-(3.21): e1 = p - p_d, z = p_d' - P^{-1} L1 e1, e2 = x2 - z,
 Delta_u = g_bar^+ (z' - x2'_0 - L2 e2 - P e1).
 
+**Null-space posture task** (optional, ``posture=True``; not in the dissertation, which controls a
+non-redundant arm).  On a redundant arm (nu > m) the increment (3.21) lies in the range of g_bar^T, so
+the null space of g_bar gets no feedback and drifts (gravity drags it).  With joint positions q and speeds
+q' measured (the measurement is then [p, p', p'', q, q']), the command is split into the incremental
+state w and a posture term:
+
+    w_k   = w_0 + Delta_u_k,  w_0 = w_(k-1)                                     ((3.21)-(3.22) on w)
+    u_N,k = N (-K_p (q_k - q_rest) - K_d q'_k),  N = I - g_bar^+ g_bar          (posture, static PD)
+    u_k   = w_k + u_N,k.
+
+N is derived by CasADi from the runtime g_bar (:func:`tde.nullspace_kernel`, evaluated once by init, as
+g_bar^+).  Why the time-delay estimate stays consistent: the incremental model predicts
+p''_k = p''_(k-1) + g_bar (u_k - u_(k-1)) from the *total* applied input; u_k - u_(k-1) = Delta_u_k +
+u_N,k - u_N,(k-1), and g_bar N = 0, so g_bar (u_k - u_(k-1)) = g_bar Delta_u_k = v_k - p''_(k-1): the
+task-space prediction is that of (3.21) unchanged, i.e. h_hat (3.6) pairs x2'_0 with the total input
+that produced it, u_0 = w_0 + u_N,(k-1).  Keeping w separate (not u_k = u_(k-1) + Delta_u + u_N) keeps
+the posture term a proportional-derivative one (added to u each step it would integrate).  With
+actuator limits the applied u is saturated and w_k := sat(u_k) - u_N,k, so u_0 is again the applied
+total; with ``tde_sync = 1`` w_0 is the synchronised w (the filter is linear, so it equals the
+synchronised total input minus the synchronised u_N).  Without the posture task w = u exactly (the
+generated code is that of the printed method).  The gains ``posture_kp``, ``posture_kd`` (>= 0, per
+joint) and the rest posture ``q_rest`` (inside the declared joint-position ranges) are checked at init;
+joint measurements outside their declared ranges return ``implausible_input`` like any other entry.
+
 **Diagnostics**: the estimation error of the previous step, xi_(k-1) = g_bar^+ (x2'_0 - v_(k-1))
 with v = z' - L2 e2 - P e1 the commanded acceleration ((3.27)-(3.28)), and its running maximum
-norm.  The measurement layout is [p (m), p' (m), p'' (m)] (a model's ``Sensor``).
+norm.  The measurement layout is [p (m), p' (m), p'' (m)] (a model's ``Sensor``), followed by [q (nu), q' (nu)]
+with the posture task.
 
 A step is transactional: a non-finite measurement, an error outside the performance set (the BLF
 is singular there) or a non-finite command returns a status and leaves the state unchanged.
@@ -63,6 +88,24 @@ from . import tde
 L2_ABOVE_ONE = (("L2 > 1", "L2 - I must be positive definite: all entries > 1 (Thm. 3.1)"),)
 
 
+def posture_params(m: int, nu: int, kp, kd, q_rest) -> tuple[Param, ...]:
+    """The parameters of the null-space posture task (module doc).  q_rest must lie inside the declared
+    physical range of the joint-position measurement (entries 3m .. 3m + nu - 1 of meas_min/meas_max)."""
+    inside = tuple((f"meas_min[{3 * m + i}] <= q_rest[{i}] and q_rest[{i}] <= meas_max[{3 * m + i}]",
+                    f"q_rest[{i}] must lie inside the declared range of joint {i + 1}'s position measurement")
+                   for i in range(nu))
+    rest = np.zeros(nu) if q_rest is None else np.broadcast_to(np.asarray(q_rest, float), (nu,))
+    return (
+        Param("posture_kp", tuple(np.broadcast_to(np.asarray(kp, float), (nu,)).tolist()), "N m/rad",
+              "posture stiffness K_p (diagonal) of the null-space task u_N = N (-K_p (q - q_rest) - K_d q')",
+              "posture", size=nu, low=0.0),
+        Param("posture_kd", tuple(np.broadcast_to(np.asarray(kd, float), (nu,)).tolist()), "N m s/rad",
+              "posture damping K_d (diagonal) of the null-space task", "posture", size=nu, low=0.0),
+        Param("q_rest", tuple(rest.tolist()), "rad", "rest posture of the null-space task", "posture", size=nu,
+              require=inside),
+    )
+
+
 def gbar_matrix(values: Mapping[str, np.ndarray], m: int, nu: int) -> np.ndarray:
     """g_bar (m x nu) from its row-major parameter vector."""
     return np.asarray(values["gbar"], float).reshape(m, nu)
@@ -74,10 +117,12 @@ class IssBlfController(ControllerMethod):
     template = "iss_blf_controller.c.j2"
 
     def __init__(self, m: int, nu: int, *, gbar, L1, L2, eps, tde_source: int = 0, diff_filter: float = 0.0,
-                 tde_sync: int = 0, u_init=None, task_names: tuple[str, ...] | None = None):
+                 tde_sync: int = 0, u_init=None, task_names: tuple[str, ...] | None = None,
+                 posture: bool = False, posture_kp=0.0, posture_kd=0.0, q_rest=None):
         self.name = "iss_blf"
         self.m, self.nu_ = m, nu
-        self.nmeas, self.nref, self.nu = 3 * m, 3 * m, nu
+        self.posture = bool(posture)
+        self.nmeas, self.nref, self.nu = 3 * m + (2 * nu if self.posture else 0), 3 * m, nu
         self.task_names = task_names or tuple(f"p{i + 1}" for i in range(m))
         eps = np.broadcast_to(np.asarray(eps, float), (m,))
         self.params = (
@@ -101,6 +146,8 @@ class IssBlfController(ControllerMethod):
             Param("u_init", tuple(np.zeros(nu) if u_init is None else np.broadcast_to(u_init, (nu,))), "as u",
                   "command before the first step (u_0 of the first increment)", "(3.22)", size=nu),
         )
+        if self.posture:
+            self.params += posture_params(m, nu, posture_kp, posture_kd, q_rest)
         self.log_signals = (
             LogSignal("e1", m, "tracking error p - p_d"),
             LogSignal("e2", m, "backstepping error x2 - z"),
@@ -110,6 +157,8 @@ class IssBlfController(ControllerMethod):
             LogSignal("xi", nu, "estimation error of the previous step g_bar^+ (x2'_0 - v_(k-1)) (3.28)"),
             LogSignal("xi_max", 1, "running maximum of |xi|"),
         )
+        if self.posture:
+            self.log_signals += (LogSignal("uN", nu, "null-space posture term u_N = N (-K_p (q - q_rest) - K_d q')"),)
 
     # ------------------------------------------------------------ symbolic
     def symbols(self) -> dict:
@@ -117,12 +166,15 @@ class IssBlfController(ControllerMethod):
         return dict(x1=ca.SX.sym("x1", m), x2=ca.SX.sym("x2", m), a0=ca.SX.sym("a0", m),
                     ref=ca.SX.sym("ref", 3 * m), eps_lo=ca.SX.sym("eps_lo", m), eps_hi=ca.SX.sym("eps_hi", m),
                     L1=ca.SX.sym("L1", m), L2=ca.SX.sym("L2", m), gpinv=ca.SX.sym("gpinv", nu, m),
-                    gbar=ca.SX.sym("gbar", m * nu))
+                    gbar=ca.SX.sym("gbar", m * nu), q=ca.SX.sym("q", nu), qd=ca.SX.sym("qd", nu),
+                    q_rest=ca.SX.sym("q_rest", nu), kp=ca.SX.sym("posture_kp", nu),
+                    kd=ca.SX.sym("posture_kd", nu), N=ca.SX.sym("N", nu, nu))
 
     def law_expressions(self) -> dict:
         s = self.symbols()
         ex = iss_blf.law(s["x1"], s["x2"], s["ref"], s["eps_lo"], s["eps_hi"], s["L1"], s["L2"])
         ex["du"] = s["gpinv"] @ (ex["v"] - s["a0"])          # (3.21)
+        ex["uN"] = s["N"] @ (-s["kp"] * (s["q"] - s["q_rest"]) - s["kd"] * s["qd"])   # posture (module doc)
         ex["sym"] = s
         return ex
 
@@ -136,18 +188,28 @@ class IssBlfController(ControllerMethod):
             [ca.densify(ex[k]) for k in ("du", "e1", "e2", "v", "V1")],
             ["x1", "x2", "a0", "ref", "eps_lo", "eps_hi", "L1", "L2", "gpinv"],
             ["du", "e1", "e2", "v", "V1"])
-        return [f_pinv, f_law]
+        if not self.posture:
+            return [f_pinv, f_law]
+        f_null = tde.nullspace_kernel(f"{prefix}gbar_nullspace", self.m, self.nu)
+        f_post = ca.Function(f"{prefix}posture", [s[k] for k in ("q", "qd", "q_rest", "kp", "kd", "N")],
+                             [ca.densify(ex["uN"])], ["q", "qd", "q_rest", "posture_kp", "posture_kd", "N"],
+                             ["uN"])
+        return [f_pinv, f_law, f_null, f_post]
 
     def describe_symbolic(self) -> list[str]:
+        meas = "[p, p', p'', q, q']" if self.posture else "[p, p', p'']"
         lines = [f"task:        m = {self.m} coordinates [{', '.join(self.task_names)}], nu = {self.nu} inputs; "
-                 "measurement [p, p', p'']",]
+                 f"measurement {meas}",]
         lines += self.kernel_lines()
         lines.append("  P = diag(s d(s e1)/de1) from V1 (3.15)-(3.16); z' by the chain rule; "
                      "du = g_bar^+ (z' - x2'_0 - L2 e2 - P e1) (3.21)")
+        if self.posture:
+            lines.append("  posture: u = w + u_N, w = w_0 + du, u_N = N (-K_p (q - q_rest) - K_d q'), "
+                         "N = I - g_bar^+ g_bar (g_bar N = 0: the task-space prediction is unchanged)")
         return lines
 
     def template_context(self, prefix: str) -> dict:
-        return dict(m=self.m)
+        return dict(m=self.m, posture=self.posture)
 
     def describe_model(self, model, values) -> list[str]:
         """The TDE condition of Lemma 3.1 at the initial state (``run`` reports it over the whole run)."""
@@ -162,6 +224,9 @@ class IssBlfController(ControllerMethod):
     # ---------------------------------------------------------- validation
     def validate(self, model, values) -> None:
         tde.check_gbar(values, "gbar", self.m, self.nu, model.name)
+        if self.posture and model.input_ranges is None:
+            raise DeclarationError(f"{model.name}: the posture task reads joint measurements; declare their "
+                                   "physical ranges (input_ranges over [p, p', p'', q, q'])")
         if int(values["tde_source"][0]) == 1 and float(values["control_period"][0]) <= 0:
             raise DeclarationError(f"{model.name}: differentiation needs a positive control_period")
         e1 = initial_error(model, values, self.m)
@@ -341,9 +406,12 @@ class IssBlfState:
     xi: np.ndarray = field(default_factory=lambda: np.zeros(0))
     xi_max: float = 0.0
     fc: float = 0.0                                                    # filter coefficient e^{-h/T_f}
-    u_prev2: np.ndarray = field(default_factory=lambda: np.zeros(0))  # u_(k-2) (synchronised u_0)
+    u_prev2: np.ndarray = field(default_factory=lambda: np.zeros(0))  # w_(k-2) (synchronised u_0)
     sy1: np.ndarray = field(default_factory=lambda: np.zeros(0))      # synchroniser stages
     sy2: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    w_last: np.ndarray = field(default_factory=lambda: np.zeros(0))   # incremental state w (= u_last without
+    N: np.ndarray = field(default_factory=lambda: np.zeros(0))        # posture), null-space projector
+    uN: np.ndarray = field(default_factory=lambda: np.zeros(0))       # posture term of the last step
 
 
 class IssBlfRuntime:
@@ -352,7 +420,7 @@ class IssBlfRuntime:
     def __init__(self, method: IssBlfController, values: Mapping[str, np.ndarray]):
         self.method = method
         self.v = {k: np.asarray(v, float).reshape(-1) for k, v in values.items()}
-        self.f_pinv, self.f_law = method.kernels("py_")
+        self.f_pinv, self.f_law, *self.f_posture = method.kernels("py_")
         self.state = IssBlfState()
 
     def init(self) -> int:
@@ -363,11 +431,17 @@ class IssBlfRuntime:
         gp = np.asarray(self.f_pinv(v["gbar"]), float)
         if not np.all(np.isfinite(gp)):
             return status.BAD_PARAMS
+        if self.method.posture:
+            N = np.asarray(self.f_posture[0](v["gbar"]), float)
+            if not np.all(np.isfinite(N)):
+                return status.BAD_PARAMS
+        else:
+            N = np.zeros((nu, nu))
         z = np.zeros(m)
         self.state = IssBlfState(True, 0, v["u_init"].copy(), gp, z.copy(), z.copy(), z.copy(), z.copy(),
                                  z.copy(), z.copy(), 0.0, np.zeros(nu), z.copy(), np.zeros(nu), 0.0,
                                  tde.filter_coefficient(h, tf), v["u_init"].copy(), v["u_init"].copy(),
-                                 v["u_init"].copy())
+                                 v["u_init"].copy(), v["u_init"].copy(), N, np.zeros(nu))
         return status.OK
 
     def step(self, meas: np.ndarray, ref: np.ndarray):
@@ -388,20 +462,29 @@ class IssBlfRuntime:
         else:
             vel, acc = tde.differentiate(p, s.p_prev, s.vel, s.acc, h, s.fc, s.k == 0)
         sync = tde.sync_enabled(v)
-        sy1, sy2 = tde.synchronise(s.u_last, s.u_prev2, s.sy1, s.sy2, s.fc) if sync else (s.sy1, s.sy2)
-        u0 = sy2 if sync else s.u_last
+        sy1, sy2 = tde.synchronise(s.w_last, s.u_prev2, s.sy1, s.sy2, s.fc) if sync else (s.sy1, s.sy2)
+        w0 = sy2 if sync else s.w_last                      # = u_0 without the posture task
         du, e1, e2, vdes, V1 = (np.asarray(o, float).reshape(-1) for o in self.f_law(
             p, vel, acc, ref, v["eps_lo"], v["eps_hi"], v["L1"], v["L2"], s.gpinv))
-        u = u0 + du                                         # (3.22)
+        w = w0 + du                                         # (3.22) on the incremental state
+        nu = self.method.nu
+        if self.method.posture:
+            q, qd = meas[3 * m:3 * m + nu], meas[3 * m + nu:3 * m + 2 * nu]
+            uN = np.asarray(self.f_posture[1](q, qd, v["q_rest"], v["posture_kp"], v["posture_kd"], s.N),
+                            float).reshape(-1)
+            u = w + uN
+        else:
+            uN, u = np.zeros(nu), w
         xi = s.gpinv @ (acc - s.v_des) if s.k > 0 else np.zeros(self.method.nu)
         if not all(np.all(np.isfinite(a)) for a in (u, vdes, vel, acc)):
             return status.NONFINITE_OUTPUT, s.u_last.copy()   # refused: no estimate is updated from it
         u, limited = guards.limit_command(v, u)               # u_0 of the next increment is the applied u
+        w = u - uN if self.method.posture else u              # w_k = sat(u_k) - u_N,k
         # commit
         s.p_prev, s.vel, s.acc, s.v_des = p.copy(), vel, acc, vdes
         s.e1, s.e2, s.V1, s.du, s.a0, s.xi = e1, e2, float(V1[0]), du, acc, xi
         s.xi_max = max(s.xi_max, float(np.sqrt(sum(float(x) * float(x) for x in xi))))
-        s.sy1, s.sy2, s.u_prev2 = sy1.copy(), sy2.copy(), s.u_last.copy()
-        s.u_last = u.copy()
+        s.sy1, s.sy2, s.u_prev2 = sy1.copy(), sy2.copy(), s.w_last.copy()
+        s.u_last, s.w_last, s.uN = u.copy(), w.copy(), uN
         s.k += 1
         return (status.COMMAND_LIMITED if limited else status.OK), u

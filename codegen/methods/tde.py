@@ -10,6 +10,8 @@ obtained by backward differences of measured positions (:func:`differentiate`).
 Pieces (Python here; the C twins are the macros of ``templates/tde.j2``):
 
 * :func:`pinv_kernel` -- CasADi Function g_bar (row-major) -> g_bar^+ = g_bar^T (g_bar g_bar^T)^-1;
+* :func:`nullspace_kernel` -- g_bar -> N = I - g_bar^+ g_bar, the orthogonal projector onto the null space
+  of g_bar (g_bar N = 0: an input N z changes no task-space acceleration the incremental model predicts);
 * :func:`differentiate` -- v_k = c v_(k-1) + (1 - c)(p_k - p_(k-1))/h, a_k = c a_(k-1) + (1 - c)(v_k -
   v_(k-1))/h with c = e^{-h/T_f} (T_f = 0: c = 0, plain differences; the filter is exact for a
   piecewise-constant input), at rest before the first sample (v_0 = a_0 = 0);
@@ -43,7 +45,20 @@ def pinv_kernel(name: str, m: int, nu: int) -> ca.Function:
     """``name(gbar) -> gpinv``: gbar is the row-major m x nu matrix, gpinv (nu x m) column-major."""
     g = ca.SX.sym("gbar", m * nu)
     G = ca.reshape(g, nu, m).T
-    return ca.Function(name, [g], [ca.densify(G.T @ ca.inv(G @ G.T))], ["gbar"], ["gpinv"])
+    return ca.Function(name, [g], [ca.densify(pseudo_inverse(G))], ["gbar"], ["gpinv"])
+
+
+def pseudo_inverse(G: ca.SX) -> ca.SX:
+    """g_bar^+ = g_bar^T (g_bar g_bar^T)^-1 of a full-row-rank g_bar (3.5)."""
+    return G.T @ ca.inv(G @ G.T)
+
+
+def nullspace_kernel(name: str, m: int, nu: int) -> ca.Function:
+    """``name(gbar) -> N`` (nu x nu, column-major; symmetric): N = I - g_bar^+ g_bar, derived from the same
+    pseudo-inverse as :func:`pinv_kernel`."""
+    g = ca.SX.sym("gbar", m * nu)
+    G = ca.reshape(g, nu, m).T
+    return ca.Function(name, [g], [ca.densify(ca.SX.eye(nu) - pseudo_inverse(G) @ G)], ["gbar"], ["N"])
 
 
 def synchronise(u_raw: np.ndarray, u_raw_prev: np.ndarray, y1_prev: np.ndarray, y2_prev: np.ndarray,
