@@ -123,24 +123,6 @@ def render(method: str, name: str, urdf_text: str, robot_label: str, lock: dict,
         duration=repr(float(duration)), version=__version__, file_name=file_name)
 
 
-def _check_square_task(robot, ee: str, where: str) -> None:
-    """iss_blf commands the task space only: as many controlled joints as task axes.
-
-    Measured with this recipe on xarm7 (end effector link_eef, 3 axes): 7 joints leave the 1 cm set after
-    3.4 s, 4 joints too; with 3 joints (joint3, joint5-7 locked) 0 violations over 60 s.  Gravity drags
-    the uncontrolled null space, and the constant g_bar no longer fits the configuration it reaches."""
-    from safegen.models.iss_blf_robots import generic_task_axes
-
-    n = robot.nv
-    m = len(generic_task_axes(robot, ee, np.random.default_rng(0)))
-    if n != m:
-        joints = list(robot.names[1:])
-        raise ParameterError(f"{where}: {n} joints move {ee} along {m} world axes; ISS-PS-BLF commands the task "
-                             f"space only, and the {n - m}-dimensional null space it leaves uncontrolled sags under "
-                             f"gravity out of the g_bar it was derived at. Lock {n - m} joint(s) with --lock (of "
-                             f"{', '.join(joints)}), e.g. the wrist")
-
-
 def _build_from(path: Path, name: str):
     spec = importlib.util.spec_from_file_location(f"safegen_new_{name}", path)
     module = importlib.util.module_from_spec(spec)
@@ -185,8 +167,6 @@ def write_declaration(method: str, urdf: str, *, name: str | None = None, ee: st
     if ee is not None and not robot.existFrame(ee):
         frames = [f.name for f in robot.frames if f.type == pin.FrameType.BODY]
         raise ParameterError(f"--ee {ee}: {path.name} has no such frame; bodies: {', '.join(frames)}")
-    if method == "iss_blf":
-        _check_square_task(robot, ee, path.name)
     full = robots.load_robot(str(path))
     lock_values = {j: float(robots.lock_value(full, full.getJointId(j))[0]) for j in lock}
     choices = reference_choices(robot)

@@ -17,6 +17,14 @@ Choices (the same as the LSR scenario ``issblf_3dof``, derived for the robot ins
 * controller: the printed gains of Sec. 3.5 (L1 = 0.1, L2 = 20, epsilon = 0.01 m, 1 kHz), the constant
   input-matrix estimate g_bar = g(q_c) / 0.5 with g = J M^-1 at the circle centre (one identification
   experiment: the controller never sees the model otherwise); the safe set C = p_d +- buffer;
+* redundancy: with more joints than task axes (n > m) the null space of g_bar gets no feedback from (3.21)
+  and gravity drags it (measured on xarm7 without it: out of the 1 cm set after 3.4 s), so the null-space
+  posture task of ``safegen.methods.iss_blf`` is on: the sensor also measures [q, q'], the rest posture is the
+  start q0, and the gains follow from the joint-space inertia M(q0) (``ch3.posture_gains``: M_p = M(q0),
+  critically damped at 10 rad/s in every joint direction, the sampled loop checked for stability at the
+  control period); plausible joint
+  measurements: the URDF limits plus ``JOINT_MARGIN`` (``UNLIMITED_JOINT_RANGE`` for a joint without limits),
+  speeds within twice the URDF velocity limits.  With n = m there is no null space and nothing is added;
 * ranges: positions within the reach (the largest distance of the frame from the base over random
   configurations) plus 0.1 m, speeds within the URDF velocity limits times the largest Jacobian column
   norm, accelerations 1e5 m/s^2 (as ``issblf_3dof``).
@@ -49,6 +57,12 @@ SUBSTEP_SPREAD = 0.3
 #: the circle's centre is the best-conditioned of RANGE_SAMPLES configurations within this fraction of each
 #: joint's half range around its middle (a stretched arm at mid-range is singular)
 CENTRE_SPREAD = 0.5
+#: the joint-position measurement of the posture task is plausible within the URDF limits plus this [rad]
+JOINT_MARGIN = 0.1
+#: ... or within +- this for a joint without limits (no physical bound; it only catches corrupted data) [rad]
+UNLIMITED_JOINT_RANGE = 100.0
+#: ... and its speed within this multiple of the URDF velocity limit
+JOINT_SPEED_FACTOR = 2.0
 
 
 def task_axes(model, frame: str, q: np.ndarray) -> tuple[int, ...]:
@@ -72,6 +86,15 @@ def generic_task_axes(model, frame: str, rng: np.random.Generator) -> tuple[int,
     mid-range is singular and would hide an axis)."""
     q_mid, half = mid_range(model)
     return task_axes(model, frame, q_mid + CENTRE_SPREAD * half * rng.uniform(-1, 1, model.nv))
+
+
+def joint_position_ranges(model) -> tuple[np.ndarray, np.ndarray]:
+    """Plausible joint positions: the URDF limits plus JOINT_MARGIN, +- UNLIMITED_JOINT_RANGE without limits."""
+    lo = np.array(model.lowerPositionLimit, float)
+    hi = np.array(model.upperPositionLimit, float)
+    proper = np.isfinite(lo) & np.isfinite(hi) & (lo < hi)
+    return (np.where(proper, lo - JOINT_MARGIN, -UNLIMITED_JOINT_RANGE),
+            np.where(proper, hi + JOINT_MARGIN, UNLIMITED_JOINT_RANGE))
 
 
 def chapter3_model(name: str, pin_model, ee: str, *, radius: float = 0.05, omega: float = 0.5,
@@ -127,11 +150,19 @@ def chapter3_model(name: str, pin_model, ee: str, *, radius: float = 0.05, omega
     names = tuple("xyz"[i] for i in axes)
     scen = _scenario(name, ee_of_x, x, m, centre[list(axes)], radius, omega, ramp_time, q0, duration,
                      control_period, plant_substeps(model, q_centre, np.full(n, SUBSTEP_SPREAD), control_period))
-    sensor = ch3.task_sensor(plant, ca.substitute(p_task, manip.q, plant.x[:n]), names)
+    posture = n > m     # a null space the task does not control (module doc)
+    sensor = ch3.task_sensor(plant, ca.substitute(p_task, manip.q, plant.x[:n]), names, joints=n if posture else 0)
     # the drives hold the arm at rest before the controller takes over: its first increment starts from the
     # holding torque (gravity at q0, what the drives report), not from 0 (an arm under gravity would fall)
     u_hold = tuple(np.round(pin.computeGeneralizedGravity(model, model.createData(), q0), 9).tolist())
-    ctrl = ch3.controller(m, n, gbar=gbar, L1=0.1, L2=20.0, eps=0.01, tde_source=0, u_init=u_hold)
+    extra = {}
+    if posture:
+        extra = dict(ch3.posture_gains(np.asarray(Mf(q0, theta_b), float), control_period),
+                     q_rest=tuple(np.round(q0, 12).tolist()))
+        ranges = ch3.with_joint_ranges(ranges, *joint_position_ranges(model),
+                                       JOINT_SPEED_FACTOR * np.asarray(model.velocityLimit, float),
+                                       f"joints: URDF limits + {JOINT_MARGIN} rad, {JOINT_SPEED_FACTOR:g} x URDF speeds")
+    ctrl = ch3.controller(m, n, gbar=gbar, L1=0.1, L2=20.0, eps=0.01, tde_source=0, u_init=u_hold, **extra)
     return ch3.Ch3Model(name=name, title=title or f"ISS-PS-BLF task-space circle on {name}", section=SECTION,
                         plant=plant, controller=ctrl, scenario=scen, sensor=sensor, input_ranges=ranges,
                         notes=notes or "see models/iss_blf_robots.py for every choice")

@@ -31,8 +31,8 @@ g_bar = [[120, 0, 0], [0, 120, 80]].  Chosen here, and why:
 ``safegen.methods.iss_blf``): the arm has 3 joints for a 2-D task, so one direction of joint motion gets no
 feedback from (3.21).  The sensor then also measures [q, q'] (joint-position ranges: the URDF limits +-2.8
 rad plus ``JOINT_MARGIN``; speeds: twice the URDF's 3 rad/s), the rest posture is the start q0, and the
-gains follow from the joint-space inertia M(q0) (``ch3.posture_gains``: critically damped at 10 rad/s per
-joint, the sampled loop checked for stability at 1 kHz).
+gains follow from the joint-space inertia M(q0) (``ch3.posture_gains``: M_p = M(q0), critically damped at
+10 rad/s in every joint direction, the sampled loop checked for stability at 1 kHz).
 """
 from __future__ import annotations
 
@@ -169,8 +169,8 @@ FALSIFICATION = Falsification(
         "hold the ramp, the pulse at 15-15.5 s and 2.5 s of recovery")
 
 
-def posture_defaults(h: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
-    """(K_p, K_d) of the posture variant from the joint-space inertia at the start q0 (``ch3.posture_gains``)."""
+def posture_defaults(h: float = 1e-3) -> dict:
+    """The posture variant's gains from the joint-space inertia at the start q0 (``ch3.posture_gains``)."""
     manip, _, _ = _arm()
     Mf = ca.Function("M", [manip.q, manip.theta], [manip.M])
     M0 = np.asarray(Mf(start_configuration(), lsr3dof.theta_true(0.0)), float)
@@ -196,9 +196,7 @@ def issblf_3dof(posture: bool = False, name: str = "issblf_3dof"):
     sensor = ch3.task_sensor(pl, ee, ("px", "py"), joints=n if posture else 0)
     extra = {}
     if posture:
-        kp, kd = posture_defaults()
-        extra = dict(posture=True, posture_kp=tuple(np.round(kp, 6).tolist()),
-                     posture_kd=tuple(np.round(kd, 6).tolist()), q_rest=tuple(np.round(start_configuration(), 12)))
+        extra = dict(posture_defaults(), q_rest=tuple(np.round(start_configuration(), 12)))
     ctrl = ch3.controller(2, n, gbar=default_gbar(), L1=0.1, L2=20.0, eps=0.01, tde_source=0, **extra)
     title = "ISS-PS-BLF task-space circle on the 3-DoF LSR arm" + (" with a null-space posture task" if posture
                                                                     else "")

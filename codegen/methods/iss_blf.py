@@ -32,11 +32,16 @@ q' measured (the measurement is then [p, p', p'', q, q']), the command is split 
 state w and a posture term:
 
     w_k   = w_0 + Delta_u_k,  w_0 = w_(k-1)                                     ((3.21)-(3.22) on w)
-    u_N,k = N (-K_p (q_k - q_rest) - K_d q'_k),  N = I - g_bar^+ g_bar          (posture, static PD)
+    u_N,k = N M_p (-K_p (q_k - q_rest) - K_d q'_k),  N = I - g_bar^+ g_bar      (posture, static PD)
     u_k   = w_k + u_N,k.
 
-N is derived by CasADi from the runtime g_bar (:func:`tde.nullspace_kernel`, evaluated once by init, as
-g_bar^+).  Why the time-delay estimate stays consistent: the incremental model predicts
+N is derived by CasADi from the runtime g_bar (:func:`tde.nullspace`); init evaluates the product N M_p
+once, as it does g_bar^+.  M_p (``posture_inertia``, symmetric positive definite, checked at init) weights
+the desired null-space acceleration -K_p (q - q_rest) - K_d q' by a joint-space inertia: with M_p = M(q_rest)
+of the arm, a torque M_p a with a in the kinematic null space of J lies (near q_rest, for g_bar ~ J M^-1) in
+the null space of g_bar, so N passes it and every null-space direction gets the bandwidth of (K_p, K_d) --
+also a light wrist joint whose torque N would mostly remove (its torque moves the tip through the inertia
+coupling).  M_p = I makes K_p, K_d joint stiffness and damping.  Why the time-delay estimate stays consistent: the incremental model predicts
 p''_k = p''_(k-1) + g_bar (u_k - u_(k-1)) from the *total* applied input; u_k - u_(k-1) = Delta_u_k +
 u_N,k - u_N,(k-1), and g_bar N = 0, so g_bar (u_k - u_(k-1)) = g_bar Delta_u_k = v_k - p''_(k-1): the
 task-space prediction is that of (3.21) unchanged, i.e. h_hat (3.6) pairs x2'_0 with the total input
@@ -46,7 +51,8 @@ actuator limits the applied u is saturated and w_k := sat(u_k) - u_N,k, so u_0 i
 total; with ``tde_sync = 1`` w_0 is the synchronised w (the filter is linear, so it equals the
 synchronised total input minus the synchronised u_N).  Without the posture task w = u exactly (the
 generated code is that of the printed method).  The gains ``posture_kp``, ``posture_kd`` (>= 0, per
-joint) and the rest posture ``q_rest`` (inside the declared joint-position ranges) are checked at init;
+joint), ``posture_inertia`` and the rest posture ``q_rest`` (inside the declared joint-position ranges) are
+checked at init;
 joint measurements outside their declared ranges return ``implausible_input`` like any other entry.
 
 **Diagnostics**: the estimation error of the previous step, xi_(k-1) = g_bar^+ (x2'_0 - v_(k-1))
@@ -88,22 +94,51 @@ from . import tde
 L2_ABOVE_ONE = (("L2 > 1", "L2 - I must be positive definite: all entries > 1 (Thm. 3.1)"),)
 
 
-def posture_params(m: int, nu: int, kp, kd, q_rest) -> tuple[Param, ...]:
+def posture_params(m: int, nu: int, kp, kd, q_rest, inertia=None) -> tuple[Param, ...]:
     """The parameters of the null-space posture task (module doc).  q_rest must lie inside the declared
-    physical range of the joint-position measurement (entries 3m .. 3m + nu - 1 of meas_min/meas_max)."""
+    physical range of the joint-position measurement (entries 3m .. 3m + nu - 1 of meas_min/meas_max);
+    ``inertia`` M_p (nu x nu, default I) must be symmetric positive definite (checked by init:
+    :func:`symmetric_positive_definite`)."""
     inside = tuple((f"meas_min[{3 * m + i}] <= q_rest[{i}] and q_rest[{i}] <= meas_max[{3 * m + i}]",
                     f"q_rest[{i}] must lie inside the declared range of joint {i + 1}'s position measurement")
                    for i in range(nu))
     rest = np.zeros(nu) if q_rest is None else np.broadcast_to(np.asarray(q_rest, float), (nu,))
+    Mp = np.eye(nu) if inertia is None else np.asarray(inertia, float).reshape(nu, nu)
     return (
-        Param("posture_kp", tuple(np.broadcast_to(np.asarray(kp, float), (nu,)).tolist()), "N m/rad",
-              "posture stiffness K_p (diagonal) of the null-space task u_N = N (-K_p (q - q_rest) - K_d q')",
+        Param("posture_kp", tuple(np.broadcast_to(np.asarray(kp, float), (nu,)).tolist()), "1/s^2",
+              "posture stiffness K_p (diagonal) of the null-space task u_N = N M_p (-K_p (q - q_rest) - K_d q') "
+              "(N m/rad with posture_inertia = I)", "posture", size=nu, low=0.0),
+        Param("posture_kd", tuple(np.broadcast_to(np.asarray(kd, float), (nu,)).tolist()), "1/s",
+              "posture damping K_d (diagonal) of the null-space task (N m s/rad with posture_inertia = I)",
               "posture", size=nu, low=0.0),
-        Param("posture_kd", tuple(np.broadcast_to(np.asarray(kd, float), (nu,)).tolist()), "N m s/rad",
-              "posture damping K_d (diagonal) of the null-space task", "posture", size=nu, low=0.0),
+        Param("posture_inertia", tuple(Mp.reshape(-1).tolist()), "kg m^2",
+              f"joint-space inertia M_p ({nu} x {nu}, row-major; symmetric positive definite, checked by init) "
+              "weighting the posture task's acceleration", "posture", size=nu * nu),
         Param("q_rest", tuple(rest.tolist()), "rad", "rest posture of the null-space task", "posture", size=nu,
               require=inside),
     )
+
+
+def symmetric_positive_definite(A: np.ndarray) -> bool:
+    """Python twin of the C init's check of ``posture_inertia``: exactly symmetric, and a Cholesky
+    factorisation (in place, row by row) meets only positive pivots."""
+    A = np.asarray(A, float)
+    n = A.shape[0]
+    if np.any(A != A.T):
+        return False
+    L = np.zeros_like(A)
+    for i in range(n):
+        for j in range(i + 1):
+            acc = A[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            if i == j:
+                if not acc > 0.0:
+                    return False
+                L[i, i] = np.sqrt(acc)
+            else:
+                L[i, j] = acc / L[j, j]
+    return True
 
 
 def gbar_matrix(values: Mapping[str, np.ndarray], m: int, nu: int) -> np.ndarray:
@@ -118,7 +153,7 @@ class IssBlfController(ControllerMethod):
 
     def __init__(self, m: int, nu: int, *, gbar, L1, L2, eps, tde_source: int = 0, diff_filter: float = 0.0,
                  tde_sync: int = 0, u_init=None, task_names: tuple[str, ...] | None = None,
-                 posture: bool = False, posture_kp=0.0, posture_kd=0.0, q_rest=None):
+                 posture: bool = False, posture_kp=0.0, posture_kd=0.0, q_rest=None, posture_inertia=None):
         self.name = "iss_blf"
         self.m, self.nu_ = m, nu
         self.posture = bool(posture)
@@ -147,7 +182,7 @@ class IssBlfController(ControllerMethod):
                   "command before the first step (u_0 of the first increment)", "(3.22)", size=nu),
         )
         if self.posture:
-            self.params += posture_params(m, nu, posture_kp, posture_kd, q_rest)
+            self.params += posture_params(m, nu, posture_kp, posture_kd, q_rest, posture_inertia)
         self.log_signals = (
             LogSignal("e1", m, "tracking error p - p_d"),
             LogSignal("e2", m, "backstepping error x2 - z"),
@@ -158,7 +193,7 @@ class IssBlfController(ControllerMethod):
             LogSignal("xi_max", 1, "running maximum of |xi|"),
         )
         if self.posture:
-            self.log_signals += (LogSignal("uN", nu, "null-space posture term u_N = N (-K_p (q - q_rest) - K_d q')"),)
+            self.log_signals += (LogSignal("uN", nu, "null-space posture term u_N = N M_p (-K_p (q - q_rest) - K_d q')"),)
 
     # ------------------------------------------------------------ symbolic
     def symbols(self) -> dict:
@@ -168,13 +203,17 @@ class IssBlfController(ControllerMethod):
                     L1=ca.SX.sym("L1", m), L2=ca.SX.sym("L2", m), gpinv=ca.SX.sym("gpinv", nu, m),
                     gbar=ca.SX.sym("gbar", m * nu), q=ca.SX.sym("q", nu), qd=ca.SX.sym("qd", nu),
                     q_rest=ca.SX.sym("q_rest", nu), kp=ca.SX.sym("posture_kp", nu),
-                    kd=ca.SX.sym("posture_kd", nu), N=ca.SX.sym("N", nu, nu))
+                    kd=ca.SX.sym("posture_kd", nu), NM=ca.SX.sym("NM", nu, nu),
+                    Mp=ca.SX.sym("posture_inertia", nu * nu))
 
     def law_expressions(self) -> dict:
         s = self.symbols()
         ex = iss_blf.law(s["x1"], s["x2"], s["ref"], s["eps_lo"], s["eps_hi"], s["L1"], s["L2"])
         ex["du"] = s["gpinv"] @ (ex["v"] - s["a0"])          # (3.21)
-        ex["uN"] = s["N"] @ (-s["kp"] * (s["q"] - s["q_rest"]) - s["kd"] * s["qd"])   # posture (module doc)
+        G = ca.reshape(s["gbar"], self.nu, self.m).T
+        ex["N"] = tde.nullspace(G)
+        ex["NM"] = ex["N"] @ ca.reshape(s["Mp"], self.nu, self.nu).T             # N M_p, evaluated by init
+        ex["uN"] = s["NM"] @ (-s["kp"] * (s["q"] - s["q_rest"]) - s["kd"] * s["qd"])   # posture (module doc)
         ex["sym"] = s
         return ex
 
@@ -190,9 +229,10 @@ class IssBlfController(ControllerMethod):
             ["du", "e1", "e2", "v", "V1"])
         if not self.posture:
             return [f_pinv, f_law]
-        f_null = tde.nullspace_kernel(f"{prefix}gbar_nullspace", self.m, self.nu)
-        f_post = ca.Function(f"{prefix}posture", [s[k] for k in ("q", "qd", "q_rest", "kp", "kd", "N")],
-                             [ca.densify(ex["uN"])], ["q", "qd", "q_rest", "posture_kp", "posture_kd", "N"],
+        f_null = ca.Function(f"{prefix}posture_projector", [s["gbar"], s["Mp"]], [ca.densify(ex["NM"])],
+                             ["gbar", "posture_inertia"], ["NM"])
+        f_post = ca.Function(f"{prefix}posture", [s[k] for k in ("q", "qd", "q_rest", "kp", "kd", "NM")],
+                             [ca.densify(ex["uN"])], ["q", "qd", "q_rest", "posture_kp", "posture_kd", "NM"],
                              ["uN"])
         return [f_pinv, f_law, f_null, f_post]
 
@@ -204,7 +244,7 @@ class IssBlfController(ControllerMethod):
         lines.append("  P = diag(s d(s e1)/de1) from V1 (3.15)-(3.16); z' by the chain rule; "
                      "du = g_bar^+ (z' - x2'_0 - L2 e2 - P e1) (3.21)")
         if self.posture:
-            lines.append("  posture: u = w + u_N, w = w_0 + du, u_N = N (-K_p (q - q_rest) - K_d q'), "
+            lines.append("  posture: u = w + u_N, w = w_0 + du, u_N = N M_p (-K_p (q - q_rest) - K_d q'), "
                          "N = I - g_bar^+ g_bar (g_bar N = 0: the task-space prediction is unchanged)")
         return lines
 
@@ -410,7 +450,7 @@ class IssBlfState:
     sy1: np.ndarray = field(default_factory=lambda: np.zeros(0))      # synchroniser stages
     sy2: np.ndarray = field(default_factory=lambda: np.zeros(0))
     w_last: np.ndarray = field(default_factory=lambda: np.zeros(0))   # incremental state w (= u_last without
-    N: np.ndarray = field(default_factory=lambda: np.zeros(0))        # posture), null-space projector
+    N: np.ndarray = field(default_factory=lambda: np.zeros(0))        # posture), N M_p (init)
     uN: np.ndarray = field(default_factory=lambda: np.zeros(0))       # posture term of the last step
 
 
@@ -432,7 +472,9 @@ class IssBlfRuntime:
         if not np.all(np.isfinite(gp)):
             return status.BAD_PARAMS
         if self.method.posture:
-            N = np.asarray(self.f_posture[0](v["gbar"]), float)
+            if not symmetric_positive_definite(v["posture_inertia"].reshape(nu, nu)):
+                return status.BAD_PARAMS
+            N = np.asarray(self.f_posture[0](v["gbar"], v["posture_inertia"]), float)
             if not np.all(np.isfinite(N)):
                 return status.BAD_PARAMS
         else:

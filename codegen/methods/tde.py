@@ -10,8 +10,8 @@ obtained by backward differences of measured positions (:func:`differentiate`).
 Pieces (Python here; the C twins are the macros of ``templates/tde.j2``):
 
 * :func:`pinv_kernel` -- CasADi Function g_bar (row-major) -> g_bar^+ = g_bar^T (g_bar g_bar^T)^-1;
-* :func:`nullspace_kernel` -- g_bar -> N = I - g_bar^+ g_bar, the orthogonal projector onto the null space
-  of g_bar (g_bar N = 0: an input N z changes no task-space acceleration the incremental model predicts);
+* :func:`nullspace` -- N = I - g_bar^+ g_bar, the orthogonal projector onto the null space of g_bar
+  (g_bar N = 0: an input N z changes no task-space acceleration the incremental model predicts);
 * :func:`differentiate` -- v_k = c v_(k-1) + (1 - c)(p_k - p_(k-1))/h, a_k = c a_(k-1) + (1 - c)(v_k -
   v_(k-1))/h with c = e^{-h/T_f} (T_f = 0: c = 0, plain differences; the filter is exact for a
   piecewise-constant input), at rest before the first sample (v_0 = a_0 = 0);
@@ -53,12 +53,9 @@ def pseudo_inverse(G: ca.SX) -> ca.SX:
     return G.T @ ca.inv(G @ G.T)
 
 
-def nullspace_kernel(name: str, m: int, nu: int) -> ca.Function:
-    """``name(gbar) -> N`` (nu x nu, column-major; symmetric): N = I - g_bar^+ g_bar, derived from the same
-    pseudo-inverse as :func:`pinv_kernel`."""
-    g = ca.SX.sym("gbar", m * nu)
-    G = ca.reshape(g, nu, m).T
-    return ca.Function(name, [g], [ca.densify(ca.SX.eye(nu) - pseudo_inverse(G) @ G)], ["gbar"], ["N"])
+def nullspace(G: ca.SX) -> ca.SX:
+    """N = I - g_bar^+ g_bar (nu x nu, symmetric) of the m x nu matrix G, from :func:`pseudo_inverse`."""
+    return ca.SX.eye(G.shape[1]) - pseudo_inverse(G) @ G
 
 
 def synchronise(u_raw: np.ndarray, u_raw_prev: np.ndarray, y1_prev: np.ndarray, y2_prev: np.ndarray,

@@ -74,21 +74,24 @@ const char *issblf_3dof_posture_param_name(int index)
         name = "posture_kd";
         break;
     case 11:
-        name = "q_rest";
+        name = "posture_inertia";
         break;
     case 12:
-        name = "meas_min";
+        name = "q_rest";
         break;
     case 13:
-        name = "meas_max";
+        name = "meas_min";
         break;
     case 14:
-        name = "ref_min";
+        name = "meas_max";
         break;
     case 15:
-        name = "ref_max";
+        name = "ref_min";
         break;
     case 16:
+        name = "ref_max";
+        break;
+    case 17:
         name = "control_period";
         break;
     default:
@@ -160,42 +163,48 @@ int issblf_3dof_posture_param_check(const issblf_3dof_posture_params_t *p)
             return 10;
         }
     }
+    /* posture_inertia: finite */
+    for (i = 0; i < 9; ++i) {
+        if (!(sg_isfinite(p->posture_inertia[i]))) {
+            return 11;
+        }
+    }
     /* q_rest: finite, meas_min[6] <= q_rest[0] and q_rest[0] <= meas_max[6], meas_min[7] <= q_rest[1] and q_rest[1] <= meas_max[7], meas_min[8] <= q_rest[2] and q_rest[2] <= meas_max[8] */
     if (!(((p->meas_min[6] <= p->q_rest[0]) && (p->q_rest[0] <= p->meas_max[6])) && ((p->meas_min[7] <= p->q_rest[1]) && (p->q_rest[1] <= p->meas_max[7])) && ((p->meas_min[8] <= p->q_rest[2]) && (p->q_rest[2] <= p->meas_max[8])))) {
-        return 11;
+        return 12;
     }
     for (i = 0; i < 3; ++i) {
         if (!(sg_isfinite(p->q_rest[i]))) {
-            return 11;
+            return 12;
         }
     }
     /* meas_min: finite */
     for (i = 0; i < 12; ++i) {
         if (!(sg_isfinite(p->meas_min[i]))) {
-            return 12;
+            return 13;
         }
     }
     /* meas_max: finite, meas_min < meas_max */
     for (i = 0; i < 12; ++i) {
         if (!(sg_isfinite(p->meas_max[i]) && (p->meas_min[i] < p->meas_max[i]))) {
-            return 13;
+            return 14;
         }
     }
     /* ref_min: finite */
     for (i = 0; i < 6; ++i) {
         if (!(sg_isfinite(p->ref_min[i]))) {
-            return 14;
+            return 15;
         }
     }
     /* ref_max: finite, ref_min < ref_max */
     for (i = 0; i < 6; ++i) {
         if (!(sg_isfinite(p->ref_max[i]) && (p->ref_min[i] < p->ref_max[i]))) {
-            return 15;
+            return 16;
         }
     }
     /* control_period: finite, > 0, <= 1 */
     if (!(sg_isfinite(p->control_period) && p->control_period > 0.0 && p->control_period <= 1.0)) {
-        return 16;
+        return 17;
     }
     return -1;
 }
@@ -259,6 +268,33 @@ static void sg_tde_synchronise(int n, const double *u_raw, const double *u_raw_p
     }
 }
 
+/* posture_inertia exactly symmetric and positive definite: a Cholesky factorisation into L (n x n scratch)
+ * meets only positive pivots (Python twin: iss_blf.symmetric_positive_definite). */
+static bool sg_symmetric_positive_definite(int n, const double *a, double *l)
+{
+    int i, j, k;
+    for (i = 0; i < n; ++i) {
+        for (j = 0; j <= i; ++j) {
+            double acc = a[i * n + j];
+            if (a[i * n + j] != a[j * n + i]) {
+                return false;
+            }
+            for (k = 0; k < j; ++k) {
+                acc -= l[i * n + k] * l[j * n + k];
+            }
+            if (i == j) {
+                if (!(acc > 0.0)) {
+                    return false;
+                }
+                l[i * n + i] = sqrt(acc);
+            } else {
+                l[i * n + j] = acc / l[j * n + j];
+            }
+        }
+    }
+    return true;
+}
+
 int issblf_3dof_posture_init(const issblf_3dof_posture_params_t *p, issblf_3dof_posture_state_t *s)
 {
     issblf_3dof_posture_work_t *w = &s->work;
@@ -273,10 +309,12 @@ int issblf_3dof_posture_init(const issblf_3dof_posture_params_t *p, issblf_3dof_
         (void)memset(s, 0, sizeof(*s));
         return ISSBLF_3DOF_POSTURE_STATUS_BAD_PARAMS;
     }
-    /* the null-space projector N = I - g_bar^+ g_bar of the posture task (g_bar N = 0) */
+    /* the posture task's N M_p, N = I - g_bar^+ g_bar (g_bar N = 0), M_p symmetric positive definite */
     w->arg[0] = p->gbar;
+    w->arg[1] = p->posture_inertia;
     w->res[0] = s->N;
-    if (issblf_3dof_posture_gbar_nullspace(w->arg, w->res, w->iw, w->w, 0) != 0 || !sg_all_finite(s->N, NU * NU)) {
+    if (!sg_symmetric_positive_definite(NU, p->posture_inertia, w->chol)
+        || issblf_3dof_posture_posture_projector(w->arg, w->res, w->iw, w->w, 0) != 0 || !sg_all_finite(s->N, NU * NU)) {
         (void)memset(s, 0, sizeof(*s));
         return ISSBLF_3DOF_POSTURE_STATUS_BAD_PARAMS;
     }
@@ -348,7 +386,7 @@ int issblf_3dof_posture_step(const issblf_3dof_posture_params_t *p, issblf_3dof_
     if (sync) {
         sg_tde_synchronise(NU, s->w_last, s->u_prev2, s->fc, w->sy1, w->sy2);
     }
-    /* the null-space posture term u_N = N (-K_p (q - q_rest) - K_d q') */
+    /* the null-space posture term u_N = N M_p (-K_p (q - q_rest) - K_d q') */
     w->arg[0] = &meas[3 * M];
     w->arg[1] = &meas[3 * M + NU];
     w->arg[2] = p->q_rest;

@@ -35,8 +35,9 @@ typedef struct {
     double diff_filter; /* time constant of the first-order filter on the differenced velocity and acceleration (0: none; tde_source = 1 only) [s] (3.6) */
     int tde_sync; /* 1: u_0 synchronised with the differentiated accelerations (F(z) (u_(k-1) + u_(k-2)) / 2, tde.synchronise); 0: the printed pairing u_0 = u_(k-1) (tde_source = 1 only; use 1 with diff_filter > 0) [-] (3.6), (3.22) */
     double u_init[3]; /* command before the first step (u_0 of the first increment) [as u] (3.22) */
-    double posture_kp[3]; /* posture stiffness K_p (diagonal) of the null-space task u_N = N (-K_p (q - q_rest) - K_d q') [N m/rad] posture */
-    double posture_kd[3]; /* posture damping K_d (diagonal) of the null-space task [N m s/rad] posture */
+    double posture_kp[3]; /* posture stiffness K_p (diagonal) of the null-space task u_N = N M_p (-K_p (q - q_rest) - K_d q') (N m/rad with posture_inertia = I) [1/s^2] posture */
+    double posture_kd[3]; /* posture damping K_d (diagonal) of the null-space task (N m s/rad with posture_inertia = I) [1/s] posture */
+    double posture_inertia[9]; /* joint-space inertia M_p (3 x 3, row-major; symmetric positive definite, checked by init) weighting the posture task's acceleration [kg m^2] posture */
     double q_rest[3]; /* rest posture of the null-space task [rad] posture */
     double meas_min[12]; /* lowest physically possible measurement (reach 0.88 m; 10 m/s; 1e5 m/s^2 (URDF limits, see source); joints: URDF limits + 0.2 rad, 2 x URDF speeds) [as meas] plausibility */
     double meas_max[12]; /* highest physically possible measurement [as meas] plausibility */
@@ -53,7 +54,7 @@ const double *arg[9];
     double w[26];
     double vel[2], acc[2], du[3], e1[2], e2[2], vdes[2], V1;
     double u[3], xi[3], sy1[3], sy2[3];
-    double uN[3], w_inc[3];
+    double uN[3], w_inc[3], chol[9];
 } issblf_3dof_posture_work_t;
 
 /* Controller state: delayed data of the incremental system (Python twin: IssBlfState). */
@@ -71,7 +72,7 @@ typedef struct {
     double u_prev2[3];     /* u_(k-2), for the synchronised u_0 (tde_sync) */
     double sy1[3], sy2[3];  /* synchroniser stages; u_0 = sy2 (tde_sync) */
     double w_last[3];      /* incremental state w = u - u_N; u_prev2, sy1, sy2 are of w */
-    double N[9];      /* null-space projector I - g_bar^+ g_bar (column-major), computed by init */
+    double N[9];      /* N M_p, N = I - g_bar^+ g_bar (column-major), computed by init */
     double uN[3];          /* posture term of the last step */
     issblf_3dof_posture_work_t work;
 } issblf_3dof_posture_state_t;

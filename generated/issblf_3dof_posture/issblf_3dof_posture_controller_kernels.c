@@ -39,6 +39,7 @@ extern "C" {
 #define casadi_s3 CASADI_PREFIX(s3)
 #define casadi_s4 CASADI_PREFIX(s4)
 #define casadi_s5 CASADI_PREFIX(s5)
+#define casadi_s6 CASADI_PREFIX(s6)
 #define casadi_sq CASADI_PREFIX(sq)
 
 casadi_real casadi_sq(casadi_real x) { return x*x;}
@@ -57,7 +58,8 @@ static const casadi_int casadi_s1[3] = {3, 2, 1};
 static const casadi_int casadi_s2[3] = {2, 1, 1};
 static const casadi_int casadi_s3[3] = {3, 1, 1};
 static const casadi_int casadi_s4[3] = {1, 1, 1};
-static const casadi_int casadi_s5[3] = {3, 3, 1};
+static const casadi_int casadi_s5[3] = {9, 1, 1};
+static const casadi_int casadi_s6[3] = {3, 3, 1};
 
 /* issblf_3dof_posture_gbar_pinv:(gbar[6])->(gpinv[3x2]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
@@ -496,11 +498,11 @@ int issblf_3dof_posture_iss_law_work_bytes(casadi_int *sz_arg, casadi_int* sz_re
   return 0;
 }
 
-/* issblf_3dof_posture_gbar_nullspace:(gbar[6])->(N[3x3]) */
+/* issblf_3dof_posture_posture_projector:(gbar[6],posture_inertia[9])->(NM[3x3]) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  casadi_real a12, a13, a14, a15, a16;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22;
   a00=1.;
   a01=arg[0]? arg[0][0] : 0;
   a02=arg[0]? arg[0][3] : 0;
@@ -545,135 +547,185 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a09=(a14*a02);
   a13=(a13+a09);
   a13=(a00-a13);
-  if (res[0]!=0) res[0][0]=a13;
-  a13=(a07*a03);
-  a09=(a04*a11);
-  a13=(a13-a09);
-  a09=(a13*a01);
-  a15=(a04*a06);
-  a16=(a07*a10);
-  a15=(a15-a16);
-  a16=(a15*a02);
-  a09=(a09+a16);
-  a09=(-a09);
-  if (res[0]!=0) res[0][1]=a09;
-  a03=(a08*a03);
-  a11=(a05*a11);
-  a03=(a03-a11);
-  a01=(a03*a01);
-  a06=(a05*a06);
-  a10=(a08*a10);
-  a06=(a06-a10);
-  a02=(a06*a02);
-  a01=(a01+a02);
-  a01=(-a01);
-  if (res[0]!=0) res[0][2]=a01;
-  a01=(a12*a07);
-  a02=(a14*a04);
-  a01=(a01+a02);
-  a01=(-a01);
-  if (res[0]!=0) res[0][3]=a01;
-  a01=(a13*a07);
-  a02=(a15*a04);
-  a01=(a01+a02);
-  a01=(a00-a01);
-  if (res[0]!=0) res[0][4]=a01;
-  a07=(a03*a07);
-  a04=(a06*a04);
-  a07=(a07+a04);
-  a07=(-a07);
-  if (res[0]!=0) res[0][5]=a07;
+  a09=arg[1]? arg[1][0] : 0;
+  a15=(a13*a09);
+  a16=(a12*a07);
+  a17=(a14*a04);
+  a16=(a16+a17);
+  a17=arg[1]? arg[1][3] : 0;
+  a18=(a16*a17);
+  a15=(a15-a18);
   a12=(a12*a08);
   a14=(a14*a05);
   a12=(a12+a14);
-  a12=(-a12);
-  if (res[0]!=0) res[0][6]=a12;
-  a13=(a13*a08);
-  a15=(a15*a05);
-  a13=(a13+a15);
-  a13=(-a13);
-  if (res[0]!=0) res[0][7]=a13;
-  a03=(a03*a08);
-  a06=(a06*a05);
+  a14=arg[1]? arg[1][6] : 0;
+  a18=(a12*a14);
+  a15=(a15-a18);
+  if (res[0]!=0) res[0][0]=a15;
+  a15=(a07*a03);
+  a18=(a04*a11);
+  a15=(a15-a18);
+  a18=(a15*a07);
+  a19=(a04*a06);
+  a20=(a07*a10);
+  a19=(a19-a20);
+  a20=(a19*a04);
+  a18=(a18+a20);
+  a18=(a00-a18);
+  a20=(a18*a17);
+  a21=(a15*a01);
+  a22=(a19*a02);
+  a21=(a21+a22);
+  a22=(a21*a09);
+  a20=(a20-a22);
+  a15=(a15*a08);
+  a19=(a19*a05);
+  a15=(a15+a19);
+  a19=(a15*a14);
+  a20=(a20-a19);
+  if (res[0]!=0) res[0][1]=a20;
+  a03=(a08*a03);
+  a11=(a05*a11);
+  a03=(a03-a11);
+  a11=(a03*a08);
+  a06=(a05*a06);
+  a08=(a08*a10);
+  a06=(a06-a08);
+  a05=(a06*a05);
+  a11=(a11+a05);
+  a00=(a00-a11);
+  a14=(a00*a14);
+  a01=(a03*a01);
+  a02=(a06*a02);
+  a01=(a01+a02);
+  a09=(a01*a09);
+  a03=(a03*a07);
+  a06=(a06*a04);
   a03=(a03+a06);
-  a00=(a00-a03);
+  a17=(a03*a17);
+  a09=(a09+a17);
+  a14=(a14-a09);
+  if (res[0]!=0) res[0][2]=a14;
+  a14=arg[1]? arg[1][1] : 0;
+  a09=(a13*a14);
+  a17=arg[1]? arg[1][4] : 0;
+  a06=(a16*a17);
+  a09=(a09-a06);
+  a06=arg[1]? arg[1][7] : 0;
+  a04=(a12*a06);
+  a09=(a09-a04);
+  if (res[0]!=0) res[0][3]=a09;
+  a09=(a18*a17);
+  a04=(a21*a14);
+  a09=(a09-a04);
+  a04=(a15*a06);
+  a09=(a09-a04);
+  if (res[0]!=0) res[0][4]=a09;
+  a06=(a00*a06);
+  a14=(a01*a14);
+  a17=(a03*a17);
+  a14=(a14+a17);
+  a06=(a06-a14);
+  if (res[0]!=0) res[0][5]=a06;
+  a06=arg[1]? arg[1][2] : 0;
+  a13=(a13*a06);
+  a14=arg[1]? arg[1][5] : 0;
+  a16=(a16*a14);
+  a13=(a13-a16);
+  a16=arg[1]? arg[1][8] : 0;
+  a12=(a12*a16);
+  a13=(a13-a12);
+  if (res[0]!=0) res[0][6]=a13;
+  a18=(a18*a14);
+  a21=(a21*a06);
+  a18=(a18-a21);
+  a15=(a15*a16);
+  a18=(a18-a15);
+  if (res[0]!=0) res[0][7]=a18;
+  a00=(a00*a16);
+  a01=(a01*a06);
+  a03=(a03*a14);
+  a01=(a01+a03);
+  a00=(a00-a01);
   if (res[0]!=0) res[0][8]=a00;
   return 0;
 }
 
-int issblf_3dof_posture_gbar_nullspace(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+int issblf_3dof_posture_posture_projector(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
   return casadi_f2(arg, res, iw, w, mem);
 }
 
-int issblf_3dof_posture_gbar_nullspace_checkout(void) {
+int issblf_3dof_posture_posture_projector_checkout(void) {
   return 0;
 }
 
-void issblf_3dof_posture_gbar_nullspace_release(int mem) {
+void issblf_3dof_posture_posture_projector_release(int mem) {
   (void)mem;
 }
 
-void issblf_3dof_posture_gbar_nullspace_incref(void) {
+void issblf_3dof_posture_posture_projector_incref(void) {
 }
 
-void issblf_3dof_posture_gbar_nullspace_decref(void) {
+void issblf_3dof_posture_posture_projector_decref(void) {
 }
 
-casadi_int issblf_3dof_posture_gbar_nullspace_n_in(void) { return 1;}
+casadi_int issblf_3dof_posture_posture_projector_n_in(void) { return 2;}
 
-casadi_int issblf_3dof_posture_gbar_nullspace_n_out(void) { return 1;}
+casadi_int issblf_3dof_posture_posture_projector_n_out(void) { return 1;}
 
-casadi_real issblf_3dof_posture_gbar_nullspace_default_in(casadi_int i) {
+casadi_real issblf_3dof_posture_posture_projector_default_in(casadi_int i) {
   switch (i) {
     default: return 0;
   }
 }
 
-const char* issblf_3dof_posture_gbar_nullspace_name_in(casadi_int i) {
+const char* issblf_3dof_posture_posture_projector_name_in(casadi_int i) {
   switch (i) {
     case 0: return "gbar";
+    case 1: return "posture_inertia";
     default: return 0;
   }
 }
 
-const char* issblf_3dof_posture_gbar_nullspace_name_out(casadi_int i) {
+const char* issblf_3dof_posture_posture_projector_name_out(casadi_int i) {
   switch (i) {
-    case 0: return "N";
+    case 0: return "NM";
     default: return 0;
   }
 }
 
-const casadi_int* issblf_3dof_posture_gbar_nullspace_sparsity_in(casadi_int i) {
+const casadi_int* issblf_3dof_posture_posture_projector_sparsity_in(casadi_int i) {
   switch (i) {
     case 0: return casadi_s0;
+    case 1: return casadi_s5;
     default: return 0;
   }
 }
 
-const casadi_int* issblf_3dof_posture_gbar_nullspace_sparsity_out(casadi_int i) {
+const casadi_int* issblf_3dof_posture_posture_projector_sparsity_out(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s5;
+    case 0: return casadi_s6;
     default: return 0;
   }
 }
 
-int issblf_3dof_posture_gbar_nullspace_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 1;
+int issblf_3dof_posture_posture_projector_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
   return 0;
 }
 
-int issblf_3dof_posture_gbar_nullspace_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 1*sizeof(const casadi_real*);
+int issblf_3dof_posture_posture_projector_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;
 }
 
-/* issblf_3dof_posture_posture:(q[3],qd[3],q_rest[3],posture_kp[3],posture_kd[3],N[3x3])->(uN[3]) */
+/* issblf_3dof_posture_posture:(q[3],qd[3],q_rest[3],posture_kp[3],posture_kd[3],NM[3x3])->(uN[3]) */
 static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)arg; (void)res; (void)iw; (void)w; (void)mem;
   casadi_real a0, a1, a2, a3, a4, a5, a6;
@@ -772,7 +824,7 @@ const char* issblf_3dof_posture_posture_name_in(casadi_int i) {
     case 2: return "q_rest";
     case 3: return "posture_kp";
     case 4: return "posture_kd";
-    case 5: return "N";
+    case 5: return "NM";
     default: return 0;
   }
 }
@@ -791,7 +843,7 @@ const casadi_int* issblf_3dof_posture_posture_sparsity_in(casadi_int i) {
     case 2: return casadi_s3;
     case 3: return casadi_s3;
     case 4: return casadi_s3;
-    case 5: return casadi_s5;
+    case 5: return casadi_s6;
     default: return 0;
   }
 }

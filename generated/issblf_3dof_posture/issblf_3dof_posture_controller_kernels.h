@@ -53,24 +53,24 @@ int issblf_3dof_posture_iss_law_work_bytes(casadi_int *sz_arg, casadi_int* sz_re
 #define issblf_3dof_posture_iss_law_SZ_RES 5
 #define issblf_3dof_posture_iss_law_SZ_IW 0
 #define issblf_3dof_posture_iss_law_SZ_W 0
-int issblf_3dof_posture_gbar_nullspace(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
-int issblf_3dof_posture_gbar_nullspace_checkout(void);
-void issblf_3dof_posture_gbar_nullspace_release(int mem);
-void issblf_3dof_posture_gbar_nullspace_incref(void);
-void issblf_3dof_posture_gbar_nullspace_decref(void);
-casadi_int issblf_3dof_posture_gbar_nullspace_n_in(void);
-casadi_int issblf_3dof_posture_gbar_nullspace_n_out(void);
-casadi_real issblf_3dof_posture_gbar_nullspace_default_in(casadi_int i);
-const char* issblf_3dof_posture_gbar_nullspace_name_in(casadi_int i);
-const char* issblf_3dof_posture_gbar_nullspace_name_out(casadi_int i);
-const casadi_int* issblf_3dof_posture_gbar_nullspace_sparsity_in(casadi_int i);
-const casadi_int* issblf_3dof_posture_gbar_nullspace_sparsity_out(casadi_int i);
-int issblf_3dof_posture_gbar_nullspace_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int issblf_3dof_posture_gbar_nullspace_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define issblf_3dof_posture_gbar_nullspace_SZ_ARG 1
-#define issblf_3dof_posture_gbar_nullspace_SZ_RES 1
-#define issblf_3dof_posture_gbar_nullspace_SZ_IW 0
-#define issblf_3dof_posture_gbar_nullspace_SZ_W 0
+int issblf_3dof_posture_posture_projector(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int issblf_3dof_posture_posture_projector_checkout(void);
+void issblf_3dof_posture_posture_projector_release(int mem);
+void issblf_3dof_posture_posture_projector_incref(void);
+void issblf_3dof_posture_posture_projector_decref(void);
+casadi_int issblf_3dof_posture_posture_projector_n_in(void);
+casadi_int issblf_3dof_posture_posture_projector_n_out(void);
+casadi_real issblf_3dof_posture_posture_projector_default_in(casadi_int i);
+const char* issblf_3dof_posture_posture_projector_name_in(casadi_int i);
+const char* issblf_3dof_posture_posture_projector_name_out(casadi_int i);
+const casadi_int* issblf_3dof_posture_posture_projector_sparsity_in(casadi_int i);
+const casadi_int* issblf_3dof_posture_posture_projector_sparsity_out(casadi_int i);
+int issblf_3dof_posture_posture_projector_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int issblf_3dof_posture_posture_projector_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define issblf_3dof_posture_posture_projector_SZ_ARG 2
+#define issblf_3dof_posture_posture_projector_SZ_RES 1
+#define issblf_3dof_posture_posture_projector_SZ_IW 0
+#define issblf_3dof_posture_posture_projector_SZ_W 0
 int issblf_3dof_posture_posture(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int issblf_3dof_posture_posture_checkout(void);
 void issblf_3dof_posture_posture_release(int mem);

@@ -106,6 +106,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"noise_std", offsetof(sg_params_t, scen.noise_std), 1, 0},
     {"omega", offsetof(sg_params_t, scen.omega), 1, 0},
     {"payload", offsetof(sg_params_t, plant.payload), 1, 0},
+    {"posture_inertia", offsetof(sg_params_t, ctrl.posture_inertia), 9, 0},
     {"posture_kd", offsetof(sg_params_t, ctrl.posture_kd), 3, 0},
     {"posture_kp", offsetof(sg_params_t, ctrl.posture_kp), 3, 0},
     {"q0", offsetof(sg_params_t, scen.q0), 3, 0},
@@ -122,7 +123,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"tde_sync", offsetof(sg_params_t, ctrl.tde_sync), 1, 1},
     {"u_init", offsetof(sg_params_t, ctrl.u_init), 3, 0},
 };
-#define SG_NPARAM_ENTRIES 36
+#define SG_NPARAM_ENTRIES 37
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
