@@ -41,6 +41,9 @@ SHORT = {
     "issblf_3dof": {"duration": 2.0, "log_every": 1, "disturbance_torque": [5.0, 5.0, 2.0],
                     "disturbance_time": 1.0, "disturbance_end": 1.2, "tde_source": 1,
                     "noise_std": 1e-5, "diff_filter": 0.005, "tde_sync": 1},   # synchronised u_0, filter
+    "issblf_3dof_posture": {"duration": 2.0, "log_every": 1, "disturbance_torque": [5.0, 5.0, 2.0],
+                            "disturbance_time": 1.0, "disturbance_end": 1.2, "tde_source": 1, "noise_std": 1e-5,
+                            "diff_filter": 0.005, "tde_sync": 1},   # the posture term with the synchronised w_0
     "cbf_reach_avoid": {"duration": 20.0, "log_every": 1, "u_dist": [0.004, -0.003]},   # unknown to the controller
     "issblf_quadrotor": {"duration": 3.0, "log_every": 1, "gust_time": 1.0, "gust_end": 2.0,
                          "gust_force": [2.0, 1.0, 0.0], "noise_std": 1e-4, "noise_std_att": 1e-4},

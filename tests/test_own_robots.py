@@ -4,6 +4,7 @@ import json
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import safegen.models as catalogue
@@ -34,6 +35,18 @@ ARM = """<?xml version="1.0"?>
   <joint name="flange" type="fixed"><parent link="fore"/><child link="tool"/><origin xyz="0.25 0 0"/></joint>
 </robot>
 """
+
+
+#: the same arm with a light third link: 3 joints for the 2-D task (redundant by one)
+ARM3 = ARM.replace("""  <link name="tool"/>""", """  <link name="hand">
+    <inertial><origin xyz="0.08 0 0"/><mass value="0.4"/>
+      <inertia ixx="0.0005" ixy="0" ixz="0" iyy="0.002" iyz="0" izz="0.002"/></inertial>
+  </link>
+  <link name="tool"/>""").replace("""  <joint name="flange" type="fixed"><parent link="fore"/><child link="tool"/><origin xyz="0.25 0 0"/></joint>""",
+                                  """  <joint name="wrist" type="revolute"><parent link="fore"/><child link="hand"/>
+    <origin xyz="0.25 0 0"/><axis xyz="0 0 1"/><limit lower="-2" upper="2" velocity="3" effort="5"/>
+    <dynamics damping="0.1"/></joint>
+  <joint name="flange" type="fixed"><parent link="hand"/><child link="tool"/><origin xyz="0.15 0 0"/></joint>""")
 
 
 @pytest.fixture
@@ -90,6 +103,34 @@ def test_new_iss_blf_tracks_its_circle_on_a_urdf_written_here(isolated):
     assert summary["status"] == "ok" and summary["steps"] == 5000
     assert summary["metrics"]["safety_violations"] == 0 and summary["metrics"]["safety_margin"] > 0.009
     assert main(["--models", "mine", "check", "my_iss", "--set", "duration=1"]) == 0
+
+
+def test_the_chapter3_recipe_on_a_redundant_arm_has_the_posture_task(isolated):
+    """chapter3_model on a 3-joint arm for a 2-D task: the posture task on (measurement [p, p', p'', q, q'],
+    rest posture = start, M_p = M(q0)), and its generated C matches the Python reference (`safegen check`).
+    `safegen new` still refuses the arm (measured, see new_model._check_square_task)."""
+    urdf = _urdf(isolated, ARM3)
+    (isolated / "mine").mkdir()
+    (isolated / "mine" / "redundant.py").write_text(textwrap.dedent(f"""
+        from safegen.models.iss_blf_robots import chapter3_model
+        from safegen.rigidbody import robots
+
+        def model():
+            return chapter3_model("my_redundant", robots.load_robot({str(urdf)!r}), "tool", duration=1.0)
+
+        MODELS = {{"my_redundant": model}}
+        """))
+    catalogue.add_path(isolated / "mine")
+    m = catalogue.load("my_redundant")
+    v = m.resolve()
+    c = m.controller
+    assert c.posture and (c.m, c.nu, c.nmeas) == (2, 3, 12)
+    np.testing.assert_allclose(v["q_rest"], v["q0"])
+    assert np.all(v["posture_kp"] > 0) and np.all(v["posture_kd"] > 0)
+    assert main(["--models", "mine", "build", "my_redundant"]) == 0
+    assert main(["--models", "mine", "check", "my_redundant", "--set", "duration=0.3"]) == 0
+    assert main(["new", "iss_blf", "--urdf", str(urdf), "--ee", "tool", "--out", "mine2"]) == 2
+    assert not (isolated / "mine2").exists()
 
 
 def test_new_iadp_track_on_a_urdf_written_here(isolated):
