@@ -83,7 +83,7 @@ import casadi as ca
 import numpy as np
 
 from .. import guards, status
-from ..errors import DeclarationError
+from ..errors import DeclarationError, ParameterError
 from ..params import Param, first_violation, scalar
 from ..spec import ControllerMethod, LogSignal
 from ..symbolic import iss_blf
@@ -96,12 +96,10 @@ L2_ABOVE_ONE = (("L2 > 1", "L2 - I must be positive definite: all entries > 1 (T
 
 def posture_params(m: int, nu: int, kp, kd, q_rest, inertia=None) -> tuple[Param, ...]:
     """The parameters of the null-space posture task (module doc).  q_rest must lie inside the declared
-    physical range of the joint-position measurement (entries 3m .. 3m + nu - 1 of meas_min/meas_max);
+    physical range of the joint-position measurement (:func:`rest_inside_ranges`);
     ``inertia`` M_p (nu x nu, default I) must be symmetric positive definite (checked by init:
     :func:`symmetric_positive_definite`)."""
-    inside = tuple((f"meas_min[{3 * m + i}] <= q_rest[{i}] and q_rest[{i}] <= meas_max[{3 * m + i}]",
-                    f"q_rest[{i}] must lie inside the declared range of joint {i + 1}'s position measurement")
-                   for i in range(nu))
+    # stated as "not outside", so that a non-finite range (declared later) is named by its own check
     rest = np.zeros(nu) if q_rest is None else np.broadcast_to(np.asarray(q_rest, float), (nu,))
     Mp = np.eye(nu) if inertia is None else np.asarray(inertia, float).reshape(nu, nu)
     return (
@@ -114,9 +112,18 @@ def posture_params(m: int, nu: int, kp, kd, q_rest, inertia=None) -> tuple[Param
         Param("posture_inertia", tuple(Mp.reshape(-1).tolist()), "kg m^2",
               f"joint-space inertia M_p ({nu} x {nu}, row-major; symmetric positive definite, checked by init) "
               "weighting the posture task's acceleration", "posture", size=nu * nu),
-        Param("q_rest", tuple(rest.tolist()), "rad", "rest posture of the null-space task", "posture", size=nu,
-              require=inside),
+        Param("q_rest", tuple(rest.tolist()), "rad", "rest posture of the null-space task (inside the declared "
+              "joint-position ranges: checked by init after the ranges themselves)", "posture", size=nu),
     )
+
+
+def rest_inside_ranges(values, m: int, nu: int) -> bool:
+    """Python twin of the C init's check: q_rest within meas_min/meas_max of the joint-position block
+    (entries 3m .. 3m + nu - 1), checked after every declared domain (so a bad range is named by its own)."""
+    q = np.asarray(values["q_rest"], float)
+    lo = np.asarray(values["meas_min"], float)[3 * m:3 * m + nu]
+    hi = np.asarray(values["meas_max"], float)[3 * m:3 * m + nu]
+    return bool(np.all(q >= lo) and np.all(q <= hi))
 
 
 def symmetric_positive_definite(A: np.ndarray) -> bool:
@@ -267,6 +274,11 @@ class IssBlfController(ControllerMethod):
         if self.posture and model.input_ranges is None:
             raise DeclarationError(f"{model.name}: the posture task reads joint measurements; declare their "
                                    "physical ranges (input_ranges over [p, p', p'', q, q'])")
+        if self.posture and not rest_inside_ranges(values, self.m, self.nu):
+            lo = values["meas_min"][3 * self.m:3 * self.m + self.nu]
+            hi = values["meas_max"][3 * self.m:3 * self.m + self.nu]
+            raise ParameterError(f"{model.name}: q_rest = {values['q_rest'].tolist()} must lie inside the declared "
+                                 f"joint-position ranges [{lo.tolist()}, {hi.tolist()}]")
         if int(values["tde_source"][0]) == 1 and float(values["control_period"][0]) <= 0:
             raise DeclarationError(f"{model.name}: differentiation needs a positive control_period")
         e1 = initial_error(model, values, self.m)
@@ -472,7 +484,8 @@ class IssBlfRuntime:
         if not np.all(np.isfinite(gp)):
             return status.BAD_PARAMS
         if self.method.posture:
-            if not symmetric_positive_definite(v["posture_inertia"].reshape(nu, nu)):
+            if not (symmetric_positive_definite(v["posture_inertia"].reshape(nu, nu))
+                    and rest_inside_ranges(v, m, nu)):
                 return status.BAD_PARAMS
             N = np.asarray(self.f_posture[0](v["gbar"], v["posture_inertia"]), float)
             if not np.all(np.isfinite(N)):

@@ -169,10 +169,7 @@ int issblf_3dof_posture_param_check(const issblf_3dof_posture_params_t *p)
             return 11;
         }
     }
-    /* q_rest: finite, meas_min[6] <= q_rest[0] and q_rest[0] <= meas_max[6], meas_min[7] <= q_rest[1] and q_rest[1] <= meas_max[7], meas_min[8] <= q_rest[2] and q_rest[2] <= meas_max[8] */
-    if (!(((p->meas_min[6] <= p->q_rest[0]) && (p->q_rest[0] <= p->meas_max[6])) && ((p->meas_min[7] <= p->q_rest[1]) && (p->q_rest[1] <= p->meas_max[7])) && ((p->meas_min[8] <= p->q_rest[2]) && (p->q_rest[2] <= p->meas_max[8])))) {
-        return 12;
-    }
+    /* q_rest: finite */
     for (i = 0; i < 3; ++i) {
         if (!(sg_isfinite(p->q_rest[i]))) {
             return 12;
@@ -276,7 +273,7 @@ static bool sg_symmetric_positive_definite(int n, const double *a, double *l)
     for (i = 0; i < n; ++i) {
         for (j = 0; j <= i; ++j) {
             double acc = a[i * n + j];
-            if (a[i * n + j] != a[j * n + i]) {
+            if (a[i * n + j] < a[j * n + i] || a[i * n + j] > a[j * n + i]) {   /* not symmetric */
                 return false;
             }
             for (k = 0; k < j; ++k) {
@@ -298,6 +295,7 @@ static bool sg_symmetric_positive_definite(int n, const double *a, double *l)
 int issblf_3dof_posture_init(const issblf_3dof_posture_params_t *p, issblf_3dof_posture_state_t *s)
 {
     issblf_3dof_posture_work_t *w = &s->work;
+    int i;
     (void)memset(s, 0, sizeof(*s));
     if (issblf_3dof_posture_param_check(p) >= 0) { /* every declared domain (safegen show issblf_3dof_posture) */
         return ISSBLF_3DOF_POSTURE_STATUS_BAD_PARAMS;
@@ -308,6 +306,13 @@ int issblf_3dof_posture_init(const issblf_3dof_posture_params_t *p, issblf_3dof_
     if (issblf_3dof_posture_gbar_pinv(w->arg, w->res, w->iw, w->w, 0) != 0 || !sg_all_finite(s->gpinv, NU * M)) {
         (void)memset(s, 0, sizeof(*s));
         return ISSBLF_3DOF_POSTURE_STATUS_BAD_PARAMS;
+    }
+    /* q_rest inside the declared joint-position ranges (after the ranges' own checks) */
+    for (i = 0; i < NU; ++i) {
+        if (p->q_rest[i] < p->meas_min[3 * M + i] || p->q_rest[i] > p->meas_max[3 * M + i]) {
+            (void)memset(s, 0, sizeof(*s));
+            return ISSBLF_3DOF_POSTURE_STATUS_BAD_PARAMS;
+        }
     }
     /* the posture task's N M_p, N = I - g_bar^+ g_bar (g_bar N = 0), M_p symmetric positive definite */
     w->arg[0] = p->gbar;

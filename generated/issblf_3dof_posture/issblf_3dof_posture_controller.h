@@ -38,7 +38,7 @@ typedef struct {
     double posture_kp[3]; /* posture stiffness K_p (diagonal) of the null-space task u_N = N M_p (-K_p (q - q_rest) - K_d q') (N m/rad with posture_inertia = I) [1/s^2] posture */
     double posture_kd[3]; /* posture damping K_d (diagonal) of the null-space task (N m s/rad with posture_inertia = I) [1/s] posture */
     double posture_inertia[9]; /* joint-space inertia M_p (3 x 3, row-major; symmetric positive definite, checked by init) weighting the posture task's acceleration [kg m^2] posture */
-    double q_rest[3]; /* rest posture of the null-space task [rad] posture */
+    double q_rest[3]; /* rest posture of the null-space task (inside the declared joint-position ranges: checked by init after the ranges themselves) [rad] posture */
     double meas_min[12]; /* lowest physically possible measurement (reach 0.88 m; 10 m/s; 1e5 m/s^2 (URDF limits, see source); joints: URDF limits + 0.2 rad, 2 x URDF speeds) [as meas] plausibility */
     double meas_max[12]; /* highest physically possible measurement [as meas] plausibility */
     double ref_min[6]; /* lowest plausible reference entry [as ref] plausibility */
