@@ -83,28 +83,30 @@ POSTURE_DAMPING_RATIO = 1.0
 
 def posture_gains(M: np.ndarray, h: float, bandwidth: float = POSTURE_BANDWIDTH) -> dict:
     """The posture task's parameters (``IssBlfController(posture=True)``) from the joint-space inertia
-    M = M(q_rest) at period h: ``posture_inertia`` M_p = M, and per joint the critically damped pair
-    K_p = w^2, K_d = 2 zeta w with w = min(bandwidth, POSTURE_STEP_MAX / h), zeta = POSTURE_DAMPING_RATIO, so
-    that M q'' = M_p (-K_p q - K_d q') is q'' = -w^2 q - 2 zeta w q' in every joint direction.  Discrete-time
-    stability is checked on that loop under the zero-order hold: x+ = (A_d - B_d M_p [K_p K_d]) x with
-    A_d = [[I, h I], [0, I]], B_d = [[h^2/2 M^-1], [h M^-1]] (exact for the double integrator) must have
-    spectral radius < 1; a DeclarationError otherwise."""
+    M = M(q_rest) at period h: per joint the critically damped pair of M_ii q_i'' = -K_p,i q_i - K_d,i q_i',
+    K_p = M_ii w^2, K_d = 2 zeta M_ii w, with w = min(bandwidth, POSTURE_STEP_MAX / h) and
+    zeta = POSTURE_DAMPING_RATIO, and ``posture_inertia`` M_p = I (joint stiffness and damping; M_p = M(q0)
+    in every direction measured worse: ``issblf_3dof_posture`` in MuJoCo stopped at 1.2 s, docs/chapter3.md).
+    Discrete-time stability is checked on the full inertia: the zero-order-hold loop
+    x+ = (A_d - B_d [K_p K_d]) x of M q'' = -K_p q - K_d q' (A_d = [[I, h I], [0, I]],
+    B_d = [[h^2/2 M^-1], [h M^-1]], exact for the double integrator) must have spectral radius < 1; a
+    DeclarationError otherwise."""
     from safegen.errors import DeclarationError
 
     M = np.asarray(M, float)
-    M = np.round(0.5 * (M + M.T), 9)                  # exactly symmetric, as init checks
     n = M.shape[0]
     w = min(float(bandwidth), POSTURE_STEP_MAX / h)
-    kp, kd = np.full(n, w ** 2), np.full(n, 2.0 * POSTURE_DAMPING_RATIO * w)
+    d = np.diag(M)
+    kp, kd = d * w ** 2, 2.0 * POSTURE_DAMPING_RATIO * d * w
     Minv = np.linalg.inv(M)
     Ad = np.block([[np.eye(n), h * np.eye(n)], [np.zeros((n, n)), np.eye(n)]])
     Bd = np.vstack([0.5 * h * h * Minv, h * Minv])
-    rho = float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ M @ np.hstack([np.diag(kp), np.diag(kd)])))))
+    rho = float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ np.hstack([np.diag(kp), np.diag(kd)])))))
     if not rho < 1.0:
         raise DeclarationError(f"posture gains K_p = {kp.tolist()}, K_d = {kd.tolist()}: the sampled joint-space "
                                f"loop at h = {h} s has spectral radius {rho:.6g} >= 1; lower the posture bandwidth")
-    return dict(posture=True, posture_kp=tuple(np.round(kp, 9).tolist()), posture_kd=tuple(np.round(kd, 9).tolist()),
-                posture_inertia=tuple(M.reshape(-1).tolist()))
+    return dict(posture=True, posture_kp=tuple(np.round(kp, 6).tolist()), posture_kd=tuple(np.round(kd, 6).tolist()),
+                posture_inertia=tuple(np.eye(n).reshape(-1).tolist()))
 
 
 def controller(m: int, nu: int, **kw) -> IssBlfController:

@@ -117,16 +117,22 @@ def test_an_implausible_joint_measurement_is_refused(posture):
 
 
 def test_posture_gains_from_the_inertia_are_stable_at_the_period(monkeypatch):
-    """ch3.posture_gains: M_p = M, a critically damped pair, capped by the period; a bandwidth the sampled
-    loop cannot hold is refused."""
+    """ch3.posture_gains: per joint a critically damped pair on the diagonal of M, capped by the period,
+    M_p = I; a bandwidth the sampled loop cannot hold is refused."""
     M = np.array([[1.4, 0.3, 0.05], [0.3, 0.5, 0.04], [0.05, 0.04, 0.01]])
     g = ch3.posture_gains(M, 1e-3)
-    assert g["posture"] and np.allclose(np.reshape(g["posture_inertia"], (3, 3)), M)
+    assert g["posture"] and np.allclose(np.reshape(g["posture_inertia"], (3, 3)), np.eye(3))
     w = ch3.POSTURE_BANDWIDTH
-    assert np.allclose(g["posture_kp"], w * w) and np.allclose(g["posture_kd"], 2 * ch3.POSTURE_DAMPING_RATIO * w)
-    assert iss_blf.symmetric_positive_definite(np.reshape(g["posture_inertia"], (3, 3)))
+    np.testing.assert_allclose(g["posture_kp"], np.diag(M) * w * w)
+    np.testing.assert_allclose(g["posture_kd"], 2 * ch3.POSTURE_DAMPING_RATIO * np.diag(M) * w)
     slow = ch3.posture_gains(M, 0.05)                      # capped at POSTURE_STEP_MAX / h
-    assert np.allclose(slow["posture_kp"], (ch3.POSTURE_STEP_MAX / 0.05) ** 2)
+    np.testing.assert_allclose(slow["posture_kp"], np.diag(M) * (ch3.POSTURE_STEP_MAX / 0.05) ** 2)
     monkeypatch.setattr(ch3, "POSTURE_STEP_MAX", 5.0)       # w h = 5: beyond what the ZOH loop holds
     with pytest.raises(DeclarationError, match="spectral radius"):
         ch3.posture_gains(M, 1e-3, bandwidth=5000.0)
+
+
+def test_symmetric_positive_definite_twin():
+    assert iss_blf.symmetric_positive_definite(np.array([[2.0, 0.5], [0.5, 1.0]]))
+    assert not iss_blf.symmetric_positive_definite(np.array([[1.0, 2.0], [2.0, 1.0]]))    # indefinite
+    assert not iss_blf.symmetric_positive_definite(np.array([[1.0, 0.1], [0.0, 1.0]]))    # not symmetric
