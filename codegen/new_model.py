@@ -123,28 +123,6 @@ def render(method: str, name: str, urdf_text: str, robot_label: str, lock: dict,
         duration=repr(float(duration)), version=__version__, file_name=file_name)
 
 
-def _check_square_task(robot, ee: str, where: str) -> None:
-    """iss_blf writes a declaration for as many controlled joints as task axes.
-
-    ``chapter3_model`` turns the null-space posture task on for a redundant arm (n > m), and a declaration
-    whose LOCK the user shortens builds with it; ``safegen new`` does not write one, because measured on its
-    own scenario the posture task does not make every redundant arm track: xarm7 (link_eef, 3 axes) with 7
-    joints stops with implausible_input after 3.0 s (a wrist joint spins up), the planar 3-joint arm of
-    tests/test_own_robots.py after 1.1 s (1.6 s without it); xarm7 with joint5-7 locked (4 joints) holds
-    the circle with it.  Without the posture task 7 and 4 xarm7 joints leave the 1 cm set after 3.4 s, 3
-    joints (joint3, joint5-7 locked) hold it for 60 s."""
-    from safegen.models.iss_blf_robots import generic_task_axes
-
-    n = robot.nv
-    m = len(generic_task_axes(robot, ee, np.random.default_rng(0)))
-    if n != m:
-        joints = list(robot.names[1:])
-        raise ParameterError(f"{where}: {n} joints move {ee} along {m} world axes; ISS-PS-BLF commands the task "
-                             f"space only, and its null-space posture task does not hold every redundant arm (a "
-                             f"light wrist joint spins up). Lock {n - m} joint(s) with --lock (of "
-                             f"{', '.join(joints)}), e.g. the wrist; docs/own-robots.md has the measurements")
-
-
 def _build_from(path: Path, name: str):
     spec = importlib.util.spec_from_file_location(f"safegen_new_{name}", path)
     module = importlib.util.module_from_spec(spec)
@@ -189,8 +167,6 @@ def write_declaration(method: str, urdf: str, *, name: str | None = None, ee: st
     if ee is not None and not robot.existFrame(ee):
         frames = [f.name for f in robot.frames if f.type == pin.FrameType.BODY]
         raise ParameterError(f"--ee {ee}: {path.name} has no such frame; bodies: {', '.join(frames)}")
-    if method == "iss_blf":
-        _check_square_task(robot, ee, path.name)
     full = robots.load_robot(str(path))
     lock_values = {j: float(robots.lock_value(full, full.getJointId(j))[0]) for j in lock}
     choices = reference_choices(robot)

@@ -24,7 +24,12 @@ Choices (the same as the LSR scenario ``issblf_3dof``, derived for the robot ins
   critically damped at 10 rad/s in every joint direction, the sampled loop checked for stability at the
   control period); plausible joint
   measurements: the URDF limits plus ``JOINT_MARGIN`` (``UNLIMITED_JOINT_RANGE`` for a joint without limits),
-  speeds within twice the URDF velocity limits.  With n = m there is no null space and nothing is added;
+  speeds within twice the URDF velocity limits.  A joint that does not move the end effector (a zero column
+  of J at the centre, e.g. a flange rotating about an axis through the frame) gets a zero column of g_bar:
+  its torque moves the point only through the inertia coupling, whose sign changes as the joint turns
+  (xarm7's joint7: g_bar entries up to 16 against 18 for the wrist joints, and without the rule the
+  joint spins up to 6 rad/s within 4.5 s); the posture task alone holds it.  With n = m there is no
+  null space and nothing is added;
 * ranges: positions within the reach (the largest distance of the frame from the base over random
   configurations) plus 0.1 m, speeds within the URDF velocity limits times the largest Jacobian column
   norm, accelerations 1e5 m/s^2 (as ``issblf_3dof``).
@@ -132,7 +137,12 @@ def chapter3_model(name: str, pin_model, ee: str, *, radius: float = 0.05, omega
     q0, qc = ik0.q[0], ikc.q[0]
     # g_bar = J M^-1 / fraction at the circle centre
     Mf = ca.Function("M", [manip.q, manip.theta], [manip.M])
-    g = np.asarray(Jf(qc), float) @ np.linalg.inv(np.asarray(Mf(qc, theta_b), float))
+    Jc = np.asarray(Jf(qc), float)
+    g = Jc @ np.linalg.inv(np.asarray(Mf(qc, theta_b), float))
+    # a joint that does not move the point (zero Jacobian column, e.g. a flange about an axis through it)
+    # accelerates it only through the inertia coupling, whose sign changes as the joint turns: its g_bar
+    # column is 0, so the increments never command it and the posture task alone holds it (module doc)
+    g[:, np.linalg.norm(Jc, axis=0) <= AXIS_TOL] = 0.0
     gbar = tuple(np.round(g / GBAR_FRACTION, 6).reshape(-1).tolist())
     # ranges from the reach and the speeds
     reach, speed = 0.0, 0.0

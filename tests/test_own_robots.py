@@ -105,21 +105,13 @@ def test_new_iss_blf_tracks_its_circle_on_a_urdf_written_here(isolated):
     assert main(["--models", "mine", "check", "my_iss", "--set", "duration=1"]) == 0
 
 
-def test_the_chapter3_recipe_on_a_redundant_arm_has_the_posture_task(isolated):
-    """chapter3_model on a 3-joint arm for a 2-D task: the posture task on (measurement [p, p', p'', q, q'],
-    rest posture = start, M_p = M(q0)), and its generated C matches the Python reference (`safegen check`).
-    `safegen new` still refuses the arm (measured, see new_model._check_square_task)."""
+def test_new_iss_blf_on_a_redundant_arm_has_the_posture_task(isolated):
+    """`safegen new iss_blf` on a 3-joint arm for a 2-D task: the null-space posture task on (measurement
+    [p, p', p'', q, q'], rest posture = start, gains from M(q0)), and its generated C matches the Python
+    reference (`safegen check`)."""
     urdf = _urdf(isolated, ARM3)
-    (isolated / "mine").mkdir()
-    (isolated / "mine" / "redundant.py").write_text(textwrap.dedent(f"""
-        from safegen.models.iss_blf_robots import chapter3_model
-        from safegen.rigidbody import robots
-
-        def model():
-            return chapter3_model("my_redundant", robots.load_robot({str(urdf)!r}), "tool", duration=1.0)
-
-        MODELS = {{"my_redundant": model}}
-        """))
+    assert main(["new", "iss_blf", "--urdf", str(urdf), "--ee", "tool", "--name", "my_redundant", "--out", "mine",
+                 "--duration", "1"]) == 0
     catalogue.add_path(isolated / "mine")
     m = catalogue.load("my_redundant")
     v = m.resolve()
@@ -129,8 +121,6 @@ def test_the_chapter3_recipe_on_a_redundant_arm_has_the_posture_task(isolated):
     assert np.all(v["posture_kp"] > 0) and np.all(v["posture_kd"] > 0)
     assert main(["--models", "mine", "build", "my_redundant"]) == 0
     assert main(["--models", "mine", "check", "my_redundant", "--set", "duration=0.3"]) == 0
-    assert main(["new", "iss_blf", "--urdf", str(urdf), "--ee", "tool", "--out", "mine2"]) == 2
-    assert not (isolated / "mine2").exists()
 
 
 def test_new_iadp_track_on_a_urdf_written_here(isolated):
@@ -224,7 +214,6 @@ def test_new_refuses_what_it_cannot_write(isolated, capsys):
     urdf = _urdf(isolated, ARM)
     assert main(["new", "iss_blf", "--urdf", str(urdf)]) == 2
     assert "give --ee FRAME" in capsys.readouterr().err
-    assert main(["new", "iss_blf", "--urdf", "xarm7", "--ee", "link_eef"]) == 2     # 7 joints, 3 task axes
     assert "Lock 4 joint(s)" in capsys.readouterr().err
     assert main(["new", "cl_blf", "--urdf", str(urdf), "--name", "blf_cl_2dof"]) == 2
     assert "catalogue model" in capsys.readouterr().err

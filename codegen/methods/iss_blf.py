@@ -36,12 +36,11 @@ state w and a posture term:
     u_k   = w_k + u_N,k.
 
 N is derived by CasADi from the runtime g_bar (:func:`tde.nullspace`); init evaluates the product N M_p
-once, as it does g_bar^+.  M_p (``posture_inertia``, symmetric positive definite, checked at init) weights
-the desired null-space acceleration -K_p (q - q_rest) - K_d q' by a joint-space inertia: with M_p = M(q_rest)
-of the arm, a torque M_p a with a in the kinematic null space of J lies (near q_rest, for g_bar ~ J M^-1) in
-the null space of g_bar, so N passes it and every null-space direction gets the bandwidth of (K_p, K_d) --
-also a light wrist joint whose torque N would mostly remove (its torque moves the tip through the inertia
-coupling).  M_p = I makes K_p, K_d joint stiffness and damping.  Why the time-delay estimate stays consistent: the incremental model predicts
+once, as it does g_bar^+.  M_p (``posture_inertia``, symmetric positive definite, checked at init)
+weights the desired null-space acceleration -K_p (q - q_rest) - K_d q' by a joint-space inertia; M_p = I
+(the default) makes K_p, K_d joint stiffness and damping.  The recipes use M_p = I with per-joint gains on
+the diagonal of M(q_rest) (``models/ch3.py: posture_gains``); M_p = M(q_rest) measured worse
+(docs/chapter3.md).  Why the time-delay estimate stays consistent: the incremental model predicts
 p''_k = p''_(k-1) + g_bar (u_k - u_(k-1)) from the *total* applied input; u_k - u_(k-1) = Delta_u_k +
 u_N,k - u_N,(k-1), and g_bar N = 0, so g_bar (u_k - u_(k-1)) = g_bar Delta_u_k = v_k - p''_(k-1): the
 task-space prediction is that of (3.21) unchanged, i.e. h_hat (3.6) pairs x2'_0 with the total input
