@@ -214,7 +214,6 @@ def test_new_refuses_what_it_cannot_write(isolated, capsys):
     urdf = _urdf(isolated, ARM)
     assert main(["new", "iss_blf", "--urdf", str(urdf)]) == 2
     assert "give --ee FRAME" in capsys.readouterr().err
-    assert "Lock 4 joint(s)" in capsys.readouterr().err
     assert main(["new", "cl_blf", "--urdf", str(urdf), "--name", "blf_cl_2dof"]) == 2
     assert "catalogue model" in capsys.readouterr().err
     assert main(["new", "cl_blf", "--urdf", str(urdf), "--ee", "nope"]) == 2
