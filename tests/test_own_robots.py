@@ -123,6 +123,33 @@ def test_new_iss_blf_on_a_redundant_arm_has_the_posture_task(isolated):
     assert main(["--models", "mine", "check", "my_redundant", "--set", "duration=0.3"]) == 0
 
 
+def test_a_joint_that_does_not_move_the_end_effector_gets_a_zero_g_bar_column(isolated):
+    """The chapter-3 recipe on the 3-joint arm with a roll joint about the tool's axis (it turns the tool, not
+    its point; its mass off the axis couples it to the others, so g = J M^-1 has a column there): that
+    joint's g_bar column is 0 (the increments never command it), the others are not, and the posture task
+    holds it (N has its unit vector)."""
+    from safegen.models.iss_blf_robots import chapter3_model
+    from safegen.rigidbody import robots
+
+    roll = ARM3.replace("""  <joint name="flange" type="fixed"><parent link="hand"/><child link="tool"/><origin xyz="0.15 0 0"/></joint>""",
+                        """  <link name="flange_link">
+    <inertial><origin xyz="0 0.03 0"/><mass value="0.1"/>
+      <inertia ixx="0.0002" ixy="0" ixz="0" iyy="0.0001" iyz="0" izz="0.0001"/></inertial>
+  </link>
+  <joint name="roll" type="revolute"><parent link="hand"/><child link="flange_link"/>
+    <origin xyz="0.15 0 0"/><axis xyz="1 0 0"/><limit lower="-3" upper="3" velocity="3" effort="2"/>
+    <dynamics damping="0.01"/></joint>
+  <joint name="flange" type="fixed"><parent link="flange_link"/><child link="tool"/></joint>""")
+    urdf = _urdf(isolated, roll, "roll.urdf")
+    m = chapter3_model("my_roll", robots.load_robot(str(urdf)), "tool", duration=1.0)
+    v = m.resolve()
+    G = v["gbar"].reshape(m.controller.m, m.controller.nu)
+    assert m.controller.nu == 4 and m.controller.posture
+    assert np.all(G[:, 3] == 0.0) and np.all(np.linalg.norm(G[:, :3], axis=0) > 0)
+    N = np.eye(4) - np.linalg.pinv(G) @ G
+    np.testing.assert_allclose(N[:, 3], np.eye(4)[3], atol=1e-12)
+
+
 def test_new_iadp_track_on_a_urdf_written_here(isolated):
     """`safegen new iadp_track` on the same arm: tracks its reference inside the joint limits with no edit,
     C against Python passing."""
