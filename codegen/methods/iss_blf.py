@@ -51,8 +51,8 @@ total; with ``tde_sync = 1`` w_0 is the synchronised w (the filter is linear, so
 synchronised total input minus the synchronised u_N).  Without the posture task w = u exactly (the
 generated code is that of the printed method).  The gains ``posture_kp``, ``posture_kd`` (>= 0, per
 joint), ``posture_inertia`` and the rest posture ``q_rest`` (inside the declared joint-position ranges) are
-checked at init;
-joint measurements outside their declared ranges return ``implausible_input`` like any other entry.
+checked at init; joint measurements outside their declared ranges return ``implausible_input`` like any
+other entry.
 
 **Diagnostics**: the estimation error of the previous step, xi_(k-1) = g_bar^+ (x2'_0 - v_(k-1))
 with v = z' - L2 e2 - P e1 the commanded acceleration ((3.27)-(3.28)), and its running maximum
@@ -102,15 +102,15 @@ def posture_params(m: int, nu: int, kp, kd, q_rest, inertia=None) -> tuple[Param
     rest = np.zeros(nu) if q_rest is None else np.broadcast_to(np.asarray(q_rest, float), (nu,))
     Mp = np.eye(nu) if inertia is None else np.asarray(inertia, float).reshape(nu, nu)
     return (
-        Param("posture_kp", tuple(np.broadcast_to(np.asarray(kp, float), (nu,)).tolist()), "1/s^2",
+        Param("posture_kp", tuple(np.broadcast_to(np.asarray(kp, float), (nu,)).tolist()), "N m/rad",
               "posture stiffness K_p (diagonal) of the null-space task u_N = N M_p (-K_p (q - q_rest) - K_d q') "
-              "(N m/rad with posture_inertia = I)", "posture", size=nu, low=0.0),
-        Param("posture_kd", tuple(np.broadcast_to(np.asarray(kd, float), (nu,)).tolist()), "1/s",
-              "posture damping K_d (diagonal) of the null-space task (N m s/rad with posture_inertia = I)",
+              "(1/s^2 when posture_inertia is an inertia)", "posture", size=nu, low=0.0),
+        Param("posture_kd", tuple(np.broadcast_to(np.asarray(kd, float), (nu,)).tolist()), "N m s/rad",
+              "posture damping K_d (diagonal) of the null-space task (1/s when posture_inertia is an inertia)",
               "posture", size=nu, low=0.0),
-        Param("posture_inertia", tuple(Mp.reshape(-1).tolist()), "kg m^2",
-              f"joint-space inertia M_p ({nu} x {nu}, row-major; symmetric positive definite, checked by init) "
-              "weighting the posture task's acceleration", "posture", size=nu * nu),
+        Param("posture_inertia", tuple(Mp.reshape(-1).tolist()), "-",
+              f"weight M_p ({nu} x {nu}, row-major; symmetric positive definite, checked by init) of the posture "
+              "task: I (gains are stiffness and damping) or a joint-space inertia [kg m^2]", "posture", size=nu * nu),
         Param("q_rest", tuple(rest.tolist()), "rad", "rest posture of the null-space task (inside the declared "
               "joint-position ranges: checked by init after the ranges themselves)", "posture", size=nu),
     )

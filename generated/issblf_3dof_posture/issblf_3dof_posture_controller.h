@@ -35,9 +35,9 @@ typedef struct {
     double diff_filter; /* time constant of the first-order filter on the differenced velocity and acceleration (0: none; tde_source = 1 only) [s] (3.6) */
     int tde_sync; /* 1: u_0 synchronised with the differentiated accelerations (F(z) (u_(k-1) + u_(k-2)) / 2, tde.synchronise); 0: the printed pairing u_0 = u_(k-1) (tde_source = 1 only; use 1 with diff_filter > 0) [-] (3.6), (3.22) */
     double u_init[3]; /* command before the first step (u_0 of the first increment) [as u] (3.22) */
-    double posture_kp[3]; /* posture stiffness K_p (diagonal) of the null-space task u_N = N M_p (-K_p (q - q_rest) - K_d q') (N m/rad with posture_inertia = I) [1/s^2] posture */
-    double posture_kd[3]; /* posture damping K_d (diagonal) of the null-space task (N m s/rad with posture_inertia = I) [1/s] posture */
-    double posture_inertia[9]; /* joint-space inertia M_p (3 x 3, row-major; symmetric positive definite, checked by init) weighting the posture task's acceleration [kg m^2] posture */
+    double posture_kp[3]; /* posture stiffness K_p (diagonal) of the null-space task u_N = N M_p (-K_p (q - q_rest) - K_d q') (1/s^2 when posture_inertia is an inertia) [N m/rad] posture */
+    double posture_kd[3]; /* posture damping K_d (diagonal) of the null-space task (1/s when posture_inertia is an inertia) [N m s/rad] posture */
+    double posture_inertia[9]; /* weight M_p (3 x 3, row-major; symmetric positive definite, checked by init) of the posture task: I (gains are stiffness and damping) or a joint-space inertia [kg m^2] [-] posture */
     double q_rest[3]; /* rest posture of the null-space task (inside the declared joint-position ranges: checked by init after the ranges themselves) [rad] posture */
     double meas_min[12]; /* lowest physically possible measurement (reach 0.88 m; 10 m/s; 1e5 m/s^2 (URDF limits, see source); joints: URDF limits + 0.2 rad, 2 x URDF speeds) [as meas] plausibility */
     double meas_max[12]; /* highest physically possible measurement [as meas] plausibility */
