@@ -38,6 +38,18 @@ ARM = """<?xml version="1.0"?>
 """
 
 
+#: the same arm with a light third link: 3 joints for the 2-D task (redundant by one)
+ARM3 = ARM.replace("""  <link name="tool"/>""", """  <link name="hand">
+    <inertial><origin xyz="0.08 0 0"/><mass value="0.4"/>
+      <inertia ixx="0.0005" ixy="0" ixz="0" iyy="0.002" iyz="0" izz="0.002"/></inertial>
+  </link>
+  <link name="tool"/>""").replace("""  <joint name="flange" type="fixed"><parent link="fore"/><child link="tool"/><origin xyz="0.25 0 0"/></joint>""",
+                                  """  <joint name="wrist" type="revolute"><parent link="fore"/><child link="hand"/>
+    <origin xyz="0.25 0 0"/><axis xyz="0 0 1"/><limit lower="-2" upper="2" velocity="3" effort="5"/>
+    <dynamics damping="0.1"/></joint>
+  <joint name="flange" type="fixed"><parent link="hand"/><child link="tool"/><origin xyz="0.15 0 0"/></joint>""")
+
+
 @pytest.fixture
 def isolated(monkeypatch, tmp_path):
     """No user model paths, environment or generated root from another test; the folder to work in."""
@@ -92,6 +104,51 @@ def test_new_iss_blf_tracks_its_circle_on_a_urdf_written_here(isolated):
     assert summary["status"] == "ok" and summary["steps"] == 5000
     assert summary["metrics"]["safety_violations"] == 0 and summary["metrics"]["safety_margin"] > 0.009
     assert main(["--models", "mine", "check", "my_iss", "--set", "duration=1"]) == 0
+
+
+def test_new_iss_blf_on_a_redundant_arm_has_the_posture_task(isolated):
+    """`safegen new iss_blf` on a 3-joint arm for a 2-D task: the null-space posture task on (measurement
+    [p, p', p'', q, q'], rest posture = start, gains from M(q0)), and its generated C matches the Python
+    reference (`safegen check`)."""
+    urdf = _urdf(isolated, ARM3)
+    assert main(["new", "iss_blf", "--urdf", str(urdf), "--ee", "tool", "--name", "my_redundant", "--out", "mine",
+                 "--duration", "1"]) == 0
+    catalogue.add_path(isolated / "mine")
+    m = catalogue.load("my_redundant")
+    v = m.resolve()
+    c = m.controller
+    assert c.posture and (c.m, c.nu, c.nmeas) == (2, 3, 12)
+    np.testing.assert_allclose(v["q_rest"], v["q0"])
+    assert np.all(v["posture_kp"] > 0) and np.all(v["posture_kd"] > 0)
+    assert main(["--models", "mine", "build", "my_redundant"]) == 0
+    assert main(["--models", "mine", "check", "my_redundant", "--set", "duration=0.3"]) == 0
+
+
+def test_a_joint_that_does_not_move_the_end_effector_gets_a_zero_g_bar_column(isolated):
+    """The chapter-3 recipe on the 3-joint arm with a roll joint about the tool's axis (it turns the tool, not
+    its point; its mass off the axis couples it to the others, so g = J M^-1 has a column there): that
+    joint's g_bar column is 0 (the increments never command it), the others are not, and the posture task
+    holds it (N has its unit vector)."""
+    from safegen.models.iss_blf_robots import chapter3_model
+    from safegen.rigidbody import robots
+
+    roll = ARM3.replace("""  <joint name="flange" type="fixed"><parent link="hand"/><child link="tool"/><origin xyz="0.15 0 0"/></joint>""",
+                        """  <link name="flange_link">
+    <inertial><origin xyz="0 0.03 0"/><mass value="0.1"/>
+      <inertia ixx="0.0002" ixy="0" ixz="0" iyy="0.0001" iyz="0" izz="0.0001"/></inertial>
+  </link>
+  <joint name="roll" type="revolute"><parent link="hand"/><child link="flange_link"/>
+    <origin xyz="0.15 0 0"/><axis xyz="1 0 0"/><limit lower="-3" upper="3" velocity="3" effort="2"/>
+    <dynamics damping="0.01"/></joint>
+  <joint name="flange" type="fixed"><parent link="flange_link"/><child link="tool"/></joint>""")
+    urdf = _urdf(isolated, roll, "roll.urdf")
+    m = chapter3_model("my_roll", robots.load_robot(str(urdf)), "tool", duration=1.0)
+    v = m.resolve()
+    G = v["gbar"].reshape(m.controller.m, m.controller.nu)
+    assert m.controller.nu == 4 and m.controller.posture
+    assert np.all(G[:, 3] == 0.0) and np.all(np.linalg.norm(G[:, :3], axis=0) > 0)
+    N = np.eye(4) - np.linalg.pinv(G) @ G
+    np.testing.assert_allclose(N[:, 3], np.eye(4)[3], atol=1e-12)
 
 
 def test_new_iadp_track_on_a_urdf_written_here(isolated):
@@ -246,8 +303,6 @@ def test_new_refuses_what_it_cannot_write(isolated, capsys):
     urdf = _urdf(isolated, ARM)
     assert main(["new", "iss_blf", "--urdf", str(urdf)]) == 2
     assert "give --ee FRAME" in capsys.readouterr().err
-    assert main(["new", "iss_blf", "--urdf", "xarm7", "--ee", "link_eef"]) == 2     # 7 joints, 3 task axes
-    assert "Lock 4 joint(s)" in capsys.readouterr().err
     assert main(["new", "cl_blf", "--urdf", str(urdf), "--name", "blf_cl_2dof"]) == 2
     assert "catalogue model" in capsys.readouterr().err
     assert main(["new", "cl_blf", "--urdf", str(urdf), "--ee", "nope"]) == 2
