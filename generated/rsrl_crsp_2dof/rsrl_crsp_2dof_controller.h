@@ -74,6 +74,7 @@ const double *arg[10];
     double A[100], rhs[10], tmp[100];
     double Hs[16], Wt[10];               /* pd_guard: critic Hessian at 0, trial weights */
     double d[10], e[10], vv[10], pv[10];  /* tridiagonal eigenvalue scratch */
+    double hv[10], ww[10], cq[10], ll[10];  /* Alg. 4: reflectors' v'v, Q' Y_l, downdate tests */
 } rsrl_crsp_2dof_work_t;
 
 /* Controller state: weights and experience buffers (Python twin: RsrlState). */

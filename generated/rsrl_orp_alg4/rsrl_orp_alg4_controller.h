@@ -74,6 +74,7 @@ const double *arg[8];
     double A[9], rhs[3], tmp[9];
     double Hs[4], Wt[3];               /* pd_guard: critic Hessian at 0, trial weights */
     double d[3], e[3], vv[3], pv[3];  /* tridiagonal eigenvalue scratch */
+    double hv[3], ww[3], cq[3], ll[3];  /* Alg. 4: reflectors' v'v, Q' Y_l, downdate tests */
 } rsrl_orp_alg4_work_t;
 
 /* Controller state: weights and experience buffers (Python twin: RsrlState). */

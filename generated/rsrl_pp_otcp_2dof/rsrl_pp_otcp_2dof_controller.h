@@ -73,6 +73,7 @@ const double *arg[11];
     double A[529], rhs[23], tmp[529];
     double Hs[64], Wt[23];               /* pd_guard: critic Hessian at 0, trial weights */
     double d[23], e[23], vv[23], pv[23];  /* tridiagonal eigenvalue scratch */
+    double hv[23], ww[23], cq[23], ll[23];  /* Alg. 4: reflectors' v'v, Q' Y_l, downdate tests */
 } rsrl_pp_otcp_2dof_work_t;
 
 /* Controller state: weights and experience buffers (Python twin: RsrlState). */
