@@ -459,6 +459,38 @@ static bool sg_project_box(double *x, int n, const double *lo, const double *hi,
     return moved;
 }
 
+/* G = sum_{l < cnt} Y[l] Y[l]' on the lower triangle, every entry summed over l in order from 0 (the
+ * arithmetic of the rank-one accumulation G += Y[l] Y[l]', bit for bit), four rows of a column at a time. */
+static void sg_gram_lower(const double (*Y)[NB], int cnt, double *G)
+{
+    int i, j, l;
+    for (j = 0; j < NB; ++j) {
+        double *g = &G[NB * j];
+        for (i = j; i + 3 < NB; i += 4) {
+            double a0 = 0.0, a1 = 0.0, a2 = 0.0, a3 = 0.0;
+            for (l = 0; l < cnt; ++l) {
+                const double *y = Y[l];
+                const double yj = y[j];
+                a0 += y[i] * yj;
+                a1 += y[i + 1] * yj;
+                a2 += y[i + 2] * yj;
+                a3 += y[i + 3] * yj;
+            }
+            g[i] = a0;
+            g[i + 1] = a1;
+            g[i + 2] = a2;
+            g[i + 3] = a3;
+        }
+        for (; i < NB; ++i) {
+            double a0 = 0.0;
+            for (l = 0; l < cnt; ++l) {
+                a0 += Y[l][i] * Y[l][j];
+            }
+            g[i] = a0;
+        }
+    }
+}
+
 /* Householder reduction of the symmetric A (NB x NB, lower triangle read and updated, destroyed) to the
  * tridiagonal (d, e): the arithmetic of sg_tridiag (the same d and e bit for bit: its A22 stays exactly
  * symmetric, so the lower triangle carries it), keeping the reflectors for sg_apply_qt: v_k in column k
@@ -491,12 +523,13 @@ static void sg_tridiag_keep(double *A, double *d, double *e, double *hv, double 
         }
         hv[k] = vv;
         for (i = 0; i < r; ++i) { /* p = (2 / v'v) A22 v, A22(i, j) = A22(j, i) read from the lower triangle */
+            const double *row = &A22[i], *col = &A22[NB * i];
             double acc = 0.0;
             for (j = 0; j < i; ++j) {
-                acc += A22[i + NB * j] * v[j];
+                acc += row[NB * j] * v[j];
             }
             for (j = i; j < r; ++j) {
-                acc += A22[j + NB * i] * v[j];
+                acc += col[j] * v[j];
             }
             p[i] = 2.0 * acc / vv;
             vp += v[i] * p[i];
@@ -506,8 +539,10 @@ static void sg_tridiag_keep(double *A, double *d, double *e, double *hv, double 
             p[i] -= K * v[i];
         }
         for (j = 0; j < r; ++j) { /* A22 -= v q' + q v' (lower triangle) */
+            double *col = &A22[NB * j];
+            const double vj = v[j], pj = p[j];
             for (i = j; i < r; ++i) {
-                A22[i + NB * j] -= v[i] * p[j] + p[i] * v[j];
+                col[i] -= v[i] * pj + p[i] * vj;
             }
         }
     }
@@ -527,16 +562,18 @@ static void sg_apply_qt(const double *A, const double *hv, const double *y, doub
     (void)memcpy(w, y, sizeof(double) * (size_t)NB);
     for (k = 0; k + 2 < NB; ++k) {
         const double *v = &A[(k + 1) + NB * k];
+        double *x = &w[k + 1];
+        const int r = NB - k - 1;
         double acc = 0.0, f;
         if (hv[k] == 0.0) {
             continue;
         }
-        for (i = 0; i < NB - k - 1; ++i) {
-            acc += v[i] * w[k + 1 + i];
+        for (i = 0; i < r; ++i) {
+            acc += v[i] * x[i];
         }
         f = 2.0 * acc / hv[k];
-        for (i = 0; i < NB - k - 1; ++i) {
-            w[k + 1 + i] -= f * v[i];
+        for (i = 0; i < r; ++i) {
+            x[i] -= f * v[i];
         }
     }
 }
@@ -863,14 +900,7 @@ int rsrl_crsp_2dof_step(const rsrl_crsp_2dof_params_t *p, rsrl_crsp_2dof_state_t
         dW = sqrt(dW);
         mode = count < p->P ? 0 : (dW > xi_eff ? 1 : 2);
         if (mode != 2) { /* gram = sum_l Y_l Y_l' (lower triangle: every reader takes it from there) */
-            (void)memset(w->gram, 0, sizeof(w->gram));
-            for (l = 0; l < count; ++l) {
-                for (j = 0; j < NB; ++j) {
-                    for (i = j; i < NB; ++i) {
-                        w->gram[i + NB * j] += w->rY[l][i] * w->rY[l][j];
-                    }
-                }
-            }
+            sg_gram_lower((const double (*)[NB])w->rY, count, w->gram);
             for (i = 0; i < NB; ++i) {
                 tie += w->gram[i + NB * i];
             }
@@ -926,15 +956,10 @@ int rsrl_crsp_2dof_step(const rsrl_crsp_2dof_params_t *p, rsrl_crsp_2dof_state_t
                     w->B[i + NB * j] = w->gram[i + NB * j] + w->Y[i] * w->Y[j];
                 }
             }
-        } else {
-            for (l = 0; l < count; ++l) {
-                const double *yl = l == slot ? w->Y : w->rY[l];
-                for (j = 0; j < NB; ++j) {
-                    for (i = j; i < NB; ++i) {
-                        w->B[i + NB * j] += yl[i] * yl[j];
-                    }
-                }
-            }
+        } else { /* the slot's row of this step's Y_l becomes the current sample (what the commit stores) */
+            (void)memcpy(w->rY[slot], w->Y, sizeof(w->Y));
+            w->rT[slot] = w->Theta;
+            sg_gram_lower((const double (*)[NB])w->rY, count, w->B);
         }
         for (l = 0; l < count; ++l) {
             const double *yl = l == slot ? w->Y : w->rY[l];
