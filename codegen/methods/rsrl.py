@@ -55,6 +55,27 @@ Runtime algorithm per control step (period h), in this order:
    is stored and counted in input_violations; the step returns COMMAND_LIMITED (advisory) if it clipped.
 6. Rank of B = sum_l Y_l Y_l^T (Assumption 5.5), its extreme eigenvalues, the input-violation count.
 
+Cost of a step (the C runtime; the same arithmetic to rounding, the Python twin computes the same matrices
+with numpy's eigvalsh):
+
+* Algorithm 4's prioritised step (line 5) needs lambda_min(B) of P + 1 buffers: slot l replaced by the
+  current sample, B_l = gram - Y_l Y_l' + Y Y', and the buffer as it is, gram.  All are rank-one downdates
+  of one matrix, G = gram + Y Y' (B_l = G - Y_l Y_l', gram = G - Y Y').  G is reduced once to tridiagonal
+  T = Q' G Q (Householder, as before); each candidate is lambda_min(T - w w') with w = Q' Y_l, found by
+  inertia tests: below lambda_min(T), T - mu I is positive definite and det(T - w w' - mu I) =
+  det(T - mu I) (1 - w' (T - mu I)^-1 w), so lambda_min(T - w w') < mu iff w' (T - mu I)^-1 w > 1 (an O(N)
+  LDL' solve), at Newton steps on 1/s - 1 inside a certified bracket (Weyl and interlacing:
+  lambda_min(T) - w'w <= lambda_min(T - w w') <= lambda_min(T)).  O(N^2) per candidate instead of a
+  Householder reduction (O(N^3)) and a bisection each; the decision (the slot, the tie band) is unchanged.
+* Eigenvalues are bisected to the width 4 eps |lambda| + eps ||T|| (LAPACK dstebz's default absolute
+  tolerance, below the reduction's own backward error): a rank-deficient buffer's lambda_min ~ 0 no longer
+  takes ~100 halvings to a relative width.
+* The Gram sums are formed on the lower triangle (every reader takes them from there) in the order of the
+  rank-one accumulation; B is not formed again where it equals gram (no slot replaced) or gram + Y Y'
+  (filling), nor gram at all in a sequential step (line 7: nothing reads it).
+* ``pd_guard``'s bisection tests lambda_min(Hess) >= c as "no eigenvalue of the Hessian below c", one Sturm
+  count instead of a bisection per halving.
+
 Before 1., a measurement or reference entry outside the model's ``InputRanges`` returns IMPLAUSIBLE_INPUT
 (after the finiteness test): command held, state unchanged, so no weight, buffer or replay entry is ever
 computed from such a sample.  init checks every declared parameter domain (``<model>_param_check``) and
@@ -444,7 +465,8 @@ class RsrlRuntime:
     def pd_guard(self, W, Wn, floor):
         """Safeguard (a departure, not in Ch. 5): W+ = W + a (Wn - W) with the largest a in [0, 1]
         (PD_BISECT bisections) such that lambda_min(Hess(W+)) >= c = min(floor, lambda_min(Hess(W))).
-        lambda_min of an affine matrix function is concave in a, so {a : >= c} is an interval [0, a*]."""
+        lambda_min of an affine matrix function is concave in a, so {a : >= c} is an interval [0, a*].
+        (The C runtime tests lambda_min >= c as a Sturm count: no eigenvalue below c.)"""
         if self.hess_min(Wn) >= floor:
             return Wn, 1.0
         c = min(floor, self.hess_min(W))
@@ -515,23 +537,35 @@ class RsrlRuntime:
             if reeval and s.count > 0:   # stored model terms: Y_l, Theta_l under the current W_k
                 s.bY[:s.count], s.bT[:s.count] = self.replay_many(s.bF[:s.count], s.bG[:s.count], s.bH[:s.count],
                                                                   s.bK[:s.count], s.bR[:s.count], W)
+            dW = float(np.linalg.norm(s.W - s.W_prev))
+            xi_eff = scalar(v, "xi") * (h if int(scalar(v, "xi_rate")) == 1 else 1.0)
+            old_count = s.count
             gram = np.zeros((N, N))
             for l in range(s.count):
                 gram += np.outer(s.bY[l], s.bY[l])
             tie = TIE_RTOL * np.trace(gram)
-            YY = np.outer(Y, Y)
-            dW = float(np.linalg.norm(s.W - s.W_prev))
-            xi_eff = scalar(v, "xi") * (h if int(scalar(v, "xi_rate")) == 1 else 1.0)
-            lmin_now = float(np.linalg.eigvalsh(gram)[0]) if s.count >= P else 0.0
+            # every candidate is a rank-one downdate of G = gram + Y Y' (slot j replaced: G - Y_j Y_j'; the
+            # buffer as it is: G - Y Y' = gram); the C runtime reduces G once (sg_downdate_min)
+            Gy = gram + np.outer(Y, Y)
+            lmin_now = float(np.linalg.eigvalsh(Gy - np.outer(Y, Y))[0]) if s.count >= P else 0.0
             slot, s.replay_mode, s.next = alg4_decision(
-                s.count, P, dW, xi_eff,
-                lambda j: np.linalg.eigvalsh(gram - np.outer(s.bY[j], s.bY[j]) + YY)[0],
+                s.count, P, dW, xi_eff, lambda j: np.linalg.eigvalsh(Gy - np.outer(s.bY[j], s.bY[j]))[0],
                 lmin_now, tie, s.next)
             if slot >= 0:
                 s.bY[slot], s.bT[slot] = Y, Th
                 s.bF[slot], s.bG[slot], s.bH[slot], s.bK[slot], s.bR[slot] = F, G, H, K, rd
                 s.count = max(s.count, slot + 1)
+            # B of the buffer after the step: unchanged (slot -1) it is gram, the appended sample adds Y Y' last
+            if slot < 0:
+                B = gram
+            elif slot == old_count:
+                B = gram + np.outer(Y, Y)
+            else:
+                B = sum((np.outer(s.bY[l], s.bY[l]) for l in range(s.count)), np.zeros((N, N)))
             Yl, Tl = s.bY[:s.count], s.bT[:s.count]
+            bt = np.zeros(N)
+            for l in range(s.count):
+                bt += Yl[l] * Tl[l]
             kep = ke
         else:
             s.replay_mode = 3
@@ -542,11 +576,11 @@ class RsrlRuntime:
                 s.next = (s.next + 1) % P
             Yl, Tl = self.replay_many(s.bF[:P], s.bG[:P], s.bH[:P], s.bK[:P], s.bR[:P], W)
             kep = ke / P
-        B = np.zeros((N, N))
-        bt = np.zeros(N)
-        for l in range(Yl.shape[0]):
-            B += np.outer(Yl[l], Yl[l])
-            bt += Yl[l] * Tl[l]
+            B = np.zeros((N, N))
+            bt = np.zeros(N)
+            for l in range(Yl.shape[0]):
+                B += np.outer(Yl[l], Yl[l])
+                bt += Yl[l] * Tl[l]
         # 4. update law (5.32)/(5.57) by backward Euler with the regressors held
         A = kc * np.outer(Y, Y) + kep * B
         c = kc * Y * Th + kep * bt
