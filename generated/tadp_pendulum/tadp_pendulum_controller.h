@@ -74,6 +74,7 @@ const double *arg[12];
     double A[36], rhs[6], tmp[36];
     double Hs[4], Wt[6];               /* pd_guard: critic Hessian at 0, trial weights */
     double d[6], e[6], vv[6], pv[6];  /* tridiagonal eigenvalue scratch */
+    double hv[6], ww[6], cq[6], ll[6];  /* Alg. 4: reflectors' v'v, Q' Y_l, downdate tests */
 } tadp_pendulum_work_t;
 
 /* Controller state: weights and experience buffers (Python twin: RsrlState). */

@@ -425,16 +425,264 @@ static bool sg_project_box(double *x, int n, const double *lo, const double *hi,
     return moved;
 }
 
-/* lambda_min of the symmetric G (NB x NB). */
-static double sg_lambda_min(const double *G, zsadp_pendulum_work_t *w)
+/* G = sum_{l < cnt} Y[l] Y[l]' on the lower triangle, every entry summed over l in order from 0 (the
+ * arithmetic of the rank-one accumulation G += Y[l] Y[l]', bit for bit), four rows of a column at a time. */
+static void sg_gram_lower(const double (*Y)[NB], int cnt, double *G)
 {
-    (void)memcpy(w->tmp, G, sizeof(double) * (size_t)NB * (size_t)NB);
-    sg_tridiag(NB, w->tmp, w->d, w->e, w->vv, w->pv);
-    return sg_tridiag_eig(NB, w->d, w->e, 0);
+    int i, j, l;
+    for (j = 0; j < NB; ++j) {
+        double *g = &G[NB * j];
+        for (i = j; i + 3 < NB; i += 4) {
+            double a0 = 0.0, a1 = 0.0, a2 = 0.0, a3 = 0.0;
+            for (l = 0; l < cnt; ++l) {
+                const double *y = Y[l];
+                const double yj = y[j];
+                a0 += y[i] * yj;
+                a1 += y[i + 1] * yj;
+                a2 += y[i + 2] * yj;
+                a3 += y[i + 3] * yj;
+            }
+            g[i] = a0;
+            g[i + 1] = a1;
+            g[i + 2] = a2;
+            g[i + 3] = a3;
+        }
+        for (; i < NB; ++i) {
+            double a0 = 0.0;
+            for (l = 0; l < cnt; ++l) {
+                a0 += Y[l][i] * Y[l][j];
+            }
+            g[i] = a0;
+        }
+    }
 }
 
-/* lambda_min of the critic's Hessian at 0 for weights Wt (hess kernel, n x n). */
-static int sg_hess_min(const double *Wt, zsadp_pendulum_work_t *w, double *out)
+/* Householder reduction of the symmetric A (NB x NB, lower triangle read and updated, destroyed) to the
+ * tridiagonal (d, e): the arithmetic of sg_tridiag (the same d and e bit for bit: its A22 stays exactly
+ * symmetric, so the lower triangle carries it), keeping the reflectors for sg_apply_qt: v_k in column k
+ * below the subdiagonal, v_k' v_k in hv[k] (0: none).  Uses p (NB). */
+static void sg_tridiag_keep(double *A, double *d, double *e, double *hv, double *p)
+{
+    int k, i, j;
+    for (k = 0; k + 2 < NB; ++k) {
+        const int r = NB - k - 1; /* size of the trailing block A22 = A[k+1.., k+1..] */
+        double *v = &A[(k + 1) + NB * k];
+        double *A22 = &A[(k + 1) + NB * (k + 1)];
+        double xnorm = 0.0, alpha, vv = 0.0, vp = 0.0, K;
+        hv[k] = 0.0;
+        for (i = 0; i < r; ++i) {
+            xnorm += v[i] * v[i];
+        }
+        xnorm = sqrt(xnorm);
+        if (xnorm == 0.0) {
+            e[k] = 0.0;
+            continue;
+        }
+        alpha = v[0] > 0.0 ? -xnorm : xnorm;
+        v[0] -= alpha;
+        for (i = 0; i < r; ++i) {
+            vv += v[i] * v[i];
+        }
+        e[k] = alpha;
+        if (vv == 0.0) {
+            continue;
+        }
+        hv[k] = vv;
+        for (i = 0; i < r; ++i) { /* p = (2 / v'v) A22 v, A22(i, j) = A22(j, i) read from the lower triangle */
+            const double *row = &A22[i], *col = &A22[NB * i];
+            double acc = 0.0;
+            for (j = 0; j < i; ++j) {
+                acc += row[NB * j] * v[j];
+            }
+            for (j = i; j < r; ++j) {
+                acc += col[j] * v[j];
+            }
+            p[i] = 2.0 * acc / vv;
+            vp += v[i] * p[i];
+        }
+        K = vp / vv;
+        for (i = 0; i < r; ++i) { /* q = p - K v */
+            p[i] -= K * v[i];
+        }
+        for (j = 0; j < r; ++j) { /* A22 -= v q' + q v' (lower triangle) */
+            double *col = &A22[NB * j];
+            const double vj = v[j], pj = p[j];
+            for (i = j; i < r; ++i) {
+                col[i] -= v[i] * pj + p[i] * vj;
+            }
+        }
+    }
+    for (i = 0; i < NB; ++i) {
+        d[i] = A[i + NB * i];
+    }
+    if (NB >= 2) {
+        e[NB - 2] = A[(NB - 1) + NB * (NB - 2)];
+    }
+}
+
+/* w = Q' y for the reflectors of sg_tridiag_keep (A, hv): T - w w' = Q' (G - y y') Q has the eigenvalues of
+ * G - y y' when T = Q' G Q. */
+static void sg_apply_qt(const double *A, const double *hv, const double *y, double *w)
+{
+    int k, i;
+    (void)memcpy(w, y, sizeof(double) * (size_t)NB);
+    for (k = 0; k + 2 < NB; ++k) {
+        const double *v = &A[(k + 1) + NB * k];
+        double *x = &w[k + 1];
+        const int r = NB - k - 1;
+        double acc = 0.0, f;
+        if (hv[k] == 0.0) {
+            continue;
+        }
+        for (i = 0; i < r; ++i) {
+            acc += v[i] * x[i];
+        }
+        f = 2.0 * acc / hv[k];
+        for (i = 0; i < r; ++i) {
+            x[i] -= f * v[i];
+        }
+    }
+}
+
+/* Gershgorin scale max_i |d_i| + |e_i-1| + |e_i| of the tridiagonal (d, e) and its Sturm pivot floor. */
+static double sg_tri_scale(const double *d, const double *e, double *pivmin)
+{
+    double scale = 0.0;
+    int i;
+    for (i = 0; i < NB; ++i) {
+        const double rad = (i > 0 ? fabs(e[i - 1]) : 0.0) + (i + 1 < NB ? fabs(e[i]) : 0.0);
+        if (fabs(d[i]) + rad > scale) {
+            scale = fabs(d[i]) + rad;
+        }
+    }
+    *pivmin = 1e-300 + 1e-290 * scale;
+    return scale;
+}
+
+/* The index-th smallest eigenvalue of the tridiagonal (d, e) (NB) by bisection on Sturm counts, as
+ * sg_tridiag_eig but stopped at the width 4 eps max(|lo|, |hi|) + eps scale + pivmin: the absolute
+ * tolerance eps ||T|| that LAPACK's dstebz takes by default, below the backward error of the Householder
+ * reduction (so the eigenvalue is the same to rounding), in about mant_bits halvings also where it is ~ 0
+ * (a rank-deficient buffer).  The final bracket [lo, hi] (Sturm count <= index at lo, > index at hi). */
+static double sg_tri_eig_abs(const double *d, const double *e, int index, double *lo_out, double *hi_out)
+{
+    double pivmin, lo, hi;
+    const double scale = sg_tri_scale(d, e, &pivmin);
+    int i, it;
+    lo = d[0];
+    hi = d[0];
+    for (i = 0; i < NB; ++i) { /* Gershgorin interval */
+        const double rad = (i > 0 ? fabs(e[i - 1]) : 0.0) + (i + 1 < NB ? fabs(e[i]) : 0.0);
+        if (d[i] - rad < lo) {
+            lo = d[i] - rad;
+        }
+        if (d[i] + rad > hi) {
+            hi = d[i] + rad;
+        }
+    }
+    lo -= 1e-15 * scale + 1e-300;
+    hi += 1e-15 * scale + 1e-300;
+    for (it = 0; it < 200; ++it) {
+        const double mid = 0.5 * (lo + hi);
+        if (hi - lo <= 4.0 * 2.220446049250313e-16 * (fabs(lo) > fabs(hi) ? fabs(lo) : fabs(hi)) + 2.220446049250313e-16 * scale + pivmin) {
+            break;
+        }
+        if (sg_sturm_count(NB, d, e, mid, pivmin) > index) {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    *lo_out = lo;
+    *hi_out = hi;
+    return 0.5 * (lo + hi);
+}
+
+/* Inertia test of the rank-one downdate T - w w' ((d, e) tridiagonal, NB) at mu: 1 if lambda_min(T - w w') < mu.
+ * The LDL' pivots of T - mu I are those of sg_sturm_count (the same recurrence); one below pivmin means
+ * mu >= lambda_min(T) >= lambda_min(T - w w') (interlacing).  Otherwise T - mu I is positive definite, its
+ * factorisation stable, and det(T - w w' - mu I) = det(T - mu I) (1 - s), s = w' (T - mu I)^-1 w, increasing
+ * in mu below lambda_min(T): lambda_min(T - w w') < mu iff s > 1.  Then *valid = 1, *s_out = s and
+ * *ds_out = ds/dmu = ||(T - mu I)^-1 w||^2 (for the Newton step of sg_downdate_min).  Uses cq, ll (NB). */
+static int sg_downdate_test(const double *d, const double *e, const double *w, double mu, double pivmin,
+                            double *cq, double *ll, double *s_out, double *ds_out, int *valid)
+{
+    double q = d[0] - mu, c = w[0], s = 0.0, x, xx;
+    int i;
+    *valid = 0;
+    for (i = 0; i < NB; ++i) {
+        if (q < pivmin) {
+            return 1;
+        }
+        cq[i] = c / q;
+        s += c * cq[i];
+        if (i + 1 < NB) {
+            ll[i + 1] = e[i] / q;
+            c = w[i + 1] - ll[i + 1] * c;
+            q = d[i + 1] - mu - e[i] * e[i] / q;
+        }
+    }
+    x = cq[NB - 1]; /* back substitution: x = (T - mu I)^-1 w */
+    xx = x * x;
+    for (i = NB - 2; i >= 0; --i) {
+        x = cq[i] - ll[i + 1] * x;
+        xx += x * x;
+    }
+    *s_out = s;
+    *ds_out = xx;
+    *valid = 1;
+    return s > 1.0 ? 1 : 0;
+}
+
+/* lambda_min(T - w w'), T = (d, e) with lambda_min(T) in [l1lo, l1hi] (sg_tri_eig_abs), to the stop width of
+ * sg_tri_eig_abs: a bracket [lo, hi] (lambda_min(T) - w'w <= lambda_min(T - w w') <= lambda_min(T), Weyl and
+ * interlacing) narrowed by sg_downdate_test, at Newton steps on 1/s(mu) - 1 (exact for one pole, monotone
+ * from the right) inside the bracket, a bisection otherwise; the first test is at l1lo, which ends it at once
+ * when lambda_min(T - w w') lies in lambda_min(T)'s bracket (a sample inside the span of the others). */
+static double sg_downdate_min(const double *d, const double *e, const double *w, double l1lo, double l1hi,
+                              double scale, double pivmin, zsadp_pendulum_work_t *wk)
+{
+    double lo, hi, mu = l1lo, s = 0.0, ds = 0.0, ww = 0.0;
+    int i, it, valid;
+    for (i = 0; i < NB; ++i) {
+        ww += w[i] * w[i];
+    }
+    lo = l1lo - ww * (1.0 + 4.0 * (double)NB * 2.220446049250313e-16) - (1e-15 * scale + 1e-300) - pivmin;
+    hi = l1hi;
+    if (sg_downdate_test(d, e, w, mu, pivmin, wk->cq, wk->ll, &s, &ds, &valid) != 0) {
+        hi = mu;
+    } else {
+        lo = mu;
+    }
+    for (it = 0; it < 200; ++it) {
+        const double tolw = 4.0 * 2.220446049250313e-16 * (fabs(lo) > fabs(hi) ? fabs(lo) : fabs(hi)) + 2.220446049250313e-16 * scale + pivmin;
+        double nm = 0.5 * (lo + hi);
+        if (hi - lo <= tolw) {
+            break;
+        }
+        if (valid && ds > 0.0) {
+            const double nt = mu + (s - s * s) / ds;
+            if (nt > lo && nt < hi) { /* Newton inside the bracket; one that stalls probes half a width inside */
+                nm = nt;
+                if (hi - nt < 0.5 * tolw) {
+                    nm = hi - 0.5 * tolw > lo ? hi - 0.5 * tolw : 0.5 * (lo + hi);
+                } else if (nt - lo < 0.5 * tolw) {
+                    nm = lo + 0.5 * tolw < hi ? lo + 0.5 * tolw : 0.5 * (lo + hi);
+                }
+            }
+        }
+        mu = nm;
+        if (sg_downdate_test(d, e, w, mu, pivmin, wk->cq, wk->ll, &s, &ds, &valid) != 0) {
+            hi = mu;
+        } else {
+            lo = mu;
+        }
+    }
+    return 0.5 * (lo + hi);
+}
+
+/* Tridiagonal form of the critic's Hessian at 0 for weights Wt (hess kernel, NS x NS) in w->d, w->e. */
+static int sg_hess_tri(zsadp_pendulum_work_t *w, const double *Wt)
 {
     w->arg[0] = Wt;
     w->res[0] = w->Hs;
@@ -443,7 +691,35 @@ static int sg_hess_min(const double *Wt, zsadp_pendulum_work_t *w, double *out)
     }
     (void)memcpy(w->tmp, w->Hs, sizeof(w->Hs));
     sg_tridiag(NS, w->tmp, w->d, w->e, w->vv, w->pv);
+    return 0;
+}
+
+/* lambda_min of the critic's Hessian at 0 for weights Wt. */
+static int sg_hess_min(const double *Wt, zsadp_pendulum_work_t *w, double *out)
+{
+    if (sg_hess_tri(w, Wt) != 0) {
+        return -1;
+    }
     *out = sg_tridiag_eig(NS, w->d, w->e, 0);
+    return 0;
+}
+
+/* pd_guard's test lambda_min(Hess(Wt)) >= c as an inertia count: no eigenvalue of the Hessian below c (one
+ * Sturm count instead of a bisection: the same decision to rounding). */
+static int sg_hess_ge(const double *Wt, double c, zsadp_pendulum_work_t *w, bool *out)
+{
+    double scale = 0.0;
+    int i;
+    if (sg_hess_tri(w, Wt) != 0) {
+        return -1;
+    }
+    for (i = 0; i < NS; ++i) {
+        const double rad = (i > 0 ? fabs(w->e[i - 1]) : 0.0) + (i + 1 < NS ? fabs(w->e[i]) : 0.0);
+        if (fabs(w->d[i]) + rad > scale) {
+            scale = fabs(w->d[i]) + rad;
+        }
+    }
+    *out = sg_sturm_count(NS, w->d, w->e, c, 1e-300 + 1e-290 * scale) == 0;
     return 0;
 }
 
@@ -583,35 +859,39 @@ int zsadp_pendulum_step(const zsadp_pendulum_params_t *p, zsadp_pendulum_state_t
                 w->rT[l] = s->bT[l];
             }
         }
-        (void)memset(w->gram, 0, sizeof(w->gram));
-        for (l = 0; l < count; ++l) {
-            for (j = 0; j < NB; ++j) {
-                for (i = 0; i < NB; ++i) {
-                    w->gram[i + NB * j] += w->rY[l][i] * w->rY[l][j];
-                }
-            }
-        }
         for (i = 0; i < NB; ++i) {
             const double dd = s->W[i] - s->W_prev[i];
-            tie += w->gram[i + NB * i];
             dW += dd * dd;
         }
-        tie *= TIE_RTOL;
         dW = sqrt(dW);
-        if (count < p->P) {
+        mode = count < p->P ? 0 : (dW > xi_eff ? 1 : 2);
+        if (mode != 2) { /* gram = sum_l Y_l Y_l' (lower triangle: every reader takes it from there) */
+            sg_gram_lower((const double (*)[NB])w->rY, count, w->gram);
+            for (i = 0; i < NB; ++i) {
+                tie += w->gram[i + NB * i];
+            }
+            tie *= TIE_RTOL;
+        }
+        if (mode == 0) {
             slot = count;
-            mode = 0;
-        } else if (dW > xi_eff) {
-            double best = -HUGE_VAL;
-            const double lmin_now = sg_lambda_min(w->gram, w);
-            mode = 1;
-            for (l = 0; l < p->P; ++l) { /* lambda_min with slot l replaced by the current sample */
-                for (j = 0; j < NB; ++j) {
-                    for (i = 0; i < NB; ++i) {
-                        w->A[i + NB * j] = (w->gram[i + NB * j] - w->rY[l][i] * w->rY[l][j]) + w->Y[i] * w->Y[j];
-                    }
+        } else if (mode == 1) {
+            /* every candidate is a rank-one downdate of G = gram + Y Y': slot l replaced by the current sample
+             * is G - Y_l Y_l', the buffer as it is gram = G - Y Y'.  One Householder reduction G = Q T Q' serves
+             * all P + 1 of them: lambda_min(G - y y') = lambda_min(T - w w'), w = Q' y (sg_downdate_min) */
+            double best = -HUGE_VAL, lmin_now, l1lo, l1hi, pivmin, scale;
+            for (j = 0; j < NB; ++j) {
+                for (i = j; i < NB; ++i) {
+                    w->tmp[i + NB * j] = w->gram[i + NB * j] + w->Y[i] * w->Y[j];
                 }
-                w->cand[l] = sg_lambda_min(w->A, w);
+            }
+            sg_tridiag_keep(w->tmp, w->d, w->e, w->hv, w->pv);
+            scale = sg_tri_scale(w->d, w->e, &pivmin);
+            (void)sg_tri_eig_abs(w->d, w->e, 0, &l1lo, &l1hi);
+            sg_apply_qt(w->tmp, w->hv, w->Y, w->ww);
+            lmin_now = sg_downdate_min(w->d, w->e, w->ww, l1lo, l1hi, scale, pivmin, w);
+            for (l = 0; l < p->P; ++l) { /* lambda_min with slot l replaced by the current sample */
+                sg_apply_qt(w->tmp, w->hv, w->rY[l], w->ww);
+                w->cand[l] = sg_downdate_min(w->d, w->e, w->ww, l1lo, l1hi, scale, pivmin, w);
                 if (w->cand[l] > best) {
                     best = w->cand[l];
                 }
@@ -628,18 +908,29 @@ int zsadp_pendulum_step(const zsadp_pendulum_params_t *p, zsadp_pendulum_state_t
         } else {
             slot = next;
             next = (next + 1) % p->P;
-            mode = 2;
         }
         if (slot >= 0 && slot + 1 > count) {
             count = slot + 1;
+        }
+        /* B = sum_l Y_l Y_l' of the buffer after the step (lower triangle), bt = sum_l Y_l Theta_l: unchanged
+         * (slot -1) it is gram, the appended sample (fill) adds Y Y' last, the sums' own order, bit for bit */
+        if (slot < 0) {
+            (void)memcpy(w->B, w->gram, sizeof(w->B));
+        } else if (mode == 0) {
+            for (j = 0; j < NB; ++j) {
+                for (i = j; i < NB; ++i) {
+                    w->B[i + NB * j] = w->gram[i + NB * j] + w->Y[i] * w->Y[j];
+                }
+            }
+        } else { /* the slot's row of this step's Y_l becomes the current sample (what the commit stores) */
+            (void)memcpy(w->rY[slot], w->Y, sizeof(w->Y));
+            w->rT[slot] = w->Theta;
+            sg_gram_lower((const double (*)[NB])w->rY, count, w->B);
         }
         for (l = 0; l < count; ++l) {
             const double *yl = l == slot ? w->Y : w->rY[l];
             const double tl = l == slot ? w->Theta : w->rT[l];
             for (j = 0; j < NB; ++j) {
-                for (i = 0; i < NB; ++i) {
-                    w->B[i + NB * j] += yl[i] * yl[j];
-                }
                 w->bt[j] += yl[j] * tl;
             }
         }
@@ -648,8 +939,8 @@ int zsadp_pendulum_step(const zsadp_pendulum_params_t *p, zsadp_pendulum_state_t
 
     /* 4. update law (5.32)/(5.57) by backward Euler with the regressors held:
      *    (Gamma^-1 + h A) W+ = Gamma^-1 W - h c,  A = kc Y Y' + ke' B,  c = kc Y Theta + ke' bt */
-    for (j = 0; j < NB; ++j) {
-        for (i = 0; i < NB; ++i) {
+    for (j = 0; j < NB; ++j) { /* lower triangle: what sg_chol_solve reads */
+        for (i = j; i < NB; ++i) {
             w->A[i + NB * j] = h * (p->kc * (w->Y[i] * w->Y[j]) + kep * w->B[i + NB * j]);
         }
     }
@@ -671,12 +962,13 @@ int zsadp_pendulum_step(const zsadp_pendulum_params_t *p, zsadp_pendulum_state_t
     if (p->pd_guard == 1) {
         /* safeguard (departure, RsrlRuntime.pd_guard): largest step fraction a in [0, 1] keeping
          * lambda_min(Hess(W + a (W+ - W))) >= min(pd_floor, lambda_min(Hess(W))) (concave in a: bisection) */
-        double lm, c0, lo = 0.0, hi = 1.0;
+        double c0, lo = 0.0, hi = 1.0;
+        bool ok;
         int it;
-        if (sg_hess_min(w->rhs, w, &lm) != 0) {
+        if (sg_hess_ge(w->rhs, p->pd_floor, w, &ok) != 0) {
             return ZSADP_PENDULUM_STATUS_NUMERIC_FAILURE;
         }
-        if (!(lm >= p->pd_floor)) {
+        if (!ok) {
             if (sg_hess_min(s->W, w, &c0) != 0) {
                 return ZSADP_PENDULUM_STATUS_NUMERIC_FAILURE;
             }
@@ -686,10 +978,10 @@ int zsadp_pendulum_step(const zsadp_pendulum_params_t *p, zsadp_pendulum_state_t
                 for (i = 0; i < NB; ++i) {
                     w->Wt[i] = s->W[i] + mid * (w->rhs[i] - s->W[i]);
                 }
-                if (sg_hess_min(w->Wt, w, &lm) != 0) {
+                if (sg_hess_ge(w->Wt, c0, w, &ok) != 0) {
                     return ZSADP_PENDULUM_STATUS_NUMERIC_FAILURE;
                 }
-                if (lm >= c0) {
+                if (ok) {
                     lo = mid;
                 } else {
                     hi = mid;
@@ -726,19 +1018,16 @@ int zsadp_pendulum_step(const zsadp_pendulum_params_t *p, zsadp_pendulum_state_t
     s->buffer_count = count;
     s->next = next;
     s->replay_mode = mode;
-    {
-        double lmax, thr, scale = 0.0;
+    { /* Assumption 5.5: lambda_min, lambda_max and the rank of B (eigenvalues to eps ||B||, sg_tri_eig_abs) */
+        double lmax, thr, pivmin, lo, hi;
         (void)memcpy(w->tmp, w->B, sizeof(w->B));
-        sg_tridiag(NB, w->tmp, w->d, w->e, w->vv, w->pv);
-        s->buffer_lmin = sg_tridiag_eig(NB, w->d, w->e, 0);
-        lmax = sg_tridiag_eig(NB, w->d, w->e, NB - 1);
+        sg_tridiag_keep(w->tmp, w->d, w->e, w->hv, w->pv);
+        s->buffer_lmin = sg_tri_eig_abs(w->d, w->e, 0, &lo, &hi);
+        lmax = sg_tri_eig_abs(w->d, w->e, NB - 1, &lo, &hi);
         s->buffer_lmax = lmax;
         thr = RANK_RTOL * (lmax > 1e-300 ? lmax : 1e-300);
-        for (i = 0; i < NB; ++i) {
-            double rad = (i > 0 ? fabs(w->e[i - 1]) : 0.0) + (i + 1 < NB ? fabs(w->e[i]) : 0.0);
-            if (fabs(w->d[i]) + rad > scale) scale = fabs(w->d[i]) + rad;
-        }
-        s->buffer_rank = NB - sg_sturm_count(NB, w->d, w->e, thr, 1e-300 + 1e-290 * scale);
+        (void)sg_tri_scale(w->d, w->e, &pivmin);
+        s->buffer_rank = NB - sg_sturm_count(NB, w->d, w->e, thr, pivmin);
     }
     for (i = 0; i < 1; ++i) {
         if (fabs(w->cmd[i]) > p->beta) {
