@@ -11,7 +11,7 @@
 
 /* Plant parameters (true values used by the simulation, unknown to the controller). */
 typedef struct {
-    double theta_true[50]; /* true base parameters theta_b* = K theta* of the URDF (inertial + viscous friction) [mixed] Sec. 2.1 */
+    double theta_true[50]; /* true base parameters theta_b* = K theta* of the URDF (inertial + friction) [mixed] Sec. 2.1 */
 } blf_cl_panda_plant_params_t;
 
 typedef struct {

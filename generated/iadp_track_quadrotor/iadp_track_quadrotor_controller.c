@@ -158,8 +158,10 @@ int iadp_track_quadrotor_param_check(const iadp_track_quadrotor_params_t *p)
         }
     }
     /* beta: finite, > 0 */
-    if (!(sg_isfinite(p->beta) && p->beta > 0.0)) {
-        return 5;
+    for (i = 0; i < 6; ++i) {
+        if (!(sg_isfinite(p->beta[i]) && p->beta[i] > 0.0)) {
+            return 5;
+        }
     }
     /* Gamma: finite, > 0 */
     for (i = 0; i < 24; ++i) {

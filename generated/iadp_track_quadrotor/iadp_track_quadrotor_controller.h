@@ -33,7 +33,7 @@ typedef struct {
     double k2[6]; /* error-subsystem gain k_i2 [1/s] (7.10) */
     double Q[12]; /* per joint [Q_i11, Q_i22] (Q_i diagonal) [-] (7.14) */
     double cbar[6]; /* TDE-error weight: xi_oi = cbar_i |Delta_u_ib| [-] (7.14) */
-    double beta; /* bound |Delta_u_ib| <= beta [N m] (7.15), (7.45) */
+    double beta[6]; /* bound |Delta_u_ib| <= beta_i per joint (a scalar sets every joint's) [N m] (7.15), (7.45) */
     double Gamma[24]; /* learning gain (diagonal of Gamma) (per critic, 6 x 4) [-] (7.44) */
     double kc[6]; /* weight of the current sample (k_c, k_t) [-] (7.44) */
     double ke[6]; /* weight of the experience buffer (k_e) [-] (7.44) */

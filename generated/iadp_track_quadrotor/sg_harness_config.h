@@ -90,7 +90,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"W0", offsetof(sg_params_t, ctrl.W0), 24, 0},
     {"W_max", offsetof(sg_params_t, ctrl.W_max), 1, 0},
     {"acc_init", offsetof(sg_params_t, ctrl.acc_init), 6, 0},
-    {"beta", offsetof(sg_params_t, ctrl.beta), 1, 0},
+    {"beta", offsetof(sg_params_t, ctrl.beta), 6, 0},
     {"cbar", offsetof(sg_params_t, ctrl.cbar), 6, 0},
     {"climb_rate", offsetof(sg_params_t, scen.climb_rate), 1, 0},
     {"control_period", offsetof(sg_params_t, ctrl.control_period), 1, 0},
