@@ -207,6 +207,7 @@ def build_summary(model, values, result: RunResult) -> dict:
         # steps whose command was saturated at the declared actuator limits (status command_limited)
         metrics["command_limited_steps"] = int(result.extra.get("advisory_counts", {}).get("command_limited", 0))
     metrics.update(model.controller.metrics(model, values, result))
+    metrics.update(result.extra.get("plant_metrics") or {})
     pset = model.param_set
     return {
         "model": model.name,

@@ -173,6 +173,8 @@ def run_loop(model, values: Mapping[str, np.ndarray], ctrl: LoopController, plan
     res = RunResult(model.name, backend, columns(model), data, status_name, done, mons.summary(),
                     step_time_ns=times[:max(done, 0)])
     res.extra["advisory_steps"] = advisory_steps
+    if hasattr(plant, "metrics"):      # what the plant itself measured (e.g. MuJoCo's collision distances)
+        res.extra["plant_metrics"] = plant.metrics()
     res.extra["advisory_counts"] = advisory_counts
     res.extra["command_increments"] = {"max": du_max.tolist(),
                                        "rms": (np.sqrt(du_sq / (done - 1)) if done > 1 else np.zeros(nu)).tolist(),

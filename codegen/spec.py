@@ -605,6 +605,7 @@ MUJOCO_PARAM_ROLES = {
     "extra_state_rate": "enters only the derivatives of the states MuJoCo does not have (integrated beside it)",
     "robot": "the robot itself (e.g. its true inertial parameters): MuJoCo takes it from the URDF, so it "
              "cannot be changed with the MuJoCo plant",
+    "world_force": "a force [N] in the world frame on the free body's centre of mass (e.g. wind)",
 }
 
 
@@ -692,6 +693,72 @@ class MujocoArm(MujocoPlant):
         missing = sorted({p.name for p in plant.params} - {nm for nm, _ in self.param_roles})
         if missing:
             raise DeclarationError(f"MuJoCo plant: no role for plant parameter(s) {missing}")
+
+
+@dataclass(frozen=True)
+class MujocoFreeBody(MujocoPlant):
+    """How the plant of a model is built as a MuJoCo free body: a vehicle driven by a thrust along its
+    body z axis and body torques (``safegen.plants.mujoco_quadrotor``).
+
+    The plant's state must be ``[zeta, eta, zeta', eta']``: position of the rotor centre in the world
+    frame, Z-Y-X Euler angles (R = Rz(psi) Ry(theta) Rx(phi)), their rates, with ``d [zeta, eta] / dt =
+    [zeta', eta']`` exactly; the input ``[T, tau_x, tau_y, tau_z]`` (thrust [N] along the body z axis,
+    body torques [N m]).  ``mass`` [kg] and ``inertia`` (3 x 3 about the centre of mass, body axes,
+    row-major) [kg m^2] are the vehicle's, the same numbers the declaration's dynamics use; ``gravity``
+    the world's.  Collision geometry (distances by MuJoCo, no contact forces): the rotor disc, a
+    cylinder of radius ``radius_param``'s value (a scenario parameter; ``radius`` without one) and
+    half-height ``disc_half_height``; the columns of ``obstacles`` = (centres parameter (2 x n,
+    column-major x, y), radii parameter), vertical cylinders from the ground to ``column_height``
+    (radius 0: no column); the ground plane z = 0 if ``ground``.  ``param_roles``: (plant parameter,
+    role in :data:`MUJOCO_PARAM_ROLES`) for every plant parameter.
+    """
+
+    mass: float
+    inertia: tuple[float, ...]
+    param_roles: tuple[tuple[str, str], ...]
+    gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    radius: float = 0.0
+    radius_param: str | None = None
+    disc_half_height: float = 0.02
+    obstacles: tuple[str, str] | None = None
+    column_height: float = 30.0
+    ground: bool = False
+    #: the realistic mismatch preset: linear drag [N s/m] and rotor lag [s]
+    realistic_drag: float = 0.1
+    realistic_lag: float = 0.02
+    name: str = "free body"
+    notes: str = ""
+
+    backend: ClassVar[str] = "mujoco_quadrotor"
+
+    def __post_init__(self) -> None:
+        for name, role in self.param_roles:
+            if role not in ("world_force",):
+                raise DeclarationError(f"MuJoCo free body: parameter {name}: role {role!r} is not world_force")
+        if len(self.inertia) != 9 or not self.mass > 0:
+            raise DeclarationError("MuJoCo free body: needs a mass > 0 and a 3 x 3 inertia (9 values)")
+        if not np.allclose(np.reshape(self.inertia, (3, 3)), np.reshape(self.inertia, (3, 3)).T):
+            raise DeclarationError("MuJoCo free body: the inertia is not symmetric")
+
+    @property
+    def source(self) -> str:
+        return f"{self.name} ({self.mass:g} kg)"
+
+    def check_against(self, plant: "Plant") -> None:
+        """The declared plant fits: 12 states ``[zeta, eta, zeta', eta']`` with the kinematic rows exactly
+        the rates, 4 inputs, a role for every plant parameter (of size 3 for a world force)."""
+        if plant.nx != 12 or plant.nu != 4:
+            raise DeclarationError(f"MuJoCo free body: needs 12 states [zeta, eta, zeta', eta'] and 4 inputs "
+                                   f"[T, tau]; the plant has {plant.nx} states and {plant.nu} inputs")
+        kin = ca.simplify(plant.xdot[:6] - plant.x[6:12])
+        if not all(kin[i].is_zero() for i in range(6)):
+            raise DeclarationError("MuJoCo free body: the plant's first 6 state derivatives are not x[6:12]")
+        missing = sorted({p.name for p in plant.params} - {nm for nm, _ in self.param_roles})
+        if missing:
+            raise DeclarationError(f"MuJoCo free body: no role for plant parameter(s) {missing}")
+        for p in plant.params:
+            if p.size != 3:
+                raise DeclarationError(f"MuJoCo free body: the world force {p.name} must have 3 entries")
 
 
 @dataclass(frozen=True)

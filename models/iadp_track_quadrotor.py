@@ -97,4 +97,4 @@ def iadp_track_quadrotor() -> Model:
     x = ca.SX.sym("x", pl.nx)
     return Model(name="iadp_track_quadrotor", title="decoupled incremental tracking with six parallel critics on "
                  "the quadrotor", section=SECTION, plant=pl, controller=controller(), scenario=scenario(x),
-                 sensor=iq.sensor(pl), notes=__doc__, input_ranges=QUAD_RANGES)
+                 sensor=iq.sensor(pl), notes=__doc__, input_ranges=QUAD_RANGES, mujoco=iq.mujoco(obstacles=False))

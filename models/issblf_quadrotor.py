@@ -36,7 +36,8 @@ from safegen.methods.iss_blf_quadrotor import IssBlfQuadrotorController
 from safegen.params import Param
 from safegen.rigidbody import quadrotor
 from safegen.rigidbody.robots import rigid_body
-from safegen.spec import Claim, Event, InputRanges, Monitor, Plant, Scenario, Sensor, standard_scenario_params
+from safegen.spec import (Claim, Event, InputRanges, Monitor, MujocoFreeBody, Plant, Scenario, Sensor,
+                          standard_scenario_params)
 
 from . import ch3
 
@@ -75,11 +76,26 @@ def sensor(pl: Plant) -> Sensor:
     zeta, eta, zeta_d, eta_d = pl.x[0:3], pl.x[3:6], pl.x[6:9], pl.x[9:12]
     zeta_dd, eta_dd = pl.xdot[6:9], pl.xdot[9:12]
     expr = ca.vertcat(zeta + sp * w[:3], zeta_d, zeta_dd, eta + sa * w[3:], eta_d, eta_dd)
+    # the same along any plant's state derivative (an external plant, e.g. MuJoCo)
+    xdot = ca.SX.sym("xdot", pl.nx)
+    expr_of_xdot = ca.vertcat(zeta + sp * w[:3], zeta_d, xdot[6:9], eta + sa * w[3:], eta_d, xdot[9:12])
     names = tuple(f"{a}{s}" for s in ("", "_d", "_dd") for a in "xyz") + \
         tuple(f"{a}{s}" for s in ("", "_d", "_dd") for a in ("phi", "theta", "psi"))
     names = names[:9] + names[9:]
     return Sensor(expr=expr, t=t, names=names, noise=w, param_names=("noise_std", "noise_std_att"),
-                  param_syms=(sp, sa), description="position, attitude (noisy), rates and accelerations")
+                  param_syms=(sp, sa), xdot=xdot, expr_of_xdot=expr_of_xdot,
+                  description="position, attitude (noisy), rates and accelerations")
+
+
+def mujoco(obstacles: bool = True) -> MujocoFreeBody:
+    """The vehicle as a MuJoCo free body (``safegen run --plant mujoco``): the same mass and inertia, the
+    rotor disc of radius d_q, with ``obstacles`` the column field and the ground as collision geometry."""
+    m, inertia = vehicle()
+    return MujocoFreeBody(mass=float(m), inertia=tuple(np.asarray(inertia, float).reshape(-1).tolist()),
+                          param_roles=(("wind", "world_force"),), gravity=(0.0, 0.0, -quadrotor.GRAVITY),
+                          radius=D_Q, radius_param="d_q" if obstacles else None,
+                          obstacles=("obstacle_centres", "obstacle_radii") if obstacles else None,
+                          ground=obstacles, name="hector quadrotor")
 
 
 def input_ranges() -> InputRanges:
@@ -208,7 +224,7 @@ def issblf_quadrotor():
                                      gbar_att=np.diag(2.0 / np.diag(inertia)), kp_att=40000.0, kd_att=400.0)
     model = ch3.Ch3Model(name="issblf_quadrotor", title="ISS-PS-BLF position + INDI attitude: quadrotor through a "
                          "seeded column field", section=SECTION, plant=pl, controller=ctrl, scenario=sc,
-                         sensor=sensor(pl), input_ranges=input_ranges(), notes=__doc__,
+                         sensor=sensor(pl), input_ranges=input_ranges(), notes=__doc__, mujoco=mujoco(),
                          claims=(Claim("the quadrotor reaches the goal through the column field", "goal_reached", "==",
                                        1.0, "Sec. 3.4.2"),
                                  Claim("no collision: the rotor disc keeps clear of every column", "min_clearance", ">",

@@ -6,7 +6,8 @@ The simulator (``safegen.simulate``) owns time; a plant is one interchangeable s
   (CasADi), integrated by RK4; what ``safegen run`` uses by default and what the C harness implements;
 * a MuJoCo model of the same system (``--plant mujoco``), with model mismatch the controller does not
   know, built by the backend module the declaration names (:func:`mujoco_backend`):
-  :class:`~safegen.plants.mujoco_arm.MujocoArmPlant` for a serial arm from its URDF.
+  :class:`~safegen.plants.mujoco_arm.MujocoArmPlant` for a serial arm from its URDF,
+  :class:`~safegen.plants.mujoco_quadrotor.MujocoQuadrotorPlant` for a quadrotor as a free body.
 
 Every plant offers the same five operations, in the declared state layout::
 
@@ -59,7 +60,7 @@ def mujoco_presets() -> dict[str, str]:
 
 
 #: the modules implementing a kind of MuJoCo plant (``spec.MujocoPlant.backend``)
-MUJOCO_BACKENDS = ("mujoco_arm",)
+MUJOCO_BACKENDS = ("mujoco_arm", "mujoco_quadrotor")
 
 
 def make(model, kind: str, overrides: Mapping[str, object], precision: str = "double",

@@ -78,9 +78,14 @@ def mismatch_param_set(model) -> ParamSet:
 
 
 def describe(model, mj: Mapping[str, np.ndarray]) -> dict:
-    """The ``mj_*`` values for summary.json: scalars as numbers, vectors as lists, choices by name."""
+    """The ``mj_*`` values for summary.json (:func:`mismatch_values`)."""
+    return mismatch_values(mismatch_params(model.mujoco), mj)
+
+
+def mismatch_values(params, mj: Mapping[str, np.ndarray]) -> dict:
+    """The values ``mj`` of ``params`` for summary.json: scalars as numbers, vectors as lists, choices by name."""
     out = {}
-    for prm in mismatch_params(model.mujoco):
+    for prm in params:
         v = np.asarray(mj[prm.name]).reshape(-1)
         if prm.choices:
             out[prm.name] = dict((c, n) for n, c in prm.choices)[int(v[0])]
