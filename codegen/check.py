@@ -364,10 +364,16 @@ def check_mujoco_loop(model, values: Mapping[str, np.ndarray], mj: Mapping[str, 
     from .plants import mujoco_backend
     from .simulate import CompiledController, run_loop
 
+    backend = mujoco_backend(model)
     v = dict(values)
     v["duration"] = np.array([min(window, float(values["duration"][0]))])
+    # a backend whose MuJoCo coordinates differ from the declared state's (a free body's quaternion) names
+    # the sub-steps at which the two RK4 discretisations agree to the loop tolerance
+    refine = getattr(backend, "LOOP_CHECK_SUBSTEPS", 0)
+    if refine > int(values["substeps"][0]):
+        v["substeps"] = np.full_like(np.asarray(values["substeps"]), refine)
     rc = build.run_c(model, v, root=root)
-    rm = run_loop(model, v, CompiledController(model, v), mujoco_backend(model).Plant(model, v, mj), "c+mujoco")
+    rm = run_loop(model, v, CompiledController(model, v), backend.Plant(model, v, mj), "c+mujoco")
     scales = signal_scales(model)
     lc = compare_runs(rm, rc, rtol, atol, scales)
     _apply_sensitivity_floor(lc, model, v, rc, PERTURBATION, rtol, atol, scales, root=root)

@@ -382,7 +382,9 @@ def _check_mujoco(m, args) -> int:
     print(f"  {'ok ' if dc.ok else 'BAD'} xdot  worst abs {dc.worst_abs:.3e}  rel {dc.worst_rel:.3e}  "
           f"(tolerance {check.MUJOCO_DYNAMICS_RTOL:g} relative)")
     window = min(check.MUJOCO_WINDOW_S, float(values["duration"][0]))
-    _say(f"{m.name}: closed loop over the first {window:g} s, generated C controller on MuJoCo vs the C harness")
+    refine = getattr(backend, "LOOP_CHECK_SUBSTEPS", 0)
+    at = f", both at {refine} sub-steps per period" if refine > int(values["substeps"][0]) else ""
+    _say(f"{m.name}: closed loop over the first {window:g} s, generated C controller on MuJoCo vs the C harness{at}")
     lc, _, _ = check.check_mujoco_loop(m, values, mj, rtol=args.rtol, atol=args.atol)
     print(f"  status mujoco={lc.status_c} harness={lc.status_py}; steps mujoco={lc.steps_c} harness={lc.steps_py}; "
           f"monitor counts equal: {lc.monitors_equal}")
@@ -828,9 +830,9 @@ def parser() -> argparse.ArgumentParser:
 
         p.add_argument("--plant", choices=("generated", "mujoco"), default="generated",
                        help="generated: the declaration's own dynamics (default; with --backend c the compiled "
-                            "harness); mujoco: a MuJoCo model of the robot's URDF, driven by the generated C "
-                            "controller through its Python binding (the arm models; its mj_* parameters are "
-                            "listed by `safegen show MODEL`)")
+                            "harness); mujoco: a MuJoCo model of the robot (an arm from its URDF, a quadrotor as a "
+                            "free body), driven by the generated C controller through its Python binding (its "
+                            "mj_* parameters are listed by `safegen show MODEL`)")
         p.add_argument("--mismatch", choices=sorted(PRESETS), default=None,
                        help="a MuJoCo model-mismatch preset applied before the --set values: " +
                             "; ".join(f"{k}: {v}" for k, v in PRESETS.items()).replace("%", "%%"))
@@ -988,7 +990,7 @@ def parser() -> argparse.ArgumentParser:
                                     "first second.")
     sp.add_argument("model")
     sp.add_argument("--plant", choices=("generated", "mujoco"), default="generated",
-                    help="mujoco: check the MuJoCo plant of an arm model (no mismatch) instead")
+                    help="mujoco: check the model's MuJoCo plant (no mismatch) instead")
     add_set(sp)
     sp.add_argument("--rtol", type=float, default=1e-9, help="closed-loop relative tolerance (default 1e-9)")
     sp.add_argument("--atol", type=float, default=1e-12, help="closed-loop absolute tolerance (default 1e-12)")

@@ -31,6 +31,7 @@ by CasADi from ``quadrotor.euler_rate_matrix``.
 """
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from typing import Mapping
 
@@ -107,19 +108,20 @@ def resolve(model, values: Mapping[str, np.ndarray], overrides: Mapping[str, obj
 
 
 # ----------------------------------------------------------------------------- kinematics
+TURN = 2.0 * math.pi
+
+
 def euler_from_matrix(R: np.ndarray) -> np.ndarray:
     """Z-Y-X Euler angles [phi, theta, psi] of R = Rz(psi) Ry(theta) Rx(phi), theta in [-pi/2, pi/2]."""
-    phi = np.arctan2(R[2, 1], R[2, 2])
-    theta = np.arctan2(-R[2, 0], np.hypot(R[2, 1], R[2, 2]))
-    psi = np.arctan2(R[1, 0], R[0, 0])
-    return np.array([phi, theta, psi])
+    r = np.asarray(R, float).reshape(-1).tolist()
+    return np.array([math.atan2(r[7], r[8]), math.atan2(-r[6], math.hypot(r[7], r[8])), math.atan2(r[3], r[0])])
 
 
 def unwrap_near(eta: np.ndarray, previous: np.ndarray) -> np.ndarray:
     """``eta`` with roll and yaw shifted by whole turns to lie within pi of ``previous``."""
     out = np.array(eta, float)
     for i in (0, 2):
-        out[i] += 2.0 * np.pi * np.round((previous[i] - out[i]) / (2.0 * np.pi))
+        out[i] += TURN * round((float(previous[i]) - out[i]) / TURN)
     return out
 
 
@@ -134,6 +136,13 @@ def _kinematics_functions() -> tuple[ca.Function, ca.Function, ca.Function]:
     return rates, accel, body
 
 
+def euler_rate_matrix(eta) -> np.ndarray:
+    """W(eta) of ``quadrotor.euler_rate_matrix`` in numpy (omega_B = W eta')."""
+    sf, cf = math.sin(eta[0]), math.cos(eta[0])
+    st, ct = math.sin(eta[1]), math.cos(eta[1])
+    return np.array([[1.0, 0.0, -st], [0.0, cf, sf * ct], [0.0, -sf, cf * ct]])
+
+
 class EulerKinematics:
     """omega_B = W(eta) eta' and its inverse, and eta'' from omega_B' (the module docstring)."""
 
@@ -141,6 +150,11 @@ class EulerKinematics:
         self._rates, self._accel, self._body = _kinematics_functions()
 
     def rates(self, eta, omega) -> np.ndarray:
+        """eta' = W(eta)^-1 omega_B (numerically: the loop calls it on every sub-step; a test checks it
+        against the CasADi form)."""
+        return np.linalg.solve(euler_rate_matrix(eta), omega)
+
+    def rates_symbolic(self, eta, omega) -> np.ndarray:
         return np.asarray(self._rates(eta, omega), float).reshape(-1)
 
     def accel(self, eta, eta_d, omega_d) -> np.ndarray:
@@ -175,7 +189,7 @@ def euler_from_quaternion(q) -> np.ndarray:
 
     R = np.zeros(9)
     mujoco.mju_quat2Mat(R, np.asarray(q, float))
-    return euler_from_matrix(R.reshape(3, 3))
+    return euler_from_matrix(R)
 
 
 # ----------------------------------------------------------------------------- MJCF
@@ -274,6 +288,7 @@ class MujocoQuadrotorPlant:
         self.obstacles = [i for i, n in enumerate(names) if n != DISC_GEOM] if self.disc >= 0 else []
         self.u = np.zeros(pl.nu)
         self._eta = np.zeros(3)
+        self._x = np.zeros(pl.nx)
         self._fresh = True
         self._reset_distances()
 
@@ -311,18 +326,21 @@ class MujocoQuadrotorPlant:
         self._fresh = True
         self._apply_forces()
         mj.mj_forward(self.m, self.d)
+        self._update_state()
         self._reset_distances()
         self._measure_distances()
 
-    def _euler(self) -> np.ndarray:
-        return unwrap_near(euler_from_quaternion(self.d.qpos[self.qadr + 3:self.qadr + 7]), self._eta)
+    def _update_state(self) -> None:
+        """The declared state of MuJoCo's qpos/qvel (the module docstring), kept until MuJoCo moves on."""
+        q, v = self.qadr, self.vadr
+        eta = unwrap_near(euler_from_quaternion(self.d.qpos[q + 3:q + 7]), self._eta)
+        self._eta = eta
+        self._x = np.concatenate([self.d.qpos[q:q + 3], eta, self.d.qvel[v:v + 3],
+                                  self.kin.rates(eta, self.d.qvel[v + 3:v + 6])])
 
     @property
     def x(self) -> np.ndarray:
-        q, v = self.qadr, self.vadr
-        eta = self._euler()
-        return np.concatenate([self.d.qpos[q:q + 3], eta, self.d.qvel[v:v + 3],
-                               self.kin.rates(eta, self.d.qvel[v + 3:v + 6])])
+        return self._x.copy()
 
     def hold(self, u: np.ndarray) -> None:
         self.u = np.array(u, float)
@@ -333,7 +351,7 @@ class MujocoQuadrotorPlant:
 
     def substep(self, hs: float) -> None:
         self._mujoco.mj_step(self.m, self.d)
-        self._eta = self._euler()
+        self._update_state()
         if self.obstacles:
             self._mujoco.mj_kinematics(self.m, self.d)
             self._measure_distances()
@@ -345,7 +363,7 @@ class MujocoQuadrotorPlant:
     def xdot(self) -> np.ndarray:
         """MuJoCo's state derivative at the current state under the applied thrust and torques."""
         self._mujoco.mj_forward(self.m, self.d)
-        x = self.x
+        x = self._x
         v = self.vadr
         eta_dd = self.kin.accel(x[3:6], x[9:12], self.d.qacc[v + 3:v + 6])
         return np.concatenate([x[6:12], self.d.qacc[v:v + 3], eta_dd])
@@ -369,7 +387,8 @@ class MujocoQuadrotorPlant:
     def _measure_distances(self) -> None:
         if not self.obstacles:
             return
-        dmin = float(np.min(self.distances()))
+        dmin = min(self._mujoco.mj_geomDistance(self.m, self.d, self.disc, g, DISTANCE_MAX, None)
+                   for g in self.obstacles)
         self.min_distance = min(self.min_distance, dmin)
         self.collisions += dmin <= 0.0
         self.distance_samples += 1
@@ -384,6 +403,13 @@ class MujocoQuadrotorPlant:
 
 #: mj_geomDistance reports distances up to this [m] (beyond: this value); larger than the flight area
 DISTANCE_MAX = 1e3
+
+#: ``check.check_mujoco_loop`` compares the loop at (at least) this many sub-steps per control period:
+#: MuJoCo integrates position and quaternion, the harness the Euler angles, so the two RK4 discretisations
+#: of the same dynamics differ by RK4's truncation error, O((h / substeps)^4).  Measured on
+#: iadp_track_quadrotor over 1 s: tau_z differs by 1.4e-10 N m at 2 sub-steps (2.8x its loop tolerance),
+#: 5.5e-13 at 8 (the 4^4 = 256-fold drop of a fourth-order error)
+LOOP_CHECK_SUBSTEPS = 8
 
 #: the loop plant of this backend (``safegen.plants.mujoco_backend``)
 Plant = MujocoQuadrotorPlant

@@ -1,0 +1,197 @@
+"""The quadrotor models on MuJoCo, with and without model mismatch, next to the C harness: a Markdown page.
+
+    python -m safegen.benchmarks.mujoco_quadrotor_table [--out docs/mujoco-quadrotor-table.md]
+        [--seeds 1-6] [--jobs 2] [--set NAME=VALUE ...]
+
+``issblf_quadrotor``: for each seed (the column field and its planned reference; no measurement noise by
+default) the compiled C harness on the declared plant and the generated C controller on the MuJoCo free
+body (``safegen run --plant mujoco``) without mismatch, with linear drag :data:`DRAG`, with a rotor lag
+:data:`LAG` and with both (the ``realistic`` preset).  Each row: goal reached, the declared monitors, the
+declared clearance and MuJoCo's own distance of the rotor disc to the columns and the ground
+(``mj_min_distance``, ``mj_collisions``: sub-steps at a distance <= 0).
+
+``iadp_track_quadrotor`` (the spiral): the same plants; RMS position error and its ratio to the harness run.
+
+Runs go through a pool of ``--jobs`` processes; each row's wall time is its own.  The page is this
+script's output, never edited.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+from ..errors import SafegenError
+from ..params import parse_assignments
+
+DRAG = 0.1          # N s/m
+LAG = 0.02          # s
+#: (label, plant, mj_* settings, preset) of the runs per scenario
+RUNS = (("C harness", "generated", {}, None),
+        ("MuJoCo", "mujoco", {}, None),
+        (f"MuJoCo, drag {DRAG:g} N s/m", "mujoco", {"mj_drag": DRAG}, None),
+        (f"MuJoCo, rotor lag {LAG * 1e3:g} ms", "mujoco", {"mj_rotor_lag": LAG}, None),
+        ("MuJoCo, realistic (drag + lag)", "mujoco", {}, "realistic"))
+#: the RMS error of a MuJoCo run of the spiral may be at most this multiple of the harness run's
+RMS_FACTOR = 2.0
+
+
+def run_once(job):
+    """(job, summary metrics, status, steps, wall s) of one run; ``job`` = (model, label, plant, sets, preset)."""
+    import safegen.models as catalogue
+
+    from .. import build, plants
+    from ..results import build_summary
+    from ..simulate import CompiledController, run_loop
+
+    name, _, kind, sets, preset = job
+    m = catalogue.load(name)
+    t0 = time.perf_counter()
+    values, plant, _ = plants.make(m, kind, dict(sets), "double", preset)
+    if kind == "generated":
+        res = build.run_c(m, values)
+    else:
+        res = run_loop(m, values, CompiledController(m, values), plant, "c+mujoco")
+    summary = build_summary(m, values, res)
+    return job, summary["metrics"], res.status, res.steps, time.perf_counter() - t0
+
+
+def _fmt(v, digits=4) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "NO"
+    if isinstance(v, float):
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
+#: the order the runs are started in: the acceptance runs first (harness, nominal, drag + lag, the spiral
+#: with drag), then drag and lag alone
+ORDER = (0, 1, 4, 2, 3)
+
+
+def jobs(seeds, sets: dict) -> list:
+    out = []
+    for r in ORDER:
+        label, kind, mj, preset = RUNS[r]
+        out.append(("iadp_track_quadrotor", label, kind, {**sets, **mj}, preset))
+        for seed in seeds:
+            out.append(("issblf_quadrotor", label, kind, {**sets, "seed": seed, **mj}, preset))
+    return out
+
+
+def job_key(job) -> str:
+    return json.dumps([job[0], job[1], job[3], job[4]], sort_keys=True)
+
+
+def pages(results, seeds) -> list[str]:
+    by = {(j[0], j[1], j[3].get("seed")): (met, status, steps, wall) for j, met, status, steps, wall in results}
+    missing = ({}, "not run", 0, float("nan"))
+    lines = ["## `issblf_quadrotor`: seeds " + ", ".join(map(str, seeds)), "",
+             "seed: the column field (and the planned reference through it). goal: |p(T) - goal| <= "
+             "goal_tolerance; clearance: the declared monitor's min (rotor sphere of radius d_q vs the columns "
+             "and the ground); MuJoCo distance: min over every sub-step of mj_geomDistance(rotor disc, "
+             "columns + ground); collisions: sub-steps with that distance <= 0.", "",
+             "| seed | plant | status | goal | final dist [m] | perf. viol. | safety viol. | clearance [m] | "
+             "MuJoCo distance [m] | collisions | max abs e1 [m] | wall s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for seed in seeds:
+        for label, *_ in RUNS:
+            met, status, steps, wall = by.get(("issblf_quadrotor", label, seed), missing)
+            e1 = met.get("max_abs_tracking_error")
+            lines.append(f"| {seed} | {label} | {status} | {_fmt(met.get('goal_reached'))} | "
+                         f"{_fmt(met.get('final_distance_to_goal'), 3)} | {_fmt(met.get('performance_violations'))} | "
+                         f"{_fmt(met.get('safety_violations'))} | {_fmt(met.get('min_clearance'), 4)} | "
+                         f"{_fmt(met.get('mj_min_distance'), 4)} | {_fmt(met.get('mj_collisions'))} | "
+                         f"{_fmt(max(e1) if e1 else None, 3)} | {wall:.1f} |")
+    lines += ["", "## `iadp_track_quadrotor`: the spiral", "",
+              f"RMS position error over the run (position_rms_error) and its ratio to the C harness run "
+              f"(acceptance: <= {RMS_FACTOR:g}).", "",
+              "| plant | status | steps | RMS error [m] | ratio to harness | RMS error, 2nd half [m] | max error [m] | "
+              "wall s |", "|---|---|---|---|---|---|---|---|"]
+    base = by.get(("iadp_track_quadrotor", RUNS[0][0], None), missing)[0].get("position_rms_error")
+    for label, *_ in RUNS:
+        met, status, steps, wall = by.get(("iadp_track_quadrotor", label, None), missing)
+        rms = met.get("position_rms_error")
+        ratio = rms / base if rms is not None and base else None
+        lines.append(f"| {label} | {status} | {steps} | {_fmt(rms)} | {_fmt(ratio, 3)} | "
+                     f"{_fmt(met.get('position_rms_error_second_half'))} | {_fmt(met.get('position_max_error'))} | "
+                     f"{wall:.1f} |")
+    return lines + [""]
+
+
+def parse_seeds(text: str) -> list[int]:
+    out = []
+    for part in text.split(","):
+        lo, _, hi = part.partition("-")
+        out += list(range(int(lo), int(hi or lo) + 1))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m safegen.benchmarks.mujoco_quadrotor_table",
+                                 description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", default="1-6", help="issblf_quadrotor seeds, e.g. 1-6 or 1,3 (default 1-6)")
+    ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="applies to every run")
+    ap.add_argument("--out", metavar="FILE", help="write the page here (default: stdout)")
+    ap.add_argument("--log", metavar="FILE", help="append each finished run to this JSON-lines file and skip the "
+                    "runs it already holds (an interrupted table resumes; --page-only writes what it holds)")
+    ap.add_argument("--page-only", action="store_true", help="run nothing: write the page from --log")
+    args = ap.parse_args(argv)
+    try:
+        seeds = parse_seeds(args.seeds)
+        sets = parse_assignments(args.set)
+        todo = jobs(seeds, sets)
+        done = {}
+        if args.log and Path(args.log).exists():
+            for line in Path(args.log).read_text().splitlines():
+                rec = json.loads(line)
+                done[rec["key"]] = rec
+        t0 = time.perf_counter()
+        pending = [j for j in todo if job_key(j) not in done] if not args.page_only else []
+        with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+            futures = [pool.submit(run_once, j) for j in pending]
+            for fut in as_completed(futures):
+                job, met, status, steps, wall = fut.result()
+                print(f"{job[0]} {job[3].get('seed', '')} {job[1]}: {status} ({wall:.1f} s)", file=sys.stderr,
+                      flush=True)
+                rec = {"key": job_key(job), "metrics": met, "status": status, "steps": steps, "wall": wall}
+                done[rec["key"]] = rec
+                if args.log:
+                    with open(args.log, "a") as fh:
+                        fh.write(json.dumps(rec) + "\n")
+        total = time.perf_counter() - t0
+        results = [(j, done[k]["metrics"], done[k]["status"], done[k]["steps"], done[k]["wall"])
+                   for j in todo if (k := job_key(j)) in done]
+        cmd = "python -m safegen.benchmarks.mujoco_quadrotor_table" + f" --seeds {args.seeds} --jobs {args.jobs}" + \
+            "".join(f" --set {s}" for s in args.set)
+        from ..plants.mujoco_quadrotor import PRESETS
+        del total
+        page = ["# The quadrotor models on MuJoCo", "",
+                f"Generated by `{cmd}`; do not edit ([mujoco.md](mujoco.md) says how the plant is built).", "",
+                "Per scenario: the C harness on the declared plant; the generated C controller on the MuJoCo "
+                f"free body without mismatch, with linear drag {DRAG:g} N s/m, with a first-order rotor lag of "
+                f"{LAG * 1e3:g} ms on thrust and torques, and with the realistic preset ({PRESETS['realistic']}).",
+                "", f"{len(results)} of {len(todo)} runs, {args.jobs} in parallel on a 2-core machine shared with other "
+                "work (wall times are the machine's load as much as the runs'; each row: its own wall time).", "",
+                *pages(results, seeds)]
+    except SafegenError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    text = "\n".join(page) + "\n"
+    if args.out:
+        tmp = Path(args.out).with_suffix(".tmp")
+        tmp.write_text(text)
+        tmp.replace(args.out)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
