@@ -13,7 +13,7 @@ How the declaration (``spec.MujocoFreeBody``) becomes a MuJoCo model (:func:`mjc
   declaration's, at ``mj_com_offset`` from the origin (zero: the declared vehicle);
 * four actuators on a site at the rotor centre: the thrust along the body z axis and the three body
   torques (MuJoCo's site transmission, gear in the site frame), each a first-order lag of time
-  constant ``mj_rotor_lag`` (``dyntype filterexact``; zero: the command acts at once).  The lag's
+  constant ``mj_rotor_lag`` (zero: the command acts at once; :data:`LAG_DYNTYPE`).  The lag's
   state starts at the first command (the rotors spin at the start);
 * linear aerodynamic drag ``mj_drag``: the translational damping of the free joint, -mj_drag zeta'
   at the rotor centre (world frame);
@@ -51,6 +51,12 @@ COLUMN_GEOM = "sg_column_{}"
 ACTUATORS = ("sg_thrust", "sg_tau_x", "sg_tau_y", "sg_tau_z")
 #: the MJCF keyword of each of MuJoCo's integrators
 MJCF_INTEGRATORS = {"euler": "Euler", "rk4": "RK4", "implicit": "implicit", "implicitfast": "implicitfast"}
+#: MuJoCo's actuator dynamics of the rotor lag a' = (u - a) / tau under each integrator.  ``filterexact``
+#: is the exact step a += (u - a)(1 - exp(-h / tau)) for Euler and the implicit integrators, but MuJoCo's RK4
+#: combined with it is not: measured at h = 0.5 ms, tau = 20 ms, a step of u gives a(40 h) 0.46 % of the step
+#: short (an effective tau of 20.25 ms).  Under RK4 the plain ``filter`` is integrated by RK4 itself, within
+#: 1.2e-9 of the step's exponential at the same point (tests/test_mujoco_quadrotor.py checks every integrator).
+LAG_DYNTYPE = {"Euler": "filterexact", "RK4": "filter", "implicit": "filterexact", "implicitfast": "filterexact"}
 #: the site-frame force/torque axis of each actuator (thrust along body z, torques about x, y, z)
 GEARS = ((0, 0, 1, 0, 0, 0), (0, 0, 0, 1, 0, 0), (0, 0, 0, 0, 1, 0), (0, 0, 0, 0, 0, 1))
 
@@ -203,8 +209,8 @@ def mjcf(decl, values: Mapping[str, np.ndarray], mj: Mapping[str, np.ndarray], t
     full = (I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2])
     radius = float(values[decl.radius_param][0]) if decl.radius_param is not None else float(decl.radius)
     lag = float(mj["mj_rotor_lag"][0])
-    dyn = f'dyntype="filterexact" dynprm="{lag!r}"' if lag > 0 else 'dyntype="none"'
     integrator = MJCF_INTEGRATORS[dict((c, n) for n, c in INTEGRATORS)[int(mj["mj_integrator"][0])]]
+    dyn = f'dyntype="{LAG_DYNTYPE[integrator]}" dynprm="{lag!r}"' if lag > 0 else 'dyntype="none"'
     world = []
     nogeom = 'contype="0" conaffinity="0"'
     if decl.ground:
