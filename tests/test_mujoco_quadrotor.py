@@ -210,3 +210,19 @@ def test_bad_free_body_declarations_are_refused():
     arm = catalogue.load("blf_cl_3dof")
     with pytest.raises(DeclarationError, match="12 states"):
         MujocoFreeBody(**ok).check_against(arm.plant)
+
+
+def test_rotor_lag_past_the_indi_bound_diverges_and_below_it_does_not():
+    """The benchmark's linearised INDI attitude loop puts the critical rotor lag between a lag the run
+    survives and one it does not (issblf_quadrotor, first 0.6 s)."""
+    from safegen.benchmarks.mujoco_quadrotor_table import critical_lag
+
+    m = catalogue.load("issblf_quadrotor")
+    v = m.resolve()
+    ratio = float(np.reshape(v["gbar_att"], (3, 3))[0, 0]) ** -1 / m.mujoco.inertia[0]
+    lag = critical_lag(float(v["control_period"][0]), float(v["kp_att"][0]), float(v["kd_att"][0]), ratio)
+    status = {}
+    for tau in (0.5 * lag, 2.0 * lag):
+        values, plant, _ = plants.make(m, "mujoco", {"duration": 0.6, "seed": 1, "mj_rotor_lag": tau})
+        status[tau] = run_loop(m, values, CompiledController(m, values), plant, "c+mujoco").status
+    assert status[0.5 * lag] == "ok" and status[2.0 * lag] != "ok", (lag, status)

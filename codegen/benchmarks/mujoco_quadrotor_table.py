@@ -24,6 +24,8 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import SafegenError
 from ..params import parse_assignments
 
@@ -124,6 +126,56 @@ def pages(results, seeds) -> list[str]:
     return lines + [""]
 
 
+def indi_lag_radius(control_period: float, kp: float, kd: float, gain_ratio: float, lag: float) -> float:
+    """Spectral radius of one axis of the INDI attitude loop of ``issblf_quadrotor`` near hover with a first-
+    order rotor lag, sampled at ``control_period``: eta'' = b, b' = (g tau - b) / lag (tau held over a period,
+    the lag discretised exactly), tau_k = tau_(k-1) + g_bar^-1 (-kp eta_k - kd eta'_k - eta''_k) (the module
+    ``methods.iss_blf_quadrotor``, step 3, with tau_0 = tau_(k-1) the command) and ``gain_ratio`` = g / g_bar.
+    Above 1 the loop diverges; lag -> 0 is the declared plant."""
+    from scipy.linalg import expm
+
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0 / lag]])
+    B = np.array([[0.0], [0.0], [1.0 / lag]])
+    M = expm(np.block([[A, B], [np.zeros((1, 4))]]) * control_period)
+    Ad, Bd = M[:3, :3], M[:3, 3:]
+    # state [eta, eta', b, v = g tau_(k-1)]: v_k = v_(k-1) + ratio (-kp eta - kd eta' - b)
+    K = gain_ratio * np.array([[-kp, -kd, -1.0]])
+    F = np.block([[Ad + Bd @ K, Bd], [K, np.ones((1, 1))]])
+    return float(np.max(np.abs(np.linalg.eigvals(F))))
+
+
+def critical_lag(control_period: float, kp: float, kd: float, gain_ratio: float, hi: float = 1.0) -> float:
+    """The smallest rotor lag [s] at which :func:`indi_lag_radius` reaches 1 (bisection to 1e-7 s)."""
+    lo = 1e-7
+    while hi - lo > 1e-7:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if indi_lag_radius(control_period, kp, kd, gain_ratio, mid) < 1.0 else (lo, mid)
+    return lo
+
+
+def indi_lag_lines(sets: dict) -> list[str]:
+    """The page's account of the rotor lag on the INDI attitude loop (:func:`indi_lag_radius`), per axis."""
+    import safegen.models as catalogue
+
+    m = catalogue.load("issblf_quadrotor")
+    v = m.resolve({k: x for k, x in sets.items() if not k.startswith("mj_")})
+    h = float(v["control_period"][0])
+    g_true = np.diag(np.linalg.inv(np.reshape(m.mujoco.inertia, (3, 3))))
+    g_bar = np.diag(np.reshape(v["gbar_att"], (3, 3)))
+    lines = ["## The rotor lag and the INDI attitude loop", "",
+             "The attitude law of `issblf_quadrotor` (INDI) takes the last command as the torque acting now "
+             "(tau_0 = tau_(k-1)). With a first-order rotor lag it acts later, and the increments integrate "
+             "against the lag. Linearised at hover, one axis sampled at the control period "
+             "(`indi_lag_radius` in this script), the spectral radius of the closed loop is:", "",
+             "| axis | kp_att [1/s^2] | kd_att [1/s] | g / g_bar | radius, no lag | radius, lag "
+             f"{LAG * 1e3:g} ms | lag at radius 1 [ms] |", "|---|---|---|---|---|---|---|"]
+    for i, axis in enumerate(("roll", "pitch", "yaw")):
+        kp, kd, r = float(v["kp_att"][i]), float(v["kd_att"][i]), float(g_true[i] / g_bar[i])
+        lines.append(f"| {axis} | {kp:g} | {kd:g} | {r:.3g} | {indi_lag_radius(h, kp, kd, r, 1e-9):.4f} | "
+                     f"{indi_lag_radius(h, kp, kd, r, LAG):.4f} | {critical_lag(h, kp, kd, r) * 1e3:.3g} |")
+    return lines + [""]
+
+
 def parse_seeds(text: str) -> list[int]:
     out = []
     for part in text.split(","):
@@ -179,7 +231,7 @@ def main(argv=None) -> int:
                 f"{LAG * 1e3:g} ms on thrust and torques, and with the realistic preset ({PRESETS['realistic']}).",
                 "", f"{len(results)} of {len(todo)} runs, {args.jobs} in parallel on a 2-core machine shared with other "
                 "work (wall times are the machine's load as much as the runs'; each row: its own wall time).", "",
-                *pages(results, seeds)]
+                *pages(results, seeds), *indi_lag_lines(sets)]
     except SafegenError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
