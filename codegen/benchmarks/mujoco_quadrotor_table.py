@@ -28,6 +28,7 @@ import numpy as np
 
 from ..errors import SafegenError
 from ..params import parse_assignments
+from .mujoco_table import write_page
 
 DRAG = 0.1          # N s/m
 LAG = 0.02          # s
@@ -235,13 +236,7 @@ def main(argv=None) -> int:
     except SafegenError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    text = "\n".join(page) + "\n"
-    if args.out:
-        tmp = Path(args.out).with_suffix(".tmp")
-        tmp.write_text(text)
-        tmp.replace(args.out)
-    else:
-        sys.stdout.write(text)
+    write_page(page, args.out)
     return 0
 
 

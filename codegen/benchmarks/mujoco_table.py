@@ -88,14 +88,19 @@ def main(argv=None) -> int:
     except SafegenError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    text = "\n".join(page) + "\n"
-    if args.out:
-        tmp = Path(args.out).with_suffix(".tmp")
+    write_page(page, args.out)
+    return 0
+
+
+def write_page(lines: list[str], out: str | None) -> None:
+    """The page's ``lines`` to ``out`` (written whole: a reader never sees half a page), else to stdout."""
+    text = "\n".join(lines) + "\n"
+    if out:
+        tmp = Path(out).with_suffix(".tmp")
         tmp.write_text(text)
-        tmp.replace(args.out)
+        tmp.replace(out)
     else:
         sys.stdout.write(text)
-    return 0
 
 
 if __name__ == "__main__":
