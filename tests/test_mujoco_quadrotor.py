@@ -226,3 +226,18 @@ def test_rotor_lag_past_the_indi_bound_diverges_and_below_it_does_not():
         values, plant, _ = plants.make(m, "mujoco", {"duration": 0.6, "seed": 1, "mj_rotor_lag": tau})
         status[tau] = run_loop(m, values, CompiledController(m, values), plant, "c+mujoco").status
     assert status[0.5 * lag] == "ok" and status[2.0 * lag] != "ok", (lag, status)
+
+
+def test_quadrotor_table_runs_resumes_from_its_log_and_writes_the_page(tmp_path):
+    from safegen.benchmarks import mujoco_quadrotor_table as table
+
+    out, log = tmp_path / "page.md", tmp_path / "runs.jsonl"
+    argv = ["--seeds", "2", "--jobs", "1", "--set", "duration=0.02", "--log", str(log), "--out", str(out)]
+    assert table.main(argv) == 0
+    n = len(log.read_text().splitlines())
+    assert n == 2 * len(table.RUNS)                        # each plant on the seed and on the spiral
+    assert table.main(argv) == 0 and len(log.read_text().splitlines()) == n      # nothing run again
+    text = out.read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| 2 |")]
+    assert len(rows) == len(table.RUNS) and all("| ok |" in r for r in rows)
+    assert "--seeds 2 --jobs 1 --set duration=0.02" in text and "lag at radius 1" in text
