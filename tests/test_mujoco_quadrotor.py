@@ -232,12 +232,12 @@ def test_quadrotor_table_runs_resumes_from_its_log_and_writes_the_page(tmp_path)
     from safegen.benchmarks import mujoco_quadrotor_table as table
 
     out, log = tmp_path / "page.md", tmp_path / "runs.jsonl"
-    argv = ["--seeds", "2", "--jobs", "1", "--set", "duration=0.02", "--log", str(log), "--out", str(out)]
+    argv = ["--seeds", "4", "--jobs", "1", "--set", "duration=0.02", "--log", str(log), "--out", str(out)]
     assert table.main(argv) == 0
     n = len(log.read_text().splitlines())
-    assert n == 2 * len(table.RUNS)                        # each plant on the seed and on the spiral
+    assert n == 2 * (len(table.RUNS) + len(table.SWEEP_LAGS))    # each run on the seed and on the spiral
     assert table.main(argv) == 0 and len(log.read_text().splitlines()) == n      # nothing run again
     text = out.read_text()
-    rows = [line for line in text.splitlines() if line.startswith("| 2 |")]
+    rows = [line for line in text.splitlines() if line.startswith("| 4 |")]
     assert len(rows) == len(table.RUNS) and all("| ok |" in r for r in rows)
-    assert "--seeds 2 --jobs 1 --set duration=0.02" in text and "lag at radius 1" in text
+    assert "--seeds 4 --jobs 1 --set duration=0.02" in text and "lag at radius 1" in text

@@ -38,6 +38,10 @@ RUNS = (("C harness", "generated", {}, None),
         (f"MuJoCo, drag {DRAG:g} N s/m", "mujoco", {"mj_drag": DRAG}, None),
         (f"MuJoCo, rotor lag {LAG * 1e3:g} ms", "mujoco", {"mj_rotor_lag": LAG}, None),
         ("MuJoCo, realistic (drag + lag)", "mujoco", {}, "realistic"))
+#: the rotor lags [s] of the sweep (each model: the first of --seeds, the first SWEEP_S seconds; a lag the
+#: attitude loop cannot take diverges within that)
+SWEEP_LAGS = (0.5e-3, 1e-3, 2e-3, 3e-3, 5e-3)
+SWEEP_S = 3.0
 #: the RMS error of a MuJoCo run of the spiral may be at most this multiple of the harness run's
 RMS_FACTOR = 2.0
 
@@ -77,6 +81,10 @@ def _fmt(v, digits=4) -> str:
 ORDER = (0, 1, 4, 2, 3)
 
 
+def sweep_label(lag: float) -> str:
+    return f"MuJoCo, rotor lag {lag * 1e3:g} ms, first {SWEEP_S:g} s"
+
+
 def jobs(seeds, sets: dict) -> list:
     out = []
     for r in ORDER:
@@ -84,6 +92,11 @@ def jobs(seeds, sets: dict) -> list:
         out.append(("iadp_track_quadrotor", label, kind, {**sets, **mj}, preset))
         for seed in seeds:
             out.append(("issblf_quadrotor", label, kind, {**sets, "seed": seed, **mj}, preset))
+    window = min(SWEEP_S, float(sets.get("duration", SWEEP_S)))
+    for lag in SWEEP_LAGS:
+        short = {**sets, "duration": window, "mj_rotor_lag": lag}
+        out.append(("iadp_track_quadrotor", sweep_label(lag), "mujoco", short, None))
+        out.append(("issblf_quadrotor", sweep_label(lag), "mujoco", {**short, "seed": seeds[0]}, None))
     return out
 
 
@@ -99,14 +112,14 @@ def pages(results, seeds) -> list[str]:
              "goal_tolerance; clearance: the declared monitor's min (rotor sphere of radius d_q vs the columns "
              "and the ground); MuJoCo distance: min over every sub-step of mj_geomDistance(rotor disc, "
              "columns + ground); collisions: sub-steps with that distance <= 0.", "",
-             "| seed | plant | status | goal | final dist [m] | perf. viol. | safety viol. | clearance [m] | "
+             "| seed | plant | status | steps | goal | final dist [m] | perf. viol. | safety viol. | clearance [m] | "
              "MuJoCo distance [m] | collisions | max abs e1 [m] | wall s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for seed in seeds:
         for label, *_ in RUNS:
             met, status, steps, wall = by.get(("issblf_quadrotor", label, seed), missing)
             e1 = met.get("max_abs_tracking_error")
-            lines.append(f"| {seed} | {label} | {status} | {_fmt(met.get('goal_reached'))} | "
+            lines.append(f"| {seed} | {label} | {status} | {steps} | {_fmt(met.get('goal_reached'))} | "
                          f"{_fmt(met.get('final_distance_to_goal'), 3)} | {_fmt(met.get('performance_violations'))} | "
                          f"{_fmt(met.get('safety_violations'))} | {_fmt(met.get('min_clearance'), 4)} | "
                          f"{_fmt(met.get('mj_min_distance'), 4)} | {_fmt(met.get('mj_collisions'))} | "
@@ -154,8 +167,9 @@ def critical_lag(control_period: float, kp: float, kd: float, gain_ratio: float,
     return lo
 
 
-def indi_lag_lines(sets: dict) -> list[str]:
-    """The page's account of the rotor lag on the INDI attitude loop (:func:`indi_lag_radius`), per axis."""
+def indi_lag_lines(results, seeds, sets: dict) -> list[str]:
+    """The page's account of the rotor lag on the INDI attitude loop (:func:`indi_lag_radius`), per axis, and
+    the lag sweep's runs next to it."""
     import safegen.models as catalogue
 
     m = catalogue.load("issblf_quadrotor")
@@ -174,6 +188,16 @@ def indi_lag_lines(sets: dict) -> list[str]:
         kp, kd, r = float(v["kp_att"][i]), float(v["kd_att"][i]), float(g_true[i] / g_bar[i])
         lines.append(f"| {axis} | {kp:g} | {kd:g} | {r:.3g} | {indi_lag_radius(h, kp, kd, r, 1e-9):.4f} | "
                      f"{indi_lag_radius(h, kp, kd, r, LAG):.4f} | {critical_lag(h, kp, kd, r) * 1e3:.3g} |")
+    by = {(j[0], j[1]): (status, steps) for j, _, status, steps, _ in results}
+    lines += ["", f"The sweep: the first {SWEEP_S:g} s on MuJoCo with a rotor lag alone (`issblf_quadrotor` seed "
+              f"{seeds[0]}; `iadp_track_quadrotor`, whose incremental laws take the last command as applied as "
+              "well), status and the steps run; radius: the roll axis above.", "",
+              "| lag [ms] | radius | issblf_quadrotor | steps | iadp_track_quadrotor | steps |", "|---|---|---|---|---|---|"]
+    kp, kd, r = float(v["kp_att"][0]), float(v["kd_att"][0]), float(g_true[0] / g_bar[0])
+    for lag in SWEEP_LAGS:
+        a = by.get(("issblf_quadrotor", sweep_label(lag)), ("not run", 0))
+        b = by.get(("iadp_track_quadrotor", sweep_label(lag)), ("not run", 0))
+        lines.append(f"| {lag * 1e3:g} | {indi_lag_radius(h, kp, kd, r, lag):.4f} | {a[0]} | {a[1]} | {b[0]} | {b[1]} |")
     return lines + [""]
 
 
@@ -232,7 +256,7 @@ def main(argv=None) -> int:
                 f"{LAG * 1e3:g} ms on thrust and torques, and with the realistic preset ({PRESETS['realistic']}).",
                 "", f"{len(results)} of {len(todo)} runs, {args.jobs} in parallel on a 2-core machine shared with other "
                 "work (wall times are the machine's load as much as the runs'; each row: its own wall time).", "",
-                *pages(results, seeds), *indi_lag_lines(sets)]
+                *pages(results, seeds), *indi_lag_lines(results, seeds, sets)]
     except SafegenError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
