@@ -28,6 +28,7 @@ import numpy as np
 
 from ..errors import SafegenError
 from ..params import parse_assignments
+from . import mujoco_table
 from .mujoco_table import write_page
 
 DRAG = 0.1          # N s/m
@@ -50,20 +51,8 @@ def run_once(job):
     """(job, summary metrics, status, steps, wall s) of one run; ``job`` = (model, label, plant, sets, preset)."""
     import safegen.models as catalogue
 
-    from .. import build, plants
-    from ..results import build_summary
-    from ..simulate import CompiledController, run_loop
-
     name, _, kind, sets, preset = job
-    m = catalogue.load(name)
-    t0 = time.perf_counter()
-    values, plant, _ = plants.make(m, kind, dict(sets), "double", preset)
-    if kind == "generated":
-        res = build.run_c(m, values)
-    else:
-        res = run_loop(m, values, CompiledController(m, values), plant, "c+mujoco")
-    summary = build_summary(m, values, res)
-    return job, summary["metrics"], res.status, res.steps, time.perf_counter() - t0
+    return (job, *mujoco_table.run_once(catalogue.load(name), kind, preset, sets))
 
 
 def _fmt(v, digits=4) -> str:

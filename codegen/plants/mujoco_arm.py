@@ -70,11 +70,25 @@ def mismatch_params(decl) -> tuple[Param, ...]:
     )
 
 
-def mismatch_param_set(model) -> ParamSet:
+def mismatch_param_set(model, params=None) -> ParamSet:
+    """The ``mj_*`` parameters ``params`` (default: this backend's) of ``model``'s MuJoCo plant."""
     from . import mujoco_backend
 
     mujoco_backend(model)          # refuses a model without a MuJoCo plant, naming those with one
-    return ParamSet(mismatch_params(model.mujoco))
+    return ParamSet(mismatch_params(model.mujoco) if params is None else params)
+
+
+def resolve_mismatch(model, params, presets: Mapping[str, str], preset: str | None, preset_values,
+                     overrides: Mapping[str, object]) -> dict[str, np.ndarray]:
+    """The ``mj_*`` values of ``params``: defaults, then ``preset_values()`` if a preset (one of ``presets``) is
+    named, then ``overrides`` (validated)."""
+    pset = mismatch_param_set(model, params)
+    base: dict[str, object] = {}
+    if preset is not None:
+        if preset not in presets:
+            raise ParameterError(f"--mismatch {preset}: expected one of {', '.join(presets)}")
+        base = preset_values()
+    return pset.resolve({**base, **dict(overrides)})
 
 
 def describe(model, mj: Mapping[str, np.ndarray]) -> dict:
@@ -124,13 +138,8 @@ COULOMB_FRACTION = 0.05
 def resolve(model, values: Mapping[str, np.ndarray], overrides: Mapping[str, object],
             preset: str | None = None) -> dict[str, np.ndarray]:
     """The ``mj_*`` values: defaults, then the preset's, then ``overrides`` (validated)."""
-    pset = mismatch_param_set(model)
-    base: dict[str, object] = {}
-    if preset is not None:
-        if preset not in PRESETS:
-            raise ParameterError(f"--mismatch {preset}: expected one of {', '.join(PRESETS)}")
-        base = realistic_preset(model, values)
-    return pset.resolve({**base, **dict(overrides)})
+    return resolve_mismatch(model, mismatch_params(model.mujoco), PRESETS, preset,
+                            lambda: realistic_preset(model, values), overrides)
 
 
 def realistic_preset(model, values: Mapping[str, np.ndarray]) -> dict[str, object]:
@@ -303,8 +312,9 @@ def build_mjmodel(decl, mj: Mapping[str, np.ndarray], timestep: float, payload_m
         raise DeclarationError(f"MuJoCo plant: {Path(decl.urdf).name} does not compile: {exc}") from None
 
 
-class MujocoArmPlant:
-    """The loop-plant interface (``safegen.plants``) over a MuJoCo model of the declared robot."""
+class MujocoLoopPlant:
+    """What every MuJoCo loop plant (``safegen.plants``) shares: the declaration, the ``mj_*`` values, the
+    declared plant parameters' current values, the sensor along MuJoCo's state derivative."""
 
     kind = "mujoco"
 
@@ -312,20 +322,37 @@ class MujocoArmPlant:
         import mujoco
 
         self._mujoco = mujoco
-        decl = model.mujoco
-        if decl is None:
+        if model.mujoco is None:
             raise ParameterError(f"{model.name} has no MuJoCo plant")
-        self.model, self.decl = model, decl
+        self.model, self.decl = model, model.mujoco
         self.mj = {k: np.asarray(v) for k, v in mj.items()}
-        pl = model.plant
+        self.pvals = {p.name: np.asarray(values[p.name], float).copy() for p in model.plant.params}
+        #: MuJoCo's time step: one sub-step of the scenario
+        self.substep_time = float(values["control_period"][0]) / int(values["substeps"][0])
+        self._sensor = model.sensor.function_of_xdot("sensor", model.plant) if model.sensor is not None else None
+
+    def p(self) -> np.ndarray:
+        prm = self.model.plant.params
+        return np.concatenate([self.pvals[p.name] for p in prm]) if prm else np.zeros(0)
+
+    def measure(self, t: float, sp: np.ndarray, w: np.ndarray) -> np.ndarray | None:
+        if self._sensor is None:
+            return None
+        return np.asarray(self._sensor(t, self.x, self.xdot(), self.p(), sp, w), float).reshape(-1)
+
+
+class MujocoArmPlant(MujocoLoopPlant):
+    """The loop-plant interface (``safegen.plants``) over a MuJoCo model of the declared robot."""
+
+    def __init__(self, model, values: Mapping[str, np.ndarray], mj: Mapping[str, np.ndarray]):
+        super().__init__(model, values, mj)
+        mujoco, decl, pl = self._mujoco, self.decl, model.plant
         self.n = n = len(decl.joints)
-        self.pvals = {p.name: np.asarray(values[p.name], float).copy() for p in pl.params}
         for ev in model.scenario.events:
             if decl.role(ev.target) == "robot":
                 raise ParameterError(f"{model.name}: the event on {ev.target} changes the robot, which the MuJoCo "
                                      "plant takes from the URDF")
-        h = float(values["control_period"][0]) / int(values["substeps"][0])
-        self.m = build_mjmodel(decl, self.mj, h, self._payload())
+        self.m = build_mjmodel(decl, self.mj, self.substep_time, self._payload())
         self.d = mujoco.MjData(self.m)
         ids = [self.m.joint(name).id for name in decl.joints]
         self.qadr = np.array([self.m.jnt_qposadr[i] for i in ids])
@@ -335,7 +362,6 @@ class MujocoArmPlant:
         self.delay = int(self.mj["mj_delay"][0])
         self.nx, self.nextra = pl.nx, pl.nx - 2 * n
         self._extra_fn = ca.Function("extra", [pl.x, pl.u, pl.p], [pl.xdot[2 * n:]]) if self.nextra else None
-        self._sensor = model.sensor.function_of_xdot("sensor", pl) if model.sensor is not None else None
         self.u = np.zeros(n)             # the command of the current period
         self._pending = np.zeros(n)      # the command of the last period (mj_delay = 1)
         self.extra = np.zeros(self.nextra)
@@ -346,10 +372,6 @@ class MujocoArmPlant:
             if role == "payload_mass":
                 return float(self.pvals[name][0])
         return 0.0
-
-    def p(self) -> np.ndarray:
-        prm = self.model.plant.params
-        return np.concatenate([self.pvals[p.name] for p in prm]) if prm else np.zeros(0)
 
     def set_param(self, name: str, value) -> None:
         role = self.decl.role(name)
@@ -428,11 +450,6 @@ class MujocoArmPlant:
         x = self.x
         extra = np.asarray(self._extra_fn(x, self.u, self.p()), float).reshape(-1) if self.nextra else np.zeros(0)
         return np.concatenate([self.d.qvel[self.vadr], self.d.qacc[self.vadr], extra])
-
-    def measure(self, t: float, sp: np.ndarray, w: np.ndarray) -> np.ndarray | None:
-        if self._sensor is None:
-            return None
-        return np.asarray(self._sensor(t, self.x, self.xdot(), self.p(), sp, w), float).reshape(-1)
 
     def constraint_torque(self) -> np.ndarray:
         """The joint torque of MuJoCo's constraints at the current state (the Coulomb friction)."""

@@ -38,10 +38,10 @@ from typing import Mapping
 import casadi as ca
 import numpy as np
 
-from ..errors import DeclarationError, ParameterError
-from ..params import Param, ParamSet
+from ..errors import DeclarationError
+from ..params import Param
 from ..rigidbody import quadrotor
-from .mujoco_arm import INTEGRATORS, SECTION, mismatch_values
+from .mujoco_arm import INTEGRATORS, SECTION, MujocoLoopPlant, mismatch_values, resolve_mismatch
 
 VEHICLE_BODY = "sg_vehicle"
 ROTOR_SITE = "sg_rotor_centre"
@@ -75,13 +75,6 @@ def mismatch_params(decl) -> tuple[Param, ...]:
     )
 
 
-def mismatch_param_set(model) -> ParamSet:
-    from . import mujoco_backend
-
-    mujoco_backend(model)          # refuses a model without a MuJoCo plant, naming those with one
-    return ParamSet(mismatch_params(model.mujoco))
-
-
 def describe(model, mj: Mapping[str, np.ndarray]) -> dict:
     """The ``mj_*`` values for summary.json."""
     return mismatch_values(mismatch_params(model.mujoco), mj)
@@ -104,13 +97,9 @@ PRESETS = {
 def resolve(model, values: Mapping[str, np.ndarray], overrides: Mapping[str, object],
             preset: str | None = None) -> dict[str, np.ndarray]:
     """The ``mj_*`` values: defaults, then the preset's, then ``overrides`` (validated)."""
-    pset = mismatch_param_set(model)
-    base: dict[str, object] = {}
-    if preset is not None:
-        if preset not in PRESETS:
-            raise ParameterError(f"--mismatch {preset}: expected one of {', '.join(PRESETS)}")
-        base = {"mj_drag": model.mujoco.realistic_drag, "mj_rotor_lag": model.mujoco.realistic_lag}
-    return pset.resolve({**base, **dict(overrides)})
+    decl = model.mujoco
+    return resolve_mismatch(model, mismatch_params(decl), PRESETS, preset,
+                            lambda: {"mj_drag": decl.realistic_drag, "mj_rotor_lag": decl.realistic_lag}, overrides)
 
 
 # ----------------------------------------------------------------------------- kinematics
@@ -264,31 +253,19 @@ def build_mjmodel(decl, values: Mapping[str, np.ndarray], mj: Mapping[str, np.nd
 
 
 # ----------------------------------------------------------------------------- the loop plant
-class MujocoQuadrotorPlant:
+class MujocoQuadrotorPlant(MujocoLoopPlant):
     """The loop-plant interface (``safegen.plants``) over a MuJoCo free body of the declared vehicle."""
 
-    kind = "mujoco"
-
     def __init__(self, model, values: Mapping[str, np.ndarray], mj: Mapping[str, np.ndarray]):
-        import mujoco
-
-        self._mujoco = mujoco
-        decl = model.mujoco
-        if decl is None:
-            raise ParameterError(f"{model.name} has no MuJoCo plant")
-        self.model, self.decl = model, decl
-        self.mj = {k: np.asarray(v) for k, v in mj.items()}
+        super().__init__(model, values, mj)
         pl = model.plant
-        self.pvals = {p.name: np.asarray(values[p.name], float).copy() for p in pl.params}
-        h = float(values["control_period"][0]) / int(values["substeps"][0])
-        self.m = build_mjmodel(decl, values, self.mj, h)
-        self.d = mujoco.MjData(self.m)
+        self.m = build_mjmodel(self.decl, values, self.mj, self.substep_time)
+        self.d = self._mujoco.MjData(self.m)
         self.body = self.m.body(VEHICLE_BODY).id
         j = self.m.joint("sg_free").id
         self.qadr, self.vadr = int(self.m.jnt_qposadr[j]), int(self.m.jnt_dofadr[j])
         self.lagged = float(self.mj["mj_rotor_lag"][0]) > 0
         self.kin = EulerKinematics()
-        self._sensor = model.sensor.function_of_xdot("sensor", pl) if model.sensor is not None else None
         names = [self.m.geom(i).name for i in range(self.m.ngeom)]
         self.disc = names.index(DISC_GEOM) if DISC_GEOM in names else -1
         self.obstacles = [i for i, n in enumerate(names) if n != DISC_GEOM] if self.disc >= 0 else []
@@ -299,10 +276,6 @@ class MujocoQuadrotorPlant:
         self._reset_distances()
 
     # ------------------------------------------------------------ parameters
-    def p(self) -> np.ndarray:
-        prm = self.model.plant.params
-        return np.concatenate([self.pvals[p.name] for p in prm]) if prm else np.zeros(0)
-
     def set_param(self, name: str, value) -> None:
         self.decl.role(name)       # every plant parameter has a role (checked at declaration)
         self.pvals[name] = np.asarray(value, float).copy()
@@ -373,11 +346,6 @@ class MujocoQuadrotorPlant:
         v = self.vadr
         eta_dd = self.kin.accel(x[3:6], x[9:12], self.d.qacc[v + 3:v + 6])
         return np.concatenate([x[6:12], self.d.qacc[v:v + 3], eta_dd])
-
-    def measure(self, t: float, sp: np.ndarray, w: np.ndarray) -> np.ndarray | None:
-        if self._sensor is None:
-            return None
-        return np.asarray(self._sensor(t, self.x, self.xdot(), self.p(), sp, w), float).reshape(-1)
 
     # ------------------------------------------------------------ collisions
     def _reset_distances(self) -> None:
