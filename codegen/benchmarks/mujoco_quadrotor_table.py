@@ -12,6 +12,10 @@ declared clearance and MuJoCo's own distance of the rotor disc to the columns an
 
 ``iadp_track_quadrotor`` (the spiral): the same plants; RMS position error and its ratio to the harness run.
 
+The rotor lag against the INDI attitude loop: the spectral radius of the sampled, linearised loop
+(:func:`indi_lag_radius`) and the lag at which it reaches 1, next to a sweep of short runs with a rotor lag
+alone (:data:`SWEEP_LAGS`, the first :data:`SWEEP_S` s of both models).
+
 Runs go through a pool of ``--jobs`` processes; each row's wall time is its own.  The page is this
 script's output, never edited.
 """
