@@ -22,7 +22,7 @@ command [T, tau_x, tau_y, tau_z].  Per step:
    set point per sample is the choice here), tau = tau_0 + Delta_u_f + Delta_u_b, tau_0 = tau_(k-1).
 
 The learned increment of a translational critic is a force, of a rotational one a torque; beta bounds both
-(Table 7.2: beta = 0.1).
+(Table 7.2: beta = 0.1, the same for every critic unless declared per critic).
 """
 from __future__ import annotations
 
@@ -166,7 +166,7 @@ class IadpTrackQuadRuntime:
         du_f = (rdd - acc - k1 * e1 - k2 * e2) / gb
         F, G, K = (np.asarray(o, float) for o in self.f_terms(np.array([e1, e2]), k1, k2, gb, v["Q"][2 * i:2 * i + 2]))
         F, K = F.reshape(-1), float(K.reshape(-1)[0])
-        beta, pol, cbar = np.array([scalar(v, "beta")]), scalar(v, "policy"), v["cbar"][i]
+        beta, pol, cbar = v["beta"][i:i + 1], scalar(v, "policy"), v["cbar"][i]
         mem = s.mems[i]
         Y, Th, d, z, r = self.learner.eval(F, G, K, np.zeros(1), mem.W, beta, cbar, pol)
         res = self.learner.learn(mem, Y, Th, (F, G, K, np.zeros(1)), rec, int(scalar(v, "P")), v["kc"][i], v["ke"][i],
@@ -231,7 +231,7 @@ class IadpTrackQuadRuntime:
         if not (np.all(np.isfinite(u)) and all(np.all(np.isfinite(mm.W)) for mm in s.mems)):
             return status.NONFINITE_OUTPUT, s0.u_last.copy()
         u, limited = guards.limit_command(v, u)    # T_0 of U_0 (A.5) and tau_0 are the applied commands
-        if np.any(np.abs(du_b) > scalar(v, "beta")):
+        if np.any(np.abs(du_b) > v["beta"]):
             s.input_violations += 1
         s.q_prev, s.vel, s.acc = q.copy(), vel, acc
         s.e1, s.e2, s.du_f, s.du_b, s.resid, s.buffer_lmin = e1, e2, du_f, du_b, resid, lmin

@@ -8,7 +8,8 @@ The simulator (``safegen.simulate``) owns time; a plant is one interchangeable s
   know, built by the backend module the declaration names (:func:`mujoco_backend`):
   :class:`~safegen.plants.mujoco_arm.MujocoArmPlant` for a serial arm from its URDF,
   :class:`~safegen.plants.mujoco_planar.MujocoPlanarPlant` for the planar mobile robot among the
-  scenario's obstacles (with MuJoCo's own ray-cast lidar and distance monitor).
+  scenario's obstacles (with MuJoCo's own ray-cast lidar and distance monitor),
+  :class:`~safegen.plants.mujoco_quadrotor.MujocoQuadrotorPlant` for a quadrotor as a free body.
 
 Every plant offers the same five operations, in the declared state layout::
 
@@ -61,7 +62,7 @@ def mujoco_presets() -> dict[str, str]:
 
 
 #: the modules implementing a kind of MuJoCo plant (``spec.MujocoPlant.backend``)
-MUJOCO_BACKENDS = ("mujoco_arm", "mujoco_planar")
+MUJOCO_BACKENDS = ("mujoco_arm", "mujoco_planar", "mujoco_quadrotor")
 
 
 def mismatch_values(params, mj: Mapping[str, object]) -> dict:

@@ -102,7 +102,8 @@ PRESETS = {
 def resolve(model, values: Mapping[str, np.ndarray], overrides: Mapping[str, object],
             preset: str | None = None) -> dict[str, np.ndarray]:
     """The ``mj_*`` values: defaults, then the preset's, then ``overrides`` (validated)."""
-    return resolve_mismatch(mismatch_param_set(model), PRESETS, realistic_preset, model, values, overrides, preset)
+    return resolve_mismatch(model, mismatch_params(model.mujoco), PRESETS, preset,
+                            lambda: realistic_preset(model, values), overrides)
 
 
 def realistic_preset(model, values: Mapping[str, np.ndarray]) -> dict[str, object]:

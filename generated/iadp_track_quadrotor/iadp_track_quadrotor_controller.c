@@ -636,7 +636,7 @@ static int sg_subsystem(const iadp_track_quadrotor_params_t *p, iadp_track_quadr
     w->arg[2] = &w->K;
     w->arg[3] = &w->off;
     w->arg[4] = s->crit[i].W;
-    w->arg[5] = &p->beta;
+    w->arg[5] = &p->beta[i];
     w->arg[6] = &p->cbar[i];
     w->arg[7] = &pol;
     w->res[0] = w->Y;
@@ -648,7 +648,7 @@ static int sg_subsystem(const iadp_track_quadrotor_params_t *p, iadp_track_quadr
         return IADP_TRACK_QUADROTOR_STATUS_NUMERIC_FAILURE;
     }
     rc = sg_learn(&s->crit[i], &w->crit[i], w->Y, w->Theta, w->F, w->G, w->K, &w->off, record, p->P, p->kc[i],
-                  p->ke[i], p->Gamma + i * NB, h, p->W_max, &p->beta, p->cbar[i], pol, w, &w->lmin[i], &w->lmax[i],
+                  p->ke[i], p->Gamma + i * NB, h, p->W_max, &p->beta[i], p->cbar[i], pol, w, &w->lmin[i], &w->lmax[i],
                   &rank);
     if (rc != IADP_TRACK_QUADROTOR_STATUS_OK) {
         return rc;
@@ -747,7 +747,7 @@ int iadp_track_quadrotor_step(const iadp_track_quadrotor_params_t *p, iadp_track
     }
     w->u[0] = w->T;
     for (i = 0; i < NJ; ++i) {
-        if (fabs(w->du_b[i]) > p->beta) {
+        if (fabs(w->du_b[i]) > p->beta[i]) {
             viol = 1;
         }
     }
