@@ -93,13 +93,17 @@ def test_mujoco_mobile_table_runs_both_plants_per_seed_and_resumes_from_its_log(
     assert by["MuJoCo"]["mj_collisions"] == 0 and by["C harness"]["mj_collisions"] is None
     assert by["MuJoCo"]["mj_min_distance"] == pytest.approx(by["MuJoCo"]["min_barrier"], abs=1e-12)
     assert "--set seed=2" in by["MuJoCo"]["command"] and "--plant mujoco" in by["MuJoCo"]["command"]
+    # the maze's acceptance scenario (400 s) first, the command line's --set after it (so 0.3 s here)
+    assert by["MuJoCo"]["sets"] == ["duration=400", "duration=0.3"]
     text = out.read_text()
     assert "| 2 | MuJoCo | ok | 3 |" in text and "do not edit" in text
     capsys.readouterr()
     assert mmt.main(args) == 0                           # everything is in the log: nothing runs again
     assert "..." not in capsys.readouterr().err and len(log.read_text().splitlines()) == 2
-    assert mmt.main(["--seeds", "1-3", "--page-only", "--log", str(log), "ilcbf_maze"]) == 0
+    assert mmt.main(["--seeds", "1-3", "--set", "duration=0.3", "--page-only", "--log", str(log), "ilcbf_maze"]) == 0
     assert capsys.readouterr().out.count("not run") == 4
+    assert mmt.main(["--seeds", "2", "--page-only", "--log", str(log), "ilcbf_maze"]) == 0
+    assert capsys.readouterr().out.count("not run") == 2      # a run of another scenario is another run
     assert mmt.main(["blf_cl_2dof"]) == 2 and mmt.main(["--seeds", "0"]) == 2
     assert mmt.parse_seeds("1,4,7-9") == [1, 4, 7, 8, 9]
     assert mmt.main(["--mismatch", "optimistic", "ilcbf_maze"]) == 2

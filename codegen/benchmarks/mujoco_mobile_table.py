@@ -34,6 +34,10 @@ from .mujoco_table import write_page
 
 #: the models of the page by default
 MODELS = ("ilcbf_outdoor", "ilcbf_maze", "cbf_reach_avoid")
+#: the scenario of a model's acceptance where it is not the default one: the maze runs 400 s (three of the
+#: ten noise seeds reach the goal after the default 200 s, [chapter4.md](docs/chapter4.md)); ``--set``
+#: comes after these
+MODEL_SETS = {"ilcbf_maze": ("duration=400",)}
 #: (label, extra ``safegen run`` arguments) of the two plants of every seed
 PLANTS = (("C harness", ()), ("MuJoCo", ("--plant", "mujoco")))
 
@@ -92,11 +96,17 @@ def run_one(name: str, seed: int | None, label: str, plant_args, sets: list[str]
     met = s["metrics"]
     return {"model": name, "seed": seed, "plant": label, "status": s["status"], "steps": s["steps"],
             **{k: met.get(k) for k in FIELDS}, "wall_s": round(wall, 2),
-            "command": " ".join(c for c in cmd if c not in ("--out", tmp, "--json"))}
+            "sets": list(sets), "command": " ".join(c for c in cmd if c not in ("--out", tmp, "--json"))}
+
+
+def sets_of(name: str, sets: list[str]) -> list[str]:
+    """The ``--set`` assignments of ``name``'s runs: :data:`MODEL_SETS`, then the command line's."""
+    return [*MODEL_SETS.get(name, ()), *sets]
 
 
 def key(rec: dict) -> tuple:
-    return rec["model"], rec["seed"], rec["plant"]
+    """A run of the log: model, seed, plant and its assignments (a run of another scenario is another run)."""
+    return rec["model"], rec["seed"], rec["plant"], tuple(rec.get("sets", ()))
 
 
 def read_log(path: Path | None) -> list[dict]:
@@ -106,7 +116,7 @@ def read_log(path: Path | None) -> list[dict]:
 
 
 def page(names, seeds, records: list[dict], cmd: str, total_wall: float | None, jobs: int,
-         plant_runs=PLANTS) -> list[str]:
+         plant_runs=PLANTS, sets: list[str] = ()) -> list[str]:
     import safegen.models as catalogue
     from ..report import value_text as cell
 
@@ -130,14 +140,15 @@ def page(names, seeds, records: list[dict], cmd: str, total_wall: float | None, 
                    else "no lidar (the controller knows the obstacle)")
         barrier = ("`min_barrier` is the scene's signed distance [m]" if m.sensor is not None
                    else "`min_barrier` is the declared barrier h, not a distance")
-        lines += [f"## `{name}`", "", f"{m.title}; {sensing}; {barrier}.", "",
+        scen = "".join(f"; every run with `--set {a}`" for a in MODEL_SETS.get(name, ()))
+        lines += [f"## `{name}`", "", f"{m.title}; {sensing}; {barrier}{scen}.", "",
                   "| seed | plant | status | steps | collisions | min_barrier | mj_collisions | "
                   "mj_min_distance [m] | goal reached | time to goal [s] | wall s |",
                   "|---|---|---|---|---|---|---|---|---|---|---|"]
         done = {label: [] for label, _ in plant_runs}
         for seed in model_seeds:
             for label, _ in plant_runs:
-                r = by.get((name, seed, label))
+                r = by.get((name, seed, label, tuple(sets_of(name, list(sets)))))
                 if r is None:
                     lines.append(f"| {cell(seed)} | {label} | not run | | | | | | | | |")
                     continue
@@ -194,13 +205,13 @@ def main(argv=None) -> int:
         records = read_log(log)
         have = {key(r) for r in records}
         todo = [(n, s, label, pa) for n in names for s in (seeds if is_seeded(catalogue.load(n)) else [None])
-                for label, pa in plant_runs if (n, s, label) not in have]
+                for label, pa in plant_runs if (n, s, label, tuple(sets_of(n, args.set))) not in have]
         t0 = time.perf_counter()
         if not args.page_only:
             def job(item):
                 n, s, label, pa = item
                 print(f"{n} seed {s}: {label} ...", file=sys.stderr, flush=True)
-                rec = run_one(n, s, label, pa, args.set)
+                rec = run_one(n, s, label, pa, sets_of(n, args.set))
                 if log is not None:
                     with open(log, "a") as fh:
                         fh.write(json.dumps(rec) + "\n")
@@ -214,7 +225,7 @@ def main(argv=None) -> int:
                + (f" --mismatch {args.mismatch}" if args.mismatch else "")
                + "".join(f" --set {s}" for s in args.set) + ("" if not args.models else " " + " ".join(args.models)))
         text = "\n".join(page(names, seeds, records, cmd, None if args.page_only else time.perf_counter() - t0,
-                              args.jobs, plant_runs)) + "\n"
+                              args.jobs, plant_runs, args.set)) + "\n"
     except SafegenError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

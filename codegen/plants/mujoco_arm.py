@@ -570,7 +570,7 @@ def check_dynamics(model, values: Mapping[str, np.ndarray], mj: Mapping[str, np.
     u_lo, u_hi = ((np.array(lim.cmd_min), np.array(lim.cmd_max)) if lim is not None
                   else (-CHECK_TORQUE_SPAN, CHECK_TORQUE_SPAN))
     x0 = model.initial_state(values)
-    worst_abs = worst_rel = 0.0
+    worst = (0.0, 0.0)
     for _ in range(samples):
         x = x0.copy()
         x[:n] += rng.uniform(-CHECK_POSITION_SPAN, CHECK_POSITION_SPAN, n)
@@ -584,8 +584,16 @@ def check_dynamics(model, values: Mapping[str, np.ndarray], mj: Mapping[str, np.
             w = np.zeros(sensor.noise.shape[0])
             gp.hold(u)
             pairs.append((mjp.measure(0.0, sp, w), gp.measure(0.0, sp, w)))
-        for a, b in pairs:
-            dev = float(np.max(np.abs(a - b)))
-            worst_abs = max(worst_abs, dev)
-            worst_rel = max(worst_rel, dev / max(float(np.max(np.abs(b))), np.finfo(float).tiny))
-    return DynamicsCheck(samples, worst_abs, worst_rel)
+        worst = worst_gap(pairs, worst)
+    return DynamicsCheck(samples, *worst)
+
+
+def worst_gap(pairs, worst: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float]:
+    """The running worst (absolute, relative) gap of ``pairs`` of (MuJoCo's value, the declared plant's):
+    the largest entry of |a - b|, and that over the largest entry of |b| (every backend's check)."""
+    worst_abs, worst_rel = worst
+    for a, b in pairs:
+        dev = float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
+        worst_abs = max(worst_abs, dev)
+        worst_rel = max(worst_rel, dev / max(float(np.max(np.abs(b))), np.finfo(float).tiny))
+    return worst_abs, worst_rel

@@ -37,7 +37,7 @@ import numpy as np
 from .. import lidar
 from ..errors import DeclarationError, ParameterError
 from ..params import Param, ParamSet
-from .mujoco_arm import INTEGRATORS, compile_spec, resolve_mismatch
+from .mujoco_arm import INTEGRATORS, compile_spec, resolve_mismatch, worst_gap
 
 SECTION = "MuJoCo plant"
 #: half height [m] of every obstacle geom about the robot's plane z = 0 (the scene is planar)
@@ -355,17 +355,14 @@ def check_dynamics(model, values: Mapping[str, np.ndarray], mj: Mapping[str, np.
 
     mjp, gp = MujocoPlanarPlant(model, values, mj), GeneratedPlant(model, values)
     rng = np.random.default_rng(seed)
-    worst_abs = worst_rel = 0.0
+    worst = (0.0, 0.0)
     for p in _sample_positions(model, values, rng, samples, 1.0):
         x = np.concatenate([p, rng.uniform(-CHECK_SPEED_SPAN, CHECK_SPEED_SPAN, 2)])
         u = rng.uniform(-CHECK_COMMAND_SPAN, CHECK_COMMAND_SPAN, 2)
         mjp.reset(x)
         mjp.hold(u)
-        a, b = mjp.xdot(), gp.deriv(x, u, gp.p())
-        dev = float(np.max(np.abs(a - b)))
-        worst_abs = max(worst_abs, dev)
-        worst_rel = max(worst_rel, dev / max(float(np.max(np.abs(b))), np.finfo(float).tiny))
-    return DynamicsCheck(samples, worst_abs, worst_rel)
+        worst = worst_gap([(mjp.xdot(), gp.deriv(x, u, gp.p()))], worst)
+    return DynamicsCheck(samples, *worst)
 
 
 def range_tolerance(scale: float) -> float:

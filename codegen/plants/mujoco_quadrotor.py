@@ -42,7 +42,7 @@ from ..errors import DeclarationError
 from ..params import Param
 from ..rigidbody import quadrotor
 from . import mismatch_values
-from .mujoco_arm import INTEGRATORS, SECTION, MujocoLoopPlant, resolve_mismatch
+from .mujoco_arm import INTEGRATORS, SECTION, MujocoLoopPlant, resolve_mismatch, worst_gap
 
 VEHICLE_BODY = "sg_vehicle"
 ROTOR_SITE = "sg_rotor_centre"
@@ -413,7 +413,7 @@ def check_dynamics(model, values: Mapping[str, np.ndarray], mj: Mapping[str, np.
     x0 = model.initial_state(values)
     mg = model.mujoco.mass * float(np.linalg.norm(model.mujoco.gravity))
     forces = [p.name for p in model.plant.params]
-    worst_abs = worst_rel = 0.0
+    worst = (0.0, 0.0)
     for _ in range(samples):
         x = x0.copy()
         x[0:3] += rng.uniform(-CHECK_POSITION_SPAN, CHECK_POSITION_SPAN, 3)
@@ -427,8 +427,5 @@ def check_dynamics(model, values: Mapping[str, np.ndarray], mj: Mapping[str, np.
             gp.set_param(name, f)
         mjp.reset(x)
         mjp.hold(u)
-        a, b = mjp.xdot(), gp.deriv(x, u, gp.p())
-        dev = float(np.max(np.abs(a - b)))
-        worst_abs = max(worst_abs, dev)
-        worst_rel = max(worst_rel, dev / max(float(np.max(np.abs(b))), np.finfo(float).tiny))
-    return DynamicsCheck(samples, worst_abs, worst_rel)
+        worst = worst_gap([(mjp.xdot(), gp.deriv(x, u, gp.p()))], worst)
+    return DynamicsCheck(samples, *worst)
