@@ -109,3 +109,23 @@ def test_mujoco_mobile_table_runs_both_plants_per_seed_and_resumes_from_its_log(
     assert mmt.main(["--mismatch", "optimistic", "ilcbf_maze"]) == 2
     assert mmt.plants_of("realistic")[-1] == ("MuJoCo, realistic mismatch",
                                               ("--plant", "mujoco", "--mismatch", "realistic"))
+
+
+def test_own_robots_table_writes_runs_and_checks_a_urdf_with_no_edit(tmp_path, capsys):
+    """The own-robots page on the test arm of test_own_robots (a URDF file): new, run, check in a scratch
+    folder, a row with status, violations and the check's verdict; a malformed case is refused."""
+    from safegen.benchmarks import own_robots_table as ort
+    from test_own_robots import ARM
+
+    urdf = tmp_path / "two_link.urdf"
+    urdf.write_text(ARM)
+    out = tmp_path / "own.md"
+    assert ort.main(["--case", f"cl_blf:{urdf}", "--duration", "2", "--check-duration", "0.2",
+                     "--work", str(tmp_path / "work"), "--out", str(out)]) == 0
+    text = out.read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| `cl_blf`"))
+    assert "| two_link.urdf | ok | 2000 of 2000 |" in row and "performance_violations 0" in row and "| pass |" in row
+    assert "1 of 1 cases" in text and "do not edit" in text
+    assert (tmp_path / "work" / "cases" / "cl_blf_two_link" / "cl_blf_two_link.py").exists()
+    with pytest.raises(SystemExit):
+        ort.main(["--case", "cl_blf"])

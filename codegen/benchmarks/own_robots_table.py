@@ -2,7 +2,7 @@
 run its generated scenario without a violation and pass ``safegen check``?  A Markdown page.
 
     python -m safegen.benchmarks.own_robots_table [--case METHOD:ROBOT[:EE] ...] [--installed]
-        [--check-duration S] [--work DIR] [--out docs/own-robots-table.md]
+        [--check-duration S] [--duration S] [--work DIR] [--out docs/own-robots-table.md]
 
 Each case runs the ``safegen`` command as a user would, in a scratch folder: ``new METHOD --urdf ROBOT
 [--ee EE]`` (the declaration and its defaults: 60 s of scenario at 1 kHz), ``--models . run NAME`` (the
@@ -52,17 +52,22 @@ def install(venv: Path) -> list[str]:
     return [str(venv / "bin" / "safegen")]
 
 
-def one(case: str, safegen: list[str], work: Path, check_duration: float) -> dict:
-    """new, run and check of one case in its own folder under ``work``; the record of its row."""
+def one(case: str, safegen: list[str], work: Path, check_duration: float, duration: float | None = None) -> dict:
+    """new, run and check of one case in its own folder under ``work``; the record of its row.  ROBOT is an
+    example-robot-data name or a URDF file; ``duration``: the scenario length ``new`` writes (its default
+    if None)."""
     method, robot, *ee = case.split(":")
-    name = f"{method}_{robot}"
+    robot = str(Path(robot).resolve()) if Path(robot).suffix == ".urdf" else robot
+    name = f"{method}_{Path(robot).stem}".replace("-", "_")
     folder = work / name
     folder.mkdir(parents=True, exist_ok=True)
     env = {k: v for k, v in os.environ.items() if not k.startswith("SAFEGEN_")}
-    rec: dict = dict(case=case, method=method, robot=robot, ee=ee[0] if ee else None, name=name)
+    rec: dict = dict(case=case, method=method, robot=Path(robot).name, ee=ee[0] if ee else None, name=name)
     new = [*safegen, "new", method, "--urdf", robot, "--name", name, "--out", ".", "--force"]
     if ee:
         new += ["--ee", ee[0]]
+    if duration is not None:
+        new += ["--duration", f"{duration:g}"]
     for step, cmd in (("new", new),
                       ("run", [*safegen, "--models", ".", "run", name, "--out", "run"]),
                       ("check", [*safegen, "--models", ".", "check", name, "--set", f"duration={check_duration:g}"])):
@@ -76,7 +81,7 @@ def one(case: str, safegen: list[str], work: Path, check_duration: float) -> dic
             s = json.loads((folder / "run" / "summary.json").read_text())
             mon = s["metrics"].get("monitors", {})
             rec.update(status=s["status"], steps=s["steps"], planned=s["steps_planned"],
-                       duration=s["duration"], joints=len(s["params"].get("q0", [])) or None,
+                       duration=s["duration"],
                        violations={k: v["violations"] for k, v in mon.items()},
                        tracking=next(((k, max(abs(x) for x in v["max_abs"])) for k, v in mon.items()
                                       if "max_abs" in v), None))
@@ -127,6 +132,7 @@ def main(argv=None) -> int:
                     help="run a non-editable install of this tree in a fresh virtual environment")
     ap.add_argument("--check-duration", type=float, default=CHECK_DURATION_S, metavar="S",
                     help=f"seconds of the C-vs-Python closed-loop check (default {CHECK_DURATION_S:g})")
+    ap.add_argument("--duration", type=float, metavar="S", help="scenario length `new` writes (default: its own, 60 s)")
     ap.add_argument("--work", metavar="DIR", help="scratch folder kept after the run (default: a temporary one)")
     ap.add_argument("--out", metavar="FILE", help="write the page here (default: stdout)")
     args = ap.parse_args(argv)
@@ -141,13 +147,14 @@ def main(argv=None) -> int:
         records = []
         for i, c in enumerate(cases, 1):
             print(f"[{i}/{len(cases)}] {c}: new, run, check ...", file=sys.stderr, flush=True)
-            rec = one(c, safegen, work / "cases", args.check_duration)
+            rec = one(c, safegen, work / "cases", args.check_duration, args.duration)
             rec["check_duration"] = args.check_duration
             records.append(rec)
             print(f"  {rec.get('status', 'failed')}, check {'pass' if rec.get('check_rc') == 0 else 'FAIL'}",
                   file=sys.stderr, flush=True)
     cmd = "python -m safegen.benchmarks.own_robots_table" + (" --installed" if args.installed else "") + \
         ("" if args.check_duration == CHECK_DURATION_S else f" --check-duration {args.check_duration:g}") + \
+        ("" if args.duration is None else f" --duration {args.duration:g}") + \
         "".join(f" --case {c}" for c in args.case or [])
     from .mujoco_table import write_page
 
