@@ -69,20 +69,33 @@ def test_maze_printed_sensor_angle_collides_sampled_one_does_not():
 @pytest.mark.parametrize("seed", range(1, 11))
 def test_maze_no_collision_over_noise_seeds(seed):
     """400 s in the maze with the default controller, ten noise realisations: zero collisions every time
-    (before the sampled-data sensor angle seed 2 collided, -0.146 m), and the goal is reached every time
-    (measured 81.8-327.8 s; seed 7 only with the subgoal timeout, see the next test)."""
+    (before the sampled-data sensor angle seed 2 collided, -0.146 m), and the goal is reached every time,
+    within 120 s (measured 78.1-94.4 s; with the printed fallback of the memory seeds 2, 3 and 7 took
+    233-328 s, see the next tests)."""
     r = _run("ilcbf_maze", {"seed": seed, "duration": 400.0})
     assert r["status"] == "ok"
     assert r["collisions"] == 0 and r["min_barrier"] > 0.0, r["min_barrier"]
-    assert r["input_violations"] == 0   # braking (Remark 4.1) is allowed: seeds 3 and 8 brake once each
-    assert r["goal_reached"]
+    assert r["input_violations"] == 0   # braking (Remark 4.1) is allowed
+    assert r["goal_reached"] and r["time_to_goal"] < 120.0, r["time_to_goal"]
+
+
+def test_maze_least_visited_fallback_leaves_the_wall_the_printed_one_returns_to():
+    """Noise seed 2: at the wall between rooms 2 and 3 every free point is near a remembered subgoal.  The
+    printed fallback picks the point nearest p_d, i.e. the wall again (goal at 296.9 s); the least-visited
+    one picks the free point farthest from every remembered subgoal and leaves (goal at 82.8 s)."""
+    printed = _run("ilcbf_maze", {"seed": 2, "duration": 400.0, "sub_fallback": 0})
+    least = _run("ilcbf_maze", {"seed": 2, "duration": 400.0})
+    assert printed["collisions"] == 0 and least["collisions"] == 0
+    assert printed["goal_reached"] and least["goal_reached"]
+    assert least["time_to_goal"] < 120.0 < 200.0 < printed["time_to_goal"]
 
 
 def test_maze_subgoal_timeout_breaks_the_wall_corner_deadlock():
-    """Noise seed 7: the robot slides round the end of the wall between rooms 2 and 3 onto the side from
-    which its subgoal is behind the wall; GD-CLF and IL-CBF balance there for the remaining 320 s without
-    the timeout.  With subgoal_timeout = 10 s (default) it reaches the goal (measured 233.4 s)."""
-    stuck = _run("ilcbf_maze", {"seed": 7, "duration": 400.0, "subgoal_timeout": 0.0})
+    """Noise seed 7 with the printed fallback of the memory: the robot slides round the end of the wall
+    between rooms 2 and 3 onto the side from which its subgoal is behind the wall; GD-CLF and IL-CBF
+    balance there for the remaining 320 s without the timeout.  With subgoal_timeout = 10 s (default) it
+    reaches the goal (measured 233.4 s)."""
+    stuck = _run("ilcbf_maze", {"seed": 7, "duration": 400.0, "subgoal_timeout": 0.0, "sub_fallback": 0})
     assert not stuck["goal_reached"] and stuck["collisions"] == 0
-    freed = _run("ilcbf_maze", {"seed": 7, "duration": 400.0})
+    freed = _run("ilcbf_maze", {"seed": 7, "duration": 400.0, "sub_fallback": 0})
     assert freed["goal_reached"] and freed["collisions"] == 0

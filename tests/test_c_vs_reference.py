@@ -111,6 +111,9 @@ VARIANTS = {
     "maze_subgoal_timeout": ("ilcbf_maze", {"duration": 40.0, "log_every": 1, "subgoal_timeout": 0.5,
                                             "subgoal_progress": 0.3}),
     "maze_printed_sensor_angle": ("ilcbf_maze", {"duration": 15.0, "log_every": 1, "sampled_fov": 0}),
+    # noise seed 2: every free point is excluded at 44.8 s, where the two fallbacks of the memory part
+    "maze_least_visited_fallback": ("ilcbf_maze", {"duration": 50.0, "log_every": 1, "seed": 2}),
+    "maze_printed_fallback": ("ilcbf_maze", {"duration": 50.0, "log_every": 1, "seed": 2, "sub_fallback": 0}),
 }
 
 

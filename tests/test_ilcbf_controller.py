@@ -385,6 +385,14 @@ def test_select_subgoal_memory_excludes_visited_points():
     best, c, d2, fd2 = select_subgoal(p, pd, r, dirs, 4.0, 0.3, mem, 5.0)   # all excluded: printed rule
     assert best == 0 and np.allclose(c, [0.05, 0.0])
     assert select_subgoal(p, pd, r, dirs, 4.0, 0.3, mem[:0], 2.5)[0] == 0  # empty memory = printed rule
+    # all excluded, fallback least_visited: the candidate whose nearest remembered subgoal is farthest
+    # (east 0.05 m from (0, 0); north's far end 0.5 m from (0, 3.5); west's far end 4 m from (0, 0))
+    mem2 = np.array([[0.0, 0.0], [0.0, 3.5]])
+    assert select_subgoal(p, pd, r, dirs, 4.0, 0.3, mem2, 5.0)[0] == 0                 # printed rule
+    best, c, d2, fd2 = select_subgoal(p, pd, r, dirs, 4.0, 0.3, mem2, 5.0, fallback=1)
+    assert best == 2 and np.allclose(c, [-4.0, 0.0]) and np.isclose(d2, 196.0) and np.isclose(fd2, 9.95 ** 2)
+    # an admissible candidate is chosen as before whatever the fallback
+    assert select_subgoal(p, pd, r, dirs, 4.0, 0.3, mem, 2.5, fallback=1)[0] == 1
 
 
 def test_fov_threshold_sampled_data_sensor_angle():

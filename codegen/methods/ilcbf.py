@@ -40,10 +40,12 @@ before anything is computed, so no barrier is ever learned from such a scan):
    *Extension (not in the dissertation), ``sub_memory`` = M > 0*: the last M chosen subgoals are kept in
    a ring buffer (static capacity ``SUB_MEM_MAX``); a candidate within ``sub_memory_radius`` of any of
    them is excluded, and each free segment offers a second candidate, its far end (it can only win when
-   the nearest point is excluded: it is never closer to p_d).  If every candidate is excluded the
-   printed rule decides; the goal-visibility test (``goal_snap``) always uses the printed rule's
+   the nearest point is excluded: it is never closer to p_d).  If every candidate is excluded,
+   ``sub_fallback`` decides: ``least_visited`` (default) takes the candidate whose nearest remembered
+   subgoal is farthest, ``printed`` the printed rule's choice (which, at the wall the memory was
+   escaping, is that wall again); the goal-visibility test (``goal_snap``) always uses the printed rule's
    candidate (so a remembered subgoal near p_d cannot hide the goal).  This escapes the local minimum
-   of the shortest-distance rule in ``ilcbf_maze`` (see README).
+   of the shortest-distance rule in ``ilcbf_maze`` (docs/chapter4.md).
    *Extension, ``subgoal_timeout`` = T_s > 0*: a subgoal the robot has not come ``subgoal_progress``
    closer to within T_s is given up and a new one chosen (with the memory the stale one is excluded):
    the robot can slide around a wall corner onto the side from which its subgoal is behind the wall,
@@ -87,6 +89,8 @@ from .cbf_qp import ALPHA_BOX, alpha_roots, cbf_metrics, qp_sample
 N_IRLS_MAX = 50
 #: static capacity of the visited-subgoal memory (extension of Algorithm 3, parameter ``sub_memory``)
 SUB_MEM_MAX = 64
+#: what the memory extension picks when it excludes every free point (parameter ``sub_fallback``)
+SUB_FALLBACKS = (("printed", 0), ("least_visited", 1))
 #: default bounds on |zeta_j| of a fitted boundary (``zeta_max``); measured largest |zeta_j| of the nominal
 #: and noisy runs (ilcbf_outdoor, ilcbf_maze, seeds 1-10): see the README and tests/test_hardening_ch4.py
 ZETA_MAX = (10.0, 1e3, 1e5)
@@ -144,7 +148,7 @@ class IlcbfController(ControllerMethod):
                  v_max=(1.5, 1.5), il_range=0.5, il_fov=math.pi / 2, sub_range=4.0, alpha0=(5.0, 6.0),
                  alpha_bar=6.0, P=(25.0, 12.5, 12.5, 25.0), Q=(50.0, 25.0, 25.0, 50.0), c1=1.0, c2=1.5,
                  k_v=1.0, v_ref=1.0, d_safe=0.05, dbscan_eps=0.1, sub_clearance=0.3, subgoal_tol=0.25,
-                 goal_snap=0.3, sub_memory=SUB_MEM_MAX, sub_memory_radius=3.0,
+                 goal_snap=0.3, sub_memory=SUB_MEM_MAX, sub_memory_radius=3.0, sub_fallback="least_visited",
                  subgoal_timeout=10.0, zeta_max=ZETA_MAX):
         self.name = "ilcbf"
         self.x, self.u, self.xdot = x, u, xdot
@@ -238,6 +242,10 @@ class IlcbfController(ControllerMethod):
                   "Alg. 3 (extension)", integer=True, low=0, high=SUB_MEM_MAX),
             Param("sub_memory_radius", sub_memory_radius, "m", "extension: a free point closer than this to a "
                   "remembered subgoal is excluded", "Alg. 3 (extension)", positive=True),
+            Param("sub_fallback", dict(SUB_FALLBACKS)[sub_fallback], "-", "extension: the subgoal when every free "
+                  "point is excluded: printed = the printed rule's (nearest p_d), least_visited = the free point "
+                  "farthest from every remembered subgoal", "Alg. 3 (extension)", integer=True, low=0, high=1,
+                  choices=SUB_FALLBACKS),
             Param("subgoal_timeout", subgoal_timeout, "s", "extension: a subgoal the robot has not come "
                   "subgoal_progress closer to for this long is given up and a new one chosen (deadlock behind a "
                   "wall corner); 0: never, Algorithm 3 as printed", "Alg. 3 (extension)", low=0.0),
@@ -393,17 +401,19 @@ class IlcbfState:
     sub_stall: int = 0            # steps since the last progress (subgoal_timeout)
 
 
-def select_subgoal(p, pd, r, dirs, sub_range, clearance, mem=None, mem_radius=0.0):
+def select_subgoal(p, pd, r, dirs, sub_range, clearance, mem=None, mem_radius=0.0, fallback=0):
     """Algorithm 3 lines 1/3 on the free beam segments: (best index or -1, candidate, its squared distance
     to p_d, squared distance of the printed rule's candidate -- the goal-visibility test uses the latter).
 
     ``mem`` (n x 2, n >= 1): the extension -- candidates within ``mem_radius`` of a row of ``mem`` are
-    excluded, and the far end of each free segment is a second candidate; if all are excluded, the
-    printed rule's choice is returned.  ``mem`` None or empty: the printed rule."""
+    excluded, and the far end of each free segment is a second candidate; if all are excluded,
+    ``fallback`` 0 returns the printed rule's choice, 1 the candidate whose nearest row of ``mem`` is
+    farthest (the least visited; first in beam order on a tie).  ``mem`` None or empty: the printed rule."""
     n_mem = 0 if mem is None else len(mem)
     rho2 = mem_radius * mem_radius
     best, bc, bd2 = -1, np.zeros(2), 0.0          # best admissible candidate
     fb, fc, fd2 = -1, np.zeros(2), 0.0            # printed rule (nearest points, no exclusion)
+    lb, lc, lv2, ld2 = -1, np.zeros(2), 0.0, 0.0  # least visited (fallback 1)
     for i in range(len(r)):
         L = sub_range if r[i] >= sub_range else r[i] - clearance
         if not L > 0.0:
@@ -422,16 +432,25 @@ def select_subgoal(p, pd, r, dirs, sub_range, clearance, mem=None, mem_radius=0.
             if j == 0 and (fb < 0 or d2 < fd2):
                 fb, fc, fd2 = i, np.array([cx, cy]), d2
             excluded = False
+            near2 = 0.0
             for k in range(n_mem):
                 mx, my = cx - mem[k, 0], cy - mem[k, 1]
-                if mx * mx + my * my < rho2:
+                m2 = mx * mx + my * my
+                if k == 0 or m2 < near2:
+                    near2 = m2
+                if m2 < rho2:
                     excluded = True
-                    break
+                    if fallback == 0:
+                        break
+            if fallback == 1 and n_mem > 0 and (lb < 0 or near2 > lv2):
+                lb, lc, lv2, ld2 = i, np.array([cx, cy]), near2, d2
             if excluded:
                 continue
             if best < 0 or d2 < bd2:
                 best, bc, bd2 = i, np.array([cx, cy]), d2
     if best < 0:
+        if fallback == 1 and lb >= 0:
+            return lb, lc, ld2, fd2
         return fb, fc, fd2, fd2
     return best, bc, bd2, fd2
 
@@ -554,7 +573,7 @@ class IlcbfRuntime:
             stall = 0
             mem = s.mem[:s.mem_n] if int(scalar(v, "sub_memory")) > 0 else None
             best, cand, bd2, fd2 = select_subgoal(p, pd, r, dirs, scalar(v, "sub_range"), scalar(v, "sub_clearance"),
-                                             mem, scalar(v, "sub_memory_radius"))
+                                                  mem, scalar(v, "sub_memory_radius"), int(scalar(v, "sub_fallback")))
             snap = scalar(v, "goal_snap")
             if best >= 0:
                 if fd2 <= snap * snap:       # goal visible (printed rule's candidate, never excluded)

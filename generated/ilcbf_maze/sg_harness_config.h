@@ -127,6 +127,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"sampled_row", offsetof(sg_params_t, ctrl.sampled_row), 1, 1},
     {"seed", offsetof(sg_params_t, scen.seed), 1, 1},
     {"sub_clearance", offsetof(sg_params_t, ctrl.sub_clearance), 1, 0},
+    {"sub_fallback", offsetof(sg_params_t, ctrl.sub_fallback), 1, 1},
     {"sub_memory", offsetof(sg_params_t, ctrl.sub_memory), 1, 1},
     {"sub_memory_radius", offsetof(sg_params_t, ctrl.sub_memory_radius), 1, 0},
     {"sub_range", offsetof(sg_params_t, ctrl.sub_range), 1, 0},
@@ -142,7 +143,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"v_ref", offsetof(sg_params_t, ctrl.v_ref), 1, 0},
     {"zeta_max", offsetof(sg_params_t, ctrl.zeta_max), 3, 0},
 };
-#define SG_NPARAM_ENTRIES 57
+#define SG_NPARAM_ENTRIES 58
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",

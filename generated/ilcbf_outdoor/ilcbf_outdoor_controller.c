@@ -132,36 +132,39 @@ const char *ilcbf_outdoor_param_name(int index)
         name = "sub_memory_radius";
         break;
     case 30:
-        name = "subgoal_timeout";
+        name = "sub_fallback";
         break;
     case 31:
-        name = "subgoal_progress";
+        name = "subgoal_timeout";
         break;
     case 32:
-        name = "u_max";
+        name = "subgoal_progress";
         break;
     case 33:
-        name = "v_max";
+        name = "u_max";
         break;
     case 34:
-        name = "feas_tol";
+        name = "v_max";
         break;
     case 35:
-        name = "qp_fallback";
+        name = "feas_tol";
         break;
     case 36:
-        name = "meas_min";
+        name = "qp_fallback";
         break;
     case 37:
-        name = "meas_max";
+        name = "meas_min";
         break;
     case 38:
-        name = "ref_min";
+        name = "meas_max";
         break;
     case 39:
-        name = "ref_max";
+        name = "ref_min";
         break;
     case 40:
+        name = "ref_max";
+        break;
+    case 41:
         name = "control_period";
         break;
     default:
@@ -313,64 +316,68 @@ int ilcbf_outdoor_param_check(const ilcbf_outdoor_params_t *p)
     if (!(sg_isfinite(p->sub_memory_radius) && p->sub_memory_radius > 0.0)) {
         return 29;
     }
+    /* sub_fallback: one of printed (0), least_visited (1) */
+    if (!(p->sub_fallback >= 0 && p->sub_fallback <= 1 && (p->sub_fallback == 0 || p->sub_fallback == 1))) {
+        return 30;
+    }
     /* subgoal_timeout: finite, >= 0 */
     if (!(sg_isfinite(p->subgoal_timeout) && p->subgoal_timeout >= 0.0)) {
-        return 30;
+        return 31;
     }
     /* subgoal_progress: finite, > 0 */
     if (!(sg_isfinite(p->subgoal_progress) && p->subgoal_progress > 0.0)) {
-        return 31;
+        return 32;
     }
     /* u_max: finite, > 0, <= 1000 */
     for (i = 0; i < 2; ++i) {
         if (!(sg_isfinite(p->u_max[i]) && p->u_max[i] > 0.0 && p->u_max[i] <= 1000.0)) {
-            return 32;
+            return 33;
         }
     }
     /* v_max: finite, > 0, il_range * sqrt(u_max[0] * u_max[0] + u_max[1] * u_max[1]) >= v_max[0] * v_max[0] + v_max[1] * v_max[1] */
     if (!(((p->il_range * sqrt(((p->u_max[0] * p->u_max[0]) + (p->u_max[1] * p->u_max[1])))) >= ((p->v_max[0] * p->v_max[0]) + (p->v_max[1] * p->v_max[1]))))) {
-        return 33;
+        return 34;
     }
     for (i = 0; i < 2; ++i) {
         if (!(sg_isfinite(p->v_max[i]) && p->v_max[i] > 0.0)) {
-            return 33;
+            return 34;
         }
     }
     /* feas_tol: finite, > 0 */
     if (!(sg_isfinite(p->feas_tol) && p->feas_tol > 0.0)) {
-        return 34;
+        return 35;
     }
     /* qp_fallback: integer, >= 0, <= 1 */
     if (!(p->qp_fallback >= 0 && p->qp_fallback <= 1)) {
-        return 35;
+        return 36;
     }
     /* meas_min: finite */
     for (i = 0; i < 76; ++i) {
         if (!(sg_isfinite(p->meas_min[i]))) {
-            return 36;
+            return 37;
         }
     }
     /* meas_max: finite, meas_min < meas_max */
     for (i = 0; i < 76; ++i) {
         if (!(sg_isfinite(p->meas_max[i]) && (p->meas_min[i] < p->meas_max[i]))) {
-            return 37;
+            return 38;
         }
     }
     /* ref_min: finite */
     for (i = 0; i < 4; ++i) {
         if (!(sg_isfinite(p->ref_min[i]))) {
-            return 38;
+            return 39;
         }
     }
     /* ref_max: finite, ref_min < ref_max */
     for (i = 0; i < 4; ++i) {
         if (!(sg_isfinite(p->ref_max[i]) && (p->ref_min[i] < p->ref_max[i]))) {
-            return 39;
+            return 40;
         }
     }
     /* control_period: finite, > 0, <= 1 */
     if (!(sg_isfinite(p->control_period) && p->control_period > 0.0 && p->control_period <= 1.0)) {
-        return 40;
+        return 41;
     }
     return -1;
 }
@@ -1235,11 +1242,12 @@ int ilcbf_outdoor_step(const ilcbf_outdoor_params_t *p, ilcbf_outdoor_state_t *s
     stalled = p->subgoal_timeout > 0.0 && have && !is_goal && ((double)stall + 1.0) * T >= p->subgoal_timeout;
     if (!have || (!is_goal && dx * dx + dy * dy <= p->subgoal_tol * p->subgoal_tol) || stalled) {
         /* extension (sub_memory > 0): free points near a remembered subgoal are excluded and the far end
-         * of each free segment is a second candidate; all excluded -> the printed rule (fb) decides */
+         * of each free segment is a second candidate; all excluded -> the printed rule (fb) decides, or
+         * with sub_fallback = 1 the candidate farthest from every remembered subgoal (lb) */
         const int n_mem = p->sub_memory > 0 ? s->mem_n : 0;
         const double rho2 = p->sub_memory_radius * p->sub_memory_radius;
-        int best = -1, fb = -1;
-        double bd2 = 0.0, fd2 = 0.0;
+        int best = -1, fb = -1, lb = -1;
+        double bd2 = 0.0, fd2 = 0.0, lv2 = 0.0;
         stall = 0;
         for (i = 0; i < NB; ++i) { /* free part of beam i, its point closest to p_d (and its far end) */
             const double L = r[i] >= p->sub_range ? p->sub_range : r[i] - p->sub_clearance;
@@ -1263,6 +1271,7 @@ int ilcbf_outdoor_step(const ilcbf_outdoor_params_t *p, ilcbf_outdoor_state_t *s
                 const double ey = cy - ref[1];
                 const double d2 = ex * ex + ey * ey;
                 bool excluded = false;
+                double near2 = 0.0;
                 if (j == 0 && (fb < 0 || d2 < fd2)) {
                     fb = i;
                     fd2 = d2;
@@ -1272,10 +1281,22 @@ int ilcbf_outdoor_step(const ilcbf_outdoor_params_t *p, ilcbf_outdoor_state_t *s
                 for (m = 0; m < n_mem; ++m) {
                     const double mx = cx - s->mem[m][0];
                     const double my = cy - s->mem[m][1];
-                    if (mx * mx + my * my < rho2) {
-                        excluded = true;
-                        break;
+                    const double m2 = mx * mx + my * my;
+                    if (m == 0 || m2 < near2) {
+                        near2 = m2;
                     }
+                    if (m2 < rho2) {
+                        excluded = true;
+                        if (p->sub_fallback == 0) {
+                            break;
+                        }
+                    }
+                }
+                if (p->sub_fallback == 1 && n_mem > 0 && (lb < 0 || near2 > lv2)) {
+                    lb = i;
+                    lv2 = near2;
+                    w->lcand[0] = cx;
+                    w->lcand[1] = cy;
                 }
                 if (excluded) {
                     continue;
@@ -1288,7 +1309,11 @@ int ilcbf_outdoor_step(const ilcbf_outdoor_params_t *p, ilcbf_outdoor_state_t *s
                 }
             }
         }
-        if (best < 0) {
+        if (best < 0 && p->sub_fallback == 1 && lb >= 0) {
+            best = lb;
+            w->cand[0] = w->lcand[0];
+            w->cand[1] = w->lcand[1];
+        } else if (best < 0) {
             best = fb;
             w->cand[0] = w->fcand[0];
             w->cand[1] = w->fcand[1];

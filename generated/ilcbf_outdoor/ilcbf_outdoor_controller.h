@@ -60,6 +60,7 @@ typedef struct {
     double goal_snap; /* the goal is visible when the best free point is this close to it [m] Alg. 3 */
     int sub_memory; /* extension: remember the last M chosen subgoals (<= SUB_MEM_MAX = 64) and exclude free points near them; 0: Algorithm 3 as printed [-] Alg. 3 (extension) */
     double sub_memory_radius; /* extension: a free point closer than this to a remembered subgoal is excluded [m] Alg. 3 (extension) */
+    int sub_fallback; /* extension: the subgoal when every free point is excluded: printed = the printed rule's (nearest p_d), least_visited = the free point farthest from every remembered subgoal [-] Alg. 3 (extension) */
     double subgoal_timeout; /* extension: a subgoal the robot has not come subgoal_progress closer to for this long is given up and a new one chosen (deadlock behind a wall corner); 0: never, Algorithm 3 as printed [s] Alg. 3 (extension) */
     double subgoal_progress; /* extension: approach that counts as progress towards the subgoal [m] Alg. 3 (extension) */
     double u_max[2]; /* input box |u_i| <= u_max_i [m/s^2] (4.2c), Table 4.2 */
@@ -111,7 +112,7 @@ const double *arg[12];
     sg_il_work_t il;
     sg_il_fit_t fits[4];
     double frame[6], h, Lfh, LgLfh[2], Lf2h, Ra[2], Rb, alpha[2], alpha_crit[2];
-    double V, LfV, LgV[2], sg[2], cand[2], fcand[2];
+    double V, LfV, LgV[2], sg[2], cand[2], fcand[2], lcand[2];
     double H[9], g[3], A[27], lba[9], uba[9];
     double Ab[4], lbb[2];
     double lbx[3], ubx[3], z0[3], lam_x0[3], lam_a0[9];
