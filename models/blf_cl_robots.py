@@ -20,7 +20,9 @@ Choices (the dissertation has no such experiment; all documented here and in ``s
   these gains can hold the arm against gravity at t = 0.
 * cross term: the smooth gradient form (cross_term = 1).  The printed Moore-Penrose form switches
   direction with e2 and, on the light wrist joints, makes the torque chatter by ~1 N m per step.
-* stack_evals = 4: Algorithm 1's P candidate evaluations are spread over ceil(P / 4) steps.
+* stack_evals = 1, stack_split = 8 (UR5) / 12 (Panda): one candidate evaluation of Algorithm 1 (its
+  lambda_min of a 42x42 / 50x50 Gram matrix) is spread over 8 / 12 control steps, so that the worst step
+  fits half the 1 ms period of a 480 MHz Cortex-M7 (``safegen pil``); a decision takes P stack_split steps.
 """
 from __future__ import annotations
 
@@ -136,12 +138,13 @@ def plant_substeps(model, q_mid, amp, h: float) -> int:
 def chapter2_model(name: str, robot: str, q_mid, amp, omega, duration: float, pin_model=None,
                    capacity: int | None = None, control_period: float = 1e-3, title: str | None = None,
                    notes: str | None = None, mujoco: MujocoArm | None = None, friction: str = "viscous",
-                   coulomb_smoothing: float = COULOMB_SMOOTHING) -> Model:
+                   coulomb_smoothing: float = COULOMB_SMOOTHING, stack_split: int = 8) -> Model:
     """The chapter-2 scenario on any serial robot (``pin_model``, or the catalogue's ur5/panda);
     ``friction``: the regressor's (and the plant's) friction model, :data:`FRICTION_MODELS`;
     ``capacity``: the history stack's compile-time size (default 2 max(P, m), see ``ClBlfController``);
     ``control_period``: the sampling period the gain k2 is derived for (:func:`_k2_for`); ``mujoco``: the
-    robot as a MuJoCo plant for a ``pin_model`` (the catalogue robots declare theirs)."""
+    robot as a MuJoCo plant for a ``pin_model`` (the catalogue robots declare theirs); ``stack_split``: the
+    steps one candidate evaluation of Algorithm 1 is spread over (the module docstring)."""
     model, manip, base, theta_b = robot_dynamics(robot, pin_model, friction, coulomb_smoothing)
     n = manip.n
     q_mid, amp, omega = (np.asarray(v, float) for v in (q_mid, amp, omega))
@@ -162,7 +165,8 @@ def chapter2_model(name: str, robot: str, q_mid, amp, omega, duration: float, pi
     scen = ch2.scenario(name, n, reference, duration=duration, x1_0=tuple(q_mid), x2_0=tuple(amp * omega),
                         kc=tuple(kc), kd=tuple(kd), ref_params=ref_params, control_period=h,
                         substeps=plant_substeps(model, q_mid, amp, h))
-    ctrl = ch2.controller(manip, Gamma=1.0, kt=1.0, kh=1.0, P=manip.m, eps=0.1, k=0.001, k1=20.0, stack_evals=4, cross_term=1,
+    ctrl = ch2.controller(manip, Gamma=1.0, kt=1.0, kh=1.0, P=manip.m, eps=0.1, k=0.001, k1=20.0, stack_evals=1,
+                          stack_split=stack_split, cross_term=1,
                           k2=tuple(_k2_for(manip, theta_b, q_mid, amp, h)), ka=kab, kb=kab,
                           theta_hat0=tuple((0.8 * theta_b).tolist()), capacity=capacity)
     ranges = ch2.joint_ranges(lo - 0.1, hi + 0.1, 2 * model.velocityLimit,
@@ -183,4 +187,5 @@ def blf_cl_ur5() -> Model:
 
 def blf_cl_panda() -> Model:
     return chapter2_model("blf_cl_panda", "panda", q_mid=(0.0, -0.3, 0.0, -2.0, 0.0, 1.6, 0.8),
-                  amp=(0.5, 0.4, 0.5, 0.4, 0.5, 0.4, 0.5), omega=(0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1), duration=60.0)
+                  amp=(0.5, 0.4, 0.5, 0.4, 0.5, 0.4, 0.5), omega=(0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1), duration=60.0,
+                  stack_split=12)

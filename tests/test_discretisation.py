@@ -151,3 +151,42 @@ def test_history_stack_time_slicing_gives_the_same_decision():
         if d is not None:
             assert d[0] == at_once[0]
             full.commit(*d)
+
+
+def test_history_stack_split_candidates_give_the_same_decision():
+    """stack_split cuts each candidate evaluation into parts, stack_evals counts parts per step: the decision
+    comes after ceil(P split / evals) steps, the same slot as decided at once, the same committed spectrum;
+    an append takes ceil(split / evals) steps."""
+    rng = np.random.default_rng(7)
+    n, m, P, split, evals = 2, 5, 7, 3, 2
+    st = HistoryStack(14, n, m)
+    for j in range(P):
+        Y, t = rng.normal(size=(n, m)), rng.normal(size=n)
+        steps, d = 0, None
+        while d is None:
+            d = st.advance(Y, t, P, 0.1, 1e-6, evals, split)
+            steps += 1
+        assert steps == 2 and d[0] == j                     # ceil(3 / 2)
+        st.commit(*d)
+    assert st.rank == m
+    decided = 0
+    for _ in range(30):
+        Y, t = rng.normal(size=(n, m)), rng.normal(size=n)
+        at_once = st.copy()
+        d_once = at_once.advance(Y, t, P, 0.1, 1e-6, P)
+        steps, d = 0, None
+        while True:
+            d = st.advance(Y, t, P, 0.1, 1e-6, evals, split)
+            steps += 1
+            if not st.pend_active:
+                break
+        assert steps == 11                                  # ceil(7 * 3 / 2)
+        assert (d is None) == (d_once is None)
+        if d is not None:
+            decided += 1
+            assert d[0] == d_once[0]
+            at_once.commit(*d_once)
+            st.commit(*d)
+            assert st.lmin == at_once.lmin and st.lmax == at_once.lmax and st.rank == at_once.rank
+            assert st.lmin == pytest.approx(np.linalg.eigvalsh(st.gram)[0], rel=1e-9)
+    assert decided > 0

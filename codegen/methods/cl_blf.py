@@ -71,6 +71,9 @@ TIE_RTOL = 1e-10
 #: default parameter box |theta_i| <= THETA_BOX: no mass, inertia (SI) or friction coefficient of an arm
 #: this method targets comes near it, and it keeps the estimate (and the command X theta_hat) bounded
 THETA_BOX = 1e4
+#: largest stack_split: a candidate's reduction cut into more parts than it has Householder reflections
+#: (m - 2) only adds empty steps
+STACK_SPLIT_MAX = 256
 
 
 def theta_box_bounds(box, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -87,7 +90,7 @@ class ClBlfController(ControllerMethod):
     template = "cl_blf_controller.c.j2"
 
     def __init__(self, manip: ManipulatorModel, *, Gamma, kt, kh, P, eps, k, k1, k2, ka, kb,
-                 theta_hat0, pinv_delta=1e-3, cross_term=0, Yf_min=1e-6, stack_evals=None,
+                 theta_hat0, pinv_delta=1e-3, cross_term=0, Yf_min=1e-6, stack_evals=None, stack_split=1,
                  theta_box=THETA_BOX, theta_true_param="theta_true",
                  true_theta=None, capacity: int | None = None):
         """``true_theta(values, t)`` gives theta* in the controller's coordinates for the metrics; by
@@ -118,9 +121,14 @@ class ClBlfController(ControllerMethod):
                   "Alg. 1", integer=True, low=1, high=self.P_max),
             Param("eps", eps, "-", "data threshold: relative novelty needed to record a sample", "Alg. 1", low=0.0),
             Param("stack_evals", stack_evals if stack_evals is not None else self.P_max, "-",
-                  "candidate slots Algorithm 1 evaluates per control step (bounds the step time; a decision "
-                  "takes ceil(P / stack_evals) steps, >= P: decided in the sample's own step as printed)",
+                  "candidate evaluations (parts of them with stack_split > 1) Algorithm 1 does per control step "
+                  "(bounds the step time; a decision takes ceil(P stack_split / stack_evals) steps; >= P with "
+                  "stack_split = 1: decided in the sample's own step as printed)",
                   "Alg. 1", integer=True, low=1, high=self.P_max),
+            Param("stack_split", stack_split, "-",
+                  "steps one candidate evaluation is spread over: its Householder reduction is cut into "
+                  "stack_split parts of equal cost and stack_evals counts parts per step (1: whole candidates)",
+                  "Alg. 1", integer=True, low=1, high=STACK_SPLIT_MAX),
             Param("Yf_min", Yf_min, "as Yf", "samples with ||Yf||_F <= Yf_min carry no excitation and are not "
                   "recorded (Alg. 1's novelty test is relative, so it would accept rounding noise at rest)",
                   "Alg. 1", low=0.0),
@@ -224,7 +232,22 @@ class ClBlfController(ControllerMethod):
                                    s["cross_term"]], [tau])
 
     def template_context(self, prefix: str) -> dict:
-        return dict(n=self.n, m=self.m, P_max=self.P_max)
+        lo, hi = self.row_ranges()
+        return dict(n=self.n, m=self.m, P_max=self.P_max, row_lo=lo, row_hi=hi)
+
+    def row_ranges(self) -> tuple[list[int], list[int]]:
+        """Per column i of Yf = (Y1 - Y1f)/k + Y2f (2.18): the rows lo_i <= r < hi_i enclosing every
+        structural nonzero of Y1 and Y2 (2.12) in that column (Yf is zero wherever both are; lo_i = hi_i = 0
+        for a zero column).  A joint's torque depends only on the parameters of the links after it, so an
+        arm's regressor is block upper triangular; the C runtime's Gram products skip the structurally zero
+        rows (exactly: the skipped terms are zeros)."""
+        Y1, Y2 = self.manip.Y1(), self.manip.Y2()
+        lo, hi = [], []
+        for i in range(self.m):
+            rows = [r for r in range(self.n) if not (Y1[r, i].is_zero() and Y2[r, i].is_zero())]
+            lo.append(rows[0] if rows else 0)
+            hi.append(rows[-1] + 1 if rows else 0)
+        return lo, hi
 
     def true_theta_at(self, model, values, t: float) -> np.ndarray:
         if self.true_theta is not None:
@@ -323,14 +346,22 @@ class HistoryStack:
       band of the current lambda_min counts as >=).  lambda_min of the Gram matrix stands for the text's
       sigma_min(H H^T) (both are the same number for the symmetric PSD matrix H H^T).
 
-    Bounded work per step: the P candidate evaluations of a novel sample are spread over control
-    steps, at most ``evals`` per step (parameter ``stack_evals``).  The sample is held as *pending*
-    until all P are evaluated; samples arriving meanwhile are not considered (Algorithm 1 on a
-    subsampled stream).  With ``evals >= P`` the decision is made in the step the sample arrives,
-    exactly as printed.  The Gram matrix sum_j Yf_j^T Yf_j and sum_j Yf_j^T tau_fj are updated by
-    the rank-n change of each commit (not recomputed: O(n m^2) instead of O(P n m^2)); a replacement's
-    spectrum (lambda_min, lambda_max, rank) is the one computed for its candidate -- the same matrix, built
-    by the same operations in C -- so a commit costs no eigenvalue problem of its own (only appends do).
+    Bounded work per step: the candidate evaluations of a novel sample are spread over control steps.
+    One evaluation (lambda_min, lambda_max and rank of the candidate Gram matrix, :func:`spectrum`) is cut
+    into ``split`` parts (parameter ``stack_split``): part 0 forms the matrix, the parts share the
+    Householder reduction to tridiagonal form by equal multiply-add counts (part c does the reflections
+    k_c <= k < k_{c+1}, k_c the first k whose preceding reflections cost sum r^2 >= c / split of the total,
+    r = m - k - 1 the trailing block's size; C: ``sg_split_point``), the last part ends with the
+    eigenvalues.  At most ``evals`` parts run per step (parameter
+    ``stack_evals``).  The sample is held as *pending* until its candidates are evaluated; samples arriving
+    meanwhile are not considered (Algorithm 1 on a subsampled stream).  An append (fewer than P samples
+    stored) is one candidate, slot ``count`` with nothing removed, so its spectrum comes out of the same
+    evaluation; a full stack has P candidates.  With ``split = 1`` and ``evals >= P`` the decision is made
+    in the step the sample arrives, exactly as printed.  The Gram matrix sum_j Yf_j^T Yf_j and
+    sum_j Yf_j^T tau_fj are updated by the rank-n change of each commit (not recomputed: O(n m^2) instead
+    of O(P n m^2)); the committed Gram matrix's spectrum (lambda_min, lambda_max, rank) is the one computed
+    for its candidate -- the same matrix, built by the same operations in C -- so a commit costs no
+    eigenvalue problem of its own.
 
     Stored per slot: Yf_j and tau_fj (not e_fj), so that e_fj = Yf_j theta_hat - tau_fj is
     re-evaluated under the current estimate in the update law, as in the proof (2.48).
@@ -351,6 +382,8 @@ class HistoryStack:
         self.pend_Y = np.zeros((n, m))
         self.pend_T = np.zeros(n)
         self.pend_next = 0
+        self.pend_part = 0
+        self.decided = -1          # the slot whose candidate the last completed decision evaluated
         self.cand = np.zeros(capacity)
         self.cand_lmax = np.zeros(capacity)
         self.cand_rank = np.zeros(capacity, dtype=int)
@@ -366,32 +399,48 @@ class HistoryStack:
             return False
         return self.count == 0 or np.linalg.norm(Yf - self.H[self.last]) / nrm >= eps
 
-    def advance(self, Yf, tauf, P: int, eps: float, Yf_min: float, evals: int):
+    def candidate(self, j: int, P: int) -> np.ndarray:
+        """The Gram matrix with the pending sample in slot j: appended (count < P) or replacing slot j."""
+        G = self.gram if self.count < P else self.gram - self.H[j].T @ self.H[j]
+        return G + self.pend_Y.T @ self.pend_Y
+
+    def advance(self, Yf, tauf, P: int, eps: float, Yf_min: float, evals: int, split: int = 1):
         """One step of Algorithm 1: (slot, Y, tau) to commit, or None.  Mutates only the pending state."""
         if not self.pend_active:
             if not self.novel(Yf, eps, Yf_min):
                 return None
-            if self.count < P:
-                return self.count, Yf, tauf
-            self.pend_active, self.pend_next = True, 0
+            self.pend_active, self.pend_part = True, 0
+            self.pend_next = self.count if self.count < P else 0
             self.pend_Y, self.pend_T = Yf.copy(), tauf.copy()
-        YtY = self.pend_Y.T @ self.pend_Y
-        stop = min(self.pend_next + evals, P)
-        for j in range(self.pend_next, stop):
-            G = self.gram - self.H[j].T @ self.H[j] + YtY
-            self.cand[j], self.cand_lmax[j], self.cand_rank[j] = spectrum(G)
-        self.pend_next = stop
-        if stop < P:
+        append = self.count < P
+        end = self.count + 1 if append else P
+        for _ in range(evals):
+            if self.pend_next >= end:
+                break
+            if self.pend_part + 1 < split:      # a part of the reduction (done in C; no numbers here)
+                self.pend_part += 1
+                continue
+            j = self.pend_next
+            self.cand[j], self.cand_lmax[j], self.cand_rank[j] = spectrum(self.candidate(j, P))
+            self.pend_next, self.pend_part = j + 1, 0
+        if self.pend_next < end:
             return None
         self.pend_active = False
+        if append:
+            self.decided = self.count
+            return self.count, self.pend_Y, self.pend_T
         tie = TIE_RTOL * np.trace(self.gram)
         best = self.cand[:P].max()
         slot = int(np.flatnonzero(self.cand[:P] >= best - tie)[0])
+        self.decided = slot
         return (slot, self.pend_Y, self.pend_T) if best >= self.lmin - tie else None
 
     def commit(self, slot: int, Yf: np.ndarray, tauf: np.ndarray) -> None:
-        replaced = slot < self.count
-        if replaced:            # replacement: remove the old sample's contribution
+        """Store the decided sample; the new Gram matrix is the candidate evaluated for ``slot``, so its
+        spectrum is that candidate's (a sample stored without a decision, as tests fill a stack, gets
+        its spectrum computed)."""
+        decided, self.decided = self.decided == slot, -1
+        if slot < self.count:   # replacement: remove the old sample's contribution
             self.gram -= self.H[slot].T @ self.H[slot]
             self.target -= self.H[slot].T @ self.T[slot]
         self.gram += Yf.T @ Yf
@@ -400,7 +449,7 @@ class HistoryStack:
         self.T[slot] = tauf
         self.last = slot
         self.count = max(self.count, slot + 1)
-        if replaced:   # the new Gram matrix is the candidate evaluated for this slot: reuse its spectrum
+        if decided:
             self.lmin, self.lmax, self.rank = float(self.cand[slot]), float(self.cand_lmax[slot]), \
                 int(self.cand_rank[slot])
         else:
@@ -502,7 +551,8 @@ class ClBlfRuntime:
         Yf = (Y1 - Y1f) / kf + Y2f
         P = int(scalar(v, "P"))
         stack = s.stack.copy()
-        decision = stack.advance(Yf, tauf, P, scalar(v, "eps"), scalar(v, "Yf_min"), int(scalar(v, "stack_evals")))
+        decision = stack.advance(Yf, tauf, P, scalar(v, "eps"), scalar(v, "Yf_min"), int(scalar(v, "stack_evals")),
+                                 int(scalar(v, "stack_split")))
         if decision is not None:
             stack.commit(*decision)
         X, e1k, e2, tau_fb, V1 = (np.asarray(o, float) for o in self.f_terms(

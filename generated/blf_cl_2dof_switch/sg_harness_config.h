@@ -102,6 +102,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"ref_max", offsetof(sg_params_t, ctrl.ref_max), 6, 0},
     {"ref_min", offsetof(sg_params_t, ctrl.ref_min), 6, 0},
     {"stack_evals", offsetof(sg_params_t, ctrl.stack_evals), 1, 1},
+    {"stack_split", offsetof(sg_params_t, ctrl.stack_split), 1, 1},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
     {"switch_time", offsetof(sg_params_t, scen.switch_time), 1, 0},
     {"theta_hat0", offsetof(sg_params_t, ctrl.theta_hat0), 5, 0},
@@ -112,7 +113,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"x1_0", offsetof(sg_params_t, scen.x1_0), 2, 0},
     {"x2_0", offsetof(sg_params_t, scen.x2_0), 2, 0},
 };
-#define SG_NPARAM_ENTRIES 33
+#define SG_NPARAM_ENTRIES 34
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",

@@ -33,7 +33,8 @@ typedef struct {
     double kh; /* weight of the history stack in the update law [-] (2.41) */
     int P; /* history stack volume (capacity 30 without rebuilding) [-] Alg. 1 */
     double eps; /* data threshold: relative novelty needed to record a sample [-] Alg. 1 */
-    int stack_evals; /* candidate slots Algorithm 1 evaluates per control step (bounds the step time; a decision takes ceil(P / stack_evals) steps, >= P: decided in the sample's own step as printed) [-] Alg. 1 */
+    int stack_evals; /* candidate evaluations (parts of them with stack_split > 1) Algorithm 1 does per control step (bounds the step time; a decision takes ceil(P stack_split / stack_evals) steps; >= P with stack_split = 1: decided in the sample's own step as printed) [-] Alg. 1 */
+    int stack_split; /* steps one candidate evaluation is spread over: its Householder reduction is cut into stack_split parts of equal cost and stack_evals counts parts per step (1: whole candidates) [-] Alg. 1 */
     double Yf_min; /* samples with ||Yf||_F <= Yf_min carry no excitation and are not recorded (Alg. 1's novelty test is relative, so it would accept rounding noise at rest) [as Yf] Alg. 1 */
     double k; /* time constant of the torque filter 1/(k s + 1) [s] (2.14) */
     double k1[3]; /* step-1 gain (diagonal of k1) [1/s] (2.31) */
@@ -64,9 +65,9 @@ const double *arg[9];
     double Y1f[33], Y2f[33], Yf[33], tauf[3];
     double X[33], e1[3], e2[3], tau_fb[3], V1;
     double gram[121], target[11];       /* stack terms incl. this sample */
-    double A[121], rhs[11], tmp[121];
+    double A[121], rhs[11], tmp[121];  /* tmp: the candidate Gram matrix being reduced */
     double d[11], e[11], v[11], pv[11];  /* tridiagonal eigenvalue scratch */
-    int pend_active, pend_next;              /* pending Algorithm-1 decision (copy, see state) */
+    int pend_active, pend_next, pend_part;   /* pending Algorithm-1 decision (copy, see state) */
     double pend_Y[33], pend_tau[3], cand[30], cand_lmax[30];
     int cand_rank[30];
     double tau[3];
@@ -87,7 +88,9 @@ typedef struct {
     double stack_tau[30][3];   /* tau_fj of each stored sample */
     double gram[121];                /* sum_j Yf_j^T Yf_j (updated by each commit) */
     double target[11];                  /* sum_j Yf_j^T tau_fj */
-    int pend_active, pend_next;              /* a novel sample whose P candidate slots are being evaluated */
+    int pend_active, pend_next;              /* a novel sample whose candidate slots are being evaluated */
+    int pend_part;                           /* parts of candidate pend_next done (stack_split > 1) */
+    double pend_G[121];              /* ... and its partly reduced Gram matrix (pend_part > 0) */
     double pend_Y[33], pend_tau[3];
     double cand[30];                /* lambda_min with slot j replaced by the pending sample */
     double cand_lmax[30];           /* ... its lambda_max and rank (reused when slot j is committed) */

@@ -33,7 +33,8 @@ typedef struct {
     double kh; /* weight of the history stack in the update law [-] (2.41) */
     int P; /* history stack volume (capacity 100 without rebuilding) [-] Alg. 1 */
     double eps; /* data threshold: relative novelty needed to record a sample [-] Alg. 1 */
-    int stack_evals; /* candidate slots Algorithm 1 evaluates per control step (bounds the step time; a decision takes ceil(P / stack_evals) steps, >= P: decided in the sample's own step as printed) [-] Alg. 1 */
+    int stack_evals; /* candidate evaluations (parts of them with stack_split > 1) Algorithm 1 does per control step (bounds the step time; a decision takes ceil(P stack_split / stack_evals) steps; >= P with stack_split = 1: decided in the sample's own step as printed) [-] Alg. 1 */
+    int stack_split; /* steps one candidate evaluation is spread over: its Householder reduction is cut into stack_split parts of equal cost and stack_evals counts parts per step (1: whole candidates) [-] Alg. 1 */
     double Yf_min; /* samples with ||Yf||_F <= Yf_min carry no excitation and are not recorded (Alg. 1's novelty test is relative, so it would accept rounding noise at rest) [as Yf] Alg. 1 */
     double k; /* time constant of the torque filter 1/(k s + 1) [s] (2.14) */
     double k1[7]; /* step-1 gain (diagonal of k1) [1/s] (2.31) */
@@ -62,9 +63,9 @@ const double *arg[9];
     double Y1f[350], Y2f[350], Yf[350], tauf[7];
     double X[350], e1[7], e2[7], tau_fb[7], V1;
     double gram[2500], target[50];       /* stack terms incl. this sample */
-    double A[2500], rhs[50], tmp[2500];
+    double A[2500], rhs[50], tmp[2500];  /* tmp: the candidate Gram matrix being reduced */
     double d[50], e[50], v[50], pv[50];  /* tridiagonal eigenvalue scratch */
-    int pend_active, pend_next;              /* pending Algorithm-1 decision (copy, see state) */
+    int pend_active, pend_next, pend_part;   /* pending Algorithm-1 decision (copy, see state) */
     double pend_Y[350], pend_tau[7], cand[100], cand_lmax[100];
     int cand_rank[100];
     double tau[7];
@@ -85,7 +86,9 @@ typedef struct {
     double stack_tau[100][7];   /* tau_fj of each stored sample */
     double gram[2500];                /* sum_j Yf_j^T Yf_j (updated by each commit) */
     double target[50];                  /* sum_j Yf_j^T tau_fj */
-    int pend_active, pend_next;              /* a novel sample whose P candidate slots are being evaluated */
+    int pend_active, pend_next;              /* a novel sample whose candidate slots are being evaluated */
+    int pend_part;                           /* parts of candidate pend_next done (stack_split > 1) */
+    double pend_G[2500];              /* ... and its partly reduced Gram matrix (pend_part > 0) */
     double pend_Y[350], pend_tau[7];
     double cand[100];                /* lambda_min with slot j replaced by the pending sample */
     double cand_lmax[100];           /* ... its lambda_max and rank (reused when slot j is committed) */

@@ -106,6 +106,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"ref_max", offsetof(sg_params_t, ctrl.ref_max), 21, 0},
     {"ref_min", offsetof(sg_params_t, ctrl.ref_min), 21, 0},
     {"stack_evals", offsetof(sg_params_t, ctrl.stack_evals), 1, 1},
+    {"stack_split", offsetof(sg_params_t, ctrl.stack_split), 1, 1},
     {"substeps", offsetof(sg_params_t, scen.substeps), 1, 1},
     {"theta_hat0", offsetof(sg_params_t, ctrl.theta_hat0), 50, 0},
     {"theta_max", offsetof(sg_params_t, ctrl.theta_max), 50, 0},
@@ -114,7 +115,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"x1_0", offsetof(sg_params_t, scen.x1_0), 7, 0},
     {"x2_0", offsetof(sg_params_t, scen.x2_0), 7, 0},
 };
-#define SG_NPARAM_ENTRIES 34
+#define SG_NPARAM_ENTRIES 35
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
