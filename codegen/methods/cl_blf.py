@@ -232,22 +232,28 @@ class ClBlfController(ControllerMethod):
                                    s["cross_term"]], [tau])
 
     def template_context(self, prefix: str) -> dict:
-        lo, hi = self.row_ranges()
-        return dict(n=self.n, m=self.m, P_max=self.P_max, row_lo=lo, row_hi=hi)
+        runs = self.row_runs()
+        return dict(n=self.n, m=self.m, P_max=self.P_max, row_runs=[x for row in runs for run in row for x in run],
+                    run_start=np.cumsum([0] + [len(row) for row in runs]).tolist())
 
-    def row_ranges(self) -> tuple[list[int], list[int]]:
-        """Per column i of Yf = (Y1 - Y1f)/k + Y2f (2.18): the rows lo_i <= r < hi_i enclosing every
-        structural nonzero of Y1 and Y2 (2.12) in that column (Yf is zero wherever both are; lo_i = hi_i = 0
-        for a zero column).  A joint's torque depends only on the parameters of the links after it, so an
-        arm's regressor is block upper triangular; the C runtime's Gram products skip the structurally zero
-        rows (exactly: the skipped terms are zeros)."""
+    def row_runs(self) -> list[list[tuple[int, int]]]:
+        """Per row r of Yf = (Y1 - Y1f)/k + Y2f (2.18): the runs (first column, end column) of consecutive
+        columns where Y1 or Y2 (2.12) is not structurally zero (Yf is zero wherever both are).  A joint's
+        torque depends only on the parameters of the links after it, so an arm's regressor is block upper
+        triangular and a row is one or two runs; the C runtime's Gram updates run over these columns only
+        (exactly: the skipped products are zeros)."""
         Y1, Y2 = self.manip.Y1(), self.manip.Y2()
-        lo, hi = [], []
-        for i in range(self.m):
-            rows = [r for r in range(self.n) if not (Y1[r, i].is_zero() and Y2[r, i].is_zero())]
-            lo.append(rows[0] if rows else 0)
-            hi.append(rows[-1] + 1 if rows else 0)
-        return lo, hi
+        out = []
+        for r in range(self.n):
+            cols = [i for i in range(self.m) if not (Y1[r, i].is_zero() and Y2[r, i].is_zero())]
+            runs = []
+            for i in cols:
+                if runs and runs[-1][1] == i:
+                    runs[-1] = (runs[-1][0], i + 1)
+                else:
+                    runs.append((i, i + 1))
+            out.append(runs)
+        return out
 
     def true_theta_at(self, model, values, t: float) -> np.ndarray:
         if self.true_theta is not None:

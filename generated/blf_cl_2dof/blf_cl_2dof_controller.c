@@ -324,45 +324,58 @@ static double sg_tridiag_eig(int n, const double *d, const double *e, int index)
     return 0.5 * (lo + hi);
 }
 
-/* Rows sg_row_lo[i] <= r < sg_row_hi[i] enclose the structural nonzeros of column i of Yf (those of Y1
- * and Y2, (2.12); ClBlfController.row_ranges): every product over the other rows is an exact zero. */
-static const int sg_row_lo[M] = { 0, 0, 0, 0, 1 };
-static const int sg_row_hi[M] = { 1, 2, 2, 1, 2 };
+/* Row r of Yf is structurally zero outside the column runs [sg_runs[2 q], sg_runs[2 q + 1]) for
+ * sg_run_start[r] <= q < sg_run_start[r + 1] (where Y1 and Y2 (2.12) are; ClBlfController.row_runs):
+ * every product over the other columns is an exact zero. */
+static const int sg_runs[6] = { 0, 4, 1, 3, 4, 5 };
+static const int sg_run_start[N + 1] = { 0, 1, 3 };
 
-/* G += sign Y^T Y for Y (N x M, column-major) over the rows where both columns can be nonzero: the upper
- * triangle, and with both != 0 the lower one too (entry (j, i) gets the sum of (i, j), so G stays exactly
- * symmetric). */
-static void sg_add_gram(double *G, const double *Y, double sign, int both)
+/* G += sign Y^T Y = sign sum_r y_r y_r' for Y (N x M, column-major, y_r its row r), row by row over the
+ * structural nonzeros into the upper triangle (each column of G is updated over contiguous rows), then,
+ * with both != 0, mirrored into the lower one (G stays exactly symmetric).  y: scratch (M). */
+static void sg_add_gram(double *G, const double *Y, double sign, int both, double *y)
 {
-    int i, j, r;
-    for (j = 0; j < M; ++j) {
-        const double *yj = Y + N * j;
-        for (i = 0; i <= j; ++i) {
-            const double *yi = Y + N * i;
-            const int lo = sg_row_lo[i] > sg_row_lo[j] ? sg_row_lo[i] : sg_row_lo[j];
-            const int hi = sg_row_hi[i] < sg_row_hi[j] ? sg_row_hi[i] : sg_row_hi[j];
-            double v = 0.0;
-            for (r = lo; r < hi; ++r) {
-                v += yi[r] * yj[r];
+    int r, qa, qb, a, b;
+    for (r = 0; r < N; ++r) {
+        const int q0 = sg_run_start[r], q1 = sg_run_start[r + 1];
+        for (qa = q0; qa < q1; ++qa) { /* gather row r */
+            for (a = sg_runs[2 * qa]; a < sg_runs[2 * qa + 1]; ++a) {
+                y[a] = Y[r + N * a];
             }
-            G[i + M * j] += sign * v;
-            if (both && i != j) {
-                G[j + M * i] += sign * v;
+        }
+        for (qb = q0; qb < q1; ++qb) {
+            for (b = sg_runs[2 * qb]; b < sg_runs[2 * qb + 1]; ++b) {
+                double *Gb = G + M * b;
+                const double yb = sign * y[b];
+                for (qa = q0; qa <= qb; ++qa) {
+                    const int a1 = qa < qb ? sg_runs[2 * qa + 1] : b + 1;
+                    for (a = sg_runs[2 * qa]; a < a1; ++a) {
+                        Gb[a] += y[a] * yb;
+                    }
+                }
+            }
+        }
+    }
+    if (both) {
+        for (b = 1; b < M; ++b) {
+            for (a = 0; a < b; ++a) {
+                G[b + M * a] = G[a + M * b];
             }
         }
     }
 }
 
-/* t += sign Y^T tau, over each column's structural rows. */
+/* t += sign Y^T tau over the structural nonzeros. */
 static void sg_add_target(double *t, const double *Y, const double *tau, double sign)
 {
-    int i, r;
-    for (i = 0; i < M; ++i) {
-        double v = 0.0;
-        for (r = sg_row_lo[i]; r < sg_row_hi[i]; ++r) {
-            v += Y[r + N * i] * tau[r];
+    int r, q, a;
+    for (r = 0; r < N; ++r) {
+        const double tr = sign * tau[r];
+        for (q = sg_run_start[r]; q < sg_run_start[r + 1]; ++q) {
+            for (a = sg_runs[2 * q]; a < sg_runs[2 * q + 1]; ++a) {
+                t[a] += Y[r + N * a] * tr;
+            }
         }
-        t[i] += sign * v;
     }
 }
 
@@ -413,23 +426,31 @@ static int sg_chol_solve(double *A, double *b)
 
 /* The work items of one candidate evaluation, R = M - 2 (>= 0) reflections: item 0 copies the stack's
  * Gram matrix and removes slot j's sample (a replacement), item 1 adds the pending sample, items 2..R+1
- * are the Householder reflections k = item - 2 of the candidate's tridiagonal reduction, item R + 2
- * bisects for lambda_min, item R + 3 for lambda_max and counts the rank.  Their costs in multiply-add
- * equivalents (the weights of a Gram update and of a bisection are instruction counts on the Cortex-M7
- * over those of a reflection's multiply-add): a Gram update N M^2 / 2, reflection k 2 (M - k - 1)^2, a
- * bisection BISECT_COST M. */
+ * are the Householder reflections k = item - 2 of the candidate's tridiagonal reduction, items R + 2 ..
+ * R + 1 + LMIN_ITEMS continue the bisection for lambda_min by up to LMIN_HALVINGS halvings each (it stops
+ * where sg_tridiag_eig stops: the same midpoints, the same result), the last item bisects for lambda_max
+ * and counts the rank.  Their costs in multiply-add equivalents (the weights of a Gram update and of a
+ * bisection are instruction counts on the Cortex-M7 over those of a reflection's multiply-add): a Gram
+ * update N M^2 / 4, reflection k 2 (M - k - 1)^2, a halving HALVING_COST M. */
 #define SG_REFLECTIONS (M > 2 ? M - 2 : 0)
-#define SG_ITEMS (SG_REFLECTIONS + 4)
-#define BISECT_COST 120L
+#define LMIN_ITEMS 4
+#define LMIN_HALVINGS ((200 + LMIN_ITEMS - 1) / LMIN_ITEMS)
+#define SG_LMIN0 (SG_REFLECTIONS + 2)
+#define SG_LMAX (SG_LMIN0 + LMIN_ITEMS)
+#define SG_ITEMS (SG_LMAX + 1)
+#define HALVING_COST 3L
 static long sg_item_cost(int item)
 {
     if (item <= 1) {
-        return (long)N * M * M / 2L;
+        return (long)N * M * M / 4L;
     }
     if (item <= SG_REFLECTIONS + 1) {
         return 2L * (long)(M - item + 1) * (long)(M - item + 1);
     }
-    return BISECT_COST * M;
+    if (item < SG_LMAX) { /* lambda_min of a Gram matrix takes most of the halvings: its scale is small */
+        return HALVING_COST * LMIN_HALVINGS * M;
+    }
+    return HALVING_COST * 60L * M;
 }
 
 /* First work item of part c of split (c = split: SG_ITEMS): the first item whose preceding items cost
@@ -532,6 +553,48 @@ static void sg_tri_upper(const double *T, double *d, double *e, double *lmax, in
     *rank = M - sg_sturm_count(M, d, e, RANK_RTOL * (*lmax > 1e-300 ? *lmax : 1e-300), pivmin);
 }
 
+/* Up to LMIN_HALVINGS halvings of the bisection of sg_tridiag_eig for the smallest eigenvalue of (d, e),
+ * resumed from [*lo, *hi] (first: the same widened Gershgorin interval); returns 1 when its stopping rule
+ * holds (then lambda_min = (*lo + *hi) / 2, exactly sg_tridiag_eig's result). */
+static int sg_lmin_halvings(const double *d, const double *e, int first, double *lo, double *hi)
+{
+    double scale = 0.0, pivmin;
+    int i, it;
+    if (first) {
+        *lo = d[0];
+        *hi = d[0];
+    }
+    for (i = 0; i < M; ++i) {
+        double rad = (i > 0 ? fabs(e[i - 1]) : 0.0) + (i + 1 < M ? fabs(e[i]) : 0.0);
+        if (first && d[i] - rad < *lo) {
+            *lo = d[i] - rad;
+        }
+        if (first && d[i] + rad > *hi) {
+            *hi = d[i] + rad;
+        }
+        if (fabs(d[i]) + rad > scale) {
+            scale = fabs(d[i]) + rad;
+        }
+    }
+    pivmin = 1e-300 + 1e-290 * scale;
+    if (first) {
+        *lo -= 1e-15 * scale + 1e-300;
+        *hi += 1e-15 * scale + 1e-300;
+    }
+    for (it = 0; it < LMIN_HALVINGS; ++it) {
+        const double mid = 0.5 * (*lo + *hi);
+        if (*hi - *lo <= 4.0 * 2.220446049250313e-16 * (fabs(*lo) > fabs(*hi) ? fabs(*lo) : fabs(*hi)) + pivmin) {
+            return 1;
+        }
+        if (sg_sturm_count(M, d, e, mid, pivmin) > 0) {
+            *hi = mid;
+        } else {
+            *lo = mid;
+        }
+    }
+    return 0;
+}
+
 /* The parameter box theta_min <= theta_hat <= theta_max (step 4 of cl_blf.py). */
 /* Projection of x (n entries) onto the box lo <= x <= hi, entrywise: for a diagonal adaptation gain Gamma
  * the Gamma^-1-weighted projection onto a box is this clipping.  lo and hi hold n bounds
@@ -602,7 +665,7 @@ static int sg_stack_advance(const blf_cl_2dof_params_t *p, const blf_cl_2dof_sta
     double tie = 0.0, best = -HUGE_VAL;
     const int append = s->stack_count < p->P;
     const int end = append ? s->stack_count + 1 : p->P;
-    int j, done, slot = -1;
+    int j, done, item, slot = -1;
     if (!w->pend_active) {
         double nrm = sg_fro(w->Yf, 0, NM);
         if (!(nrm > p->Yf_min) || !(nrm > 1e-300)) {
@@ -625,20 +688,24 @@ static int sg_stack_advance(const blf_cl_2dof_params_t *p, const blf_cl_2dof_sta
         if (i0 == 0 && i1 > 0) { /* item 0: the stack's Gram matrix without slot j (replacement) */
             (void)memcpy(w->tmp, s->gram, sizeof(w->tmp));
             if (!append) {
-                sg_add_gram(w->tmp, s->stack_Y[j], -1.0, 1);
+                sg_add_gram(w->tmp, s->stack_Y[j], -1.0, 0, w->v);
             }
         }
         if (i0 <= 1 && 1 < i1) { /* item 1: ... with the pending sample */
-            sg_add_gram(w->tmp, w->pend_Y, 1.0, 1);
+            sg_add_gram(w->tmp, w->pend_Y, 1.0, 1, w->v);
         }
         if (k0 < k1) {
             sg_tridiag_part(w->tmp, k0, k1, w->v, w->pv);
         }
-        if (i0 <= SG_REFLECTIONS + 2 && SG_REFLECTIONS + 2 < i1) {
-            (void)sg_tri_read(w->tmp, w->d, w->e);
-            w->cand[j] = sg_tridiag_eig(M, w->d, w->e, 0);
+        for (item = i0 > SG_LMIN0 ? i0 : SG_LMIN0; item < i1 && item < SG_LMAX; ++item) {
+            /* lambda_min: its interval in cand[j], cand_lmax[j], cand_rank[j] = 1 once found */
+            if (item == SG_LMIN0 || !w->cand_rank[j]) {
+                (void)sg_tri_read(w->tmp, w->d, w->e);
+                w->cand_rank[j] = sg_lmin_halvings(w->d, w->e, item == SG_LMIN0, &w->cand[j], &w->cand_lmax[j]);
+            }
         }
-        if (i0 <= SG_REFLECTIONS + 3 && SG_REFLECTIONS + 3 < i1) {
+        if (i0 <= SG_LMAX && SG_LMAX < i1) {
+            w->cand[j] = 0.5 * (w->cand[j] + w->cand_lmax[j]);
             sg_tri_upper(w->tmp, w->d, w->e, &w->cand_lmax[j], &w->cand_rank[j]);
         }
         if (c + 1 < p->stack_split) {
@@ -752,10 +819,10 @@ int blf_cl_2dof_step(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s,
         (void)memcpy(w->gram, s->gram, sizeof(w->gram));
         (void)memcpy(w->target, s->target, sizeof(w->target));
         if (slot < s->stack_count) { /* replacement: remove the old sample's contribution */
-            sg_add_gram(w->gram, s->stack_Y[slot], -1.0, 1);
+            sg_add_gram(w->gram, s->stack_Y[slot], -1.0, 0, w->v);
             sg_add_target(w->target, s->stack_Y[slot], s->stack_tau[slot], -1.0);
         }
-        sg_add_gram(w->gram, dY, 1.0, 1);
+        sg_add_gram(w->gram, dY, 1.0, 1, w->v);
         sg_add_target(w->target, dY, dT, 1.0);
     }
 
@@ -788,7 +855,7 @@ int blf_cl_2dof_step(const blf_cl_2dof_params_t *p, blf_cl_2dof_state_t *s,
             w->A[i + M * j] = p->kh * gram[i + M * j];
         }
     }
-    sg_add_gram(w->A, w->Yf, p->kt, 0);
+    sg_add_gram(w->A, w->Yf, p->kt, 0, w->v);
     for (j = 0; j < M; ++j) {
         for (i = 0; i <= j; ++i) {
             w->A[i + M * j] *= h;
