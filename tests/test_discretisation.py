@@ -156,7 +156,8 @@ def test_history_stack_time_slicing_gives_the_same_decision():
 def test_history_stack_split_candidates_give_the_same_decision():
     """stack_split cuts each candidate evaluation into parts, stack_evals counts parts per step: the decision
     comes after ceil(P split / evals) steps, the same slot as decided at once, the same committed spectrum;
-    an append takes ceil(split / evals) steps."""
+    an accepted sample is committed split - 1 parts (the factorization of its update-law matrix) later, an
+    append after ceil((2 split - 1) / evals) steps."""
     rng = np.random.default_rng(7)
     n, m, P, split, evals = 2, 5, 7, 3, 2
     st = HistoryStack(14, n, m)
@@ -166,7 +167,7 @@ def test_history_stack_split_candidates_give_the_same_decision():
         while d is None:
             d = st.advance(Y, t, P, 0.1, 1e-6, evals, split)
             steps += 1
-        assert steps == 2 and d[0] == j                     # ceil(3 / 2)
+        assert steps == 3 and d[0] == j                     # ceil((3 + 2) / 2)
         st.commit(*d)
     assert st.rank == m
     decided = 0
@@ -180,7 +181,7 @@ def test_history_stack_split_candidates_give_the_same_decision():
             steps += 1
             if not st.pend_active:
                 break
-        assert steps == 11                                  # ceil(7 * 3 / 2)
+        assert steps == (11 if d is None else 12)           # ceil(7 * 3 / 2), ceil((7 * 3 + 2) / 2)
         assert (d is None) == (d_once is None)
         if d is not None:
             decided += 1

@@ -363,7 +363,11 @@ class HistoryStack:
     meanwhile are not considered (Algorithm 1 on a subsampled stream).  An append (fewer than P samples
     stored) is one candidate, slot ``count`` with nothing removed, so its spectrum comes out of the same
     evaluation; a full stack has P candidates.  With ``split = 1`` and ``evals >= P`` the decision is made
-    in the step the sample arrives, exactly as printed.  The Gram matrix sum_j Yf_j^T Yf_j and
+    in the step the sample arrives, exactly as printed.  A decision for a slot is followed by ``split - 1``
+    parts (in C: forming the new Gram matrix and factorizing Gamma^-1 + h kh gram = U'U for the update
+    law, column ranges of equal multiply-add counts, ``sg_fact_point``; with ``split = 1`` in the
+    decision's part); the sample is committed after the last of them (the update law uses the previous
+    stack and its factor until then).  The Gram matrix sum_j Yf_j^T Yf_j and
     sum_j Yf_j^T tau_fj are updated by the rank-n change of each commit (not recomputed: O(n m^2) instead
     of O(P n m^2)); the committed Gram matrix's spectrum (lambda_min, lambda_max, rank) is the one computed
     for its candidate -- the same matrix, built by the same operations in C -- so a commit costs no
@@ -389,6 +393,7 @@ class HistoryStack:
         self.pend_T = np.zeros(n)
         self.pend_next = 0
         self.pend_part = 0
+        self.pend_slot = -1        # the decided slot whose update-law factor is being built
         self.decided = -1          # the slot whose candidate the last completed decision evaluated
         self.cand = np.zeros(capacity)
         self.cand_lmax = np.zeros(capacity)
@@ -415,13 +420,17 @@ class HistoryStack:
         if not self.pend_active:
             if not self.novel(Yf, eps, Yf_min):
                 return None
-            self.pend_active, self.pend_part = True, 0
+            self.pend_active, self.pend_part, self.pend_slot = True, 0, -1
             self.pend_next = self.count if self.count < P else 0
             self.pend_Y, self.pend_T = Yf.copy(), tauf.copy()
         append = self.count < P
         end = self.count + 1 if append else P
+        fparts = split - 1
         for _ in range(evals):
-            if self.pend_next >= end:
+            if self.pend_slot >= 0:             # a part of the factorization (done in C; no numbers here)
+                self.pend_part += 1
+                if self.pend_part < fparts:
+                    continue
                 break
             if self.pend_part + 1 < split:      # a part of the reduction (done in C; no numbers here)
                 self.pend_part += 1
@@ -429,17 +438,24 @@ class HistoryStack:
             j = self.pend_next
             self.cand[j], self.cand_lmax[j], self.cand_rank[j] = spectrum(self.candidate(j, P))
             self.pend_next, self.pend_part = j + 1, 0
-        if self.pend_next < end:
+            if self.pend_next < end:
+                continue
+            if append:                          # the decision
+                self.pend_slot = self.count
+            else:
+                tie = TIE_RTOL * np.trace(self.gram)
+                best = self.cand[:P].max()
+                if not best >= self.lmin - tie:
+                    self.pend_active = False
+                    return None
+                self.pend_slot = int(np.flatnonzero(self.cand[:P] >= best - tie)[0])
+            if fparts == 0:                     # stack_split = 1: factorized in the decision's part
+                break
+        if self.pend_slot < 0 or self.pend_part < fparts:
             return None
-        self.pend_active = False
-        if append:
-            self.decided = self.count
-            return self.count, self.pend_Y, self.pend_T
-        tie = TIE_RTOL * np.trace(self.gram)
-        best = self.cand[:P].max()
-        slot = int(np.flatnonzero(self.cand[:P] >= best - tie)[0])
+        slot, self.pend_slot, self.pend_part, self.pend_active = self.pend_slot, -1, 0, False
         self.decided = slot
-        return (slot, self.pend_Y, self.pend_T) if best >= self.lmin - tie else None
+        return slot, self.pend_Y, self.pend_T
 
     def commit(self, slot: int, Yf: np.ndarray, tauf: np.ndarray) -> None:
         """Store the decided sample; the new Gram matrix is the candidate evaluated for ``slot``, so its
@@ -485,6 +501,7 @@ class ClBlfState:
     fb0: float = 0.0
     fb1: float = 0.0
     proj_count: int = 0
+    chol: np.ndarray = None     # U, U'U = Gamma^-1 + h kh gram (built when a sample is committed)
     extra: dict = field(default_factory=dict)
 
     # log signals (same names as in C)
@@ -527,6 +544,7 @@ class ClBlfRuntime:
         s.tauf, s.tau_prev, s.u_last = np.zeros(n), np.zeros(n), np.zeros(n)
         s.e1, s.e2 = np.zeros(n), np.zeros(n)
         s.stack = HistoryStack(self.method.P_max, n, m)
+        s.chol = np.diag(np.sqrt(1.0 / v["Gamma"]))
         a = np.exp(-h / kf)
         r = kf / h * (1.0 - a)
         s.fa, s.fb0, s.fb1 = a, r - a, 1.0 - r
@@ -559,22 +577,31 @@ class ClBlfRuntime:
         stack = s.stack.copy()
         decision = stack.advance(Yf, tauf, P, scalar(v, "eps"), scalar(v, "Yf_min"), int(scalar(v, "stack_evals")),
                                  int(scalar(v, "stack_split")))
+        h, kt, kh = scalar(v, "control_period"), scalar(v, "kt"), scalar(v, "kh")
+        chol = s.chol
         if decision is not None:
             stack.commit(*decision)
+            # C: factorized in stack_split - 1 parts after the decision (HistoryStack.advance)
+            try:
+                chol = np.linalg.cholesky(np.diag(1.0 / v["Gamma"]) + (h * kh) * stack.gram).T
+            except np.linalg.LinAlgError:
+                return status.NUMERIC, s.u_last.copy()
         X, e1k, e2, tau_fb, V1 = (np.asarray(o, float) for o in self.f_terms(
             q, qd, ref, v["k1"], v["k2"], v["ka"], v["kb"], scalar(v, "pinv_delta"), scalar(v, "cross_term")))
         e1k, e2, tau_fb = e1k.reshape(-1), e2.reshape(-1), tau_fb.reshape(-1)
-        # The update law sees the stack including a sample Algorithm 1 accepts in this step.
-        h, kt, kh = scalar(v, "control_period"), scalar(v, "kt"), scalar(v, "kh")
-        A = kt * Yf.T @ Yf + kh * stack.gram
+        # The update law sees the stack including a sample Algorithm 1 accepts in this step:
+        # (Gamma^-1 + h kh gram + W'W) theta = rhs, W = sqrt(h kt) Yf, by the Woodbury identity with
+        # U'U = Gamma^-1 + h kh gram: Z = U'^-1 W', z = U'^-1 rhs, theta = U^-1 (z - Z (I + Z'Z)^-1 Z'z).
         c = kt * Yf.T @ tauf + kh * stack.target - X.T @ e2
-        lhs = np.diag(1.0 / v["Gamma"]) + h * A
         rhs = s.theta_hat / v["Gamma"] + h * c
+        Z = np.linalg.solve(chol.T, np.sqrt(h * kt) * Yf.T)
+        z = np.linalg.solve(chol.T, rhs)
         try:
-            Lc = np.linalg.cholesky(lhs)
+            Sc = np.linalg.cholesky(np.eye(n) + Z.T @ Z)
         except np.linalg.LinAlgError:
             return status.NUMERIC, s.u_last.copy()
-        theta = np.linalg.solve(Lc.T, np.linalg.solve(Lc, rhs))
+        y = np.linalg.solve(Sc.T, np.linalg.solve(Sc, Z.T @ z))
+        theta = np.linalg.solve(chol, z - Z @ y)
         theta, projected = guards.project_box(theta, v["theta_min"], v["theta_max"])   # step 4 (module doc)
         tau = X @ theta + tau_fb
         if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(theta))):
@@ -582,6 +609,7 @@ class ClBlfRuntime:
         tau, limited = guards.limit_command(v, tau)   # the torque filter sees the applied torque
         # commit
         s.stack = stack
+        s.chol = chol
         s.Y1f, s.Y2f, s.tauf, s.Yf = Y1f, Y2f, tauf, Yf
         s.Y1_prev, s.Y2_prev = Y1, Y2
         s.theta_hat = theta

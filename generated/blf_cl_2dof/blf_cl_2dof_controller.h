@@ -62,8 +62,11 @@ const double *arg[9];
     double Y1[10], Y2[10];           /* regressors (2.12), column-major n x m */
     double Y1f[10], Y2f[10], Yf[10], tauf[2];
     double X[10], e1[2], e2[2], tau_fb[2], V1;
-    double gram[25], target[5];       /* stack terms incl. this sample */
-    double A[25], rhs[5], tmp[25];  /* tmp: the candidate Gram matrix being reduced */
+    double target[5];                  /* stack term incl. this sample */
+    double A[25], rhs[5], tmp[25];  /* tmp: the candidate Gram matrix being reduced
+                                                 (or the new one), A: its update-law factor */
+    double Z[10], S[4], y[2];      /* Woodbury solve of the update law */
+    int pend_slot, u_lo, u_hi;               /* decided slot; factor columns computed in this step */
     double d[5], e[5], v[5], pv[5];  /* tridiagonal eigenvalue scratch */
     int pend_active, pend_next, pend_part;   /* pending Algorithm-1 decision (copy, see state) */
     double pend_Y[10], pend_tau[2], cand[14], cand_lmax[14];
@@ -87,7 +90,12 @@ typedef struct {
     double gram[25];                /* sum_j Yf_j^T Yf_j (updated by each commit) */
     double target[5];                  /* sum_j Yf_j^T tau_fj */
     int pend_active, pend_next;              /* a novel sample whose candidate slots are being evaluated */
-    int pend_part;                           /* parts of candidate pend_next done (stack_split > 1) */
+    int pend_part;                           /* parts of candidate pend_next done (stack_split > 1), or of
+                                                the factorization after a decision */
+    int pend_slot;                           /* the decided slot being factorized (-1: evaluating) */
+    double chol[2][25];             /* U'U = Gamma^-1 + h kh gram (upper, column-major): current
+                                                chol[chol_cur], the one being built for pend_slot */
+    int chol_cur;
     double pend_G[25];              /* ... and its partly reduced Gram matrix (pend_part > 0) */
     double pend_Y[10], pend_tau[2];
     double cand[14];                /* lambda_min with slot j replaced by the pending sample */

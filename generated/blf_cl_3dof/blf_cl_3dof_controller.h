@@ -64,8 +64,11 @@ const double *arg[9];
     double Y1[33], Y2[33];           /* regressors (2.12), column-major n x m */
     double Y1f[33], Y2f[33], Yf[33], tauf[3];
     double X[33], e1[3], e2[3], tau_fb[3], V1;
-    double gram[121], target[11];       /* stack terms incl. this sample */
-    double A[121], rhs[11], tmp[121];  /* tmp: the candidate Gram matrix being reduced */
+    double target[11];                  /* stack term incl. this sample */
+    double A[121], rhs[11], tmp[121];  /* tmp: the candidate Gram matrix being reduced
+                                                 (or the new one), A: its update-law factor */
+    double Z[33], S[9], y[3];      /* Woodbury solve of the update law */
+    int pend_slot, u_lo, u_hi;               /* decided slot; factor columns computed in this step */
     double d[11], e[11], v[11], pv[11];  /* tridiagonal eigenvalue scratch */
     int pend_active, pend_next, pend_part;   /* pending Algorithm-1 decision (copy, see state) */
     double pend_Y[33], pend_tau[3], cand[30], cand_lmax[30];
@@ -89,7 +92,12 @@ typedef struct {
     double gram[121];                /* sum_j Yf_j^T Yf_j (updated by each commit) */
     double target[11];                  /* sum_j Yf_j^T tau_fj */
     int pend_active, pend_next;              /* a novel sample whose candidate slots are being evaluated */
-    int pend_part;                           /* parts of candidate pend_next done (stack_split > 1) */
+    int pend_part;                           /* parts of candidate pend_next done (stack_split > 1), or of
+                                                the factorization after a decision */
+    int pend_slot;                           /* the decided slot being factorized (-1: evaluating) */
+    double chol[2][121];             /* U'U = Gamma^-1 + h kh gram (upper, column-major): current
+                                                chol[chol_cur], the one being built for pend_slot */
+    int chol_cur;
     double pend_G[121];              /* ... and its partly reduced Gram matrix (pend_part > 0) */
     double pend_Y[33], pend_tau[3];
     double cand[30];                /* lambda_min with slot j replaced by the pending sample */

@@ -379,25 +379,24 @@ static void sg_add_target(double *t, const double *Y, const double *tau, double 
     }
 }
 
-/* Solve A x = b for the symmetric positive definite A (M x M) by A = U'U with U upper triangular, built
- * column by column in A's upper triangle (every inner product runs down two contiguous columns); reads
- * only the upper triangle, overwrites it by U and b by x.  Returns 0, or -1 if A is not positive
- * definite. */
-static int sg_chol_solve(double *A, double *b)
+/* Columns j0 <= j < j1 of U, U'U = B = Gamma^-1 + hkh G with U upper triangular (column-major, column j
+ * holds U(0..j, j); columns < j0 done already in U), G symmetric (upper triangle read): every inner
+ * product runs down two contiguous columns.  Returns 0, or -1 if B is not positive definite. */
+static int sg_chol_cols(double *U, int j0, int j1, const double *G, const double *Gamma, double hkh)
 {
     int i, j, k;
-    for (j = 0; j < M; ++j) {
-        double *uj = A + M * j;
+    for (j = j0; j < j1; ++j) {
+        double *uj = U + M * j;
         double d;
         for (i = 0; i < j; ++i) {
-            const double *ui = A + M * i;
-            double v = uj[i];
+            const double *ui = U + M * i;
+            double v = hkh * G[i + M * j];
             for (k = 0; k < i; ++k) {
                 v -= ui[k] * uj[k];
             }
             uj[i] = v / ui[i];
         }
-        d = uj[j];
+        d = 1.0 / Gamma[j] + hkh * G[j + M * j];
         for (k = 0; k < j; ++k) {
             d -= uj[k] * uj[k];
         }
@@ -406,22 +405,125 @@ static int sg_chol_solve(double *A, double *b)
         }
         uj[j] = sqrt(d);
     }
-    for (i = 0; i < M; ++i) { /* forward: U' y = b, column i of U holds row i of U' */
-        const double *ui = A + M * i;
+    return 0;
+}
+
+/* b := U'^-1 b for the upper triangular U (column-major), b zero before entry lo (so is the result). */
+static void sg_forward(const double *U, double *b, int lo)
+{
+    int i, k;
+    for (i = lo; i < M; ++i) { /* column i of U holds row i of U' */
+        const double *ui = U + M * i;
         double v = b[i];
-        for (k = 0; k < i; ++k) {
+        for (k = lo; k < i; ++k) {
             v -= ui[k] * b[k];
         }
         b[i] = v / ui[i];
     }
-    for (i = M - 1; i >= 0; --i) { /* backward: U x = y, by columns */
-        const double *ui = A + M * i;
+}
+
+/* Solve (U'U + W'W) x = b, W = sw Yf (N x M, row r structurally zero before column sg_runs[2
+ * sg_run_start[r]]), by the Woodbury identity: Z = U'^-1 W', z = U'^-1 b, S = I + Z'Z (N x N),
+ * x = U^-1 (z - Z S^-1 Z' z).  Overwrites b by x; Z: scratch (M N), S: scratch (N N), y: scratch (N).
+ * Returns 0, or -1 if S is not positive definite (not for finite data: its eigenvalues are >= 1). */
+static int sg_woodbury_solve(const double *U, const double *Yf, double sw, double *b, double *Z, double *S,
+                             double *y)
+{
+    int i, k, r, c, lo[N];
+    for (r = 0; r < N; ++r) {
+        double *zr = Z + M * r;
+        lo[r] = sg_run_start[r] < sg_run_start[r + 1] ? sg_runs[2 * sg_run_start[r]] : M;
+        for (i = 0; i < M; ++i) {
+            zr[i] = i < lo[r] ? 0.0 : sw * Yf[r + N * i];
+        }
+        sg_forward(U, zr, lo[r]);
+    }
+    sg_forward(U, b, 0);
+    for (c = 0; c < N; ++c) { /* S = I + Z'Z (lower triangle, column-major N x N), y = Z'z */
+        const double *zc = Z + M * c;
+        double v = 0.0;
+        for (r = c; r < N; ++r) {
+            const double *zr = Z + M * r;
+            double g = r == c ? 1.0 : 0.0;
+            for (i = lo[r] > lo[c] ? lo[r] : lo[c]; i < M; ++i) {
+                g += zr[i] * zc[i];
+            }
+            S[r + N * c] = g;
+        }
+        for (i = lo[c]; i < M; ++i) {
+            v += zc[i] * b[i];
+        }
+        y[c] = v;
+    }
+    for (c = 0; c < N; ++c) { /* S = L L' in place (lower triangle) */
+        double d = S[c + N * c];
+        for (k = 0; k < c; ++k) {
+            d -= S[c + N * k] * S[c + N * k];
+        }
+        if (!(d > 0.0)) {
+            return -1;
+        }
+        d = sqrt(d);
+        S[c + N * c] = d;
+        for (r = c + 1; r < N; ++r) {
+            double v = S[r + N * c];
+            for (k = 0; k < c; ++k) {
+                v -= S[r + N * k] * S[c + N * k];
+            }
+            S[r + N * c] = v / d;
+        }
+    }
+    for (c = 0; c < N; ++c) { /* y := L^-1 y */
+        double v = y[c];
+        for (k = 0; k < c; ++k) {
+            v -= S[c + N * k] * y[k];
+        }
+        y[c] = v / S[c + N * c];
+    }
+    for (c = N - 1; c >= 0; --c) { /* y := L'^-1 y */
+        double v = y[c];
+        for (k = c + 1; k < N; ++k) {
+            v -= S[k + N * c] * y[k];
+        }
+        y[c] = v / S[c + N * c];
+    }
+    for (r = 0; r < N; ++r) { /* z -= Z y */
+        const double *zr = Z + M * r;
+        for (i = lo[r]; i < M; ++i) {
+            b[i] -= zr[i] * y[r];
+        }
+    }
+    for (i = M - 1; i >= 0; --i) { /* backward: U x = z, by columns */
+        const double *ui = U + M * i;
         b[i] /= ui[i];
         for (k = 0; k < i; ++k) {
             b[k] -= ui[k] * b[i];
         }
     }
     return 0;
+}
+
+/* The work items of the factorization that follows a decision for slot l: item 0 forms the new Gram
+ * matrix (the candidate of slot l, operation for operation: gram [- Y_l'Y_l] + Y'Y), item 1 + j column j
+ * of its factor U, U'U = Gamma^-1 + h kh gram.  Costs in multiply-add equivalents: N M^2 / 2 and
+ * (j + 1)^2 / 2 + 8 (a column's division and square root). */
+static long sg_fact_cost(int item)
+{
+    return item == 0 ? (long)N * M * M / 2L : (long)item * (long)item / 2L + 8L;
+}
+
+/* First item of part c of parts (c = parts: M + 1), as sg_split_point. */
+static int sg_fact_point(int c, int parts)
+{
+    long total = 0, cum = 0;
+    int i;
+    for (i = 0; i <= M; ++i) {
+        total += sg_fact_cost(i);
+    }
+    for (i = 0; i <= M && cum * (long)parts < (long)c * total; ++i) {
+        cum += sg_fact_cost(i);
+    }
+    return i;
 }
 
 /* The work items of one candidate evaluation, R = M - 2 (>= 0) reflections: item 0 copies the stack's
@@ -642,7 +744,9 @@ int blf_cl_panda_init(const blf_cl_panda_params_t *p, blf_cl_panda_state_t *s)
     }
     for (i = 0; i < M; ++i) {
         s->theta_hat[i] = p->theta_hat0[i];
+        s->chol[0][i + M * i] = sqrt(1.0 / p->Gamma[i]); /* U'U = Gamma^-1: the empty stack */
     }
+    s->pend_slot = -1;
     /* first-order-hold discretisation of 1/(k s + 1) at period h */
     a = exp(-p->control_period / p->k);
     r = p->k / p->control_period * (1.0 - a);
@@ -654,18 +758,51 @@ int blf_cl_panda_init(const blf_cl_panda_params_t *p, blf_cl_panda_state_t *s)
     return BLF_CL_PANDA_STATUS_OK;
 }
 
+/* Part c of the factorization after the decision for slot w->pend_slot (of parts, >= 1): forms the new
+ * Gram matrix in w->tmp (item 0) and columns of its factor in w->A; the columns done in earlier steps
+ * are in s->chol[1 - s->chol_cur] (copied into w->A first; this step's new ones are w->u_lo .. w->u_hi).
+ * Returns 0, or -1 if Gamma^-1 + h kh gram is not positive definite. */
+static int sg_fact_part(const blf_cl_panda_params_t *p, const blf_cl_panda_state_t *s, blf_cl_panda_work_t *w,
+                        int c, int parts)
+{
+    const int i0 = sg_fact_point(c, parts), i1 = sg_fact_point(c + 1, parts);
+    const int j0 = (i0 > 1 ? i0 : 1) - 1, j1 = i1 - 1;
+    const int slot = w->pend_slot;
+    if (i0 == 0 && i1 > 0) {
+        (void)memcpy(w->tmp, s->gram, sizeof(w->tmp));
+        if (slot < s->stack_count) {
+            sg_add_gram(w->tmp, s->stack_Y[slot], -1.0, 0, w->v);
+        }
+        sg_add_gram(w->tmp, w->pend_Y, 1.0, 1, w->v);
+    }
+    if (j0 >= j1) {
+        return 0;
+    }
+    if (w->u_hi < j0) { /* the columns of earlier steps */
+        (void)memcpy(w->A + M * w->u_hi, s->chol[1 - s->chol_cur] + M * w->u_hi,
+                     sizeof(double) * (size_t)(M * (j0 - w->u_hi)));
+        w->u_lo = j0;
+    }
+    w->u_hi = j1;
+    return sg_chol_cols(w->A, j0, j1, w->tmp, p->Gamma, p->control_period * p->kh);
+}
+
 /* Algorithm 1, one step (see HistoryStack.advance in cl_blf.py): works on the pending copy in w
- * and returns the slot to commit (sample in *dY, *dT) or -1. The state s is not modified.  A candidate
+ * and returns the slot to commit (sample in *dY, *dT, its Gram matrix in w->tmp, the factor of
+ * Gamma^-1 + h kh gram in w->A), -1 or -2 (numeric failure). The state s is not modified.  A candidate
  * evaluation is cut into stack_split parts (part 0 forms the candidate Gram matrix in w->tmp, the parts
- * share its Householder reduction, the last one takes the spectrum); at most stack_evals parts run per
- * step.  An append (stack_count < P) is the single candidate slot stack_count. */
+ * share its Householder reduction, the last ones take the spectrum); a decision for a slot is followed
+ * by stack_split - 1 parts factorizing the new Gram matrix's update-law matrix (with stack_split = 1:
+ * in the decision's part); at most stack_evals parts run per step.  An append (stack_count < P) is the
+ * single candidate slot stack_count. */
 static int sg_stack_advance(const blf_cl_panda_params_t *p, const blf_cl_panda_state_t *s, blf_cl_panda_work_t *w,
                             const double **dY, const double **dT)
 {
     double tie = 0.0, best = -HUGE_VAL;
     const int append = s->stack_count < p->P;
     const int end = append ? s->stack_count + 1 : p->P;
-    int j, done, item, slot = -1;
+    const int fparts = p->stack_split - 1;
+    int j, done, item;
     if (!w->pend_active) {
         double nrm = sg_fro(w->Yf, 0, NM);
         if (!(nrm > p->Yf_min) || !(nrm > 1e-300)) {
@@ -677,13 +814,27 @@ static int sg_stack_advance(const blf_cl_panda_params_t *p, const blf_cl_panda_s
         w->pend_active = 1;
         w->pend_next = append ? s->stack_count : 0;
         w->pend_part = 0;
+        w->pend_slot = -1;
         (void)memcpy(w->pend_Y, w->Yf, sizeof(w->pend_Y));
         (void)memcpy(w->pend_tau, w->tauf, sizeof(w->pend_tau));
     }
-    for (done = 0; done < p->stack_evals && w->pend_next < end; ++done) {
-        const int c = w->pend_part;
-        const int i0 = sg_split_point(c, p->stack_split), i1 = sg_split_point(c + 1, p->stack_split);
-        const int k0 = (i0 > 2 ? i0 : 2) - 2, k1 = (i1 < SG_REFLECTIONS + 2 ? i1 : SG_REFLECTIONS + 2) - 2;
+    for (done = 0; done < p->stack_evals; ++done) {
+        int c, i0, i1, k0, k1;
+        if (w->pend_slot >= 0) { /* a factorization part */
+            if (sg_fact_part(p, s, w, w->pend_part, fparts) != 0) {
+                return -2;
+            }
+            w->pend_part += 1;
+            if (w->pend_part < fparts) {
+                continue;
+            }
+            break;
+        }
+        c = w->pend_part;
+        i0 = sg_split_point(c, p->stack_split);
+        i1 = sg_split_point(c + 1, p->stack_split);
+        k0 = (i0 > 2 ? i0 : 2) - 2;
+        k1 = (i1 < SG_REFLECTIONS + 2 ? i1 : SG_REFLECTIONS + 2) - 2;
         j = w->pend_next;
         if (i0 == 0 && i1 > 0) { /* item 0: the stack's Gram matrix without slot j (replacement) */
             (void)memcpy(w->tmp, s->gram, sizeof(w->tmp));
@@ -714,38 +865,55 @@ static int sg_stack_advance(const blf_cl_panda_params_t *p, const blf_cl_panda_s
         }
         w->pend_next = j + 1;
         w->pend_part = 0;
-    }
-    if (w->pend_next < end) {
-        return -1;
-    }
-    if (append) {
-        w->pend_active = 0;
-        *dY = w->pend_Y;
-        *dT = w->pend_tau;
-        return s->stack_count;
-    }
-    w->pend_active = 0;
-    for (j = 0; j < M; ++j) {
-        tie += s->gram[j + M * j];
-    }
-    tie *= TIE_RTOL;
-    for (j = 0; j < p->P; ++j) {
-        if (w->cand[j] > best) {
-            best = w->cand[j];
+        if (w->pend_next < end) {
+            continue;
         }
-    }
-    for (j = 0; j < p->P; ++j) { /* first slot within the tie band of the maximum */
-        if (w->cand[j] >= best - tie) {
-            slot = j;
+        /* the decision */
+        if (append) {
+            w->pend_slot = s->stack_count;
+        } else {
+            for (j = 0; j < M; ++j) {
+                tie += s->gram[j + M * j];
+            }
+            tie *= TIE_RTOL;
+            for (j = 0; j < p->P; ++j) {
+                if (w->cand[j] > best) {
+                    best = w->cand[j];
+                }
+            }
+            if (!(best >= s->stack_lmin - tie)) {
+                w->pend_active = 0;
+                return -1;
+            }
+            for (j = 0; j < p->P; ++j) { /* first slot within the tie band of the maximum */
+                if (w->cand[j] >= best - tie) {
+                    w->pend_slot = j;
+                    break;
+                }
+            }
+        }
+        if (fparts == 0) { /* stack_split = 1: the factorization in the decision's part */
+            if (sg_fact_part(p, s, w, 0, 1) != 0) {
+                return -2;
+            }
             break;
         }
     }
-    if (!(best >= s->stack_lmin - tie)) {
+    if (w->pend_slot < 0 || w->pend_part < fparts) {
         return -1;
     }
+    if (w->u_hi < M) { /* no column in this step (the last parts can be empty): all from earlier steps */
+        (void)memcpy(w->A, s->chol[1 - s->chol_cur], sizeof(w->A));
+        w->u_lo = M;
+        w->u_hi = M;
+    }
+    j = w->pend_slot;
+    w->pend_active = 0;
+    w->pend_part = 0;
+    w->pend_slot = -1;
     *dY = w->pend_Y;
     *dT = w->pend_tau;
-    return slot;
+    return j;
 }
 
 int blf_cl_panda_step(const blf_cl_panda_params_t *p, blf_cl_panda_state_t *s,
@@ -756,7 +924,7 @@ int blf_cl_panda_step(const blf_cl_panda_params_t *p, blf_cl_panda_state_t *s,
     const double *q = meas, *qd = meas + N;
     const double h = p->control_period;
     const double cross_term = (double)p->cross_term;
-    const double *dY = NULL, *dT = NULL, *gram, *target;
+    const double *dY = NULL, *dT = NULL, *target;
     int i, j, slot;
     bool limited, projected;
 
@@ -802,11 +970,14 @@ int blf_cl_panda_step(const blf_cl_panda_params_t *p, blf_cl_panda_state_t *s,
         w->Yf[i] = (w->Y1[i] - w->Y1f[i]) / p->k + w->Y2f[i];
     }
 
-    /* 2. history stack, Algorithm 1 (time-sliced decision; committed below) */
+    /* 2. history stack, Algorithm 1 (time-sliced decision and factorization; committed below) */
     w->pend_active = s->pend_active;
     w->pend_next = s->pend_next;
     w->pend_part = s->pend_part;
-    if (s->pend_part > 0) { /* a candidate's reduction in progress (stack_split > 1) */
+    w->pend_slot = s->pend_slot;
+    w->u_lo = 0;
+    w->u_hi = 0;
+    if (s->pend_part > 0) { /* a candidate's reduction or the new Gram matrix (stack_split > 1) */
         (void)memcpy(w->tmp, s->pend_G, sizeof(w->tmp));
     }
     (void)memcpy(w->pend_Y, s->pend_Y, sizeof(w->pend_Y));
@@ -815,14 +986,14 @@ int blf_cl_panda_step(const blf_cl_panda_params_t *p, blf_cl_panda_state_t *s,
     (void)memcpy(w->cand_lmax, s->cand_lmax, sizeof(w->cand_lmax));
     (void)memcpy(w->cand_rank, s->cand_rank, sizeof(w->cand_rank));
     slot = sg_stack_advance(p, s, w, &dY, &dT);
-    if (slot >= 0) { /* the stack terms with this step's commit, in the order its candidate was formed */
-        (void)memcpy(w->gram, s->gram, sizeof(w->gram));
+    if (slot < -1) {
+        return BLF_CL_PANDA_STATUS_NUMERIC_FAILURE;
+    }
+    if (slot >= 0) { /* the stack terms with this step's commit (its Gram matrix is w->tmp) */
         (void)memcpy(w->target, s->target, sizeof(w->target));
         if (slot < s->stack_count) { /* replacement: remove the old sample's contribution */
-            sg_add_gram(w->gram, s->stack_Y[slot], -1.0, 0, w->v);
             sg_add_target(w->target, s->stack_Y[slot], s->stack_tau[slot], -1.0);
         }
-        sg_add_gram(w->gram, dY, 1.0, 1, w->v);
         sg_add_target(w->target, dY, dT, 1.0);
     }
 
@@ -847,20 +1018,10 @@ int blf_cl_panda_step(const blf_cl_panda_params_t *p, blf_cl_panda_state_t *s,
 
     /* 4. update law (2.41) by backward Euler:
      *    (Gamma^-1 + h A) theta+ = Gamma^-1 theta + h c,  A = kt Yf'Yf + kh sum Yf_j'Yf_j,
-     *    c = kt Yf' tauf + kh sum Yf_j' tau_fj - X' e2 */
-    gram = slot >= 0 ? w->gram : s->gram;
+     *    c = kt Yf' tauf + kh sum Yf_j' tau_fj - X' e2,
+     *    solved with the factor U'U = Gamma^-1 + h kh sum Yf_j'Yf_j of the stack (built when a sample is
+     *    committed) and the rank-N term h kt Yf'Yf by the Woodbury identity */
     target = slot >= 0 ? w->target : s->target;
-    for (j = 0; j < M; ++j) { /* upper triangle: all sg_chol_solve reads */
-        for (i = 0; i <= j; ++i) {
-            w->A[i + M * j] = p->kh * gram[i + M * j];
-        }
-    }
-    sg_add_gram(w->A, w->Yf, p->kt, 0, w->v);
-    for (j = 0; j < M; ++j) {
-        for (i = 0; i <= j; ++i) {
-            w->A[i + M * j] *= h;
-        }
-    }
     for (i = 0; i < M; ++i) {
         double c = 0.0;
         int r;
@@ -868,10 +1029,10 @@ int blf_cl_panda_step(const blf_cl_panda_params_t *p, blf_cl_panda_state_t *s,
             c += p->kt * w->Yf[r + N * i] * w->tauf[r] - w->X[r + N * i] * w->e2[r];
         }
         c += p->kh * target[i];
-        w->A[i + M * i] += 1.0 / p->Gamma[i];
         w->rhs[i] = s->theta_hat[i] / p->Gamma[i] + h * c;
     }
-    if (sg_chol_solve(w->A, w->rhs) != 0) {
+    if (sg_woodbury_solve(slot >= 0 ? w->A : s->chol[s->chol_cur], w->Yf, sqrt(h * p->kt), w->rhs, w->Z, w->S,
+                          w->y) != 0) {
         return BLF_CL_PANDA_STATUS_NUMERIC_FAILURE;
     }
 
@@ -900,7 +1061,7 @@ int blf_cl_panda_step(const blf_cl_panda_params_t *p, blf_cl_panda_state_t *s,
         if (slot + 1 > s->stack_count) {
             s->stack_count = slot + 1;
         }
-        (void)memcpy(s->gram, w->gram, sizeof(w->gram));
+        (void)memcpy(s->gram, w->tmp, sizeof(w->tmp));
         (void)memcpy(s->target, w->target, sizeof(w->target));
         /* the new Gram matrix is, operation for operation, the candidate matrix Algorithm 1 reduced for
          * this slot (gram [- Y_slot'Y_slot] + Y'Y, same order): reuse its spectrum, no O(m^3) here */
@@ -908,9 +1069,17 @@ int blf_cl_panda_step(const blf_cl_panda_params_t *p, blf_cl_panda_state_t *s,
         s->stack_lmax = w->cand_lmax[slot];
         s->stack_rank = w->cand_rank[slot];
     }
+    if (w->u_hi > w->u_lo) { /* factor columns of this step (complete and current with a commit) */
+        (void)memcpy(s->chol[1 - s->chol_cur] + M * w->u_lo, w->A + M * w->u_lo,
+                     sizeof(double) * (size_t)(M * (w->u_hi - w->u_lo)));
+    }
+    if (slot >= 0) {
+        s->chol_cur = 1 - s->chol_cur;
+    }
     s->pend_active = w->pend_active;
     s->pend_next = w->pend_next;
     s->pend_part = w->pend_part;
+    s->pend_slot = w->pend_slot;
     if (w->pend_part > 0) {
         (void)memcpy(s->pend_G, w->tmp, sizeof(s->pend_G));
     }

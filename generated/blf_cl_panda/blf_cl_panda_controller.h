@@ -62,8 +62,11 @@ const double *arg[9];
     double Y1[350], Y2[350];           /* regressors (2.12), column-major n x m */
     double Y1f[350], Y2f[350], Yf[350], tauf[7];
     double X[350], e1[7], e2[7], tau_fb[7], V1;
-    double gram[2500], target[50];       /* stack terms incl. this sample */
-    double A[2500], rhs[50], tmp[2500];  /* tmp: the candidate Gram matrix being reduced */
+    double target[50];                  /* stack term incl. this sample */
+    double A[2500], rhs[50], tmp[2500];  /* tmp: the candidate Gram matrix being reduced
+                                                 (or the new one), A: its update-law factor */
+    double Z[350], S[49], y[7];      /* Woodbury solve of the update law */
+    int pend_slot, u_lo, u_hi;               /* decided slot; factor columns computed in this step */
     double d[50], e[50], v[50], pv[50];  /* tridiagonal eigenvalue scratch */
     int pend_active, pend_next, pend_part;   /* pending Algorithm-1 decision (copy, see state) */
     double pend_Y[350], pend_tau[7], cand[100], cand_lmax[100];
@@ -87,7 +90,12 @@ typedef struct {
     double gram[2500];                /* sum_j Yf_j^T Yf_j (updated by each commit) */
     double target[50];                  /* sum_j Yf_j^T tau_fj */
     int pend_active, pend_next;              /* a novel sample whose candidate slots are being evaluated */
-    int pend_part;                           /* parts of candidate pend_next done (stack_split > 1) */
+    int pend_part;                           /* parts of candidate pend_next done (stack_split > 1), or of
+                                                the factorization after a decision */
+    int pend_slot;                           /* the decided slot being factorized (-1: evaluating) */
+    double chol[2][2500];             /* U'U = Gamma^-1 + h kh gram (upper, column-major): current
+                                                chol[chol_cur], the one being built for pend_slot */
+    int chol_cur;
     double pend_G[2500];              /* ... and its partly reduced Gram matrix (pend_part > 0) */
     double pend_Y[350], pend_tau[7];
     double cand[100];                /* lambda_min with slot j replaced by the pending sample */

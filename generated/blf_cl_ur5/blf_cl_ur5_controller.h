@@ -62,8 +62,11 @@ const double *arg[9];
     double Y1[252], Y2[252];           /* regressors (2.12), column-major n x m */
     double Y1f[252], Y2f[252], Yf[252], tauf[6];
     double X[252], e1[6], e2[6], tau_fb[6], V1;
-    double gram[1764], target[42];       /* stack terms incl. this sample */
-    double A[1764], rhs[42], tmp[1764];  /* tmp: the candidate Gram matrix being reduced */
+    double target[42];                  /* stack term incl. this sample */
+    double A[1764], rhs[42], tmp[1764];  /* tmp: the candidate Gram matrix being reduced
+                                                 (or the new one), A: its update-law factor */
+    double Z[252], S[36], y[6];      /* Woodbury solve of the update law */
+    int pend_slot, u_lo, u_hi;               /* decided slot; factor columns computed in this step */
     double d[42], e[42], v[42], pv[42];  /* tridiagonal eigenvalue scratch */
     int pend_active, pend_next, pend_part;   /* pending Algorithm-1 decision (copy, see state) */
     double pend_Y[252], pend_tau[6], cand[84], cand_lmax[84];
@@ -87,7 +90,12 @@ typedef struct {
     double gram[1764];                /* sum_j Yf_j^T Yf_j (updated by each commit) */
     double target[42];                  /* sum_j Yf_j^T tau_fj */
     int pend_active, pend_next;              /* a novel sample whose candidate slots are being evaluated */
-    int pend_part;                           /* parts of candidate pend_next done (stack_split > 1) */
+    int pend_part;                           /* parts of candidate pend_next done (stack_split > 1), or of
+                                                the factorization after a decision */
+    int pend_slot;                           /* the decided slot being factorized (-1: evaluating) */
+    double chol[2][1764];             /* U'U = Gamma^-1 + h kh gram (upper, column-major): current
+                                                chol[chol_cur], the one being built for pend_slot */
+    int chol_cur;
     double pend_G[1764];              /* ... and its partly reduced Gram matrix (pend_part > 0) */
     double pend_Y[252], pend_tau[6];
     double cand[84];                /* lambda_min with slot j replaced by the pending sample */
