@@ -131,9 +131,11 @@ def check_layout(model, target: targets.Target, precision: str = "double") -> di
 
 
 def build_firmware(model, target: str = "cortex-m7", precision: str = "double",
-                   defines: Mapping[str, int] | None = None, out: Path | None = None) -> tuple[Path, dict]:
+                   defines: Mapping[str, int] | None = None, out: Path | None = None,
+                   debug: bool = False) -> tuple[Path, dict]:
     """Render, compile and link the PIL firmware; returns the ELF and {"flash_bytes", "ram_bytes", "text",
-    "data", "bss", "stack_reserved_bytes", "layout"}.  ``defines``: test hooks of pil_config.h (-D)."""
+    "data", "bss", "stack_reserved_bytes", "layout"}.  ``defines``: test hooks of pil_config.h (-D);
+    ``debug``: with line information (-g, the same code; its own folder ``...-debug``, for profiling)."""
     t = targets.get(target)
     machine = machine_for(target)
     t.require_toolchain()
@@ -145,6 +147,8 @@ def build_firmware(model, target: str = "cortex-m7", precision: str = "double",
         out = firmware_dir(model, target, precision)
         if defines:   # a test firmware: its own folder, the regular one stays as it is
             out = out.with_name(out.name + "-" + "-".join(f"{k.lower()}{int(v)}" for k, v in sorted(defines.items())))
+        if debug:
+            out = out.with_name(out.name + "-debug")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     env = export.environment()
@@ -155,7 +159,7 @@ def build_firmware(model, target: str = "cortex-m7", precision: str = "double",
         path = out / name
         if not path.exists() or path.read_text() != text:
             atomic_write(path, text)      # another process may be compiling this firmware's sources
-    flags = [*t.cflags(precision), "-ffunction-sections", "-fdata-sections",
+    flags = [*t.cflags(precision), *(["-g"] if debug else []), "-ffunction-sections", "-fdata-sections",
              *(f"-D{k}={int(v)}" for k, v in sorted((defines or {}).items()))]
     incs = [f"-I{out}", f"-I{src}", f"-I{Path(export.HARNESS).resolve()}"]
     units = [src / f"{model.name}_controller.c", src / f"{model.name}_controller_kernels.c",
@@ -248,15 +252,18 @@ def period_verdicts(worst_instructions: int, control_period: float, cpi: float =
 def run_pil(model, values, target: str = "cortex-m7", precision: str = "double", out_dir: Path | None = None,
             defines: Mapping[str, int] | None = None, corrupt_step: int | None = None,
             reply_timeout_s: float = REPLY_TIMEOUT_S, run_timeout_s: float | None = None,
-            on_qemu_started: Callable[[subprocess.Popen], None] | None = None) -> RunResult:
+            on_qemu_started: Callable[[subprocess.Popen], None] | None = None,
+            qemu_args: tuple[str, ...] = (), debug: bool = False) -> RunResult:
     """One closed-loop run with the controller on the emulated ``target``; returns the RunResult with
     ``extra["target"]`` (the summary's ``target`` section).  QEMU is stopped whatever happens.
 
     ``defines``/``corrupt_step`` are test hooks (a faulty firmware; a corrupted STEP request).
-    ``on_qemu_started(proc)`` is called with QEMU's process once its socket exists (tests kill it)."""
+    ``on_qemu_started(proc)`` is called with QEMU's process once its socket exists (tests kill it).
+    ``qemu_args`` are added to QEMU's command line and ``debug`` builds the firmware with line information
+    (both for ``safegen.benchmarks.pil_profile``)."""
     machine = machine_for(target)
     qemu = require_qemu()
-    elf, image = build_firmware(model, target, precision, defines)
+    elf, image = build_firmware(model, target, precision, defines, debug=debug)
     exe = _harness(model, precision)
     tmp_out = None
     if out_dir is None:
@@ -270,6 +277,7 @@ def run_pil(model, values, target: str = "cortex-m7", precision: str = "double",
     try:
         cmd = qemu_command(elf, machine, sock)
         cmd[0] = qemu
+        cmd[1:1] = list(qemu_args)
         qemu_log = open(Path(sock_dir) / "qemu.log", "wb")      # a file: a full pipe would stall QEMU
         try:
             proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=qemu_log, stderr=subprocess.STDOUT,

@@ -20,8 +20,8 @@ Choices (the dissertation has no such experiment; all documented here and in ``s
   these gains can hold the arm against gravity at t = 0.
 * cross term: the smooth gradient form (cross_term = 1).  The printed Moore-Penrose form switches
   direction with e2 and, on the light wrist joints, makes the torque chatter by ~1 N m per step.
-* stack_evals = 1, stack_split = 24 (UR5) / 12 (Panda): one candidate evaluation of Algorithm 1 (its
-  lambda_min of a 42x42 / 50x50 Gram matrix) is spread over 24 / 12 control steps, to bound the worst
+* stack_evals = 1, stack_split = 12: one candidate evaluation of Algorithm 1 (its
+  lambda_min of a 42x42 / 50x50 Gram matrix) is spread over 12 control steps, to bound the worst
   step on a 480 MHz Cortex-M7 (``safegen pil``, docs/chapter2.md); a decision takes P stack_split steps.
 """
 from __future__ import annotations
@@ -183,7 +183,7 @@ def chapter2_model(name: str, robot: str, q_mid, amp, omega, duration: float, pi
 def blf_cl_ur5() -> Model:
     return chapter2_model("blf_cl_ur5", "ur5", q_mid=(0.0, -1.57, 1.57, -1.57, -1.57, 0.0),
                   amp=(0.5, 0.4, 0.4, 0.5, 0.5, 0.5), omega=(0.5, 0.6, 0.7, 0.8, 0.9, 1.0), duration=60.0,
-                  stack_split=24)
+                  stack_split=12)
 
 
 def blf_cl_panda() -> Model:

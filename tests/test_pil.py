@@ -305,3 +305,17 @@ def test_qemu_dies_with_a_killed_safegen():
         time.sleep(0.05)
     else:
         pytest.fail(f"QEMU {qpid} still runs after its parent was killed")
+
+
+def test_profile_attributes_every_counted_instruction_of_a_step():
+    """safegen.benchmarks.pil_profile: per step, the instructions it attributes to the step's callees add
+    up to the step's count by `safegen pil` (resolution one tick, 40 instructions, and a window that
+    differs by the call and the timer reads), and the parts are the step's own (its kernels and the
+    update law's solve)."""
+    from safegen.benchmarks import pil_profile
+
+    prof, counted = pil_profile.profile("blf_cl_2dof", "cortex-m7", ["duration=0.01"])
+    assert len(prof) == len(counted) == 10
+    for c, n in zip(prof, counted):
+        assert abs(sum(c.values()) - int(n)) <= 200, (dict(c), int(n))
+        assert c["sg_woodbury_solve"] > 0 and c["blf_cl_2dof_ck__f0"] > 0

@@ -122,12 +122,14 @@ class ClBlfController(ControllerMethod):
             Param("eps", eps, "-", "data threshold: relative novelty needed to record a sample", "Alg. 1", low=0.0),
             Param("stack_evals", stack_evals if stack_evals is not None else self.P_max, "-",
                   "candidate evaluations (parts of them with stack_split > 1) Algorithm 1 does per control step "
-                  "(bounds the step time; a decision takes ceil(P stack_split / stack_evals) steps; >= P with "
-                  "stack_split = 1: decided in the sample's own step as printed)",
+                  "(bounds the step time; a decision takes ceil(P stack_split / stack_evals) steps, an accepted "
+                  "sample is committed stack_split - 1 parts later; >= P with stack_split = 1: decided and "
+                  "committed in the sample's own step as printed)",
                   "Alg. 1", integer=True, low=1, high=self.P_max),
             Param("stack_split", stack_split, "-",
-                  "steps one candidate evaluation is spread over: its Householder reduction is cut into "
-                  "stack_split parts of equal cost and stack_evals counts parts per step (1: whole candidates)",
+                  "steps one candidate evaluation is spread over: it is cut into stack_split parts of equal "
+                  "cost, the update-law factorization after a decision into stack_split - 1, and stack_evals "
+                  "counts parts per step (1: whole candidates)",
                   "Alg. 1", integer=True, low=1, high=STACK_SPLIT_MAX),
             Param("Yf_min", Yf_min, "as Yf", "samples with ||Yf||_F <= Yf_min carry no excitation and are not "
                   "recorded (Alg. 1's novelty test is relative, so it would accept rounding noise at rest)",

@@ -33,8 +33,8 @@ typedef struct {
     double kh; /* weight of the history stack in the update law [-] (2.41) */
     int P; /* history stack volume (capacity 14 without rebuilding) [-] Alg. 1 */
     double eps; /* data threshold: relative novelty needed to record a sample [-] Alg. 1 */
-    int stack_evals; /* candidate evaluations (parts of them with stack_split > 1) Algorithm 1 does per control step (bounds the step time; a decision takes ceil(P stack_split / stack_evals) steps; >= P with stack_split = 1: decided in the sample's own step as printed) [-] Alg. 1 */
-    int stack_split; /* steps one candidate evaluation is spread over: its Householder reduction is cut into stack_split parts of equal cost and stack_evals counts parts per step (1: whole candidates) [-] Alg. 1 */
+    int stack_evals; /* candidate evaluations (parts of them with stack_split > 1) Algorithm 1 does per control step (bounds the step time; a decision takes ceil(P stack_split / stack_evals) steps, an accepted sample is committed stack_split - 1 parts later; >= P with stack_split = 1: decided and committed in the sample's own step as printed) [-] Alg. 1 */
+    int stack_split; /* steps one candidate evaluation is spread over: it is cut into stack_split parts of equal cost, the update-law factorization after a decision into stack_split - 1, and stack_evals counts parts per step (1: whole candidates) [-] Alg. 1 */
     double Yf_min; /* samples with ||Yf||_F <= Yf_min carry no excitation and are not recorded (Alg. 1's novelty test is relative, so it would accept rounding noise at rest) [as Yf] Alg. 1 */
     double k; /* time constant of the torque filter 1/(k s + 1) [s] (2.14) */
     double k1[2]; /* step-1 gain (diagonal of k1) [1/s] (2.31) */
