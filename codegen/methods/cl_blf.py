@@ -32,7 +32,10 @@ Runtime algorithm per control step (period h), in this order:
    c = kt Yf^T tau_f + kh sum_j Yf_j^T tau_fj - X^T e2.  It is integrated by backward Euler,
    (Gamma^{-1} + h A) theta_hat+ = Gamma^{-1} theta_hat + h c, which is unconditionally stable
    (explicit Euler with kt = 200 at h = 1 ms diverges) and has the same fixed points as the
-   continuous law, so it neither blows up nor biases the estimate.
+   continuous law, so it neither blows up nor biases the estimate.  The system is solved with the
+   Cholesky factor U'U = Gamma^{-1} + h kh sum_j Yf_j^T Yf_j of the stack's part, built once per commit
+   (:class:`HistoryStack`), and the rank-n term h kt Yf^T Yf by the Woodbury identity:
+   Z = U'^{-1} W^T (W = sqrt(h kt) Yf), z = U'^{-1} rhs, theta_hat+ = U^{-1} (z - Z (I + Z^T Z)^{-1} Z^T z).
 4. Projection onto the declared parameter box theta_min <= theta_hat <= theta_max (parameters
    ``theta_min``/``theta_max``): theta_hat+ is clipped componentwise.  For the diagonal Gamma of (2.41)
    componentwise clipping is the Gamma^{-1}-weighted projection onto the box, so whenever theta* lies in
