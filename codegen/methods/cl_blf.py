@@ -32,7 +32,10 @@ Runtime algorithm per control step (period h), in this order:
    c = kt Yf^T tau_f + kh sum_j Yf_j^T tau_fj - X^T e2.  It is integrated by backward Euler,
    (Gamma^{-1} + h A) theta_hat+ = Gamma^{-1} theta_hat + h c, which is unconditionally stable
    (explicit Euler with kt = 200 at h = 1 ms diverges) and has the same fixed points as the
-   continuous law, so it neither blows up nor biases the estimate.
+   continuous law, so it neither blows up nor biases the estimate.  The system is solved with the
+   Cholesky factor U'U = Gamma^{-1} + h kh sum_j Yf_j^T Yf_j of the stack's part, built once per commit
+   (:class:`HistoryStack`), and the rank-n term h kt Yf^T Yf by the Woodbury identity:
+   Z = U'^{-1} W^T (W = sqrt(h kt) Yf), z = U'^{-1} rhs, theta_hat+ = U^{-1} (z - Z (I + Z^T Z)^{-1} Z^T z).
 4. Projection onto the declared parameter box theta_min <= theta_hat <= theta_max (parameters
    ``theta_min``/``theta_max``): theta_hat+ is clipped componentwise.  For the diagonal Gamma of (2.41)
    componentwise clipping is the Gamma^{-1}-weighted projection onto the box, so whenever theta* lies in
@@ -71,6 +74,9 @@ TIE_RTOL = 1e-10
 #: default parameter box |theta_i| <= THETA_BOX: no mass, inertia (SI) or friction coefficient of an arm
 #: this method targets comes near it, and it keeps the estimate (and the command X theta_hat) bounded
 THETA_BOX = 1e4
+#: largest stack_split: a candidate's reduction cut into more parts than it has Householder reflections
+#: (m - 2) only adds empty steps
+STACK_SPLIT_MAX = 256
 
 
 def theta_box_bounds(box, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -87,7 +93,7 @@ class ClBlfController(ControllerMethod):
     template = "cl_blf_controller.c.j2"
 
     def __init__(self, manip: ManipulatorModel, *, Gamma, kt, kh, P, eps, k, k1, k2, ka, kb,
-                 theta_hat0, pinv_delta=1e-3, cross_term=0, Yf_min=1e-6, stack_evals=None,
+                 theta_hat0, pinv_delta=1e-3, cross_term=0, Yf_min=1e-6, stack_evals=None, stack_split=1,
                  theta_box=THETA_BOX, theta_true_param="theta_true",
                  true_theta=None, capacity: int | None = None):
         """``true_theta(values, t)`` gives theta* in the controller's coordinates for the metrics; by
@@ -118,9 +124,16 @@ class ClBlfController(ControllerMethod):
                   "Alg. 1", integer=True, low=1, high=self.P_max),
             Param("eps", eps, "-", "data threshold: relative novelty needed to record a sample", "Alg. 1", low=0.0),
             Param("stack_evals", stack_evals if stack_evals is not None else self.P_max, "-",
-                  "candidate slots Algorithm 1 evaluates per control step (bounds the step time; a decision "
-                  "takes ceil(P / stack_evals) steps, >= P: decided in the sample's own step as printed)",
+                  "candidate evaluations (parts of them with stack_split > 1) Algorithm 1 does per control step "
+                  "(bounds the step time; a decision takes ceil(P stack_split / stack_evals) steps, an accepted "
+                  "sample is committed stack_split - 1 parts later; >= P with stack_split = 1: decided and "
+                  "committed in the sample's own step as printed)",
                   "Alg. 1", integer=True, low=1, high=self.P_max),
+            Param("stack_split", stack_split, "-",
+                  "steps one candidate evaluation is spread over: it is cut into stack_split parts of equal "
+                  "cost, the update-law factorization after a decision into stack_split - 1, and stack_evals "
+                  "counts parts per step (1: whole candidates)",
+                  "Alg. 1", integer=True, low=1, high=STACK_SPLIT_MAX),
             Param("Yf_min", Yf_min, "as Yf", "samples with ||Yf||_F <= Yf_min carry no excitation and are not "
                   "recorded (Alg. 1's novelty test is relative, so it would accept rounding noise at rest)",
                   "Alg. 1", low=0.0),
@@ -224,7 +237,28 @@ class ClBlfController(ControllerMethod):
                                    s["cross_term"]], [tau])
 
     def template_context(self, prefix: str) -> dict:
-        return dict(n=self.n, m=self.m, P_max=self.P_max)
+        runs = self.row_runs()
+        return dict(n=self.n, m=self.m, P_max=self.P_max, row_runs=[x for row in runs for run in row for x in run],
+                    run_start=np.cumsum([0] + [len(row) for row in runs]).tolist())
+
+    def row_runs(self) -> list[list[tuple[int, int]]]:
+        """Per row r of Yf = (Y1 - Y1f)/k + Y2f (2.18): the runs (first column, end column) of consecutive
+        columns where Y1 or Y2 (2.12) is not structurally zero (Yf is zero wherever both are).  A joint's
+        torque depends only on the parameters of the links after it, so an arm's regressor is block upper
+        triangular and a row is one or two runs; the C runtime's Gram updates run over these columns only
+        (exactly: the skipped products are zeros)."""
+        Y1, Y2 = self.manip.Y1(), self.manip.Y2()
+        out = []
+        for r in range(self.n):
+            cols = [i for i in range(self.m) if not (Y1[r, i].is_zero() and Y2[r, i].is_zero())]
+            runs = []
+            for i in cols:
+                if runs and runs[-1][1] == i:
+                    runs[-1] = (runs[-1][0], i + 1)
+                else:
+                    runs.append((i, i + 1))
+            out.append(runs)
+        return out
 
     def true_theta_at(self, model, values, t: float) -> np.ndarray:
         if self.true_theta is not None:
@@ -323,14 +357,26 @@ class HistoryStack:
       band of the current lambda_min counts as >=).  lambda_min of the Gram matrix stands for the text's
       sigma_min(H H^T) (both are the same number for the symmetric PSD matrix H H^T).
 
-    Bounded work per step: the P candidate evaluations of a novel sample are spread over control
-    steps, at most ``evals`` per step (parameter ``stack_evals``).  The sample is held as *pending*
-    until all P are evaluated; samples arriving meanwhile are not considered (Algorithm 1 on a
-    subsampled stream).  With ``evals >= P`` the decision is made in the step the sample arrives,
-    exactly as printed.  The Gram matrix sum_j Yf_j^T Yf_j and sum_j Yf_j^T tau_fj are updated by
-    the rank-n change of each commit (not recomputed: O(n m^2) instead of O(P n m^2)); a replacement's
-    spectrum (lambda_min, lambda_max, rank) is the one computed for its candidate -- the same matrix, built
-    by the same operations in C -- so a commit costs no eigenvalue problem of its own (only appends do).
+    Bounded work per step: the candidate evaluations of a novel sample are spread over control steps.
+    One evaluation (lambda_min, lambda_max and rank of the candidate Gram matrix, :func:`spectrum`) is cut
+    into ``split`` parts (parameter ``stack_split``): part 0 forms the matrix, the parts share the
+    Householder reduction to tridiagonal form by equal multiply-add counts (part c does the reflections
+    k_c <= k < k_{c+1}, k_c the first k whose preceding reflections cost sum r^2 >= c / split of the total,
+    r = m - k - 1 the trailing block's size; C: ``sg_split_point``), the last part ends with the
+    eigenvalues.  At most ``evals`` parts run per step (parameter
+    ``stack_evals``).  The sample is held as *pending* until its candidates are evaluated; samples arriving
+    meanwhile are not considered (Algorithm 1 on a subsampled stream).  An append (fewer than P samples
+    stored) is one candidate, slot ``count`` with nothing removed, so its spectrum comes out of the same
+    evaluation; a full stack has P candidates.  With ``split = 1`` and ``evals >= P`` the decision is made
+    in the step the sample arrives, exactly as printed.  A decision for a slot is followed by ``split - 1``
+    parts (in C: forming the new Gram matrix and factorizing Gamma^-1 + h kh gram = U'U for the update
+    law, column ranges of equal multiply-add counts, ``sg_fact_point``; with ``split = 1`` in the
+    decision's part); the sample is committed after the last of them (the update law uses the previous
+    stack and its factor until then).  The Gram matrix sum_j Yf_j^T Yf_j and
+    sum_j Yf_j^T tau_fj are updated by the rank-n change of each commit (not recomputed: O(n m^2) instead
+    of O(P n m^2)); the committed Gram matrix's spectrum (lambda_min, lambda_max, rank) is the one computed
+    for its candidate -- the same matrix, built by the same operations in C -- so a commit costs no
+    eigenvalue problem of its own.
 
     Stored per slot: Yf_j and tau_fj (not e_fj), so that e_fj = Yf_j theta_hat - tau_fj is
     re-evaluated under the current estimate in the update law, as in the proof (2.48).
@@ -351,6 +397,9 @@ class HistoryStack:
         self.pend_Y = np.zeros((n, m))
         self.pend_T = np.zeros(n)
         self.pend_next = 0
+        self.pend_part = 0
+        self.pend_slot = -1        # the decided slot whose update-law factor is being built
+        self.decided = -1          # the slot whose candidate the last completed decision evaluated
         self.cand = np.zeros(capacity)
         self.cand_lmax = np.zeros(capacity)
         self.cand_rank = np.zeros(capacity, dtype=int)
@@ -366,32 +415,59 @@ class HistoryStack:
             return False
         return self.count == 0 or np.linalg.norm(Yf - self.H[self.last]) / nrm >= eps
 
-    def advance(self, Yf, tauf, P: int, eps: float, Yf_min: float, evals: int):
+    def candidate(self, j: int, P: int) -> np.ndarray:
+        """The Gram matrix with the pending sample in slot j: appended (count < P) or replacing slot j."""
+        G = self.gram if self.count < P else self.gram - self.H[j].T @ self.H[j]
+        return G + self.pend_Y.T @ self.pend_Y
+
+    def advance(self, Yf, tauf, P: int, eps: float, Yf_min: float, evals: int, split: int = 1):
         """One step of Algorithm 1: (slot, Y, tau) to commit, or None.  Mutates only the pending state."""
         if not self.pend_active:
             if not self.novel(Yf, eps, Yf_min):
                 return None
-            if self.count < P:
-                return self.count, Yf, tauf
-            self.pend_active, self.pend_next = True, 0
+            self.pend_active, self.pend_part, self.pend_slot = True, 0, -1
+            self.pend_next = self.count if self.count < P else 0
             self.pend_Y, self.pend_T = Yf.copy(), tauf.copy()
-        YtY = self.pend_Y.T @ self.pend_Y
-        stop = min(self.pend_next + evals, P)
-        for j in range(self.pend_next, stop):
-            G = self.gram - self.H[j].T @ self.H[j] + YtY
-            self.cand[j], self.cand_lmax[j], self.cand_rank[j] = spectrum(G)
-        self.pend_next = stop
-        if stop < P:
+        append = self.count < P
+        end = self.count + 1 if append else P
+        fparts = split - 1
+        for _ in range(evals):
+            if self.pend_slot >= 0:             # a part of the factorization (done in C; no numbers here)
+                self.pend_part += 1
+                if self.pend_part < fparts:
+                    continue
+                break
+            if self.pend_part + 1 < split:      # a part of the reduction (done in C; no numbers here)
+                self.pend_part += 1
+                continue
+            j = self.pend_next
+            self.cand[j], self.cand_lmax[j], self.cand_rank[j] = spectrum(self.candidate(j, P))
+            self.pend_next, self.pend_part = j + 1, 0
+            if self.pend_next < end:
+                continue
+            if append:                          # the decision
+                self.pend_slot = self.count
+            else:
+                tie = TIE_RTOL * np.trace(self.gram)
+                best = self.cand[:P].max()
+                if not best >= self.lmin - tie:
+                    self.pend_active = False
+                    return None
+                self.pend_slot = int(np.flatnonzero(self.cand[:P] >= best - tie)[0])
+            if fparts == 0:                     # stack_split = 1: factorized in the decision's part
+                break
+        if self.pend_slot < 0 or self.pend_part < fparts:
             return None
-        self.pend_active = False
-        tie = TIE_RTOL * np.trace(self.gram)
-        best = self.cand[:P].max()
-        slot = int(np.flatnonzero(self.cand[:P] >= best - tie)[0])
-        return (slot, self.pend_Y, self.pend_T) if best >= self.lmin - tie else None
+        slot, self.pend_slot, self.pend_part, self.pend_active = self.pend_slot, -1, 0, False
+        self.decided = slot
+        return slot, self.pend_Y, self.pend_T
 
     def commit(self, slot: int, Yf: np.ndarray, tauf: np.ndarray) -> None:
-        replaced = slot < self.count
-        if replaced:            # replacement: remove the old sample's contribution
+        """Store the decided sample; the new Gram matrix is the candidate evaluated for ``slot``, so its
+        spectrum is that candidate's (a sample stored without a decision, as tests fill a stack, gets
+        its spectrum computed)."""
+        decided, self.decided = self.decided == slot, -1
+        if slot < self.count:   # replacement: remove the old sample's contribution
             self.gram -= self.H[slot].T @ self.H[slot]
             self.target -= self.H[slot].T @ self.T[slot]
         self.gram += Yf.T @ Yf
@@ -400,7 +476,7 @@ class HistoryStack:
         self.T[slot] = tauf
         self.last = slot
         self.count = max(self.count, slot + 1)
-        if replaced:   # the new Gram matrix is the candidate evaluated for this slot: reuse its spectrum
+        if decided:
             self.lmin, self.lmax, self.rank = float(self.cand[slot]), float(self.cand_lmax[slot]), \
                 int(self.cand_rank[slot])
         else:
@@ -430,6 +506,7 @@ class ClBlfState:
     fb0: float = 0.0
     fb1: float = 0.0
     proj_count: int = 0
+    chol: np.ndarray = None     # U, U'U = Gamma^-1 + h kh gram (built when a sample is committed)
     extra: dict = field(default_factory=dict)
 
     # log signals (same names as in C)
@@ -472,6 +549,7 @@ class ClBlfRuntime:
         s.tauf, s.tau_prev, s.u_last = np.zeros(n), np.zeros(n), np.zeros(n)
         s.e1, s.e2 = np.zeros(n), np.zeros(n)
         s.stack = HistoryStack(self.method.P_max, n, m)
+        s.chol = np.diag(np.sqrt(1.0 / v["Gamma"]))
         a = np.exp(-h / kf)
         r = kf / h * (1.0 - a)
         s.fa, s.fb0, s.fb1 = a, r - a, 1.0 - r
@@ -502,23 +580,33 @@ class ClBlfRuntime:
         Yf = (Y1 - Y1f) / kf + Y2f
         P = int(scalar(v, "P"))
         stack = s.stack.copy()
-        decision = stack.advance(Yf, tauf, P, scalar(v, "eps"), scalar(v, "Yf_min"), int(scalar(v, "stack_evals")))
+        decision = stack.advance(Yf, tauf, P, scalar(v, "eps"), scalar(v, "Yf_min"), int(scalar(v, "stack_evals")),
+                                 int(scalar(v, "stack_split")))
+        h, kt, kh = scalar(v, "control_period"), scalar(v, "kt"), scalar(v, "kh")
+        chol = s.chol
         if decision is not None:
             stack.commit(*decision)
+            # C: factorized in stack_split - 1 parts after the decision (HistoryStack.advance)
+            try:
+                chol = np.linalg.cholesky(np.diag(1.0 / v["Gamma"]) + (h * kh) * stack.gram).T
+            except np.linalg.LinAlgError:
+                return status.NUMERIC, s.u_last.copy()
         X, e1k, e2, tau_fb, V1 = (np.asarray(o, float) for o in self.f_terms(
             q, qd, ref, v["k1"], v["k2"], v["ka"], v["kb"], scalar(v, "pinv_delta"), scalar(v, "cross_term")))
         e1k, e2, tau_fb = e1k.reshape(-1), e2.reshape(-1), tau_fb.reshape(-1)
-        # The update law sees the stack including a sample Algorithm 1 accepts in this step.
-        h, kt, kh = scalar(v, "control_period"), scalar(v, "kt"), scalar(v, "kh")
-        A = kt * Yf.T @ Yf + kh * stack.gram
+        # The update law sees the stack including a sample Algorithm 1 accepts in this step:
+        # (Gamma^-1 + h kh gram + W'W) theta = rhs, W = sqrt(h kt) Yf, by the Woodbury identity with
+        # U'U = Gamma^-1 + h kh gram: Z = U'^-1 W', z = U'^-1 rhs, theta = U^-1 (z - Z (I + Z'Z)^-1 Z'z).
         c = kt * Yf.T @ tauf + kh * stack.target - X.T @ e2
-        lhs = np.diag(1.0 / v["Gamma"]) + h * A
         rhs = s.theta_hat / v["Gamma"] + h * c
+        Z = np.linalg.solve(chol.T, np.sqrt(h * kt) * Yf.T)
+        z = np.linalg.solve(chol.T, rhs)
         try:
-            Lc = np.linalg.cholesky(lhs)
+            Sc = np.linalg.cholesky(np.eye(n) + Z.T @ Z)
         except np.linalg.LinAlgError:
             return status.NUMERIC, s.u_last.copy()
-        theta = np.linalg.solve(Lc.T, np.linalg.solve(Lc, rhs))
+        y = np.linalg.solve(Sc.T, np.linalg.solve(Sc, Z.T @ z))
+        theta = np.linalg.solve(chol, z - Z @ y)
         theta, projected = guards.project_box(theta, v["theta_min"], v["theta_max"])   # step 4 (module doc)
         tau = X @ theta + tau_fb
         if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(theta))):
@@ -526,6 +614,7 @@ class ClBlfRuntime:
         tau, limited = guards.limit_command(v, tau)   # the torque filter sees the applied torque
         # commit
         s.stack = stack
+        s.chol = chol
         s.Y1f, s.Y2f, s.tauf, s.Yf = Y1f, Y2f, tauf, Yf
         s.Y1_prev, s.Y2_prev = Y1, Y2
         s.theta_hat = theta

@@ -59,51 +59,54 @@ const char *blf_cl_ur5_param_name(int index)
         name = "stack_evals";
         break;
     case 6:
-        name = "Yf_min";
+        name = "stack_split";
         break;
     case 7:
-        name = "k";
+        name = "Yf_min";
         break;
     case 8:
-        name = "k1";
+        name = "k";
         break;
     case 9:
-        name = "k2";
+        name = "k1";
         break;
     case 10:
-        name = "ka";
+        name = "k2";
         break;
     case 11:
-        name = "kb";
+        name = "ka";
         break;
     case 12:
-        name = "pinv_delta";
+        name = "kb";
         break;
     case 13:
-        name = "cross_term";
+        name = "pinv_delta";
         break;
     case 14:
-        name = "theta_hat0";
+        name = "cross_term";
         break;
     case 15:
-        name = "theta_min";
+        name = "theta_hat0";
         break;
     case 16:
-        name = "theta_max";
+        name = "theta_min";
         break;
     case 17:
-        name = "meas_min";
+        name = "theta_max";
         break;
     case 18:
-        name = "meas_max";
+        name = "meas_min";
         break;
     case 19:
-        name = "ref_min";
+        name = "meas_max";
         break;
     case 20:
-        name = "ref_max";
+        name = "ref_min";
         break;
     case 21:
+        name = "ref_max";
+        break;
+    case 22:
         name = "control_period";
         break;
     default:
@@ -141,91 +144,95 @@ int blf_cl_ur5_param_check(const blf_cl_ur5_params_t *p)
     if (!(p->stack_evals >= 1 && p->stack_evals <= 84)) {
         return 5;
     }
+    /* stack_split: integer, >= 1, <= 256 */
+    if (!(p->stack_split >= 1 && p->stack_split <= 256)) {
+        return 6;
+    }
     /* Yf_min: finite, >= 0 */
     if (!(sg_isfinite(p->Yf_min) && p->Yf_min >= 0.0)) {
-        return 6;
+        return 7;
     }
     /* k: finite, > 0 */
     if (!(sg_isfinite(p->k) && p->k > 0.0)) {
-        return 7;
+        return 8;
     }
     /* k1: finite, > 0 */
     for (i = 0; i < 6; ++i) {
         if (!(sg_isfinite(p->k1[i]) && p->k1[i] > 0.0)) {
-            return 8;
+            return 9;
         }
     }
     /* k2: finite, > 0 */
     for (i = 0; i < 6; ++i) {
         if (!(sg_isfinite(p->k2[i]) && p->k2[i] > 0.0)) {
-            return 9;
+            return 10;
         }
     }
     /* ka: finite, > 0 */
     for (i = 0; i < 6; ++i) {
         if (!(sg_isfinite(p->ka[i]) && p->ka[i] > 0.0)) {
-            return 10;
+            return 11;
         }
     }
     /* kb: finite, > 0 */
     for (i = 0; i < 6; ++i) {
         if (!(sg_isfinite(p->kb[i]) && p->kb[i] > 0.0)) {
-            return 11;
+            return 12;
         }
     }
     /* pinv_delta: finite, >= 0 */
     if (!(sg_isfinite(p->pinv_delta) && p->pinv_delta >= 0.0)) {
-        return 12;
+        return 13;
     }
     /* cross_term: one of pinv (0), gradient (1) */
     if (!(p->cross_term >= 0 && p->cross_term <= 1 && (p->cross_term == 0 || p->cross_term == 1))) {
-        return 13;
+        return 14;
     }
     /* theta_hat0: finite */
     for (i = 0; i < 42; ++i) {
         if (!(sg_isfinite(p->theta_hat0[i]))) {
-            return 14;
+            return 15;
         }
     }
     /* theta_min: finite */
     for (i = 0; i < 42; ++i) {
         if (!(sg_isfinite(p->theta_min[i]))) {
-            return 15;
+            return 16;
         }
     }
     /* theta_max: finite, theta_min < theta_max, theta_min <= theta_hat0 and theta_hat0 <= theta_max */
     for (i = 0; i < 42; ++i) {
         if (!(sg_isfinite(p->theta_max[i]) && (p->theta_min[i] < p->theta_max[i]) && ((p->theta_min[i] <= p->theta_hat0[i]) && (p->theta_hat0[i] <= p->theta_max[i])))) {
-            return 16;
+            return 17;
         }
     }
     /* meas_min: finite */
     for (i = 0; i < 12; ++i) {
         if (!(sg_isfinite(p->meas_min[i]))) {
-            return 17;
+            return 18;
         }
     }
     /* meas_max: finite, meas_min < meas_max */
     for (i = 0; i < 12; ++i) {
         if (!(sg_isfinite(p->meas_max[i]) && (p->meas_min[i] < p->meas_max[i]))) {
-            return 18;
+            return 19;
         }
     }
     /* ref_min: finite */
     for (i = 0; i < 18; ++i) {
         if (!(sg_isfinite(p->ref_min[i]))) {
-            return 19;
+            return 20;
         }
     }
     /* ref_max: finite, ref_min < ref_max */
     for (i = 0; i < 18; ++i) {
         if (!(sg_isfinite(p->ref_max[i]) && (p->ref_min[i] < p->ref_max[i]))) {
-            return 20;
+            return 21;
         }
     }
     /* control_period: finite, > 0, <= 1 */
     if (!(sg_isfinite(p->control_period) && p->control_period > 0.0 && p->control_period <= 1.0)) {
-        return 21;
+        return 22;
     }
     return -1;
 }
@@ -262,98 +269,6 @@ static bool sg_limit_command(const blf_cl_ur5_params_t *p, double *u)
 #define TIE_RTOL 1e-10
 
 /* ---- dense linear algebra on fixed-size column-major arrays (static: no symbols exported) ---- */
-
-/* Solve A x = b for symmetric positive definite A (n x n) by Cholesky; A is overwritten by its
- * factor, b by x. Returns 0, or -1 if A is not positive definite. */
-static int sg_chol_solve(int n, double *A, double *b)
-{
-    int i, j, k;
-    for (j = 0; j < n; ++j) {
-        double d = A[j + n * j];
-        for (k = 0; k < j; ++k) {
-            d -= A[j + n * k] * A[j + n * k];
-        }
-        if (!(d > 0.0)) {
-            return -1;
-        }
-        d = sqrt(d);
-        A[j + n * j] = d;
-        for (i = j + 1; i < n; ++i) {
-            double v = A[i + n * j];
-            for (k = 0; k < j; ++k) {
-                v -= A[i + n * k] * A[j + n * k];
-            }
-            A[i + n * j] = v / d;
-        }
-    }
-    for (i = 0; i < n; ++i) { /* forward: L y = b */
-        double v = b[i];
-        for (k = 0; k < i; ++k) {
-            v -= A[i + n * k] * b[k];
-        }
-        b[i] = v / A[i + n * i];
-    }
-    for (i = n - 1; i >= 0; --i) { /* backward: L^T x = y */
-        double v = b[i];
-        for (k = i + 1; k < n; ++k) {
-            v -= A[k + n * i] * b[k];
-        }
-        b[i] = v / A[i + n * i];
-    }
-    return 0;
-}
-
-/* Householder reduction of the symmetric matrix A (n x n, destroyed) to tridiagonal form:
- * diagonal d[0..n-1], off-diagonal e[0..n-2]; same eigenvalues as A. Uses v (n) and p (n). */
-static void sg_tridiag(int n, double *A, double *d, double *e, double *v, double *p)
-{
-    int k, i, j;
-    for (k = 0; k + 2 < n; ++k) {
-        const int r = n - k - 1; /* size of the trailing block A22 = A[k+1.., k+1..] */
-        double xnorm = 0.0, alpha, vv = 0.0, vp = 0.0, K;
-        for (i = 0; i < r; ++i) {
-            v[i] = A[(k + 1 + i) + n * k];
-            xnorm += v[i] * v[i];
-        }
-        xnorm = sqrt(xnorm);
-        if (xnorm == 0.0) {
-            e[k] = 0.0;
-            continue;
-        }
-        alpha = v[0] > 0.0 ? -xnorm : xnorm;
-        v[0] -= alpha;
-        for (i = 0; i < r; ++i) {
-            vv += v[i] * v[i];
-        }
-        e[k] = alpha;
-        if (vv == 0.0) {
-            continue;
-        }
-        for (i = 0; i < r; ++i) { /* p = (2 / v'v) A22 v */
-            double acc = 0.0;
-            for (j = 0; j < r; ++j) {
-                acc += A[(k + 1 + i) + n * (k + 1 + j)] * v[j];
-            }
-            p[i] = 2.0 * acc / vv;
-            vp += v[i] * p[i];
-        }
-        K = vp / vv;
-        for (i = 0; i < r; ++i) { /* q = p - K v */
-            p[i] -= K * v[i];
-        }
-        for (j = 0; j < r; ++j) { /* A22 -= v q' + q v' */
-            for (i = 0; i < r; ++i) {
-                A[(k + 1 + i) + n * (k + 1 + j)] -= v[i] * p[j] + p[i] * v[j];
-            }
-        }
-    }
-    for (i = 0; i < n; ++i) {
-        d[i] = A[i + n * i];
-    }
-    if (n >= 2) {
-        e[n - 2] = A[(n - 1) + n * (n - 2)];
-    }
-}
 
 /* Number of eigenvalues of the tridiagonal (d, e) below mu (Sturm sequence / LDL' inertia). */
 static int sg_sturm_count(int n, const double *d, const double *e, double mu, double pivmin)
@@ -409,51 +324,377 @@ static double sg_tridiag_eig(int n, const double *d, const double *e, int index)
     return 0.5 * (lo + hi);
 }
 
-/* Spectrum summary of the symmetric G (M x M): lambda_min, lambda_max and the rank (eigenvalues above
- * RANK_RTOL lambda_max, Assumption 2.2), from one tridiagonal reduction; tmp (M*M), d, e, v, pv are
- * scratch. */
-static void sg_spectrum(const double *G, blf_cl_ur5_work_t *w, double *lmin, double *lmax, int *rank)
-{
-    double thr, scale = 0.0;
-    int i;
-    (void)memcpy(w->tmp, G, sizeof(double) * (size_t)M * (size_t)M);
-    sg_tridiag(M, w->tmp, w->d, w->e, w->v, w->pv);
-    *lmin = sg_tridiag_eig(M, w->d, w->e, 0);
-    *lmax = sg_tridiag_eig(M, w->d, w->e, M - 1);
-    thr = RANK_RTOL * (*lmax > 1e-300 ? *lmax : 1e-300);
-    for (i = 0; i < M; ++i) {
-        double rad = (i > 0 ? fabs(w->e[i - 1]) : 0.0) + (i + 1 < M ? fabs(w->e[i]) : 0.0);
-        if (fabs(w->d[i]) + rad > scale) scale = fabs(w->d[i]) + rad;
-    }
-    *rank = M - sg_sturm_count(M, w->d, w->e, thr, 1e-300 + 1e-290 * scale);
-}
+/* Row r of Yf is structurally zero outside the column runs [sg_runs[2 q], sg_runs[2 q + 1]) for
+ * sg_run_start[r] <= q < sg_run_start[r + 1] (where Y1 and Y2 (2.12) are; ClBlfController.row_runs):
+ * every product over the other columns is an exact zero. */
+static const int sg_runs[26] = { 0, 37, 0, 36, 37, 38, 7, 36, 38, 39, 14, 36, 39, 40, 20, 21, 22, 36, 40, 41, 27, 28, 29, 36, 41, 42 };
+static const int sg_run_start[N + 1] = { 0, 1, 3, 5, 7, 10, 13 };
 
-/* G += Y^T Y for Y (N x M, column-major). */
-static void sg_add_gram(double *G, const double *Y, double sign)
+/* G += sign Y^T Y = sign sum_r y_r y_r' for Y (N x M, column-major, y_r its row r), row by row over the
+ * structural nonzeros into the upper triangle (each column of G is updated over contiguous rows), then,
+ * with both != 0, mirrored into the lower one (G stays exactly symmetric).  y: scratch (M). */
+static void sg_add_gram(double *G, const double *Y, double sign, int both, double *y)
 {
-    int i, j, r;
-    for (j = 0; j < M; ++j) {
-        for (i = 0; i < M; ++i) {
-            double v = 0.0;
-            for (r = 0; r < N; ++r) {
-                v += Y[r + N * i] * Y[r + N * j];
+    int r, qa, qb, a, b;
+    for (r = 0; r < N; ++r) {
+        const int q0 = sg_run_start[r], q1 = sg_run_start[r + 1];
+        for (qa = q0; qa < q1; ++qa) { /* gather row r */
+            for (a = sg_runs[2 * qa]; a < sg_runs[2 * qa + 1]; ++a) {
+                y[a] = Y[r + N * a];
             }
-            G[i + M * j] += sign * v;
+        }
+        for (qb = q0; qb < q1; ++qb) {
+            for (b = sg_runs[2 * qb]; b < sg_runs[2 * qb + 1]; ++b) {
+                double *Gb = G + M * b;
+                const double yb = sign * y[b];
+                for (qa = q0; qa <= qb; ++qa) {
+                    const int a1 = qa < qb ? sg_runs[2 * qa + 1] : b + 1;
+                    for (a = sg_runs[2 * qa]; a < a1; ++a) {
+                        Gb[a] += y[a] * yb;
+                    }
+                }
+            }
+        }
+    }
+    if (both) {
+        for (b = 1; b < M; ++b) {
+            for (a = 0; a < b; ++a) {
+                G[b + M * a] = G[a + M * b];
+            }
         }
     }
 }
 
-/* t += sign Y^T tau. */
+/* t += sign Y^T tau over the structural nonzeros. */
 static void sg_add_target(double *t, const double *Y, const double *tau, double sign)
 {
-    int i, r;
-    for (i = 0; i < M; ++i) {
-        double v = 0.0;
-        for (r = 0; r < N; ++r) {
-            v += Y[r + N * i] * tau[r];
+    int r, q, a;
+    for (r = 0; r < N; ++r) {
+        const double tr = sign * tau[r];
+        for (q = sg_run_start[r]; q < sg_run_start[r + 1]; ++q) {
+            for (a = sg_runs[2 * q]; a < sg_runs[2 * q + 1]; ++a) {
+                t[a] += Y[r + N * a] * tr;
+            }
         }
-        t[i] += sign * v;
     }
+}
+
+/* Columns j0 <= j < j1 of U, U'U = B = Gamma^-1 + hkh G with U upper triangular (column-major, column j
+ * holds U(0..j, j); columns < j0 done already in U), G symmetric (upper triangle read): every inner
+ * product runs down two contiguous columns.  Returns 0, or -1 if B is not positive definite. */
+static int sg_chol_cols(double *U, int j0, int j1, const double *G, const double *Gamma, double hkh)
+{
+    int i, j, k;
+    for (j = j0; j < j1; ++j) {
+        double *uj = U + M * j;
+        double d;
+        for (i = 0; i < j; ++i) {
+            const double *ui = U + M * i;
+            double v = hkh * G[i + M * j];
+            for (k = 0; k < i; ++k) {
+                v -= ui[k] * uj[k];
+            }
+            uj[i] = v / ui[i];
+        }
+        d = 1.0 / Gamma[j] + hkh * G[j + M * j];
+        for (k = 0; k < j; ++k) {
+            d -= uj[k] * uj[k];
+        }
+        if (!(d > 0.0)) {
+            return -1;
+        }
+        uj[j] = sqrt(d);
+    }
+    return 0;
+}
+
+/* b := U'^-1 b for the upper triangular U (column-major), b zero before entry lo (so is the result). */
+static void sg_forward(const double *U, double *b, int lo)
+{
+    int i, k;
+    for (i = lo; i < M; ++i) { /* column i of U holds row i of U' */
+        const double *ui = U + M * i;
+        double v = b[i];
+        for (k = lo; k < i; ++k) {
+            v -= ui[k] * b[k];
+        }
+        b[i] = v / ui[i];
+    }
+}
+
+/* Solve (U'U + W'W) x = b, W = sw Yf (N x M, row r structurally zero before column sg_runs[2
+ * sg_run_start[r]]), by the Woodbury identity: Z = U'^-1 W', z = U'^-1 b, S = I + Z'Z (N x N),
+ * x = U^-1 (z - Z S^-1 Z' z).  Overwrites b by x; Z: scratch (M N), S: scratch (N N), y: scratch (N).
+ * Returns 0, or -1 if S is not positive definite (not for finite data: its eigenvalues are >= 1). */
+static int sg_woodbury_solve(const double *U, const double *Yf, double sw, double *b, double *Z, double *S,
+                             double *y)
+{
+    int i, k, r, c, lo[N];
+    for (r = 0; r < N; ++r) {
+        double *zr = Z + M * r;
+        lo[r] = sg_run_start[r] < sg_run_start[r + 1] ? sg_runs[2 * sg_run_start[r]] : M;
+        for (i = 0; i < M; ++i) {
+            zr[i] = i < lo[r] ? 0.0 : sw * Yf[r + N * i];
+        }
+        sg_forward(U, zr, lo[r]);
+    }
+    sg_forward(U, b, 0);
+    for (c = 0; c < N; ++c) { /* S = I + Z'Z (lower triangle, column-major N x N), y = Z'z */
+        const double *zc = Z + M * c;
+        double v = 0.0;
+        for (r = c; r < N; ++r) {
+            const double *zr = Z + M * r;
+            double g = r == c ? 1.0 : 0.0;
+            for (i = lo[r] > lo[c] ? lo[r] : lo[c]; i < M; ++i) {
+                g += zr[i] * zc[i];
+            }
+            S[r + N * c] = g;
+        }
+        for (i = lo[c]; i < M; ++i) {
+            v += zc[i] * b[i];
+        }
+        y[c] = v;
+    }
+    for (c = 0; c < N; ++c) { /* S = L L' in place (lower triangle) */
+        double d = S[c + N * c];
+        for (k = 0; k < c; ++k) {
+            d -= S[c + N * k] * S[c + N * k];
+        }
+        if (!(d > 0.0)) {
+            return -1;
+        }
+        d = sqrt(d);
+        S[c + N * c] = d;
+        for (r = c + 1; r < N; ++r) {
+            double v = S[r + N * c];
+            for (k = 0; k < c; ++k) {
+                v -= S[r + N * k] * S[c + N * k];
+            }
+            S[r + N * c] = v / d;
+        }
+    }
+    for (c = 0; c < N; ++c) { /* y := L^-1 y */
+        double v = y[c];
+        for (k = 0; k < c; ++k) {
+            v -= S[c + N * k] * y[k];
+        }
+        y[c] = v / S[c + N * c];
+    }
+    for (c = N - 1; c >= 0; --c) { /* y := L'^-1 y */
+        double v = y[c];
+        for (k = c + 1; k < N; ++k) {
+            v -= S[k + N * c] * y[k];
+        }
+        y[c] = v / S[c + N * c];
+    }
+    for (r = 0; r < N; ++r) { /* z -= Z y */
+        const double *zr = Z + M * r;
+        for (i = lo[r]; i < M; ++i) {
+            b[i] -= zr[i] * y[r];
+        }
+    }
+    for (i = M - 1; i >= 0; --i) { /* backward: U x = z, by columns */
+        const double *ui = U + M * i;
+        b[i] /= ui[i];
+        for (k = 0; k < i; ++k) {
+            b[k] -= ui[k] * b[i];
+        }
+    }
+    return 0;
+}
+
+/* The work items of the factorization that follows a decision for slot l: item 0 forms the new Gram
+ * matrix (the candidate of slot l, operation for operation: gram [- Y_l'Y_l] + Y'Y), item 1 + j column j
+ * of its factor U, U'U = Gamma^-1 + h kh gram.  Costs in multiply-add equivalents: N M^2 / 2 and
+ * (j + 1)^2 / 2 + 8 (a column's division and square root). */
+static long sg_fact_cost(int item)
+{
+    return item == 0 ? (long)N * M * M / 2L : (long)item * (long)item / 2L + 8L;
+}
+
+/* First item of part c of parts (c = parts: M + 1), as sg_split_point. */
+static int sg_fact_point(int c, int parts)
+{
+    long total = 0, cum = 0;
+    int i;
+    for (i = 0; i <= M; ++i) {
+        total += sg_fact_cost(i);
+    }
+    for (i = 0; i <= M && cum * (long)parts < (long)c * total; ++i) {
+        cum += sg_fact_cost(i);
+    }
+    return i;
+}
+
+/* The work items of one candidate evaluation, R = M - 2 (>= 0) reflections: item 0 copies the stack's
+ * Gram matrix and removes slot j's sample (a replacement), item 1 adds the pending sample, items 2..R+1
+ * are the Householder reflections k = item - 2 of the candidate's tridiagonal reduction, items R + 2 ..
+ * R + 1 + LMIN_ITEMS continue the bisection for lambda_min by up to LMIN_HALVINGS halvings each (it stops
+ * where sg_tridiag_eig stops: the same midpoints, the same result), the last item bisects for lambda_max
+ * and counts the rank.  Their costs in multiply-add equivalents (the weights of a Gram update and of a
+ * bisection are instruction counts on the Cortex-M7 over those of a reflection's multiply-add): a Gram
+ * update N M^2 / 4, reflection k 2 (M - k - 1)^2, a halving HALVING_COST M. */
+#define SG_REFLECTIONS (M > 2 ? M - 2 : 0)
+#define LMIN_ITEMS 4
+#define LMIN_HALVINGS ((200 + LMIN_ITEMS - 1) / LMIN_ITEMS)
+#define SG_LMIN0 (SG_REFLECTIONS + 2)
+#define SG_LMAX (SG_LMIN0 + LMIN_ITEMS)
+#define SG_ITEMS (SG_LMAX + 1)
+#define HALVING_COST 3L
+static long sg_item_cost(int item)
+{
+    if (item <= 1) {
+        return (long)N * M * M / 4L;
+    }
+    if (item <= SG_REFLECTIONS + 1) {
+        return 2L * (long)(M - item + 1) * (long)(M - item + 1);
+    }
+    if (item < SG_LMAX) { /* lambda_min of a Gram matrix takes most of the halvings: its scale is small */
+        return HALVING_COST * LMIN_HALVINGS * M;
+    }
+    return HALVING_COST * 60L * M;
+}
+
+/* First work item of part c of split (c = split: SG_ITEMS): the first item whose preceding items cost
+ * at least c / split of the evaluation (HistoryStack.advance). */
+static int sg_split_point(int c, int split)
+{
+    long total = 0, cum = 0;
+    int i;
+    for (i = 0; i < SG_ITEMS; ++i) {
+        total += sg_item_cost(i);
+    }
+    for (i = 0; i < SG_ITEMS && cum * (long)split < (long)c * total; ++i) {
+        cum += sg_item_cost(i);
+    }
+    return i;
+}
+
+/* Householder reflections k0 <= k < k1 of the reduction of the symmetric T (M x M, column-major, lower
+ * triangle read and updated) to tridiagonal form; reflection k leaves T(k, k) and the subdiagonal entry
+ * T(k + 1, k) final, so the tridiagonal matrix is read off T when all M - 2 are done (same eigenvalues
+ * as T).  v, p: scratch (M). */
+static void sg_tridiag_part(double *T, int k0, int k1, double *v, double *p)
+{
+    int k, i, j;
+    for (k = k0; k < k1; ++k) {
+        const int r = M - k - 1; /* size of the trailing block T22 = T[k+1.., k+1..] */
+        double *col = T + (k + 1) + M * k;
+        double *T22 = T + (k + 1) + M * (k + 1);
+        double xnorm = 0.0, alpha, vv = 0.0, vp = 0.0, K;
+        for (i = 0; i < r; ++i) {
+            v[i] = col[i];
+            xnorm += v[i] * v[i];
+        }
+        xnorm = sqrt(xnorm);
+        if (xnorm == 0.0) {
+            continue; /* the column is zero already */
+        }
+        alpha = v[0] > 0.0 ? -xnorm : xnorm;
+        v[0] -= alpha;
+        for (i = 0; i < r; ++i) {
+            vv += v[i] * v[i];
+        }
+        col[0] = alpha;
+        if (vv == 0.0) {
+            continue;
+        }
+        for (i = 0; i < r; ++i) {
+            p[i] = 0.0;
+        }
+        for (j = 0; j < r; ++j) { /* p = T22 v from the lower triangle */
+            const double *cj = T22 + M * j;
+            const double vj = v[j];
+            double acc = cj[j] * vj;
+            for (i = j + 1; i < r; ++i) {
+                p[i] += cj[i] * vj;
+                acc += cj[i] * v[i];
+            }
+            p[j] += acc;
+        }
+        for (i = 0; i < r; ++i) { /* p = (2 / v'v) T22 v */
+            p[i] = 2.0 * p[i] / vv;
+            vp += v[i] * p[i];
+        }
+        K = vp / vv;
+        for (i = 0; i < r; ++i) { /* q = p - K v */
+            p[i] -= K * v[i];
+        }
+        for (j = 0; j < r; ++j) { /* T22 -= v q' + q v', lower triangle */
+            double *cj = T22 + M * j;
+            const double vj = v[j], pj = p[j];
+            for (i = j; i < r; ++i) {
+                cj[i] -= v[i] * pj + p[i] * vj;
+            }
+        }
+    }
+}
+
+/* The tridiagonal matrix (d, e) of the reduced T (all reflections of sg_tridiag_part done); returns the
+ * pivot floor of its Sturm counts. */
+static double sg_tri_read(const double *T, double *d, double *e)
+{
+    double scale = 0.0;
+    int i;
+    for (i = 0; i < M; ++i) {
+        d[i] = T[i + M * i];
+        e[i] = i + 1 < M ? T[(i + 1) + M * i] : 0.0;
+    }
+    for (i = 0; i < M; ++i) {
+        double rad = (i > 0 ? fabs(e[i - 1]) : 0.0) + (i + 1 < M ? fabs(e[i]) : 0.0);
+        if (fabs(d[i]) + rad > scale) scale = fabs(d[i]) + rad;
+    }
+    return 1e-300 + 1e-290 * scale;
+}
+
+/* lambda_max and the rank (eigenvalues above RANK_RTOL lambda_max, Assumption 2.2) of the reduced T. */
+static void sg_tri_upper(const double *T, double *d, double *e, double *lmax, int *rank)
+{
+    const double pivmin = sg_tri_read(T, d, e);
+    *lmax = sg_tridiag_eig(M, d, e, M - 1);
+    *rank = M - sg_sturm_count(M, d, e, RANK_RTOL * (*lmax > 1e-300 ? *lmax : 1e-300), pivmin);
+}
+
+/* Up to LMIN_HALVINGS halvings of the bisection of sg_tridiag_eig for the smallest eigenvalue of (d, e),
+ * resumed from [*lo, *hi] (first: the same widened Gershgorin interval); returns 1 when its stopping rule
+ * holds (then lambda_min = (*lo + *hi) / 2, exactly sg_tridiag_eig's result). */
+static int sg_lmin_halvings(const double *d, const double *e, int first, double *lo, double *hi)
+{
+    double scale = 0.0, pivmin;
+    int i, it;
+    if (first) {
+        *lo = d[0];
+        *hi = d[0];
+    }
+    for (i = 0; i < M; ++i) {
+        double rad = (i > 0 ? fabs(e[i - 1]) : 0.0) + (i + 1 < M ? fabs(e[i]) : 0.0);
+        if (first && d[i] - rad < *lo) {
+            *lo = d[i] - rad;
+        }
+        if (first && d[i] + rad > *hi) {
+            *hi = d[i] + rad;
+        }
+        if (fabs(d[i]) + rad > scale) {
+            scale = fabs(d[i]) + rad;
+        }
+    }
+    pivmin = 1e-300 + 1e-290 * scale;
+    if (first) {
+        *lo -= 1e-15 * scale + 1e-300;
+        *hi += 1e-15 * scale + 1e-300;
+    }
+    for (it = 0; it < LMIN_HALVINGS; ++it) {
+        const double mid = 0.5 * (*lo + *hi);
+        if (*hi - *lo <= 4.0 * 2.220446049250313e-16 * (fabs(*lo) > fabs(*hi) ? fabs(*lo) : fabs(*hi)) + pivmin) {
+            return 1;
+        }
+        if (sg_sturm_count(M, d, e, mid, pivmin) > 0) {
+            *hi = mid;
+        } else {
+            *lo = mid;
+        }
+    }
+    return 0;
 }
 
 /* The parameter box theta_min <= theta_hat <= theta_max (step 4 of cl_blf.py). */
@@ -503,7 +744,9 @@ int blf_cl_ur5_init(const blf_cl_ur5_params_t *p, blf_cl_ur5_state_t *s)
     }
     for (i = 0; i < M; ++i) {
         s->theta_hat[i] = p->theta_hat0[i];
+        s->chol[0][i + M * i] = sqrt(1.0 / p->Gamma[i]); /* U'U = Gamma^-1: the empty stack */
     }
+    s->pend_slot = -1;
     /* first-order-hold discretisation of 1/(k s + 1) at period h */
     a = exp(-p->control_period / p->k);
     r = p->k / p->control_period * (1.0 - a);
@@ -515,13 +758,51 @@ int blf_cl_ur5_init(const blf_cl_ur5_params_t *p, blf_cl_ur5_state_t *s)
     return BLF_CL_UR5_STATUS_OK;
 }
 
+/* Part c of the factorization after the decision for slot w->pend_slot (of parts, >= 1): forms the new
+ * Gram matrix in w->tmp (item 0) and columns of its factor in w->A; the columns done in earlier steps
+ * are in s->chol[1 - s->chol_cur] (copied into w->A first; this step's new ones are w->u_lo .. w->u_hi).
+ * Returns 0, or -1 if Gamma^-1 + h kh gram is not positive definite. */
+static int sg_fact_part(const blf_cl_ur5_params_t *p, const blf_cl_ur5_state_t *s, blf_cl_ur5_work_t *w,
+                        int c, int parts)
+{
+    const int i0 = sg_fact_point(c, parts), i1 = sg_fact_point(c + 1, parts);
+    const int j0 = (i0 > 1 ? i0 : 1) - 1, j1 = i1 - 1;
+    const int slot = w->pend_slot;
+    if (i0 == 0 && i1 > 0) {
+        (void)memcpy(w->tmp, s->gram, sizeof(w->tmp));
+        if (slot < s->stack_count) {
+            sg_add_gram(w->tmp, s->stack_Y[slot], -1.0, 0, w->v);
+        }
+        sg_add_gram(w->tmp, w->pend_Y, 1.0, 1, w->v);
+    }
+    if (j0 >= j1) {
+        return 0;
+    }
+    if (w->u_hi < j0) { /* the columns of earlier steps */
+        (void)memcpy(w->A + M * w->u_hi, s->chol[1 - s->chol_cur] + M * w->u_hi,
+                     sizeof(double) * (size_t)(M * (j0 - w->u_hi)));
+        w->u_lo = j0;
+    }
+    w->u_hi = j1;
+    return sg_chol_cols(w->A, j0, j1, w->tmp, p->Gamma, p->control_period * p->kh);
+}
+
 /* Algorithm 1, one step (see HistoryStack.advance in cl_blf.py): works on the pending copy in w
- * and returns the slot to commit (sample in *dY, *dT) or -1. The state s is not modified. */
+ * and returns the slot to commit (sample in *dY, *dT, its Gram matrix in w->tmp, the factor of
+ * Gamma^-1 + h kh gram in w->A), -1 or -2 (numeric failure). The state s is not modified.  A candidate
+ * evaluation is cut into stack_split parts (part 0 forms the candidate Gram matrix in w->tmp, the parts
+ * share its Householder reduction, the last ones take the spectrum); a decision for a slot is followed
+ * by stack_split - 1 parts factorizing the new Gram matrix's update-law matrix (with stack_split = 1:
+ * in the decision's part); at most stack_evals parts run per step.  An append (stack_count < P) is the
+ * single candidate slot stack_count. */
 static int sg_stack_advance(const blf_cl_ur5_params_t *p, const blf_cl_ur5_state_t *s, blf_cl_ur5_work_t *w,
                             const double **dY, const double **dT)
 {
     double tie = 0.0, best = -HUGE_VAL;
-    int j, stop, slot = -1;
+    const int append = s->stack_count < p->P;
+    const int end = append ? s->stack_count + 1 : p->P;
+    const int fparts = p->stack_split - 1;
+    int j, done, item;
     if (!w->pend_active) {
         double nrm = sg_fro(w->Yf, 0, NM);
         if (!(nrm > p->Yf_min) || !(nrm > 1e-300)) {
@@ -530,50 +811,109 @@ static int sg_stack_advance(const blf_cl_ur5_params_t *p, const blf_cl_ur5_state
         if (s->stack_count > 0 && sg_fro(w->Yf, s->stack_Y[s->stack_last], NM) / nrm < p->eps) {
             return -1;
         }
-        if (s->stack_count < p->P) {
-            *dY = w->Yf;
-            *dT = w->tauf;
-            return s->stack_count;
-        }
         w->pend_active = 1;
-        w->pend_next = 0;
+        w->pend_next = append ? s->stack_count : 0;
+        w->pend_part = 0;
+        w->pend_slot = -1;
         (void)memcpy(w->pend_Y, w->Yf, sizeof(w->pend_Y));
         (void)memcpy(w->pend_tau, w->tauf, sizeof(w->pend_tau));
     }
-    /* stop = min(pend_next + stack_evals, P), written so that no sum can overflow */
-    stop = (p->stack_evals >= p->P - w->pend_next) ? p->P : w->pend_next + p->stack_evals;
-    for (j = w->pend_next; j < stop; ++j) {
-        (void)memcpy(w->A, s->gram, sizeof(w->A));
-        sg_add_gram(w->A, s->stack_Y[j], -1.0);
-        sg_add_gram(w->A, w->pend_Y, 1.0);
-        sg_spectrum(w->A, w, &w->cand[j], &w->cand_lmax[j], &w->cand_rank[j]);
-    }
-    w->pend_next = stop;
-    if (stop < p->P) {
-        return -1;
-    }
-    w->pend_active = 0;
-    for (j = 0; j < M; ++j) {
-        tie += s->gram[j + M * j];
-    }
-    tie *= TIE_RTOL;
-    for (j = 0; j < p->P; ++j) {
-        if (w->cand[j] > best) {
-            best = w->cand[j];
+    for (done = 0; done < p->stack_evals; ++done) {
+        int c, i0, i1, k0, k1;
+        if (w->pend_slot >= 0) { /* a factorization part */
+            if (sg_fact_part(p, s, w, w->pend_part, fparts) != 0) {
+                return -2;
+            }
+            w->pend_part += 1;
+            if (w->pend_part < fparts) {
+                continue;
+            }
+            break;
         }
-    }
-    for (j = 0; j < p->P; ++j) { /* first slot within the tie band of the maximum */
-        if (w->cand[j] >= best - tie) {
-            slot = j;
+        c = w->pend_part;
+        i0 = sg_split_point(c, p->stack_split);
+        i1 = sg_split_point(c + 1, p->stack_split);
+        k0 = (i0 > 2 ? i0 : 2) - 2;
+        k1 = (i1 < SG_REFLECTIONS + 2 ? i1 : SG_REFLECTIONS + 2) - 2;
+        j = w->pend_next;
+        if (i0 == 0 && i1 > 0) { /* item 0: the stack's Gram matrix without slot j (replacement) */
+            (void)memcpy(w->tmp, s->gram, sizeof(w->tmp));
+            if (!append) {
+                sg_add_gram(w->tmp, s->stack_Y[j], -1.0, 0, w->v);
+            }
+        }
+        if (i0 <= 1 && 1 < i1) { /* item 1: ... with the pending sample */
+            sg_add_gram(w->tmp, w->pend_Y, 1.0, 1, w->v);
+        }
+        if (k0 < k1) {
+            sg_tridiag_part(w->tmp, k0, k1, w->v, w->pv);
+        }
+        for (item = i0 > SG_LMIN0 ? i0 : SG_LMIN0; item < i1 && item < SG_LMAX; ++item) {
+            /* lambda_min: its interval in cand[j], cand_lmax[j], cand_rank[j] = 1 once found */
+            if (item == SG_LMIN0 || !w->cand_rank[j]) {
+                (void)sg_tri_read(w->tmp, w->d, w->e);
+                w->cand_rank[j] = sg_lmin_halvings(w->d, w->e, item == SG_LMIN0, &w->cand[j], &w->cand_lmax[j]);
+            }
+        }
+        if (i0 <= SG_LMAX && SG_LMAX < i1) {
+            w->cand[j] = 0.5 * (w->cand[j] + w->cand_lmax[j]);
+            sg_tri_upper(w->tmp, w->d, w->e, &w->cand_lmax[j], &w->cand_rank[j]);
+        }
+        if (c + 1 < p->stack_split) {
+            w->pend_part = c + 1;
+            continue;
+        }
+        w->pend_next = j + 1;
+        w->pend_part = 0;
+        if (w->pend_next < end) {
+            continue;
+        }
+        /* the decision */
+        if (append) {
+            w->pend_slot = s->stack_count;
+        } else {
+            for (j = 0; j < M; ++j) {
+                tie += s->gram[j + M * j];
+            }
+            tie *= TIE_RTOL;
+            for (j = 0; j < p->P; ++j) {
+                if (w->cand[j] > best) {
+                    best = w->cand[j];
+                }
+            }
+            if (!(best >= s->stack_lmin - tie)) {
+                w->pend_active = 0;
+                return -1;
+            }
+            for (j = 0; j < p->P; ++j) { /* first slot within the tie band of the maximum */
+                if (w->cand[j] >= best - tie) {
+                    w->pend_slot = j;
+                    break;
+                }
+            }
+        }
+        if (fparts == 0) { /* stack_split = 1: the factorization in the decision's part */
+            if (sg_fact_part(p, s, w, 0, 1) != 0) {
+                return -2;
+            }
             break;
         }
     }
-    if (!(best >= s->stack_lmin - tie)) {
+    if (w->pend_slot < 0 || w->pend_part < fparts) {
         return -1;
     }
+    if (w->u_hi < M) { /* no column in this step (the last parts can be empty): all from earlier steps */
+        (void)memcpy(w->A, s->chol[1 - s->chol_cur], sizeof(w->A));
+        w->u_lo = M;
+        w->u_hi = M;
+    }
+    j = w->pend_slot;
+    w->pend_active = 0;
+    w->pend_part = 0;
+    w->pend_slot = -1;
     *dY = w->pend_Y;
     *dT = w->pend_tau;
-    return slot;
+    return j;
 }
 
 int blf_cl_ur5_step(const blf_cl_ur5_params_t *p, blf_cl_ur5_state_t *s,
@@ -584,7 +924,7 @@ int blf_cl_ur5_step(const blf_cl_ur5_params_t *p, blf_cl_ur5_state_t *s,
     const double *q = meas, *qd = meas + N;
     const double h = p->control_period;
     const double cross_term = (double)p->cross_term;
-    const double *dY = NULL, *dT = NULL;
+    const double *dY = NULL, *dT = NULL, *target;
     int i, j, slot;
     bool limited, projected;
 
@@ -630,23 +970,30 @@ int blf_cl_ur5_step(const blf_cl_ur5_params_t *p, blf_cl_ur5_state_t *s,
         w->Yf[i] = (w->Y1[i] - w->Y1f[i]) / p->k + w->Y2f[i];
     }
 
-    /* 2. history stack, Algorithm 1 (time-sliced decision; committed below) */
+    /* 2. history stack, Algorithm 1 (time-sliced decision and factorization; committed below) */
     w->pend_active = s->pend_active;
     w->pend_next = s->pend_next;
+    w->pend_part = s->pend_part;
+    w->pend_slot = s->pend_slot;
+    w->u_lo = 0;
+    w->u_hi = 0;
+    if (s->pend_part > 0) { /* a candidate's reduction or the new Gram matrix (stack_split > 1) */
+        (void)memcpy(w->tmp, s->pend_G, sizeof(w->tmp));
+    }
     (void)memcpy(w->pend_Y, s->pend_Y, sizeof(w->pend_Y));
     (void)memcpy(w->pend_tau, s->pend_tau, sizeof(w->pend_tau));
     (void)memcpy(w->cand, s->cand, sizeof(w->cand));
     (void)memcpy(w->cand_lmax, s->cand_lmax, sizeof(w->cand_lmax));
     (void)memcpy(w->cand_rank, s->cand_rank, sizeof(w->cand_rank));
     slot = sg_stack_advance(p, s, w, &dY, &dT);
-    (void)memcpy(w->gram, s->gram, sizeof(w->gram));
-    (void)memcpy(w->target, s->target, sizeof(w->target));
-    if (slot >= 0) {
+    if (slot < -1) {
+        return BLF_CL_UR5_STATUS_NUMERIC_FAILURE;
+    }
+    if (slot >= 0) { /* the stack terms with this step's commit (its Gram matrix is w->tmp) */
+        (void)memcpy(w->target, s->target, sizeof(w->target));
         if (slot < s->stack_count) { /* replacement: remove the old sample's contribution */
-            sg_add_gram(w->gram, s->stack_Y[slot], -1.0);
             sg_add_target(w->target, s->stack_Y[slot], s->stack_tau[slot], -1.0);
         }
-        sg_add_gram(w->gram, dY, 1.0);
         sg_add_target(w->target, dY, dT, 1.0);
     }
 
@@ -671,23 +1018,21 @@ int blf_cl_ur5_step(const blf_cl_ur5_params_t *p, blf_cl_ur5_state_t *s,
 
     /* 4. update law (2.41) by backward Euler:
      *    (Gamma^-1 + h A) theta+ = Gamma^-1 theta + h c,  A = kt Yf'Yf + kh sum Yf_j'Yf_j,
-     *    c = kt Yf' tauf + kh sum Yf_j' tau_fj - X' e2 */
-    (void)memset(w->A, 0, sizeof(w->A));
-    sg_add_gram(w->A, w->Yf, p->kt);
-    for (i = 0; i < M * M; ++i) {
-        w->A[i] = h * (w->A[i] + p->kh * w->gram[i]);
-    }
+     *    c = kt Yf' tauf + kh sum Yf_j' tau_fj - X' e2,
+     *    solved with the factor U'U = Gamma^-1 + h kh sum Yf_j'Yf_j of the stack (built when a sample is
+     *    committed) and the rank-N term h kt Yf'Yf by the Woodbury identity */
+    target = slot >= 0 ? w->target : s->target;
     for (i = 0; i < M; ++i) {
         double c = 0.0;
         int r;
         for (r = 0; r < N; ++r) {
             c += p->kt * w->Yf[r + N * i] * w->tauf[r] - w->X[r + N * i] * w->e2[r];
         }
-        c += p->kh * w->target[i];
-        w->A[i + M * i] += 1.0 / p->Gamma[i];
+        c += p->kh * target[i];
         w->rhs[i] = s->theta_hat[i] / p->Gamma[i] + h * c;
     }
-    if (sg_chol_solve(M, w->A, w->rhs) != 0) {
+    if (sg_woodbury_solve(slot >= 0 ? w->A : s->chol[s->chol_cur], w->Yf, sqrt(h * p->kt), w->rhs, w->Z, w->S,
+                          w->y) != 0) {
         return BLF_CL_UR5_STATUS_NUMERIC_FAILURE;
     }
 
@@ -710,29 +1055,34 @@ int blf_cl_ur5_step(const blf_cl_ur5_params_t *p, blf_cl_ur5_state_t *s,
 
     /* 6. commit */
     if (slot >= 0) {
-        const bool replaced = slot < s->stack_count;
-        if (dY != s->stack_Y[slot]) {
-            (void)memcpy(s->stack_Y[slot], dY, sizeof(double) * (size_t)NM);
-        }
+        (void)memcpy(s->stack_Y[slot], dY, sizeof(double) * (size_t)NM);
         (void)memcpy(s->stack_tau[slot], dT, sizeof(double) * (size_t)N);
         s->stack_last = slot;
         if (slot + 1 > s->stack_count) {
             s->stack_count = slot + 1;
         }
-        (void)memcpy(s->gram, w->gram, sizeof(w->gram));
+        (void)memcpy(s->gram, w->tmp, sizeof(w->tmp));
         (void)memcpy(s->target, w->target, sizeof(w->target));
-        if (replaced) {
-            /* the new Gram matrix is, operation for operation, the candidate matrix Algorithm 1 reduced
-             * for this slot (gram - Y_slot'Y_slot + Y'Y, same order): reuse its spectrum, no O(m^3) here */
-            s->stack_lmin = w->cand[slot];
-            s->stack_lmax = w->cand_lmax[slot];
-            s->stack_rank = w->cand_rank[slot];
-        } else {
-            sg_spectrum(w->gram, w, &s->stack_lmin, &s->stack_lmax, &s->stack_rank);
-        }
+        /* the new Gram matrix is, operation for operation, the candidate matrix Algorithm 1 reduced for
+         * this slot (gram [- Y_slot'Y_slot] + Y'Y, same order): reuse its spectrum, no O(m^3) here */
+        s->stack_lmin = w->cand[slot];
+        s->stack_lmax = w->cand_lmax[slot];
+        s->stack_rank = w->cand_rank[slot];
+    }
+    if (w->u_hi > w->u_lo) { /* factor columns of this step (complete and current with a commit) */
+        (void)memcpy(s->chol[1 - s->chol_cur] + M * w->u_lo, w->A + M * w->u_lo,
+                     sizeof(double) * (size_t)(M * (w->u_hi - w->u_lo)));
+    }
+    if (slot >= 0) {
+        s->chol_cur = 1 - s->chol_cur;
     }
     s->pend_active = w->pend_active;
     s->pend_next = w->pend_next;
+    s->pend_part = w->pend_part;
+    s->pend_slot = w->pend_slot;
+    if (w->pend_part > 0) {
+        (void)memcpy(s->pend_G, w->tmp, sizeof(s->pend_G));
+    }
     (void)memcpy(s->pend_Y, w->pend_Y, sizeof(w->pend_Y));
     (void)memcpy(s->pend_tau, w->pend_tau, sizeof(w->pend_tau));
     (void)memcpy(s->cand, w->cand, sizeof(w->cand));
