@@ -1309,14 +1309,16 @@ int ilcbf_maze_step(const ilcbf_maze_params_t *p, ilcbf_maze_state_t *s,
                 }
             }
         }
-        if (best < 0 && p->sub_fallback == 1 && lb >= 0) {
-            best = lb;
-            w->cand[0] = w->lcand[0];
-            w->cand[1] = w->lcand[1];
-        } else if (best < 0) {
-            best = fb;
-            w->cand[0] = w->fcand[0];
-            w->cand[1] = w->fcand[1];
+        if (best < 0) {
+            if (p->sub_fallback == 1 && lb >= 0) {
+                best = lb;
+                w->cand[0] = w->lcand[0];
+                w->cand[1] = w->lcand[1];
+            } else {
+                best = fb;
+                w->cand[0] = w->fcand[0];
+                w->cand[1] = w->fcand[1];
+            }
         }
         if (best >= 0) {
             if (fd2 <= p->goal_snap * p->goal_snap) { /* goal visible: printed rule's candidate */
