@@ -20,6 +20,7 @@ corrections (``safegen show`` prints them):
   feed-forward u_d = g^+(x_r)(xdot_r - f(x_r)) (derived, = M(q_r) qdd_r + C qd_r) and the critic learns
   mu for the error system eta_dot = [f(e + x_r) + g(e + x_r) u_d - xdot_r; xdot_r] + [g(e + x_r); 0] mu,
   unsaturated (no input bound is printed), R = 0.1 I; experience replay by Algorithm 4 with P = 2N,
+  its prioritised search spread over control steps (``alg4_slice = 2``: a departure for the step time),
   kc = 1, ke = 1, Gamma = I, xi = 1e-3 (chosen);
 * x(0) = x_r(0) + [0.1, -0.1, 0, 0] (e(0) = 0 would be tracked exactly by the feed-forward);
 * W0 = 1 on the terms that give the initial policy a position (eta1 eta3, eta2 eta4) and a velocity
@@ -44,6 +45,9 @@ from .rsrl_crsp_2dof import THETA_NOMINAL, arm_terms
 
 K_PP, ALPHA_PP, H_PP, BETA_PP = (1.0, 0.3, 1.0, 1.0), (0.20, 0.25, 0.25, 0.25), (0.01,) * 4, (20.0,) * 4
 BETA_PP_PRINTED = 10.0
+#: Algorithm 4's prioritised search, 2 of its N + P = 69 work units per control step (a decision every 35 steps):
+#: the worst step then fits a 1 kHz period on a 480 MHz Cortex-M7 (docs/chapter5.md)
+ALG4_SLICE = 2
 RHO0, RHOINF, DECAY = 60 * np.pi / 180, 3 * np.pi / 180, 0.1
 E0 = (0.1, -0.1, 0.0, 0.0)
 #: plausible reference accelerations xdd_r [rad/s^2]: 50x the declared |xdd_r| <= 2
@@ -167,11 +171,12 @@ def _model(name: str, quadratic: bool) -> Model:
 
     notes = ("basis: the printed 13th term eta1^2 eta6^2 repeats the 9th; eta2^2 eta6^2 is used",
              "chosen: u = u_d(x_r) + mu (feed-forward derived from the model), mu unsaturated, R = 0.1 I, "
-             "Alg. 4 with P = 2N, kc = ke = Gamma = 1; W0 = 1 on eta1 eta3, eta2 eta4, eta3^2 eta_r^2, eta4^2 eta_r^2",
+             "Alg. 4 with P = 2N (its search sliced, alg4_slice = 2), kc = ke = Gamma = 1; W0 = 1 on eta1 eta3, eta2 eta4, eta3^2 eta_r^2, eta4^2 eta_r^2",
              "quadratic-cost variant (Fig. 5.7 comparison)" if quadratic else
              "beta_i = 20 (printed 10 makes L undefined for t > 30.4 s)")
     ctrl = RsrlController(critic, meas=meas, ref=ref, s_expr=s_expr, aux_expr=aux_expr, Gamma=1.0, kc=1.0, ke=1.0,
-                          P=2 * N, xi=1e-3, W0=W0, replay=4, kernel_sampler=sampler, origin_notes=notes)
+                          P=2 * N, xi=1e-3, W0=W0, replay=4, kernel_sampler=sampler, origin_notes=notes,
+                          alg4_slice=ALG4_SLICE)
     title = ("single-critic RL, optimal tracking with a plain quadratic cost (comparison of Fig. 5.7)" if quadratic
              else "risk-sensitive single-critic RL: optimal tracking with prescribed performance")
     return Model(name=name, title=title, section="Sec. 5.3.3", plant=plant, controller=ctrl, scenario=scen,

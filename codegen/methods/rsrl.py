@@ -124,7 +124,7 @@ class RsrlController(ControllerMethod):
 
     def __init__(self, critic: Critic, *, meas: ca.SX, ref: ca.SX, s_expr: ca.SX, aux_expr: ca.SX,
                  Gamma, kc, ke, P, xi, W0, replay=4, xi_rate=1, alg4_data=1, probe_amp=0.0, probe_decay=0.0, pd_guard=0, pd_floor=0.0,
-                 grid=None, replace_every=0, W_max=W_MAX_DEFAULT,
+                 grid=None, replace_every=0, W_max=W_MAX_DEFAULT, alg4_slice=None,
                  weights_reference=None, origin_notes: Sequence[str] = (),
                  kernel_sampler: Callable | None = None, P_max: int | None = None):
         self.critic = critic
@@ -141,6 +141,8 @@ class RsrlController(ControllerMethod):
             raise DeclarationError("Algorithm 5 grids are over the critic state; this critic needs aux signals")
         P_need = int(np.prod(grid[2])) if self.has_grid else 0
         self.P_max = int(P_max or 2 * max(int(P), N, P_need))
+        #: work units of one prioritised search at P = P_MAX: N - 2 reflector columns, a bracket, P candidates
+        self.units_max = search_units(N, self.P_max)
         self.params = (
             Param("Gamma", _vec(Gamma, N), "-", "learning gain (diagonal of Gamma)", "(5.32)", size=N,
                   positive=True),
@@ -159,6 +161,13 @@ class RsrlController(ControllerMethod):
                   "residual, as Alg. 5); 0 = (Y_l, Theta_l) frozen as recorded (policy of the recording time)",
                   "(5.29), Alg. 4", integer=True, low=0, high=1,
                   choices=(("frozen", 0), ("reevaluated", 1))),
+            Param("alg4_slice", self.units_max if alg4_slice is None else int(alg4_slice), "-",
+                  "Alg. 4: work units of the prioritised search per control step (bounds the step time): the "
+                  "N - 2 Householder columns of G = gram + Y Y', its tridiagonal and lambda_min bracket, the "
+                  "buffer's lambda_min, the P candidates; a search takes ceil((N + P) / alg4_slice) steps, decided "
+                  "on the snapshot of its first step; >= N + P: decided in the sample's own step as printed "
+                  f"(default {self.units_max})",
+                  "Alg. 4", integer=True, low=1, high=self.units_max),
             Param("probe_amp", probe_amp, "as u", "exploration added to the applied input: bound of |p_j(t)|, "
                   "p_j = amp e^(-decay t) (1/4) sum_i sin(omega_i t + (i+1) j), omega = " + str(PROBE_OMEGA)
                   + " rad/s; 0 = none (as printed: Sec. 5.2.2 uses no probing noise)", "Sec. 5.2.2 (departure)",
@@ -356,6 +365,13 @@ def alg4_decision(count: int, P: int, dW: float, xi: float, cand_fn, lmin: float
     return nxt, 2, (nxt + 1) % P
 
 
+def search_units(N: int, P: int) -> int:
+    """Work units of one prioritised search (``alg4_slice``): max(N - 2, 0) Householder columns of the
+    snapshot G = gram + Y Y', one for its tridiagonal T with the bracket of lambda_min(T), one for lambda_min
+    of the buffer as it was, and one per candidate slot."""
+    return max(N - 2, 0) + 2 + P
+
+
 def probe_signal(t: float, m: int, amp: float, decay: float) -> np.ndarray:
     """Exploration added to the behaviour input (a departure: Sec. 5.2.2 uses none), channel j:
     p_j(t) = amp e^(-decay t) (1/4) sum_i sin(PROBE_OMEGA_i t + (i + 1) j), |p_j| <= amp.
@@ -415,6 +431,15 @@ class RsrlState:
     margin: float = 0.0
     pd_scale: float = 1.0
     weight_projections: int = 0
+    # Alg. 4's prioritised search in progress (alg4_slice < N + P): decided when pend_next reaches the
+    # search's units, on the candidates of the snapshot taken in its first step
+    pend_active: bool = False
+    pend_next: int = 0
+    pend_cand: np.ndarray = None   # lambda_min with slot l replaced by the pending sample (snapshot)
+    pend_lmin: float = 0.0         # lambda_min of the buffer as it was (snapshot)
+    pend_tie: float = 0.0
+    pend_terms: tuple = None       # the pending sample's (F, G, H, K, rd)
+    pend_YT: tuple = None          # its (Y, Theta) as recorded
 
     @property
     def buffer_count(self) -> int:
@@ -423,7 +448,7 @@ class RsrlState:
     def copy(self) -> "RsrlState":
         out = RsrlState()
         out.__dict__ = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
-        return out
+        return out   # pend_terms / pend_YT are tuples of arrays never written in place
 
 
 class RsrlRuntime:
@@ -543,23 +568,55 @@ class RsrlRuntime:
             gram = np.zeros((N, N))
             for l in range(s.count):
                 gram += np.outer(s.bY[l], s.bY[l])
-            tie = TIE_RTOL * np.trace(gram)
-            # every candidate is a rank-one downdate of G = gram + Y Y' (slot j replaced: G - Y_j Y_j'; the
-            # buffer as it is: G - Y Y' = gram); the C runtime reduces G once (sg_downdate_min)
-            Gy = gram + np.outer(Y, Y)
-            lmin_now = float(np.linalg.eigvalsh(Gy - np.outer(Y, Y))[0]) if s.count >= P else 0.0
-            slot, s.replay_mode, s.next = alg4_decision(
-                s.count, P, dW, xi_eff, lambda j: np.linalg.eigvalsh(Gy - np.outer(s.bY[j], s.bY[j]))[0],
-                lmin_now, tie, s.next)
+            new_terms, nY, nT = (F, G, H, K, rd), Y, Th
+            sliced = False
+            if s.count >= P and (s.pend_active or dW > xi_eff):
+                # Alg. 4 line 5, possibly spread over steps (alg4_slice work units per step, search_units in
+                # all; the C reduces G once and works unit by unit): every candidate is a rank-one downdate of
+                # G = gram + Y_p Y_p' of the search's first step (slot j replaced: G - Y_j Y_j'; the buffer as
+                # it was: G - Y_p Y_p' = gram), the decision is made when the last unit is done
+                if not s.pend_active:
+                    Gy = gram + np.outer(Y, Y)
+                    s.pend_cand = np.array([np.linalg.eigvalsh(Gy - np.outer(s.bY[j], s.bY[j]))[0] for j in range(P)])
+                    s.pend_lmin = float(np.linalg.eigvalsh(Gy - np.outer(Y, Y))[0])
+                    s.pend_tie = TIE_RTOL * np.trace(gram)
+                    s.pend_terms, s.pend_YT = (F, G, H, K, rd), (Y.copy(), Th)
+                    s.pend_next = 0
+                started = s.pend_active
+                U = search_units(N, P)
+                s.pend_next = min(s.pend_next + int(scalar(v, "alg4_slice")), U)
+                s.replay_mode = 1
+                slot = -1
+                if s.pend_next >= U:
+                    s.pend_active = False
+                    best = s.pend_cand.max()
+                    slot = int(np.flatnonzero(s.pend_cand >= best - s.pend_tie)[0])
+                    if not best >= s.pend_lmin - s.pend_tie:
+                        slot = -1
+                    if started:   # the pending sample: its (Y, Theta) under W_k (alg4_data = 1) or as recorded
+                        sliced = True
+                        new_terms = s.pend_terms
+                        if reeval:
+                            nY, nT, *_ = self.replay(*s.pend_terms, W)
+                        else:
+                            nY, nT = s.pend_YT
+                else:
+                    s.pend_active = True
+            else:
+                slot, s.replay_mode, s.next = alg4_decision(s.count, P, dW, xi_eff, None, 0.0, 0.0, s.next)
+            y_old = s.bY[slot].copy() if slot >= 0 else None
             if slot >= 0:
-                s.bY[slot], s.bT[slot] = Y, Th
-                s.bF[slot], s.bG[slot], s.bH[slot], s.bK[slot], s.bR[slot] = F, G, H, K, rd
+                s.bY[slot], s.bT[slot] = nY, nT
+                s.bF[slot], s.bG[slot], s.bH[slot], s.bK[slot], s.bR[slot] = new_terms
                 s.count = max(s.count, slot + 1)
-            # B of the buffer after the step: unchanged (slot -1) it is gram, the appended sample adds Y Y' last
+            # B of the buffer after the step: unchanged (slot -1) it is gram, the appended sample adds Y Y' last,
+            # a sliced decision's replacement is gram's rank-two change (the C updates it so)
             if slot < 0:
                 B = gram
             elif slot == old_count:
                 B = gram + np.outer(Y, Y)
+            elif sliced:
+                B = (gram - np.outer(y_old, y_old)) + np.outer(nY, nY)
             else:
                 B = sum((np.outer(s.bY[l], s.bY[l]) for l in range(s.count)), np.zeros((N, N)))
             Yl, Tl = s.bY[:s.count], s.bT[:s.count]

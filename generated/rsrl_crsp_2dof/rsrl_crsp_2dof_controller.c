@@ -62,57 +62,60 @@ const char *rsrl_crsp_2dof_param_name(int index)
         name = "alg4_data";
         break;
     case 7:
-        name = "probe_amp";
+        name = "alg4_slice";
         break;
     case 8:
-        name = "probe_decay";
+        name = "probe_amp";
         break;
     case 9:
-        name = "pd_guard";
+        name = "probe_decay";
         break;
     case 10:
-        name = "pd_floor";
+        name = "pd_guard";
         break;
     case 11:
-        name = "replay";
+        name = "pd_floor";
         break;
     case 12:
-        name = "W_max";
+        name = "replay";
         break;
     case 13:
-        name = "W0";
+        name = "W_max";
         break;
     case 14:
-        name = "Q";
+        name = "W0";
         break;
     case 15:
-        name = "R";
+        name = "Q";
         break;
     case 16:
-        name = "beta";
+        name = "R";
         break;
     case 17:
-        name = "rho";
+        name = "beta";
         break;
     case 18:
-        name = "meas_min";
+        name = "rho";
         break;
     case 19:
-        name = "meas_max";
+        name = "meas_min";
         break;
     case 20:
-        name = "ref_min";
+        name = "meas_max";
         break;
     case 21:
-        name = "ref_max";
+        name = "ref_min";
         break;
     case 22:
-        name = "cmd_min";
+        name = "ref_max";
         break;
     case 23:
-        name = "cmd_max";
+        name = "cmd_min";
         break;
     case 24:
+        name = "cmd_max";
+        break;
+    case 25:
         name = "control_period";
         break;
     default:
@@ -154,93 +157,97 @@ int rsrl_crsp_2dof_param_check(const rsrl_crsp_2dof_params_t *p)
     if (!(p->alg4_data >= 0 && p->alg4_data <= 1 && (p->alg4_data == 0 || p->alg4_data == 1))) {
         return 6;
     }
+    /* alg4_slice: integer, >= 1, <= 40 */
+    if (!(p->alg4_slice >= 1 && p->alg4_slice <= 40)) {
+        return 7;
+    }
     /* probe_amp: finite, >= 0 */
     if (!(sg_isfinite(p->probe_amp) && p->probe_amp >= 0.0)) {
-        return 7;
+        return 8;
     }
     /* probe_decay: finite, >= 0 */
     if (!(sg_isfinite(p->probe_decay) && p->probe_decay >= 0.0)) {
-        return 8;
+        return 9;
     }
     /* pd_guard: integer, >= 0, <= 1 */
     if (!(p->pd_guard >= 0 && p->pd_guard <= 1)) {
-        return 9;
+        return 10;
     }
     /* pd_floor: finite, >= 0 */
     if (!(sg_isfinite(p->pd_floor) && p->pd_floor >= 0.0)) {
-        return 10;
+        return 11;
     }
     /* replay: one of alg4 (4) */
     if (!(p->replay >= 4 && p->replay <= 4 && (p->replay == 4))) {
-        return 11;
+        return 12;
     }
     /* W_max: finite, > 0 */
     if (!(sg_isfinite(p->W_max) && p->W_max > 0.0)) {
-        return 12;
+        return 13;
     }
     /* W0: finite, abs(W0) <= W_max */
     for (i = 0; i < 10; ++i) {
         if (!(sg_isfinite(p->W0[i]) && (fabs(p->W0[i]) <= p->W_max))) {
-            return 13;
+            return 14;
         }
     }
     /* Q: finite, >= 0 */
     for (i = 0; i < 4; ++i) {
         if (!(sg_isfinite(p->Q[i]) && p->Q[i] >= 0.0)) {
-            return 14;
+            return 15;
         }
     }
     /* R: finite, > 0 */
     for (i = 0; i < 2; ++i) {
         if (!(sg_isfinite(p->R[i]) && p->R[i] > 0.0)) {
-            return 15;
+            return 16;
         }
     }
     /* beta: finite, > 0 */
     for (i = 0; i < 2; ++i) {
         if (!(sg_isfinite(p->beta[i]) && p->beta[i] > 0.0)) {
-            return 16;
+            return 17;
         }
     }
     /* rho: finite, > 0 */
     if (!(sg_isfinite(p->rho) && p->rho > 0.0)) {
-        return 17;
+        return 18;
     }
     /* meas_min: finite */
     for (i = 0; i < 4; ++i) {
         if (!(sg_isfinite(p->meas_min[i]))) {
-            return 18;
+            return 19;
         }
     }
     /* meas_max: finite, meas_min < meas_max */
     for (i = 0; i < 4; ++i) {
         if (!(sg_isfinite(p->meas_max[i]) && (p->meas_min[i] < p->meas_max[i]))) {
-            return 19;
+            return 20;
         }
     }
     /* ref_min: finite */
     if (!(sg_isfinite(p->ref_min))) {
-        return 20;
+        return 21;
     }
     /* ref_max: finite, ref_min < ref_max */
     if (!(sg_isfinite(p->ref_max) && (p->ref_min < p->ref_max))) {
-        return 21;
+        return 22;
     }
     /* cmd_min: finite */
     for (i = 0; i < 2; ++i) {
         if (!(sg_isfinite(p->cmd_min[i]))) {
-            return 22;
+            return 23;
         }
     }
     /* cmd_max: finite, cmd_min < cmd_max */
     for (i = 0; i < 2; ++i) {
         if (!(sg_isfinite(p->cmd_max[i]) && (p->cmd_min[i] < p->cmd_max[i]))) {
-            return 23;
+            return 24;
         }
     }
     /* control_period: finite, > 0, <= 1 */
     if (!(sg_isfinite(p->control_period) && p->control_period > 0.0 && p->control_period <= 1.0)) {
-        return 24;
+        return 25;
     }
     return -1;
 }
@@ -460,45 +467,71 @@ static bool sg_project_box(double *x, int n, const double *lo, const double *hi,
 }
 
 /* G = sum_{l < cnt} Y[l] Y[l]' on the lower triangle, every entry summed over l in order from 0 (the
- * arithmetic of the rank-one accumulation G += Y[l] Y[l]', bit for bit), four rows of a column at a time. */
+ * arithmetic of the rank-one accumulation G += Y[l] Y[l]', bit for bit), in blocks of four rows of two
+ * columns (8 accumulators and 6 operands: the 16 double registers of an FPv5-D16). */
 static void sg_gram_lower(const double (*Y)[NB], int cnt, double *G)
 {
     int i, j, l;
-    for (j = 0; j < NB; ++j) {
-        double *g = &G[NB * j];
-        for (i = j; i + 3 < NB; i += 4) {
-            double a0 = 0.0, a1 = 0.0, a2 = 0.0, a3 = 0.0;
+    for (j = 0; j + 1 < NB; j += 2) {
+        double *g0 = &G[NB * j], *g1 = &G[NB * (j + 1)];
+        double a = 0.0;
+        for (l = 0; l < cnt; ++l) {
+            a += Y[l][j] * Y[l][j];
+        }
+        g0[j] = a;
+        for (i = j + 1; i + 3 < NB; i += 4) {
+            double a0 = 0.0, a1 = 0.0, a2 = 0.0, a3 = 0.0, b0 = 0.0, b1 = 0.0, b2 = 0.0, b3 = 0.0;
             for (l = 0; l < cnt; ++l) {
                 const double *y = Y[l];
-                const double yj = y[j];
-                a0 += y[i] * yj;
-                a1 += y[i + 1] * yj;
-                a2 += y[i + 2] * yj;
-                a3 += y[i + 3] * yj;
+                const double yj = y[j], yk = y[j + 1];
+                const double y0 = y[i], y1 = y[i + 1], y2 = y[i + 2], y3 = y[i + 3];
+                a0 += y0 * yj;
+                a1 += y1 * yj;
+                a2 += y2 * yj;
+                a3 += y3 * yj;
+                b0 += y0 * yk;
+                b1 += y1 * yk;
+                b2 += y2 * yk;
+                b3 += y3 * yk;
             }
-            g[i] = a0;
-            g[i + 1] = a1;
-            g[i + 2] = a2;
-            g[i + 3] = a3;
+            g0[i] = a0;
+            g0[i + 1] = a1;
+            g0[i + 2] = a2;
+            g0[i + 3] = a3;
+            g1[i] = b0; /* row j + 1 of column j + 1 is its diagonal; rows <= j are not written */
+            g1[i + 1] = b1;
+            g1[i + 2] = b2;
+            g1[i + 3] = b3;
         }
         for (; i < NB; ++i) {
-            double a0 = 0.0;
+            double a0 = 0.0, b0 = 0.0;
             for (l = 0; l < cnt; ++l) {
                 a0 += Y[l][i] * Y[l][j];
+                b0 += Y[l][i] * Y[l][j + 1];
             }
-            g[i] = a0;
+            g0[i] = a0;
+            g1[i] = b0;
         }
+    }
+    if (j < NB) { /* odd NB: the last diagonal entry */
+        double a = 0.0;
+        for (l = 0; l < cnt; ++l) {
+            a += Y[l][j] * Y[l][j];
+        }
+        G[j + NB * j] = a;
     }
 }
 
 /* Householder reduction of the symmetric A (NB x NB, lower triangle read and updated, destroyed) to the
- * tridiagonal (d, e): the arithmetic of sg_tridiag (the same d and e bit for bit: its A22 stays exactly
- * symmetric, so the lower triangle carries it), keeping the reflectors for sg_apply_qt: v_k in column k
- * below the subdiagonal, v_k' v_k in hv[k] (0: none).  Uses p (NB). */
-static void sg_tridiag_keep(double *A, double *d, double *e, double *hv, double *p)
+ * tridiagonal (d, e): the reflectors of sg_tridiag (its A22 stays exactly symmetric, so the lower triangle
+ * carries it; A22 v is summed column by column, each column read once: d and e equal to rounding), keeping
+ * the reflectors for sg_apply_qt: v_k in column k
+ * below the subdiagonal, v_k' v_k in hv[k] (0: none).  Applies the reflectors of columns k_from .. k_to - 1
+ * (one after the other: the reduction may be spread over calls); uses p (NB). */
+static void sg_tridiag_cols(double *A, double *e, double *hv, double *p, int k_from, int k_to)
 {
     int k, i, j;
-    for (k = 0; k + 2 < NB; ++k) {
+    for (k = k_from; k < k_to; ++k) {
         const int r = NB - k - 1; /* size of the trailing block A22 = A[k+1.., k+1..] */
         double *v = &A[(k + 1) + NB * k];
         double *A22 = &A[(k + 1) + NB * (k + 1)];
@@ -522,16 +555,21 @@ static void sg_tridiag_keep(double *A, double *d, double *e, double *hv, double 
             continue;
         }
         hv[k] = vv;
-        for (i = 0; i < r; ++i) { /* p = (2 / v'v) A22 v, A22(i, j) = A22(j, i) read from the lower triangle */
-            const double *row = &A22[i], *col = &A22[NB * i];
-            double acc = 0.0;
-            for (j = 0; j < i; ++j) {
-                acc += row[NB * j] * v[j];
+        for (i = 0; i < r; ++i) {
+            p[i] = 0.0;
+        }
+        for (j = 0; j < r; ++j) { /* p = A22 v from the lower triangle, each column read once (both halves) */
+            const double *col = &A22[NB * j];
+            const double vj = v[j];
+            double acc = col[j] * vj;
+            for (i = j + 1; i < r; ++i) {
+                p[i] += col[i] * vj;
+                acc += col[i] * v[i];
             }
-            for (j = i; j < r; ++j) {
-                acc += col[j] * v[j];
-            }
-            p[i] = 2.0 * acc / vv;
+            p[j] += acc;
+        }
+        for (i = 0; i < r; ++i) { /* p = (2 / v'v) A22 v */
+            p[i] = 2.0 * p[i] / vv;
             vp += v[i] * p[i];
         }
         K = vp / vv;
@@ -546,12 +584,25 @@ static void sg_tridiag_keep(double *A, double *d, double *e, double *hv, double 
             }
         }
     }
+}
+
+/* The tridiagonal (d, e) once sg_tridiag_cols has applied every reflector (columns 0 .. NB - 3). */
+static void sg_tridiag_finish(const double *A, double *d, double *e)
+{
+    int i;
     for (i = 0; i < NB; ++i) {
         d[i] = A[i + NB * i];
     }
     if (NB >= 2) {
         e[NB - 2] = A[(NB - 1) + NB * (NB - 2)];
     }
+}
+
+/* The whole reduction: columns 0 .. NB - 3, then (d, e). */
+static void sg_tridiag_keep(double *A, double *d, double *e, double *hv, double *p)
+{
+    sg_tridiag_cols(A, e, hv, p, 0, NB > 2 ? NB - 2 : 0);
+    sg_tridiag_finish(A, d, e);
 }
 
 /* w = Q' y for the reflectors of sg_tridiag_keep (A, hv): T - w w' = Q' (G - y y') Q has the eigenvalues of
@@ -715,6 +766,48 @@ static double sg_downdate_min(const double *d, const double *e, const double *w,
     return 0.5 * (lo + hi);
 }
 
+/* A prioritised search's first step: the snapshot G = gram + Y Y' (lower triangle) to be reduced, the tie band
+ * TIE_RTOL trace(gram), no unit done. */
+static void sg_search_start(rsrl_crsp_2dof_search_t *q, const double *gram, const double *Y, double tie)
+{
+    int i, j;
+    for (j = 0; j < NB; ++j) {
+        for (i = j; i < NB; ++i) {
+            q->A[i + NB * j] = gram[i + NB * j] + Y[i] * Y[j];
+        }
+    }
+    q->tie = tie;
+    q->next = 0;
+}
+
+/* Work units from .. to - 1 of Algorithm 4's prioritised search (RsrlRuntime: search_units), in order: the
+ * NB - 2 reflector columns of G (on q->A), T = (d, e) with the bracket of lambda_min(T), lambda_min of the
+ * buffer as it was (gram = G - Y_p Y_p'), the candidates l = 0 .. P - 1 (G - Y_l Y_l', rows[l] = Y_l of the
+ * snapshot).  QA holds the reflectors (q->A, or the committed copy once the columns are done). */
+static void sg_search_units(rsrl_crsp_2dof_search_t *q, const double *QA, const double (*rows)[NB], const double *Yp,
+                            int from, int to, rsrl_crsp_2dof_work_t *w)
+{
+    const int NRU = NB > 2 ? NB - 2 : 0;
+    int u;
+    for (u = from; u < to; ++u) {
+        if (u < NRU) {
+            sg_tridiag_cols(q->A, q->e, q->hv, w->pv, u, u + 1);
+        } else if (u == NRU) { /* T and the bracket of lambda_min(T) */
+            sg_tridiag_finish(QA, q->d, q->e);
+            q->scale = sg_tri_scale(q->d, q->e, &q->pivmin);
+            (void)sg_tri_eig_abs(q->d, q->e, 0, &q->l1lo, &q->l1hi);
+        } else if (u == NRU + 1) { /* lambda_min of the buffer as it was */
+            sg_apply_qt(QA, q->hv, Yp, w->ww);
+            q->lmin_now = sg_downdate_min(q->d, q->e, w->ww, q->l1lo, q->l1hi, q->scale, q->pivmin, w);
+        } else { /* lambda_min with slot l replaced by the pending sample */
+            const int l = u - NRU - 2;
+            sg_apply_qt(QA, q->hv, rows[l], w->ww);
+            q->cand[l] = sg_downdate_min(q->d, q->e, w->ww, q->l1lo, q->l1hi, q->scale, q->pivmin, w);
+        }
+    }
+    q->next = to;
+}
+
 /* Tridiagonal form of the critic's Hessian at 0 for weights Wt (hess kernel, NS x NS) in w->d, w->e. */
 static int sg_hess_tri(rsrl_crsp_2dof_work_t *w, const double *Wt)
 {
@@ -781,9 +874,13 @@ int rsrl_crsp_2dof_step(const rsrl_crsp_2dof_params_t *p, rsrl_crsp_2dof_state_t
     rsrl_crsp_2dof_work_t *w = &s->work;
     const double h = p->control_period;
     const double W_lo = -p->W_max; /* the weight box |W_i| <= W_max */
-    double kep, pd_scale;
+    double kep, pd_scale, tie = 0.0;
     int i, j, l, slot = -1, count = s->buffer_count, next = s->next, mode = 0;
-    bool projected = false, limited;
+    bool projected = false, limited, pend = false, sliced = false;
+    int unit_from = 0, unit_to = 0;
+    /* the sample a replacement stores: the current one, or the pending one of a sliced search */
+    const double *nF = w->F, *nG = w->G, *nH = w->H, *nY = w->Y;
+    double nK, nR, nT;
 
     (void)memcpy(cmd, s->u_last, sizeof(s->u_last));
     if (!s->initialised) {
@@ -859,12 +956,16 @@ int rsrl_crsp_2dof_step(const rsrl_crsp_2dof_params_t *p, rsrl_crsp_2dof_state_t
         }
     }
 
+    nK = w->K;
+    nR = w->rd;
+    nT = w->Theta;
+
     /* 3. experience buffer and its Gram matrix B = sum_l Y_l Y_l^T, bt = sum_l Y_l Theta_l */
     (void)memset(w->B, 0, sizeof(w->B));
     (void)memset(w->bt, 0, sizeof(w->bt));
     {
         /* Algorithm 4 (alg4_decision in rsrl.py): fill, prioritised (lambda_min) or sequential */
-        double tie = 0.0, dW = 0.0;
+        double dW = 0.0;
         const double xi_eff = p->xi_rate == 1 ? p->xi * h : p->xi;
         if (p->alg4_data == 1) { /* stored model terms: Y_l, Theta_l re-evaluated under W_k (exact residual) */
             for (l = 0; l < count; ++l) {
@@ -898,7 +999,8 @@ int rsrl_crsp_2dof_step(const rsrl_crsp_2dof_params_t *p, rsrl_crsp_2dof_state_t
             dW += dd * dd;
         }
         dW = sqrt(dW);
-        mode = count < p->P ? 0 : (dW > xi_eff ? 1 : 2);
+        /* a search in progress continues whatever dW (it decides for the sample of the step it started) */
+        mode = count < p->P ? 0 : ((s->pend_active || dW > xi_eff) ? 1 : 2);
         if (mode != 2) { /* gram = sum_l Y_l Y_l' (lower triangle: every reader takes it from there) */
             sg_gram_lower((const double (*)[NB])w->rY, count, w->gram);
             for (i = 0; i < NB; ++i) {
@@ -909,35 +1011,82 @@ int rsrl_crsp_2dof_step(const rsrl_crsp_2dof_params_t *p, rsrl_crsp_2dof_state_t
         if (mode == 0) {
             slot = count;
         } else if (mode == 1) {
-            /* every candidate is a rank-one downdate of G = gram + Y Y': slot l replaced by the current sample
-             * is G - Y_l Y_l', the buffer as it is gram = G - Y Y'.  One Householder reduction G = Q T Q' serves
-             * all P + 1 of them: lambda_min(G - y y') = lambda_min(T - w w'), w = Q' y (sg_downdate_min) */
-            double best = -HUGE_VAL, lmin_now, l1lo, l1hi, pivmin, scale;
-            for (j = 0; j < NB; ++j) {
-                for (i = j; i < NB; ++i) {
-                    w->tmp[i + NB * j] = w->gram[i + NB * j] + w->Y[i] * w->Y[j];
+            /* every candidate is a rank-one downdate of G = gram + Y_p Y_p' (Y_p: the sample of the step the
+             * search started): slot l replaced by it is G - Y_l Y_l', the buffer as it was gram = G - Y_p Y_p'.
+             * One Householder reduction G = Q T Q' serves all P + 1 of them: lambda_min(G - y y') =
+             * lambda_min(T - w w'), w = Q' y (sg_downdate_min).  The work is NRU reflector columns, T with the
+             * bracket of lambda_min(T), lambda_min(gram) and P candidates, alg4_slice units per step; with
+             * alg4_slice >= NRU + 2 + P all in the sample's own step (as printed). */
+            const int NRU = NB > 2 ? NB - 2 : 0, U = NRU + 2 + p->P;
+            unit_from = s->pend_active ? s->srch.next : 0;
+            /* unit_to = min(unit_from + alg4_slice, U), written so that no sum can overflow */
+            unit_to = (p->alg4_slice >= U - unit_from) ? U : unit_from + p->alg4_slice;
+            pend = unit_to < U;
+            if (!pend) { /* the deciding step: its units now, on the working copy (the reflectors are read in
+                          * place once no column is left to apply) */
+                rsrl_crsp_2dof_search_t *q = &w->srch;
+                const double *QA = q->A;
+                if (!s->pend_active) {
+                    sg_search_start(q, w->gram, w->Y, tie);
+                } else if (unit_from < NRU) {
+                    (void)memcpy(q, &s->srch, sizeof(*q));
+                } else {
+                    (void)memcpy(q, &s->srch, offsetof(rsrl_crsp_2dof_search_t, A));
+                    QA = s->srch.A;
                 }
+                sg_search_units(q, QA, s->pend_active ? (const double (*)[NB])s->sY : (const double (*)[NB])w->rY,
+                                s->pend_active ? s->pY : w->Y, unit_from, unit_to, w);
             }
-            sg_tridiag_keep(w->tmp, w->d, w->e, w->hv, w->pv);
-            scale = sg_tri_scale(w->d, w->e, &pivmin);
-            (void)sg_tri_eig_abs(w->d, w->e, 0, &l1lo, &l1hi);
-            sg_apply_qt(w->tmp, w->hv, w->Y, w->ww);
-            lmin_now = sg_downdate_min(w->d, w->e, w->ww, l1lo, l1hi, scale, pivmin, w);
-            for (l = 0; l < p->P; ++l) { /* lambda_min with slot l replaced by the current sample */
-                sg_apply_qt(w->tmp, w->hv, w->rY[l], w->ww);
-                w->cand[l] = sg_downdate_min(w->d, w->e, w->ww, l1lo, l1hi, scale, pivmin, w);
-                if (w->cand[l] > best) {
-                    best = w->cand[l];
+            if (!pend) {
+                const rsrl_crsp_2dof_search_t *q = &w->srch;
+                double best = -HUGE_VAL;
+                for (l = 0; l < p->P; ++l) {
+                    if (q->cand[l] > best) {
+                        best = q->cand[l];
+                    }
                 }
-            }
-            for (l = 0; l < p->P; ++l) { /* the first slot within the tie band of the maximum */
-                if (w->cand[l] >= best - tie) {
-                    slot = l;
-                    break;
+                for (l = 0; l < p->P; ++l) { /* the first slot within the tie band of the maximum */
+                    if (q->cand[l] >= best - q->tie) {
+                        slot = l;
+                        break;
+                    }
                 }
-            }
-            if (!(best >= lmin_now - tie)) {
-                slot = -1;
+                if (!(best >= q->lmin_now - q->tie)) {
+                    slot = -1;
+                }
+                if (s->pend_active) { /* the pending sample's terms; its (Y, Theta) under W_k or as recorded */
+                    sliced = true;
+                    nF = s->pF;
+                    nG = s->pG;
+                    nH = s->pH;
+                    nK = s->pK;
+                    nR = s->pR;
+                    if (p->alg4_data == 1) {
+                    w->arg[0] = s->pF;
+                    w->arg[1] = s->pG;
+                    w->arg[2] = s->pH;
+                    w->arg[3] = &s->pK;
+                    w->arg[4] = &s->pR;
+                    w->arg[5] = s->W;
+                    w->arg[6] = p->Q;
+                    w->arg[7] = p->R;
+                    w->arg[8] = p->beta;
+                    w->arg[9] = &p->rho;
+                    w->res[0] = w->pYn;
+                    w->res[1] = &w->pTn;
+                    w->res[2] = w->ul;
+                    w->res[3] = w->vl;
+                    w->res[4] = &w->ml;
+                    if (rsrl_crsp_2dof_replay(w->arg, w->res, w->iw, w->w, 0) != 0) {
+                        return RSRL_CRSP_2DOF_STATUS_NUMERIC_FAILURE;
+                    }
+                    } else {
+                        (void)memcpy(w->pYn, s->pY, sizeof(w->pYn));
+                        w->pTn = s->pT;
+                    }
+                    nY = w->pYn;
+                    nT = w->pTn;
+                }
             }
         } else {
             slot = next;
@@ -947,7 +1096,8 @@ int rsrl_crsp_2dof_step(const rsrl_crsp_2dof_params_t *p, rsrl_crsp_2dof_state_t
             count = slot + 1;
         }
         /* B = sum_l Y_l Y_l' of the buffer after the step (lower triangle), bt = sum_l Y_l Theta_l: unchanged
-         * (slot -1) it is gram, the appended sample (fill) adds Y Y' last, the sums' own order, bit for bit */
+         * (slot -1) it is gram, the appended sample (fill) adds Y Y' last, the sums' own order, bit for bit;
+         * a sliced decision's replacement is the rank-two change of gram (the slot's Y_l out, Y_p in) */
         if (slot < 0) {
             (void)memcpy(w->B, w->gram, sizeof(w->B));
         } else if (mode == 0) {
@@ -956,14 +1106,23 @@ int rsrl_crsp_2dof_step(const rsrl_crsp_2dof_params_t *p, rsrl_crsp_2dof_state_t
                     w->B[i + NB * j] = w->gram[i + NB * j] + w->Y[i] * w->Y[j];
                 }
             }
+        } else if (sliced) {
+            const double *yo = w->rY[slot];
+            for (j = 0; j < NB; ++j) {
+                for (i = j; i < NB; ++i) {
+                    w->B[i + NB * j] = (w->gram[i + NB * j] - yo[i] * yo[j]) + nY[i] * nY[j];
+                }
+            }
+            (void)memcpy(w->rY[slot], nY, sizeof(w->rY[slot]));
+            w->rT[slot] = nT;
         } else { /* the slot's row of this step's Y_l becomes the current sample (what the commit stores) */
             (void)memcpy(w->rY[slot], w->Y, sizeof(w->Y));
             w->rT[slot] = w->Theta;
             sg_gram_lower((const double (*)[NB])w->rY, count, w->B);
         }
         for (l = 0; l < count; ++l) {
-            const double *yl = l == slot ? w->Y : w->rY[l];
-            const double tl = l == slot ? w->Theta : w->rT[l];
+            const double *yl = l == slot ? nY : w->rY[l];
+            const double tl = l == slot ? nT : w->rT[l];
             for (j = 0; j < NB; ++j) {
                 w->bt[j] += yl[j] * tl;
             }
@@ -1040,14 +1199,32 @@ int rsrl_crsp_2dof_step(const rsrl_crsp_2dof_params_t *p, rsrl_crsp_2dof_state_t
             s->bT[l] = w->rT[l];
         }
         if (slot >= 0) {
-            (void)memcpy(s->bY[slot], w->Y, sizeof(w->Y));
-            s->bT[slot] = w->Theta;
-            (void)memcpy(s->bF[slot], w->F, sizeof(w->F));
-            (void)memcpy(s->bG[slot], w->G, sizeof(w->G));
-            (void)memcpy(s->bH[slot], w->H, sizeof(w->H));
-            s->bK[slot] = w->K;
-            s->bR[slot] = w->rd;
+            (void)memcpy(s->bY[slot], nY, sizeof(s->bY[slot]));
+            s->bT[slot] = nT;
+            (void)memcpy(s->bF[slot], nF, sizeof(s->bF[slot]));
+            (void)memcpy(s->bG[slot], nG, sizeof(s->bG[slot]));
+            (void)memcpy(s->bH[slot], nH, sizeof(s->bH[slot]));
+            s->bK[slot] = nK;
+            s->bR[slot] = nR;
         }
+        if (pend) { /* the search goes on: this step's units, after every failure return, in place on s->srch;
+                     * at its first step the snapshot G, the rows and the sample */
+            if (!s->pend_active) {
+                sg_search_start(&s->srch, w->gram, w->Y, tie);
+                for (l = 0; l < count; ++l) {
+                    (void)memcpy(s->sY[l], w->rY[l], sizeof(s->sY[l]));
+                }
+                (void)memcpy(s->pF, w->F, sizeof(s->pF));
+                (void)memcpy(s->pG, w->G, sizeof(s->pG));
+                (void)memcpy(s->pH, w->H, sizeof(s->pH));
+                s->pK = w->K;
+                s->pR = w->rd;
+                (void)memcpy(s->pY, w->Y, sizeof(s->pY));
+                s->pT = w->Theta;
+            }
+            sg_search_units(&s->srch, s->srch.A, (const double (*)[NB])s->sY, s->pY, unit_from, unit_to, w);
+        }
+        s->pend_active = pend ? 1 : 0;
     }
     s->buffer_count = count;
     s->next = next;

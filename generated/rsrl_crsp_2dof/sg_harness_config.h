@@ -81,6 +81,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"W0", offsetof(sg_params_t, ctrl.W0), 10, 0},
     {"W_max", offsetof(sg_params_t, ctrl.W_max), 1, 0},
     {"alg4_data", offsetof(sg_params_t, ctrl.alg4_data), 1, 1},
+    {"alg4_slice", offsetof(sg_params_t, ctrl.alg4_slice), 1, 1},
     {"beta", offsetof(sg_params_t, ctrl.beta), 2, 0},
     {"cmd_max", offsetof(sg_params_t, ctrl.cmd_max), 2, 0},
     {"cmd_min", offsetof(sg_params_t, ctrl.cmd_min), 2, 0},
@@ -108,7 +109,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"xi", offsetof(sg_params_t, ctrl.xi), 1, 0},
     {"xi_rate", offsetof(sg_params_t, ctrl.xi_rate), 1, 1},
 };
-#define SG_NPARAM_ENTRIES 33
+#define SG_NPARAM_ENTRIES 34
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",

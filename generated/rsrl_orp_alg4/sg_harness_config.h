@@ -80,6 +80,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"W0", offsetof(sg_params_t, ctrl.W0), 3, 0},
     {"W_max", offsetof(sg_params_t, ctrl.W_max), 1, 0},
     {"alg4_data", offsetof(sg_params_t, ctrl.alg4_data), 1, 1},
+    {"alg4_slice", offsetof(sg_params_t, ctrl.alg4_slice), 1, 1},
     {"b", offsetof(sg_params_t, plant.b), 1, 0},
     {"control_period", offsetof(sg_params_t, ctrl.control_period), 1, 0},
     {"control_period", offsetof(sg_params_t, scen.control_period), 1, 0},
@@ -105,7 +106,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"xi", offsetof(sg_params_t, ctrl.xi), 1, 0},
     {"xi_rate", offsetof(sg_params_t, ctrl.xi_rate), 1, 1},
 };
-#define SG_NPARAM_ENTRIES 31
+#define SG_NPARAM_ENTRIES 32
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",

@@ -38,6 +38,7 @@ typedef struct {
     double xi; /* Alg. 4: prioritised replay while ||W_k - W_k-1|| > xi, sequential otherwise [-] Alg. 4 */
     int xi_rate; /* Alg. 4 line 4: 1 = compare the rate ||W_k - W_k-1|| / h with xi (sampling-independent, ||Wdot|| of (5.32)); 0 = the per-step increment with xi (literal; at 1 kHz prioritised only while ||Wdot|| > 1000 xi) [-] Alg. 4 */
     int alg4_data; /* Alg. 4 buffer content: 1 = the recorded state's model terms (F_l, G_l, H_l, K_l, rd_l), Y_l and Theta_l re-evaluated under W_k every step (exact off-policy residual, as Alg. 5); 0 = (Y_l, Theta_l) frozen as recorded (policy of the recording time) [-] (5.29), Alg. 4 */
+    int alg4_slice; /* Alg. 4: work units of the prioritised search per control step (bounds the step time): the N - 2 Householder columns of G = gram + Y Y', its tridiagonal and lambda_min bracket, the buffer's lambda_min, the P candidates; a search takes ceil((N + P) / alg4_slice) steps, decided on the snapshot of its first step; >= N + P: decided in the sample's own step as printed (default 115) [-] Alg. 4 */
     double probe_amp; /* exploration added to the applied input: bound of |p_j(t)|, p_j = amp e^(-decay t) (1/4) sum_i sin(omega_i t + (i+1) j), omega = (1.3, 2.9, 6.1, 11.7) rad/s; 0 = none (as printed: Sec. 5.2.2 uses no probing noise) [as u] Sec. 5.2.2 (departure) */
     double probe_decay; /* decay rate of the exploration envelope [1/s] Sec. 5.2.2 (departure) */
     int pd_guard; /* safeguard (departure): scale each weight step so that the critic's Hessian at 0 keeps lambda_min >= pd_floor (V* > 0, proof of Theorem 5.1); 0 = off (as printed) [-] Thm. 5.1 (departure) */
@@ -53,6 +54,18 @@ typedef struct {
     double ref_max[10]; /* highest plausible reference entry [as ref] plausibility */
     double control_period; /* sampling period h [s] */
 } rsrl_otcp_2dof_quadratic_params_t;
+
+/* Algorithm 4's prioritised search in progress (alg4_slice < N - 1 + P: spread over control steps): the
+ * snapshot G = gram + Y_p Y_p' being reduced (reflectors below the subdiagonal, lower triangle), its
+ * tridiagonal (d, e), the bracket of lambda_min(T), lambda_min of the buffer as it was, the tie band, the
+ * candidates so far and the next work unit (Python twin: RsrlState.pend_*). */
+typedef struct {
+    double d[23], e[23], hv[23];
+    double l1lo, l1hi, scale, pivmin, lmin_now, tie;
+    double cand[92];
+    int next;
+    double A[529];                   /* last: a step past the reduction copies the fields above it only */
+} rsrl_otcp_2dof_quadratic_search_t;
 
 /* Scratch space of one step (no meaning between steps). */
 typedef struct {
@@ -71,6 +84,8 @@ const double *arg[8];
     double Hs[64], Wt[23];               /* pd_guard: critic Hessian at 0, trial weights */
     double d[23], e[23], vv[23], pv[23];  /* tridiagonal eigenvalue scratch */
     double hv[23], ww[23], cq[23], ll[23];  /* Alg. 4: reflectors' v'v, Q' Y_l, downdate tests */
+    rsrl_otcp_2dof_quadratic_search_t srch;                /* the search's working copy (committed with the step) */
+    double pYn[23], pTn;                 /* the pending sample's (Y, Theta) under W_k */
 } rsrl_otcp_2dof_quadratic_work_t;
 
 /* Controller state: weights and experience buffers (Python twin: RsrlState). */
@@ -90,6 +105,11 @@ typedef struct {
     long weight_projections;                 /* steps whose update was projected onto |W_i| <= W_max */
     double buffer_lmin, buffer_lmax;         /* extreme eigenvalues of B = sum Y_l Y_l^T */
     double theta_err, margin, pd_scale;      /* pd_scale: step fraction taken by pd_guard */
+    int pend_active;                         /* Alg. 4: a prioritised search is in progress */
+    double sY[92][23];         /* its snapshot of the buffer's Y_l (the step it started) */
+    double pF[23], pG[46], pH[23], pK, pR; /* the pending sample's model terms */
+    double pY[23], pT;                  /* its (Y, Theta) as recorded (alg4_data = 0) */
+    rsrl_otcp_2dof_quadratic_search_t srch;
     rsrl_otcp_2dof_quadratic_work_t work;
 } rsrl_otcp_2dof_quadratic_state_t;
 

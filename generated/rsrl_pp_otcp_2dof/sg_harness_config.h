@@ -83,6 +83,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"W0", offsetof(sg_params_t, ctrl.W0), 23, 0},
     {"W_max", offsetof(sg_params_t, ctrl.W_max), 1, 0},
     {"alg4_data", offsetof(sg_params_t, ctrl.alg4_data), 1, 1},
+    {"alg4_slice", offsetof(sg_params_t, ctrl.alg4_slice), 1, 1},
     {"alpha_pp", offsetof(sg_params_t, ctrl.alpha_pp), 4, 0},
     {"beta_pp", offsetof(sg_params_t, ctrl.beta_pp), 4, 0},
     {"control_period", offsetof(sg_params_t, ctrl.control_period), 1, 0},
@@ -112,7 +113,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"xi", offsetof(sg_params_t, ctrl.xi), 1, 0},
     {"xi_rate", offsetof(sg_params_t, ctrl.xi_rate), 1, 1},
 };
-#define SG_NPARAM_ENTRIES 34
+#define SG_NPARAM_ENTRIES 35
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",

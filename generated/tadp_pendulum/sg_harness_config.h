@@ -87,6 +87,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"W0", offsetof(sg_params_t, ctrl.W0), 6, 0},
     {"W_max", offsetof(sg_params_t, ctrl.W_max), 1, 0},
     {"alg4_data", offsetof(sg_params_t, ctrl.alg4_data), 1, 1},
+    {"alg4_slice", offsetof(sg_params_t, ctrl.alg4_slice), 1, 1},
     {"beta", offsetof(sg_params_t, ctrl.beta), 1, 0},
     {"change_time", offsetof(sg_params_t, plant.change_time), 1, 0},
     {"clock0", offsetof(sg_params_t, scen.clock0), 1, 0},
@@ -129,7 +130,7 @@ static const sg_param_entry_t sg_param_table[] = {
     {"xi", offsetof(sg_params_t, ctrl.xi), 1, 0},
     {"xi_rate", offsetof(sg_params_t, ctrl.xi_rate), 1, 1},
 };
-#define SG_NPARAM_ENTRIES 48
+#define SG_NPARAM_ENTRIES 49
 
 static const char *const sg_columns[SG_NCOLS] = {
     "t",
