@@ -111,6 +111,11 @@ VARIANTS = {
     "maze_subgoal_timeout": ("ilcbf_maze", {"duration": 40.0, "log_every": 1, "subgoal_timeout": 0.5,
                                             "subgoal_progress": 0.3}),
     "maze_printed_sensor_angle": ("ilcbf_maze", {"duration": 15.0, "log_every": 1, "sampled_fov": 0}),
+    # Algorithm 4's search spread over steps on a small model (re-evaluated and frozen data), and the printed
+    # same-step search on a tracking model (which slices by default)
+    "orp_alg4_sliced_search": ("rsrl_orp_alg4", {"duration": 3.0, "log_every": 1, "alg4_slice": 3}),
+    "orp_alg4_sliced_frozen": ("rsrl_orp_alg4", {"duration": 3.0, "log_every": 1, "alg4_slice": 3, "alg4_data": 0}),
+    "pp_otcp_same_step_search": ("rsrl_pp_otcp_2dof", {"duration": 1.0, "log_every": 1, "alg4_slice": 115}),
 }
 
 
