@@ -71,8 +71,25 @@ with numpy's eigvalsh):
   tolerance, below the reduction's own backward error): a rank-deficient buffer's lambda_min ~ 0 no longer
   takes ~100 halvings to a relative width.
 * The Gram sums are formed on the lower triangle (every reader takes them from there) in the order of the
-  rank-one accumulation; B is not formed again where it equals gram (no slot replaced) or gram + Y Y'
-  (filling), nor gram at all in a sequential step (line 7: nothing reads it).
+  rank-one accumulation, in blocks of four rows by two columns; B is not formed again where it equals gram
+  (no slot replaced) or gram + Y Y' (filling), nor gram at all in a sequential step (line 7: nothing reads it).
+  The Householder reduction forms A22 v column by column (each entry of the lower triangle read once).
+* Time slicing (``alg4_slice``, a departure for the step time; the default is all units: the printed search,
+  decided in the sample's own step).  The prioritised search is :func:`search_units` = N + P work units:
+  the N - 2 reflector columns of the snapshot G = gram + Y Y', T with the bracket of lambda_min(T),
+  lambda_min of the buffer as it was (gram), the P candidates.  ``alg4_slice`` of them run per control step.
+  A search started in step k0 decides in step k0 + ceil((N + P) / alg4_slice) - 1, on its snapshot: the
+  buffer's Y_l and the sample (Y, Theta and model terms) of step k0, under W_k0 -- the decision the printed
+  rule makes in step k0 (slot of the largest candidate, not below the buffer's lambda_min then, same tie
+  band).  The slot then receives the k0 sample's model terms (its Y, Theta re-evaluated under W_k, as every
+  slot's, with ``alg4_data = 1``; as recorded with 0).  What Theorem 5.2's argument takes from the buffer
+  holds for the snapshot: a replacement never lowers lambda_min of the buffer it was decided on, so a rank
+  once N stays N under W_k0 (with re-evaluated data B moves with W every step, in the printed rule too).
+  Samples arriving while a search runs are not considered (Algorithm 4 on a subsampled stream); the
+  weights are updated every step with the whole buffer; nothing is replaced until the decision.  B after a
+  sliced replacement is gram's rank-two change (the slot's Y_l out, the sample's in).  The units of a
+  non-deciding step run after every failure return, in place in the state (a refused step leaves it as it
+  was); the deciding step's run before the update law, on a copy.
 * ``pd_guard``'s bisection tests lambda_min(Hess) >= c as "no eigenvalue of the Hessian below c", one Sturm
   count instead of a bisection per halving.
 

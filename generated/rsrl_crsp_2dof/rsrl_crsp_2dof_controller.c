@@ -855,7 +855,7 @@ int rsrl_crsp_2dof_init(const rsrl_crsp_2dof_params_t *p, rsrl_crsp_2dof_state_t
     int i;
     (void)memset(s, 0, sizeof(*s));
     /* every declared domain (`safegen show rsrl_crsp_2dof`): finite values, Gamma > 0, 1 <= P <= P_MAX,
-     * the replay code, |W0_i| <= W_max, the guards' ranges; no step divides or indexes by an unchecked value */
+     * 1 <= alg4_slice <= N + P_MAX (no unit count can overflow), the replay code, |W0_i| <= W_max, the guards' ranges; no step divides or indexes by an unchecked value */
     if (rsrl_crsp_2dof_param_check(p) >= 0) {
         return RSRL_CRSP_2DOF_STATUS_BAD_PARAMS;
     }

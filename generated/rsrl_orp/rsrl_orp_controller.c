@@ -844,7 +844,7 @@ int rsrl_orp_init(const rsrl_orp_params_t *p, rsrl_orp_state_t *s)
     int i;
     (void)memset(s, 0, sizeof(*s));
     /* every declared domain (`safegen show rsrl_orp`): finite values, Gamma > 0, 1 <= P <= P_MAX,
-     * the replay code, |W0_i| <= W_max, grid_lower <= grid_upper, 1 <= grid_count_i <= P_MAX,
+     * 1 <= alg4_slice <= N + P_MAX (no unit count can overflow), the replay code, |W0_i| <= W_max, grid_lower <= grid_upper, 1 <= grid_count_i <= P_MAX,
      * 0 <= replace_every <= STEP_COUNT_MAX, the guards' ranges; no step divides or indexes by an unchecked value */
     if (rsrl_orp_param_check(p) >= 0) {
         return RSRL_ORP_STATUS_BAD_PARAMS;

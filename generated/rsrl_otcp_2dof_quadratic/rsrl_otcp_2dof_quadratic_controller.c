@@ -813,7 +813,7 @@ int rsrl_otcp_2dof_quadratic_init(const rsrl_otcp_2dof_quadratic_params_t *p, rs
     int i;
     (void)memset(s, 0, sizeof(*s));
     /* every declared domain (`safegen show rsrl_otcp_2dof_quadratic`): finite values, Gamma > 0, 1 <= P <= P_MAX,
-     * the replay code, |W0_i| <= W_max, the guards' ranges; no step divides or indexes by an unchecked value */
+     * 1 <= alg4_slice <= N + P_MAX (no unit count can overflow), the replay code, |W0_i| <= W_max, the guards' ranges; no step divides or indexes by an unchecked value */
     if (rsrl_otcp_2dof_quadratic_param_check(p) >= 0) {
         return RSRL_OTCP_2DOF_QUADRATIC_STATUS_BAD_PARAMS;
     }

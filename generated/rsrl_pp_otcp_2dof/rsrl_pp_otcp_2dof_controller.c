@@ -840,7 +840,7 @@ int rsrl_pp_otcp_2dof_init(const rsrl_pp_otcp_2dof_params_t *p, rsrl_pp_otcp_2do
     int i;
     (void)memset(s, 0, sizeof(*s));
     /* every declared domain (`safegen show rsrl_pp_otcp_2dof`): finite values, Gamma > 0, 1 <= P <= P_MAX,
-     * the replay code, |W0_i| <= W_max, the guards' ranges; no step divides or indexes by an unchecked value */
+     * 1 <= alg4_slice <= N + P_MAX (no unit count can overflow), the replay code, |W0_i| <= W_max, the guards' ranges; no step divides or indexes by an unchecked value */
     if (rsrl_pp_otcp_2dof_param_check(p) >= 0) {
         return RSRL_PP_OTCP_2DOF_STATUS_BAD_PARAMS;
     }

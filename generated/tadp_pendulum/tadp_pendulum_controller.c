@@ -835,7 +835,7 @@ int tadp_pendulum_init(const tadp_pendulum_params_t *p, tadp_pendulum_state_t *s
     int i;
     (void)memset(s, 0, sizeof(*s));
     /* every declared domain (`safegen show tadp_pendulum`): finite values, Gamma > 0, 1 <= P <= P_MAX,
-     * the replay code, |W0_i| <= W_max, the guards' ranges; no step divides or indexes by an unchecked value */
+     * 1 <= alg4_slice <= N + P_MAX (no unit count can overflow), the replay code, |W0_i| <= W_max, the guards' ranges; no step divides or indexes by an unchecked value */
     if (tadp_pendulum_param_check(p) >= 0) {
         return TADP_PENDULUM_STATUS_BAD_PARAMS;
     }

@@ -821,7 +821,7 @@ int zsadp_pendulum_init(const zsadp_pendulum_params_t *p, zsadp_pendulum_state_t
     int i;
     (void)memset(s, 0, sizeof(*s));
     /* every declared domain (`safegen show zsadp_pendulum`): finite values, Gamma > 0, 1 <= P <= P_MAX,
-     * the replay code, |W0_i| <= W_max, the guards' ranges; no step divides or indexes by an unchecked value */
+     * 1 <= alg4_slice <= N + P_MAX (no unit count can overflow), the replay code, |W0_i| <= W_max, the guards' ranges; no step divides or indexes by an unchecked value */
     if (zsadp_pendulum_param_check(p) >= 0) {
         return ZSADP_PENDULUM_STATUS_BAD_PARAMS;
     }
