@@ -454,23 +454,23 @@ static bool sg_project_box(double *x, int n, const double *lo, const double *hi,
     return moved;
 }
 
-/* G = sum_{l < cnt} Y[l] Y[l]' on the lower triangle, every entry summed over l in order from 0 (the
- * arithmetic of the rank-one accumulation G += Y[l] Y[l]', bit for bit), in blocks of four rows of two
+/* G = sum_{l < cnt} Y_l Y_l' (Y_l: row l of the row-major Y, NB per row) on the lower triangle, every entry summed over l in order from 0 (the
+ * arithmetic of the rank-one accumulation G += Y_l Y_l', bit for bit), in blocks of four rows of two
  * columns (8 accumulators and 6 operands: the 16 double registers of an FPv5-D16). */
-static void sg_gram_lower(const double (*Y)[NB], int cnt, double *G)
+static void sg_gram_lower(const double *Y, int cnt, double *G)
 {
     int i, j, l;
     for (j = 0; j + 1 < NB; j += 2) {
         double *g0 = &G[NB * j], *g1 = &G[NB * (j + 1)];
         double a = 0.0;
         for (l = 0; l < cnt; ++l) {
-            a += Y[l][j] * Y[l][j];
+            a += Y[NB * l + j] * Y[NB * l + j];
         }
         g0[j] = a;
         for (i = j + 1; i + 3 < NB; i += 4) {
             double a0 = 0.0, a1 = 0.0, a2 = 0.0, a3 = 0.0, b0 = 0.0, b1 = 0.0, b2 = 0.0, b3 = 0.0;
             for (l = 0; l < cnt; ++l) {
-                const double *y = Y[l];
+                const double *y = &Y[NB * l];
                 const double yj = y[j], yk = y[j + 1];
                 const double y0 = y[i], y1 = y[i + 1], y2 = y[i + 2], y3 = y[i + 3];
                 a0 += y0 * yj;
@@ -494,8 +494,8 @@ static void sg_gram_lower(const double (*Y)[NB], int cnt, double *G)
         for (; i < NB; ++i) {
             double a0 = 0.0, b0 = 0.0;
             for (l = 0; l < cnt; ++l) {
-                a0 += Y[l][i] * Y[l][j];
-                b0 += Y[l][i] * Y[l][j + 1];
+                a0 += Y[NB * l + i] * Y[NB * l + j];
+                b0 += Y[NB * l + i] * Y[NB * l + j + 1];
             }
             g0[i] = a0;
             g1[i] = b0;
@@ -504,7 +504,7 @@ static void sg_gram_lower(const double (*Y)[NB], int cnt, double *G)
     if (j < NB) { /* odd NB: the last diagonal entry */
         double a = 0.0;
         for (l = 0; l < cnt; ++l) {
-            a += Y[l][j] * Y[l][j];
+            a += Y[NB * l + j] * Y[NB * l + j];
         }
         G[j + NB * j] = a;
     }
@@ -741,6 +741,8 @@ static double sg_downdate_min(const double *d, const double *e, const double *w,
                     nm = hi - 0.5 * tolw > lo ? hi - 0.5 * tolw : 0.5 * (lo + hi);
                 } else if (nt - lo < 0.5 * tolw) {
                     nm = lo + 0.5 * tolw < hi ? lo + 0.5 * tolw : 0.5 * (lo + hi);
+                } else {
+                    /* the Newton point itself */
                 }
             }
         }
@@ -770,9 +772,9 @@ static void sg_search_start(rsrl_orp_alg4_search_t *q, const double *gram, const
 
 /* Work units from .. to - 1 of Algorithm 4's prioritised search (RsrlRuntime: search_units), in order: the
  * NB - 2 reflector columns of G (on q->A), T = (d, e) with the bracket of lambda_min(T), lambda_min of the
- * buffer as it was (gram = G - Y_p Y_p'), the candidates l = 0 .. P - 1 (G - Y_l Y_l', rows[l] = Y_l of the
- * snapshot).  QA holds the reflectors (q->A, or the committed copy once the columns are done). */
-static void sg_search_units(rsrl_orp_alg4_search_t *q, const double *QA, const double (*rows)[NB], const double *Yp,
+ * buffer as it was (gram = G - Y_p Y_p'), the candidates l = 0 .. P - 1 (G - Y_l Y_l', Y_l row l of the
+ * snapshot's row-major rows).  QA holds the reflectors (q->A, or the committed copy once the columns are done). */
+static void sg_search_units(rsrl_orp_alg4_search_t *q, const double *QA, const double *rows, const double *Yp,
                             int from, int to, rsrl_orp_alg4_work_t *w)
 {
     const int NRU = NB > 2 ? NB - 2 : 0;
@@ -789,7 +791,7 @@ static void sg_search_units(rsrl_orp_alg4_search_t *q, const double *QA, const d
             q->lmin_now = sg_downdate_min(q->d, q->e, w->ww, q->l1lo, q->l1hi, q->scale, q->pivmin, w);
         } else { /* lambda_min with slot l replaced by the pending sample */
             const int l = u - NRU - 2;
-            sg_apply_qt(QA, q->hv, rows[l], w->ww);
+            sg_apply_qt(QA, q->hv, &rows[NB * l], w->ww);
             q->cand[l] = sg_downdate_min(q->d, q->e, w->ww, q->l1lo, q->l1hi, q->scale, q->pivmin, w);
         }
     }
@@ -917,6 +919,7 @@ int rsrl_orp_alg4_step(const rsrl_orp_alg4_params_t *p, rsrl_orp_alg4_state_t *s
     double kep, pd_scale, tie = 0.0;
     int i, j, l, slot = -1, count = s->buffer_count, next = s->next, mode = 0;
     bool projected = false, limited, pend = false, sliced = false;
+    const bool active = s->pend_active != 0; /* a prioritised search is in progress (read-only here) */
     int unit_from = 0, unit_to = 0;
     /* the sample a replacement stores: the current one, or the pending one of a sliced search */
     const double *nF = w->F, *nG = w->G, *nH = w->H, *nY = w->Y;
@@ -1035,9 +1038,15 @@ int rsrl_orp_alg4_step(const rsrl_orp_alg4_params_t *p, rsrl_orp_alg4_state_t *s
         }
         dW = sqrt(dW);
         /* a search in progress continues whatever dW (it decides for the sample of the step it started) */
-        mode = count < p->P ? 0 : ((s->pend_active || dW > xi_eff) ? 1 : 2);
+        if (count < p->P) {
+            mode = 0;
+        } else if (active || dW > xi_eff) {
+            mode = 1;
+        } else {
+            mode = 2;
+        }
         if (mode != 2) { /* gram = sum_l Y_l Y_l' (lower triangle: every reader takes it from there) */
-            sg_gram_lower((const double (*)[NB])w->rY, count, w->gram);
+            sg_gram_lower(&w->rY[0][0], count, w->gram);
             for (i = 0; i < NB; ++i) {
                 tie += w->gram[i + NB * i];
             }
@@ -1053,7 +1062,7 @@ int rsrl_orp_alg4_step(const rsrl_orp_alg4_params_t *p, rsrl_orp_alg4_state_t *s
              * bracket of lambda_min(T), lambda_min(gram) and P candidates, alg4_slice units per step; with
              * alg4_slice >= NRU + 2 + P all in the sample's own step (as printed). */
             const int NRU = NB > 2 ? NB - 2 : 0, U = NRU + 2 + p->P;
-            unit_from = s->pend_active ? s->srch.next : 0;
+            unit_from = active ? s->srch.next : 0;
             /* unit_to = min(unit_from + alg4_slice, U), written so that no sum can overflow */
             unit_to = (p->alg4_slice >= U - unit_from) ? U : unit_from + p->alg4_slice;
             pend = unit_to < U;
@@ -1061,7 +1070,7 @@ int rsrl_orp_alg4_step(const rsrl_orp_alg4_params_t *p, rsrl_orp_alg4_state_t *s
                           * place once no column is left to apply) */
                 rsrl_orp_alg4_search_t *q = &w->srch;
                 const double *QA = q->A;
-                if (!s->pend_active) {
+                if (!active) {
                     sg_search_start(q, w->gram, w->Y, tie);
                 } else if (unit_from < NRU) {
                     (void)memcpy(q, &s->srch, sizeof(*q));
@@ -1069,8 +1078,8 @@ int rsrl_orp_alg4_step(const rsrl_orp_alg4_params_t *p, rsrl_orp_alg4_state_t *s
                     (void)memcpy(q, &s->srch, offsetof(rsrl_orp_alg4_search_t, A));
                     QA = s->srch.A;
                 }
-                sg_search_units(q, QA, s->pend_active ? (const double (*)[NB])s->sY : (const double (*)[NB])w->rY,
-                                s->pend_active ? s->pY : w->Y, unit_from, unit_to, w);
+                sg_search_units(q, QA, active ? &s->sY[0][0] : &w->rY[0][0], active ? s->pY : w->Y, unit_from,
+                                unit_to, w);
             }
             if (!pend) {
                 const rsrl_orp_alg4_search_t *q = &w->srch;
@@ -1089,7 +1098,7 @@ int rsrl_orp_alg4_step(const rsrl_orp_alg4_params_t *p, rsrl_orp_alg4_state_t *s
                 if (!(best >= q->lmin_now - q->tie)) {
                     slot = -1;
                 }
-                if (s->pend_active) { /* the pending sample's terms; its (Y, Theta) under W_k or as recorded */
+                if (active) { /* the pending sample's terms; its (Y, Theta) under W_k or as recorded */
                     sliced = true;
                     nF = s->pF;
                     nG = s->pG;
@@ -1151,7 +1160,7 @@ int rsrl_orp_alg4_step(const rsrl_orp_alg4_params_t *p, rsrl_orp_alg4_state_t *s
         } else { /* the slot's row of this step's Y_l becomes the current sample (what the commit stores) */
             (void)memcpy(w->rY[slot], w->Y, sizeof(w->Y));
             w->rT[slot] = w->Theta;
-            sg_gram_lower((const double (*)[NB])w->rY, count, w->B);
+            sg_gram_lower(&w->rY[0][0], count, w->B);
         }
         for (l = 0; l < count; ++l) {
             const double *yl = l == slot ? nY : w->rY[l];
@@ -1286,7 +1295,7 @@ int rsrl_orp_alg4_step(const rsrl_orp_alg4_params_t *p, rsrl_orp_alg4_state_t *s
         }
         if (pend) { /* the search goes on: this step's units, after every failure return, in place on s->srch;
                      * at its first step the snapshot G, the rows and the sample */
-            if (!s->pend_active) {
+            if (!active) {
                 sg_search_start(&s->srch, w->gram, w->Y, tie);
                 for (l = 0; l < count; ++l) {
                     (void)memcpy(s->sY[l], w->rY[l], sizeof(s->sY[l]));
@@ -1299,9 +1308,13 @@ int rsrl_orp_alg4_step(const rsrl_orp_alg4_params_t *p, rsrl_orp_alg4_state_t *s
                 (void)memcpy(s->pY, w->Y, sizeof(s->pY));
                 s->pT = w->Theta;
             }
-            sg_search_units(&s->srch, s->srch.A, (const double (*)[NB])s->sY, s->pY, unit_from, unit_to, w);
+            sg_search_units(&s->srch, s->srch.A, &s->sY[0][0], s->pY, unit_from, unit_to, w);
         }
-        s->pend_active = pend ? 1 : 0;
+        if (pend) {
+            s->pend_active = 1;
+        } else {
+            s->pend_active = 0;
+        }
     }
     s->buffer_count = count;
     s->next = next;

@@ -109,7 +109,7 @@ typedef struct {
     long weight_projections;                 /* steps whose update was projected onto |W_i| <= W_max */
     double buffer_lmin, buffer_lmax;         /* extreme eigenvalues of B = sum Y_l Y_l^T */
     double theta_err, margin, pd_scale;      /* pd_scale: step fraction taken by pd_guard */
-    int pend_active;                         /* Alg. 4: a prioritised search is in progress */
+    int pend_active;                         /* Alg. 4: a prioritised search is in progress (0 or 1) */
     double sY[200][3];         /* its snapshot of the buffer's Y_l (the step it started) */
     double pF[3], pG[3], pH[3], pK, pR; /* the pending sample's model terms */
     double pY[3], pT;                  /* its (Y, Theta) as recorded (alg4_data = 0) */
