@@ -174,7 +174,7 @@ def test_fig_5_7_comparison_from_the_default_start_is_decided_by_the_initial_pol
 
 def test_fig_5_7_comparison_from_a_start_near_the_barrier():
     """From e(0) = [0.16, -0.16, 0, 0] (q0 = [0.66, 0.84]): the quadratic cost violates the PPF (then
-    diverges: numeric_failure), the PP-OTCP run reaches its own barrier |e_i| < alpha_i rho_i (alpha_i =
+    leaves the declared measurement ranges: implausible_input), the PP-OTCP run reaches its own barrier |e_i| < alpha_i rho_i (alpha_i =
     0.2..0.25, inside the PPF) and the controller stops with outside_set -- no PPF violation, but no
     tracking either: the learned policy does not keep e inside alpha rho from there."""
     res_q, met_q = _run("rsrl_otcp_2dof_quadratic", {"x0_pp": [0.66, 0.84, 0.0, 0.0]})

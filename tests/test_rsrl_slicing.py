@@ -1,7 +1,7 @@
 """Algorithm 4's prioritised search spread over control steps (``alg4_slice``, codegen/methods/rsrl.py):
 the decision is the one the printed same-step search makes for the sample of the step the search started,
 made ceil(search_units / alg4_slice) steps later; on the emulated Cortex-M7 the tracking models' worst
-step then fits half a 1 kHz period at 480 MHz (2 cycles per instruction)."""
+step then stays within 240,000 instructions (the 1 ms period at 480 MHz and 2 cycles per instruction)."""
 from __future__ import annotations
 
 import numpy as np
@@ -79,9 +79,9 @@ def test_search_units_and_the_domain_of_alg4_slice():
 
 
 @pytest.mark.parametrize("name", ["rsrl_pp_otcp_2dof", "rsrl_otcp_2dof_quadratic"])
-def test_tracking_models_worst_step_fits_half_a_period_on_the_m7(name, tmp_path):
+def test_tracking_models_worst_step_fits_the_period_on_the_m7(name, tmp_path):
     """0.2 s: the 46 fill steps and four complete searches (35 steps each); the worst step <= 240,000
-    instructions (0.5 ms at 480 MHz and 2 cycles per instruction)."""
+    instructions (1 ms at 480 MHz and 2 cycles per instruction)."""
     require_tool("qemu-system-arm")
     require_tool("arm-none-eabi-gcc")
     m = catalogue.load(name)

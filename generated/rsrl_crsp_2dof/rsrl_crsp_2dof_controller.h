@@ -81,7 +81,7 @@ const double *arg[10];
     double F[10], G[20], H[20], K, rd, uff[2], hmax; /* model terms (Alg. 5 line 2) */
     double Y[10], Theta, u[2], v[2], margin;  /* current sample under W_k (5.29), (5.37), (5.38) */
     double Yl[10], Tl, ul[2], vl[2], ml;   /* one replayed sample */
-    double cmd[2], cand[30];   /* command; Alg. 4 candidate lambda_min per slot */
+    double cmd[2];                      /* command */
     double rY[30][10], rT[30]; /* Alg. 4: Y_l, Theta_l of this step */
     double gram[100], B[100], bt[10];  /* buffer Gram matrices, sum Y_l Theta_l */
     double A[100], rhs[10], tmp[100];

@@ -81,7 +81,7 @@ const double *arg[8];
     double F[3], G[3], H[3], K, rd, uff[1], hmax; /* model terms (Alg. 5 line 2) */
     double Y[3], Theta, u[1], v[1], margin;  /* current sample under W_k (5.29), (5.37), (5.38) */
     double Yl[3], Tl, ul[1], vl[1], ml;   /* one replayed sample */
-    double cmd[1], cand[200];   /* command; Alg. 4 candidate lambda_min per slot */
+    double cmd[1];                      /* command */
     double rY[200][3], rT[200]; /* Alg. 4: Y_l, Theta_l of this step */
     double gram[9], B[9], bt[3];  /* buffer Gram matrices, sum Y_l Theta_l */
     double A[9], rhs[3], tmp[9];

@@ -77,7 +77,7 @@ const double *arg[8];
     double F[23], G[46], H[23], K, rd, uff[2], hmax; /* model terms (Alg. 5 line 2) */
     double Y[23], Theta, u[2], v[1], margin;  /* current sample under W_k (5.29), (5.37), (5.38) */
     double Yl[23], Tl, ul[2], vl[1], ml;   /* one replayed sample */
-    double cmd[2], cand[92];   /* command; Alg. 4 candidate lambda_min per slot */
+    double cmd[2];                      /* command */
     double rY[92][23], rT[92]; /* Alg. 4: Y_l, Theta_l of this step */
     double gram[529], B[529], bt[23];  /* buffer Gram matrices, sum Y_l Theta_l */
     double A[529], rhs[23], tmp[529];

@@ -79,7 +79,7 @@ const double *arg[10];
     double F[6], G[6], H[6], K, rd, uff[1], hmax; /* model terms (Alg. 5 line 2) */
     double Y[6], Theta, u[1], v[1], margin;  /* current sample under W_k (5.29), (5.37), (5.38) */
     double Yl[6], Tl, ul[1], vl[1], ml;   /* one replayed sample */
-    double cmd[1], cand[16];   /* command; Alg. 4 candidate lambda_min per slot */
+    double cmd[1];                      /* command */
     double rY[16][6], rT[16]; /* Alg. 4: Y_l, Theta_l of this step */
     double gram[36], B[36], bt[6];  /* buffer Gram matrices, sum Y_l Theta_l */
     double A[36], rhs[6], tmp[36];
