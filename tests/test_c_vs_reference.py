@@ -114,6 +114,11 @@ VARIANTS = {
     # noise seed 2: every free point is excluded at 44.8 s, where the two fallbacks of the memory part
     "maze_least_visited_fallback": ("ilcbf_maze", {"duration": 50.0, "log_every": 1, "seed": 2}),
     "maze_printed_fallback": ("ilcbf_maze", {"duration": 50.0, "log_every": 1, "seed": 2, "sub_fallback": 0}),
+    # Algorithm 4's search spread over steps on a small model (re-evaluated and frozen data), and the printed
+    # same-step search on a tracking model (which slices by default)
+    "orp_alg4_sliced_search": ("rsrl_orp_alg4", {"duration": 3.0, "log_every": 1, "alg4_slice": 3}),
+    "orp_alg4_sliced_frozen": ("rsrl_orp_alg4", {"duration": 3.0, "log_every": 1, "alg4_slice": 3, "alg4_data": 0}),
+    "pp_otcp_same_step_search": ("rsrl_pp_otcp_2dof", {"duration": 1.0, "log_every": 1, "alg4_slice": 115}),
 }
 
 
