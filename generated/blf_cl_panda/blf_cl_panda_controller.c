@@ -333,7 +333,7 @@ static const int sg_run_start[N + 1] = { 0, 2, 4, 7, 10, 13, 15, 18 };
 /* G += sign Y^T Y = sign sum_r y_r y_r' for Y (N x M, column-major, y_r its row r), row by row over the
  * structural nonzeros into the upper triangle (each column of G is updated over contiguous rows), then,
  * with both != 0, mirrored into the lower one (G stays exactly symmetric).  y: scratch (M). */
-static void sg_add_gram(double *G, const double *Y, double sign, int both, double *y)
+static void sg_add_gram(double *G, const double *Y, double sign, bool both, double *y)
 {
     int r, qa, qb, a, b;
     for (r = 0; r < N; ++r) {
@@ -547,7 +547,8 @@ static long sg_item_cost(int item)
         return (long)N * M * M / 4L;
     }
     if (item <= SG_REFLECTIONS + 1) {
-        return 2L * (long)(M - item + 1) * (long)(M - item + 1);
+        const long left = (long)M - (long)item + 1L; /* columns the reflection still touches */
+        return 2L * left * left;
     }
     if (item < SG_LMAX) { /* lambda_min of a Gram matrix takes most of the halvings: its scale is small */
         return HALVING_COST * LMIN_HALVINGS * M;
@@ -658,7 +659,7 @@ static void sg_tri_upper(const double *T, double *d, double *e, double *lmax, in
 /* Up to LMIN_HALVINGS halvings of the bisection of sg_tridiag_eig for the smallest eigenvalue of (d, e),
  * resumed from [*lo, *hi] (first: the same widened Gershgorin interval); returns 1 when its stopping rule
  * holds (then lambda_min = (*lo + *hi) / 2, exactly sg_tridiag_eig's result). */
-static int sg_lmin_halvings(const double *d, const double *e, int first, double *lo, double *hi)
+static int sg_lmin_halvings(const double *d, const double *e, bool first, double *lo, double *hi)
 {
     double scale = 0.0, pivmin;
     int i, it;
@@ -771,16 +772,16 @@ static int sg_fact_part(const blf_cl_panda_params_t *p, const blf_cl_panda_state
     if (i0 == 0 && i1 > 0) {
         (void)memcpy(w->tmp, s->gram, sizeof(w->tmp));
         if (slot < s->stack_count) {
-            sg_add_gram(w->tmp, s->stack_Y[slot], -1.0, 0, w->v);
+            sg_add_gram(w->tmp, s->stack_Y[slot], -1.0, false, w->v);
         }
-        sg_add_gram(w->tmp, w->pend_Y, 1.0, 1, w->v);
+        sg_add_gram(w->tmp, w->pend_Y, 1.0, true, w->v);
     }
     if (j0 >= j1) {
         return 0;
     }
     if (w->u_hi < j0) { /* the columns of earlier steps */
         (void)memcpy(w->A + M * w->u_hi, s->chol[1 - s->chol_cur] + M * w->u_hi,
-                     sizeof(double) * (size_t)(M * (j0 - w->u_hi)));
+                     sizeof(double) * (size_t)M * (size_t)j0 - sizeof(double) * (size_t)M * (size_t)w->u_hi);
         w->u_lo = j0;
     }
     w->u_hi = j1;
@@ -799,7 +800,7 @@ static int sg_stack_advance(const blf_cl_panda_params_t *p, const blf_cl_panda_s
                             const double **dY, const double **dT)
 {
     double tie = 0.0, best = -HUGE_VAL;
-    const int append = s->stack_count < p->P;
+    const bool append = s->stack_count < p->P;
     const int end = append ? s->stack_count + 1 : p->P;
     const int fparts = p->stack_split - 1;
     int j, done, item;
@@ -839,11 +840,11 @@ static int sg_stack_advance(const blf_cl_panda_params_t *p, const blf_cl_panda_s
         if (i0 == 0 && i1 > 0) { /* item 0: the stack's Gram matrix without slot j (replacement) */
             (void)memcpy(w->tmp, s->gram, sizeof(w->tmp));
             if (!append) {
-                sg_add_gram(w->tmp, s->stack_Y[j], -1.0, 0, w->v);
+                sg_add_gram(w->tmp, s->stack_Y[j], -1.0, false, w->v);
             }
         }
         if (i0 <= 1 && 1 < i1) { /* item 1: ... with the pending sample */
-            sg_add_gram(w->tmp, w->pend_Y, 1.0, 1, w->v);
+            sg_add_gram(w->tmp, w->pend_Y, 1.0, true, w->v);
         }
         if (k0 < k1) {
             sg_tridiag_part(w->tmp, k0, k1, w->v, w->pv);
@@ -1071,7 +1072,7 @@ int blf_cl_panda_step(const blf_cl_panda_params_t *p, blf_cl_panda_state_t *s,
     }
     if (w->u_hi > w->u_lo) { /* factor columns of this step (complete and current with a commit) */
         (void)memcpy(s->chol[1 - s->chol_cur] + M * w->u_lo, w->A + M * w->u_lo,
-                     sizeof(double) * (size_t)(M * (w->u_hi - w->u_lo)));
+                     sizeof(double) * (size_t)M * (size_t)w->u_hi - sizeof(double) * (size_t)M * (size_t)w->u_lo);
     }
     if (slot >= 0) {
         s->chol_cur = 1 - s->chol_cur;
