@@ -76,6 +76,10 @@ def benchmark_robot(name: str) -> pin.Model:
     return load_robot(name, lock=lock)
 
 
+#: joint speed limit of the synthetic chain [rad/s] (a UR-class arm's)
+CHAIN_SPEED_LIMIT = 3.15
+
+
 def synthetic_chain(n: int) -> pin.Model:
     """A synthetic n-DoF serial chain built with Pinocchio's model-building API (no URDF).
 
@@ -84,7 +88,7 @@ def synthetic_chain(n: int) -> pin.Model:
     Links are solid cylinders (r = 0.04 m, l = 0.12 m) of mass 3 * 0.85^k + 0.3 kg with the
     centre of mass off the axis and a rotated principal frame (non-zero products of inertia),
     so every one of the 10 inertial parameters of a body is generic.  Gravity -9.81 z; joint
-    limits [-pi, pi].
+    limits [-pi, pi], speed limits CHAIN_SPEED_LIMIT (the plausible measurement range is derived from them).
     """
     if n < 1:
         raise BenchmarkError(f"a chain needs at least one joint, got {n}")
@@ -102,6 +106,7 @@ def synthetic_chain(n: int) -> pin.Model:
         model.appendBodyToJoint(parent, pin.Inertia(mass, lever, tilt @ principal @ tilt.T), pin.SE3.Identity())
     model.lowerPositionLimit = np.full(n, -np.pi)
     model.upperPositionLimit = np.full(n, np.pi)
+    model.velocityLimit = np.full(n, CHAIN_SPEED_LIMIT)
     return model
 
 
