@@ -143,7 +143,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="safegen-own-") as tmp:
         work = Path(args.work) if args.work else Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
-        safegen = install(work / "venv") if args.installed else [str(Path(sys.executable).parent / "safegen")]
+        safegen = install(work / "venv") if args.installed else [sys.executable, "-m", "safegen.cli"]
         records = []
         for i, c in enumerate(cases, 1):
             print(f"[{i}/{len(cases)}] {c}: new, run, check ...", file=sys.stderr, flush=True)
